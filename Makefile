@@ -1,0 +1,44 @@
+# Two entry points for users: `make demo` and `make test`. Both set up everything they need.
+SHELL := /bin/bash
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+OUT ?= out
+FMU := build/RobotPlant.fmu
+
+.PHONY: setup fmu demo test test-host test-vcan bench paper clean
+
+$(VENV)/.installed: pyproject.toml
+	@tools/ensure-python.sh "$(PYTHON)"
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	@touch $@
+
+setup: $(VENV)/.installed
+
+$(FMU): setup $(wildcard fmu_plant/*.py)
+	$(VENV)/bin/fmu-plant build -o build
+
+fmu: $(FMU)
+
+demo: fmu
+	$(VENV)/bin/robot-hil run --preset paper-circle --bus virtual --clock lockstep --fmu $(FMU) --out $(OUT)/demo
+
+# Host suite first, then the vcan suite (natively where vcan0 exists, else in a virtme-ng VM).
+test: test-host test-vcan
+
+test-host: fmu
+	$(PY) -m pytest -m "not vcan" -p no:cacheprovider
+
+test-vcan: fmu
+	tools/run-vcan-suite.sh
+
+bench: fmu
+	$(PY) -m bench
+
+paper: setup
+	$(VENV)/bin/controller-service paper --out docs/paper
+
+clean:
+	rm -rf build $(OUT) .pytest_cache

@@ -1,0 +1,42 @@
+"""Shared helpers for the benchmarks: median timing and the result row."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Row:
+    """One line of the benchmark table."""
+
+    name: str
+    value: float
+    unit: str
+    target: str = ""
+    ok: bool | None = None
+    note: str = ""
+
+    def cells(self) -> list[str]:
+        verdict = {True: "yes", False: "NO", None: ""}[self.ok]
+        return [self.name, f"{self.value:.4g} {self.unit}", self.target, verdict, self.note]
+
+
+def median_per_call_s(fn: Callable[[], object], calls: int, repeats: int = 7) -> float:
+    """Median over ``repeats`` runs of the mean time of one call of ``fn``, in seconds."""
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        samples.append((time.perf_counter() - t0) / calls)
+    return statistics.median(samples)
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile (0-100) by nearest rank."""
+    ordered = sorted(values)
+    k = min(len(ordered) - 1, max(0, round(q / 100.0 * (len(ordered) - 1))))
+    return ordered[k]

@@ -1,0 +1,1 @@
+"""Controller service: the tracking law running on the robot over CAN."""

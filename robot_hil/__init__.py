@@ -1,0 +1,1 @@
+"""Hardware-in-the-loop rig: the plant FMU as motor drivers, the controller service, over CAN."""

@@ -1,0 +1,20 @@
+"""Shared fixtures: the built plant FMU."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def fmu_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The FMU built by `make fmu` (build/RobotPlant.fmu), or a fresh build when it is missing."""
+    built = REPO / "build" / "RobotPlant.fmu"
+    if built.exists():
+        return built
+    from fmu_plant.build import build_fmu
+
+    return build_fmu(tmp_path_factory.mktemp("fmu"))
