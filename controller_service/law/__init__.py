@@ -1,5 +1,90 @@
-"""The tracking law of Hu & Wang (2011) and its baselines: pure math, no I/O, no clocks, no CAN."""
+"""The tracking law of Hu & Wang (2011) and its baselines: pure math, no I/O, no clocks, no CAN.
 
+``make_controller(kind, config)`` builds any of the three controllers behind the one
+``TrackingController`` interface:
+
+* ``"adaptive"``: the proposed law (21), (27), (28), (29), config ``AdaptiveConfig``;
+* ``"known-offset"``: the law of the paper's reference [18] (d known), config ``KnownOffsetConfig``;
+* ``"fierro-lewis"``: Fierro & Lewis (1995) backstepping with known parameters, config ``FierroLewisConfig``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from controller_service.law.adaptive import AdaptiveController, KnownOffsetController
+from controller_service.law.baselines import FierroLewisController
+from controller_service.law.params import (
+    AdaptiveConfig,
+    AdaptiveGains,
+    ControllerConfig,
+    FierroLewisConfig,
+    KnownOffsetConfig,
+    Projection,
+    RobotGeometry,
+    RobustTerm,
+)
+from controller_service.law.reference import REFERENCE_PRESETS, Reference, make_reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample, TrackingController
 
-__all__ = ["ControlOutput", "Measurement", "ReferenceSample", "TrackingController"]
+CONFIG_TYPES: dict[str, type[AdaptiveConfig] | type[KnownOffsetConfig] | type[FierroLewisConfig]] = {
+    "adaptive": AdaptiveConfig,
+    "known-offset": KnownOffsetConfig,
+    "fierro-lewis": FierroLewisConfig,
+}
+
+_CONTROLLERS: dict[str, Callable[[Any], TrackingController]] = {
+    "adaptive": AdaptiveController,
+    "known-offset": KnownOffsetController,
+    "fierro-lewis": FierroLewisController,
+}
+
+
+def controller_config(kind: str, config: ControllerConfig | Mapping[str, Any] | None = None) -> ControllerConfig:
+    """The config object for ``kind``: ``config`` itself, parsed from a mapping (TOML/JSON), or the defaults."""
+    try:
+        cls = CONFIG_TYPES[kind]
+    except KeyError:
+        raise ValueError(f"controller kind = {kind!r} is out of range: allowed {sorted(CONFIG_TYPES)}") from None
+    if config is None:
+        return cls()
+    if isinstance(config, Mapping):
+        return cls.from_dict(config)
+    if not isinstance(config, cls):
+        raise ValueError(f"controller config for kind {kind!r} must be a {cls.__name__}, got {type(config).__name__}")
+    return config
+
+
+def make_controller(kind: str, config: ControllerConfig | Mapping[str, Any] | None = None) -> TrackingController:
+    """A fresh controller of ``kind`` ("adaptive", "known-offset", "fierro-lewis").
+
+    ``config`` is the kind's config dataclass, a mapping of its fields (nested mappings for nested
+    configs), or None for the defaults (the paper's Section 4).
+    """
+    return _CONTROLLERS[kind](controller_config(kind, config))
+
+
+__all__ = [
+    "CONFIG_TYPES",
+    "REFERENCE_PRESETS",
+    "AdaptiveConfig",
+    "AdaptiveController",
+    "AdaptiveGains",
+    "ControlOutput",
+    "ControllerConfig",
+    "FierroLewisConfig",
+    "FierroLewisController",
+    "KnownOffsetConfig",
+    "KnownOffsetController",
+    "Measurement",
+    "Projection",
+    "Reference",
+    "ReferenceSample",
+    "RobotGeometry",
+    "RobustTerm",
+    "TrackingController",
+    "controller_config",
+    "make_controller",
+    "make_reference",
+]

@@ -55,7 +55,11 @@ class ReferenceSample(NamedTuple):
 
 
 class ControlOutput(NamedTuple):
-    """Wheel torques tau = (tau_right, tau_left) and the law's internal signals for logging."""
+    """Wheel torques tau = (tau_right, tau_left) and the law's internal signals for logging.
+
+    ``dv_c`` [m/s^2] and ``dw_c`` [rad/s^2] are the law's analytic time derivatives of the virtual
+    control V_c (they enter Y of (19)).
+    """
 
     tau_right_Nm: float
     tau_left_Nm: float
@@ -68,6 +72,8 @@ class ControlOutput(NamedTuple):
     w_c: float
     d_hat: float
     phi_hat: tuple[float, float, float]
+    dv_c: float = 0.0
+    dw_c: float = 0.0
 
 
 class TrackingController(Protocol):

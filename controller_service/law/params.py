@@ -1,0 +1,319 @@
+"""Parameters of the tracking laws: frozen, validated at construction, SI units.
+
+Defaults are the paper's Section 4 (R = 0.75 m, r = 0.15 m, k1 = 2, k2 = 0.5, k3 = 2, k4 = 0.5,
+a = 1, d_hat(0) = 0.2 m as Figure 4 suggests, phi_hat(0) = (0.8, 1.5, 0.3) under the reading
+"the printed phi values are the initial estimates", Gamma = identity, no robust term, no saturation,
+no projection). A bad value raises ``ValueError`` naming the field, the value and the allowed range.
+
+Each config has ``from_dict`` (unknown keys raise ``ValueError``) and ``to_dict`` so that it
+round-trips through TOML/JSON.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Literal, TypeVar
+
+Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+Vector3 = tuple[float, float, float]
+DHatLaw = Literal["derived", "printed"]
+
+IDENTITY3: Matrix3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def _check(name: str, value: float, ok: bool, allowed: str) -> None:
+    if not ok:
+        raise ValueError(f"{name} = {value!r} is out of range: allowed {allowed}")
+
+
+def _positive(name: str, value: float) -> None:
+    _check(name, value, isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0, "finite > 0")
+
+
+def _non_negative(name: str, value: float) -> None:
+    _check(name, value, isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0, "finite >= 0")
+
+
+def _finite(name: str, value: float) -> None:
+    _check(name, value, isinstance(value, (int, float)) and math.isfinite(value), "finite")
+
+
+def _vector3(name: str, value: Sequence[float]) -> Vector3:
+    if len(value) != 3:
+        raise ValueError(f"{name} = {value!r} is out of range: allowed a sequence of 3 finite numbers")
+    for i, x in enumerate(value):
+        _finite(f"{name}[{i}]", x)
+    return (float(value[0]), float(value[1]), float(value[2]))
+
+
+def cholesky3(a: Matrix3) -> Matrix3 | None:
+    """Lower Cholesky factor of a symmetric 3x3 matrix, or None when it is not positive definite."""
+    l11_sq = a[0][0]
+    if l11_sq <= 0.0:
+        return None
+    l11 = math.sqrt(l11_sq)
+    l21 = a[1][0] / l11
+    l31 = a[2][0] / l11
+    l22_sq = a[1][1] - l21 * l21
+    if l22_sq <= 0.0:
+        return None
+    l22 = math.sqrt(l22_sq)
+    l32 = (a[2][1] - l31 * l21) / l22
+    l33_sq = a[2][2] - l31 * l31 - l32 * l32
+    if l33_sq <= 0.0:
+        return None
+    return ((l11, 0.0, 0.0), (l21, l22, 0.0), (l31, l32, math.sqrt(l33_sq)))
+
+
+def _gamma(value: Sequence[float] | Sequence[Sequence[float]]) -> Matrix3:
+    """Gamma as a symmetric positive definite 3x3 matrix; a 3-vector means its diagonal."""
+    if len(value) == 3 and all(isinstance(x, (int, float)) for x in value):
+        diag = _vector3("gamma", value)  # type: ignore[arg-type]
+        rows: list[list[float]] = [[diag[i] if i == j else 0.0 for j in range(3)] for i in range(3)]
+    else:
+        if len(value) != 3 or any(len(row) != 3 for row in value):  # type: ignore[arg-type]
+            raise ValueError(f"gamma = {value!r} is out of range: allowed a 3x3 matrix or its 3-diagonal")
+        rows = [[float(x) for x in row] for row in value]  # type: ignore[union-attr]
+        for i in range(3):
+            for j in range(3):
+                _finite(f"gamma[{i}][{j}]", rows[i][j])
+    for i in range(3):
+        for j in range(i):
+            scale = max(1.0, abs(rows[i][j]), abs(rows[j][i]))
+            if abs(rows[i][j] - rows[j][i]) > 1e-12 * scale:
+                raise ValueError(f"gamma = {value!r} is out of range: allowed a symmetric matrix")
+    matrix: Matrix3 = (tuple(rows[0]), tuple(rows[1]), tuple(rows[2]))  # type: ignore[assignment]
+    if cholesky3(matrix) is None:
+        raise ValueError(f"gamma = {value!r} is out of range: allowed a positive definite matrix")
+    return matrix
+
+
+T = TypeVar("T")
+
+
+def _from_dict(cls: type[T], data: Mapping[str, Any], nested: Mapping[str, type] | None = None) -> T:
+    """Build a frozen config from a mapping; unknown keys raise ValueError naming them."""
+    names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown key(s) {unknown}; allowed {sorted(names)}")
+    kwargs = dict(data)
+    for key, sub in (nested or {}).items():
+        if key in kwargs and isinstance(kwargs[key], Mapping):
+            kwargs[key] = sub.from_dict(kwargs[key])  # type: ignore[attr-defined]
+    return cls(**kwargs)
+
+
+def _to_dict(obj: object) -> dict[str, Any]:
+    """Plain JSON/TOML-ready dict: tuples become lists; None and inf (both mean "off", the
+    defaults of the optional fields) are left out, so ``from_dict(to_dict(c)) == c``."""
+
+    def plain(x: Any) -> Any:
+        if isinstance(x, (tuple, list)):
+            return [plain(v) for v in x]
+        if isinstance(x, dict):
+            return {k: plain(v) for k, v in x.items() if v is not None and v != math.inf}
+        return x
+
+    return plain(asdict(obj))  # type: ignore[call-overload]
+
+
+@dataclass(frozen=True)
+class RobotGeometry:
+    """Wheel geometry known to the controller: wheel radius r and half track R (wheel to C) [m]."""
+
+    r_m: float = 0.15
+    R_m: float = 0.75
+
+    def __post_init__(self) -> None:
+        _positive("r_m", self.r_m)
+        _positive("R_m", self.R_m)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RobotGeometry:
+        return _from_dict(cls, data)
+
+
+@dataclass(frozen=True)
+class AdaptiveGains:
+    """Design parameters of (21), (27), (28), (29).
+
+    k1 [1/s] and k2 [1/(m s)-ish, the paper mixes units in S] shape the virtual control (21);
+    k3 [N s/m] and k4 [N m s/rad] the velocity loop (27); a > 0 [-] the d_hat adaptation rate
+    (29, larger = slower); gamma (Gamma, symmetric positive definite 3x3) the phi_hat adaptation (28).
+    """
+
+    k1: float = 2.0
+    k2: float = 0.5
+    k3: float = 2.0
+    k4: float = 0.5
+    a: float = 1.0
+    gamma: Matrix3 = IDENTITY3
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k2", "k3", "k4", "a"):
+            _positive(name, getattr(self, name))
+        object.__setattr__(self, "gamma", _gamma(self.gamma))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> AdaptiveGains:
+        return _from_dict(cls, data)
+
+
+@dataclass(frozen=True)
+class RobustTerm:
+    """The robust term sgn(eta) N of (27) with the bound N of (20) taken constant per channel.
+
+    ``N_force_N`` bounds |F1 + tau_d1| (forward channel, N), ``N_moment_Nm`` bounds |F2 + tau_d2|
+    (yaw channel, N m). A boundary layer > 0 replaces sgn(eta_i) by sat(eta_i / eps_i) against
+    chattering (eps in m/s and rad/s); 0 keeps the paper's discontinuous sgn.
+    """
+
+    N_force_N: float = 0.0
+    N_moment_Nm: float = 0.0
+    boundary_layer_v_mps: float = 0.0
+    boundary_layer_w_radps: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _non_negative(f.name, getattr(self, f.name))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RobustTerm:
+        return _from_dict(cls, data)
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Box bounds that the discrete-time adaptation clips d_hat [m] and phi_hat (kg, kg m^2, kg m^2) to.
+
+    Off (None in the configs) to reproduce the paper; on for deployment, where it keeps the
+    estimates physical under disturbances the theory does not cover (and keeps I - m d^2 > 0).
+    """
+
+    d_min_m: float = 0.0
+    d_max_m: float = 0.5
+    phi_min: Vector3 = (0.1, 0.01, 0.0)
+    phi_max: Vector3 = (100.0, 50.0, 25.0)
+
+    def __post_init__(self) -> None:
+        _finite("d_min_m", self.d_min_m)
+        _finite("d_max_m", self.d_max_m)
+        _check("d_max_m", self.d_max_m, self.d_max_m >= self.d_min_m, f">= d_min_m = {self.d_min_m}")
+        lo = _vector3("phi_min", self.phi_min)
+        hi = _vector3("phi_max", self.phi_max)
+        for i in range(3):
+            _check(f"phi_max[{i}]", hi[i], hi[i] >= lo[i], f">= phi_min[{i}] = {lo[i]}")
+        object.__setattr__(self, "phi_min", lo)
+        object.__setattr__(self, "phi_max", hi)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Projection:
+        return _from_dict(cls, data)
+
+
+def _tau_max(value: float) -> None:
+    _check("tau_max_Nm", value, isinstance(value, (int, float)) and value > 0.0 and not math.isnan(value), "> 0 (inf = off)")
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    """Everything the proposed law (21), (27), (28), (29) needs.
+
+    ``d_hat0_m`` and ``phi_hat0`` are the initial estimates d_hat(0) [m] and
+    phi_hat(0) = (m, I, m d^2) estimates [kg, kg m^2, kg m^2]. ``d_hat_law`` selects (29) as derived
+    ("derived", see the notes, item 1) or as printed ("printed", third term k2 e2 d_hat; the
+    Lyapunov argument does not hold for it). ``tau_max_Nm`` saturates each wheel torque (inf = off).
+    """
+
+    geometry: RobotGeometry = field(default_factory=RobotGeometry)
+    gains: AdaptiveGains = field(default_factory=AdaptiveGains)
+    d_hat0_m: float = 0.2
+    phi_hat0: Vector3 = (0.8, 1.5, 0.3)
+    robust: RobustTerm = field(default_factory=RobustTerm)
+    tau_max_Nm: float = math.inf
+    projection: Projection | None = None
+    d_hat_law: DHatLaw = "derived"
+
+    def __post_init__(self) -> None:
+        _finite("d_hat0_m", self.d_hat0_m)
+        object.__setattr__(self, "phi_hat0", _vector3("phi_hat0", self.phi_hat0))
+        _tau_max(self.tau_max_Nm)
+        _check("d_hat_law", self.d_hat_law, self.d_hat_law in ("derived", "printed"), "'derived' or 'printed'")
+        if self.projection is not None:
+            p = self.projection
+            _check("d_hat0_m", self.d_hat0_m, p.d_min_m <= self.d_hat0_m <= p.d_max_m, f"[{p.d_min_m}, {p.d_max_m}] (projection)")
+            for i in range(3):
+                x = self.phi_hat0[i]
+                _check(f"phi_hat0[{i}]", x, p.phi_min[i] <= x <= p.phi_max[i], f"[{p.phi_min[i]}, {p.phi_max[i]}] (projection)")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> AdaptiveConfig:
+        return _from_dict(
+            cls, data, {"geometry": RobotGeometry, "gains": AdaptiveGains, "robust": RobustTerm, "projection": Projection}
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return _to_dict(self)
+
+
+@dataclass(frozen=True)
+class KnownOffsetConfig:
+    """The controller of the paper's reference [18]: the same law with d known (``d_m``, m).
+
+    ``law`` supplies geometry, gains, phi_hat(0), robust term, saturation and projection; its
+    d_hat fields (d_hat0_m, a, d_hat_law, the d bounds) are not used: d_hat is fixed at ``d_m``.
+    """
+
+    law: AdaptiveConfig = field(default_factory=AdaptiveConfig)
+    d_m: float = 0.25
+
+    def __post_init__(self) -> None:
+        _finite("d_m", self.d_m)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> KnownOffsetConfig:
+        return _from_dict(cls, data, {"law": AdaptiveConfig})
+
+    def to_dict(self) -> dict[str, Any]:
+        return _to_dict(self)
+
+
+@dataclass(frozen=True)
+class FierroLewisConfig:
+    """Fierro & Lewis (1995) backstepping with known m [kg], I [kg m^2], d [m] and geometry.
+
+    Kanayama-type kinematic control on the axle center C with gains kx [1/s], ky [1/m^2],
+    kth [1/m]; computed-torque velocity loop with K4 = diag(k4_v, k4_w) [1/s].
+    """
+
+    geometry: RobotGeometry = field(default_factory=RobotGeometry)
+    m_kg: float = 20.0
+    I_kgm2: float = 5.0
+    d_m: float = 0.25
+    kx: float = 2.0
+    ky: float = 0.04
+    kth: float = 0.4
+    k4_v: float = 10.0
+    k4_w: float = 10.0
+    tau_max_Nm: float = math.inf
+
+    def __post_init__(self) -> None:
+        for name in ("m_kg", "I_kgm2", "kx", "ky", "kth", "k4_v", "k4_w"):
+            _positive(name, getattr(self, name))
+        _finite("d_m", self.d_m)
+        inertia = self.I_kgm2 - self.m_kg * self.d_m**2
+        _check("I_kgm2", self.I_kgm2, inertia > 0.0, f"> m d^2 = {self.m_kg * self.d_m ** 2}")
+        _tau_max(self.tau_max_Nm)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> FierroLewisConfig:
+        return _from_dict(cls, data, {"geometry": RobotGeometry})
+
+    def to_dict(self) -> dict[str, Any]:
+        return _to_dict(self)
+
+
+ControllerConfig = AdaptiveConfig | KnownOffsetConfig | FierroLewisConfig
