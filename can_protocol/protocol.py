@@ -1,0 +1,226 @@
+"""The protocol object: frame IDs for a base id, E2E-protected senders and receivers, quantization."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+import math
+from dataclasses import dataclass
+from importlib import resources
+from typing import Generic, TypeVar
+
+import can
+import cantools
+
+from can_protocol.codec import MessageCodec
+from can_protocol.e2e import E2EStatus, P01Checker, next_counter
+from can_protocol.errors import ProtocolError
+from can_protocol.messages import MESSAGE_TYPES, Message
+
+DBC_BASE_ID = 0x100
+"""The base id the DBC's frame ids are written for; ``CanProtocol(base_id)`` shifts them."""
+MAX_STANDARD_ID = 0x7FF
+DEFAULT_MAX_DELTA_COUNTER = 3
+"""Accept up to two lost frames in a row as OKSOMELOST (E2E P01 MaxDeltaCounterInit)."""
+
+T = TypeVar("T")
+
+
+def load_database() -> cantools.database.can.Database:
+    """The shipped DBC (``can_protocol/robot.dbc``), parsed by cantools (strict)."""
+    text = resources.files("can_protocol").joinpath("robot.dbc").read_text(encoding="utf-8")
+    return cantools.database.load_string(text, database_format="dbc", strict=True)
+
+
+def wrap_angle(theta_rad: float) -> float:
+    """theta wrapped into [-pi, pi), as the pose frame carries it."""
+    return (theta_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def unwrap_angle(theta_prev_rad: float, theta_wrapped_rad: float) -> float:
+    """The angle equal to ``theta_wrapped_rad`` modulo 2 pi that is nearest to ``theta_prev_rad``.
+
+    The paper's heading error e3 = theta_r - theta needs a continuous theta; feeding each received
+    pose through this keeps it continuous as long as theta turns less than pi between two poses.
+    """
+    return theta_prev_rad + wrap_angle(theta_wrapped_rad - theta_prev_rad)
+
+
+@dataclass(frozen=True, slots=True)
+class Decoded(Generic[T]):
+    """One received frame of a known id: its value (None when rejected), E2E status and type."""
+
+    value: T | None
+    status: E2EStatus
+    message_type: type | None = None
+
+    @property
+    def accepted(self) -> bool:
+        return self.value is not None
+
+
+class CanProtocol:
+    """The robot's CAN protocol on one bus for one robot, whose frame ids start at ``base_id``.
+
+    Frame id of a message = its DBC id - 0x100 + ``base_id``; the default keeps the DBC ids.
+    Pick different base ids for robots sharing a bus. All ids must fit 11 bits.
+    """
+
+    def __init__(self, base_id: int = DBC_BASE_ID, database: cantools.database.can.Database | None = None) -> None:
+        db = load_database() if database is None else database
+        codecs: dict[type, MessageCodec] = {}
+        for message_type in MESSAGE_TYPES:
+            fields = tuple(f.name for f in dataclasses.fields(message_type))
+            codecs[message_type] = MessageCodec(db.get_message_by_name(message_type.__name__), fields)
+        offsets = [c.frame_id - DBC_BASE_ID for c in codecs.values()]
+        if min(offsets) < 0:
+            raise ProtocolError(f"DBC frame ids must be >= the DBC base id {DBC_BASE_ID:#x}")
+        max_base = MAX_STANDARD_ID - max(offsets)
+        if isinstance(base_id, bool) or not isinstance(base_id, int) or not 0 <= base_id <= max_base:
+            raise ProtocolError(
+                f"base_id={base_id!r} out of range 0..{max_base:#x} (frame ids base_id+0..{max(offsets):#x} must fit 11 bits)"
+            )
+        self.base_id = base_id
+        self._codecs = codecs
+        self._frame_ids = {t: c.frame_id - DBC_BASE_ID + base_id for t, c in codecs.items()}
+        self._by_id = {self._frame_ids[t]: (t, c) for t, c in codecs.items()}
+
+    @property
+    def message_types(self) -> tuple[type, ...]:
+        return tuple(self._codecs)
+
+    def frame_id(self, message_type: type) -> int:
+        """The 11-bit arbitration id of ``message_type`` on this bus."""
+        return self._frame_ids[message_type]
+
+    def codec(self, message_type: type) -> MessageCodec:
+        """The fast codec of ``message_type`` (payload level, no counters kept)."""
+        return self._codecs[message_type]
+
+    def cycle_time_s(self, message_type: type) -> float | None:
+        """Nominal period of ``message_type`` from the DBC attribute GenMsgCycleTime."""
+        return self._codecs[message_type].cycle_time_s
+
+    def database(self) -> cantools.database.can.Database:
+        """A cantools database of this bus: the shipped DBC with the frame ids of ``base_id``."""
+        db = load_database()
+        for message in db.messages:
+            message.frame_id = message.frame_id - DBC_BASE_ID + self.base_id
+        db.refresh()
+        return db
+
+    def sender(self) -> FrameSender:
+        """A sender keeping one alive counter per message type (each starts at 0)."""
+        return FrameSender(self)
+
+    def receiver(self, max_delta_counter: int = DEFAULT_MAX_DELTA_COUNTER) -> FrameReceiver:
+        """A receiver with one E2E P01 check state per message type."""
+        return FrameReceiver(self, max_delta_counter)
+
+    def quantize(self, msg: T) -> T:
+        """``msg`` as a receiver would see it: decode(encode(msg)) (saturated, rounded).
+
+        For the pose, theta keeps its number of turns (it is unwrapped against the input), so a
+        simulation's continuous heading stays continuous and only the rounding shows.
+        """
+        message_type = type(msg)
+        codec = self._codecs.get(message_type)
+        if codec is None:
+            raise ProtocolError(f"{message_type.__name__} is not a message of this protocol")
+        values = codec.decode_values(codec.encode(_field_values(msg, codec.fields), 0))
+        out = message_type(*values)
+        theta = getattr(msg, "theta_rad", None)
+        if theta is not None:
+            out = dataclasses.replace(out, theta_rad=unwrap_angle(theta, out.theta_rad))
+        return out
+
+
+def _field_values(msg: object, fields: tuple[str, ...]) -> tuple:
+    return tuple(getattr(msg, name) for name in fields)
+
+
+class FrameSender:
+    """Encodes messages into ``can.Message`` frames with E2E P01 CRC and alive counter."""
+
+    def __init__(self, protocol: CanProtocol) -> None:
+        self._routes = {t: (protocol.frame_id(t), protocol.codec(t)) for t in protocol.message_types}
+        self._counters = dict.fromkeys(self._routes, 0)
+
+    def encode(self, msg: Message, timestamp: float = 0.0) -> can.Message:
+        """The frame for ``msg``; advances that message type's counter only on success.
+
+        Raises :class:`ProtocolError` for NaN/infinite values, invalid discrete values or an unknown
+        message type. Finite out-of-range physical values saturate at the DBC limits.
+        """
+        message_type = type(msg)
+        route = self._routes.get(message_type)
+        if route is None:
+            raise ProtocolError(f"{message_type.__name__} is not a message of this protocol")
+        frame_id, codec = route
+        counter = self._counters[message_type]
+        data = codec.encode(_field_values(msg, codec.fields), counter)
+        self._counters[message_type] = next_counter(counter)
+        return can.Message(
+            timestamp=timestamp, arbitration_id=frame_id, is_extended_id=False, dlc=codec.length, data=data
+        )
+
+
+class FrameReceiver:
+    """Decodes and E2E-checks received frames; one check state per message type.
+
+    ``decode`` never raises for a received frame: unknown ids (and extended, remote or error
+    frames) give None; a known id gives :class:`Decoded` with the value, or None as value and
+    the reason as status. ``counts`` counts every status over all message types.
+    """
+
+    def __init__(self, protocol: CanProtocol, max_delta_counter: int = DEFAULT_MAX_DELTA_COUNTER) -> None:
+        try:
+            checkers = {t: P01Checker(max_delta_counter) for t in protocol.message_types}
+        except ValueError as exc:
+            raise ProtocolError(str(exc)) from None
+        self.max_delta_counter = max_delta_counter
+        self._routes = {
+            protocol.frame_id(t): (t, protocol.codec(t), checkers[t]) for t in protocol.message_types
+        }
+        self._checkers = checkers
+        self.counts: collections.Counter[E2EStatus] = collections.Counter()
+        self.counts_by_type: dict[type, collections.Counter[E2EStatus]] = {
+            t: collections.Counter() for t in protocol.message_types
+        }
+
+    def reset(self) -> None:
+        """Forget every counter: the next valid frame of each type is INITIAL again (counts are kept)."""
+        for checker in self._checkers.values():
+            checker.reset()
+
+    def decode(self, m: can.Message) -> Decoded | None:
+        if m.is_extended_id or m.is_remote_frame or m.is_error_frame:
+            return None
+        route = self._routes.get(m.arbitration_id)
+        if route is None:
+            return None
+        message_type, codec, checker = route
+        data = m.data
+        if data is None or len(data) != codec.length or m.dlc != codec.length:
+            status = E2EStatus.WRONGDLC
+        elif not codec.crc_ok(data):
+            status = E2EStatus.WRONGCRC
+        else:
+            status = checker.check_counter(data[1] & 0x0F)
+        self.counts[status] += 1
+        self.counts_by_type[message_type][status] += 1
+        if not status.accepted:
+            return Decoded(None, status, message_type)
+        return Decoded(message_type(*codec.decode_values(bytes(data))), status, message_type)
+
+
+@functools.cache
+def default_protocol() -> CanProtocol:
+    """A shared protocol with the DBC's own ids (base 0x100), for stateless helpers."""
+    return CanProtocol()
+
+
+def quantize(msg: T) -> T:
+    """``msg`` after a trip over the bus (saturation and rounding of the shipped DBC); see CanProtocol.quantize."""
+    return default_protocol().quantize(msg)
