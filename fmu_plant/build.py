@@ -1,0 +1,186 @@
+"""Build RobotPlant.fmu: pythonfmu packaging, then the modelDescription and binary brought up to standard.
+
+pythonfmu 0.7 writes variables without units, bounds or types and a ModelStructure without
+InitialUnknowns; its linux64 binary does not declare libpython as a needed library, so a C host
+cannot load it without LD_PRELOAD. :func:`build_fmu` fixes both:
+
+* modelDescription.xml gets UnitDefinitions, TypeDefinitions, a unit, declared type and bounds
+  on every physical variable, and a complete ModelStructure (Outputs and InitialUnknowns with
+  their dependencies), all derived from :data:`fmu_plant.interface.VARIABLES`;
+* ``binaries/linux64/RobotPlant.so`` gets ``libpython3.X.so.1.0`` (X = the building Python's
+  minor version) as DT_NEEDED, with patchelf.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.dom.minidom import parseString
+from xml.etree import ElementTree as ET
+
+from fmu_plant.interface import QUANTITY_UNITS, VARIABLES, VR
+
+MODEL_IDENTIFIER = "RobotPlant"
+PACKAGE_DIR = Path(__file__).resolve().parent
+SLAVE_SCRIPT = PACKAGE_DIR / "robot_plant_slave.py"
+SHIPPED_MODULES = ("__init__.py", "model.py", "interface.py")
+"""The fmu_plant modules the slave imports (standard library only), shipped in resources/fmu_plant/."""
+
+LINUX_BINARY = f"binaries/linux64/{MODEL_IDENTIFIER}.so"
+LIBPYTHON = f"libpython{sys.version_info.major}.{sys.version_info.minor}.so.1.0"
+
+# SI base-unit exponents of each unit (FMI 2.0 BaseUnit attributes).
+_BASE_UNITS: dict[str, dict[str, int]] = {
+    "m": {"m": 1},
+    "rad": {"rad": 1},
+    "m/s": {"m": 1, "s": -1},
+    "rad/s": {"rad": 1, "s": -1},
+    "kg": {"kg": 1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "Hz": {"s": -1},
+    "s": {"s": 1},
+}
+
+
+def build_fmu(out_dir: Path) -> Path:
+    """Write ``out_dir/RobotPlant.fmu`` (creating ``out_dir``) and return its path."""
+    from pythonfmu import FmuBuilder
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / f"{MODEL_IDENTIFIER}.fmu"
+    with tempfile.TemporaryDirectory(prefix="fmu_plant_") as tmp:
+        tmp_dir = Path(tmp)
+        stage = tmp_dir / "stage"
+        (stage / "fmu_plant").mkdir(parents=True)
+        shutil.copy2(SLAVE_SCRIPT, stage)
+        for name in SHIPPED_MODULES:
+            shutil.copy2(PACKAGE_DIR / name, stage / "fmu_plant")
+        path_before = list(sys.path)
+        try:
+            raw = FmuBuilder.build_FMU(
+                stage / SLAVE_SCRIPT.name,
+                dest=tmp_dir,
+                project_files=[stage / "fmu_plant"],
+                canGetAndSetFMUstate=True,
+                canSerializeFMUstate=True,
+            )
+        finally:
+            sys.path[:] = path_before  # the builder prepends the staging directory
+        binary = tmp_dir / "RobotPlant.so"
+        with zipfile.ZipFile(raw) as src:
+            binary.write_bytes(src.read(LINUX_BINARY))
+            _add_needed_libpython(binary)
+            description = improve_model_description(src.read("modelDescription.xml"))
+            partial = target.with_suffix(".fmu.part")
+            with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+                for info in src.infolist():
+                    if info.filename == "modelDescription.xml":
+                        dst.writestr(info.filename, description)
+                    elif info.filename == LINUX_BINARY:
+                        dst.write(binary, info.filename)
+                    else:
+                        dst.writestr(info.filename, src.read(info))
+    os.replace(partial, target)
+    return target
+
+
+def _patchelf() -> str:
+    search = os.pathsep.join([sysconfig.get_path("scripts"), os.environ.get("PATH", "")])
+    exe = shutil.which("patchelf", path=search)
+    if exe is None:
+        raise RuntimeError("patchelf not found: pip install patchelf (a dependency of this project)")
+    return exe
+
+
+def _add_needed_libpython(binary: Path) -> None:
+    """Declare libpython3.X.so.1.0 as DT_NEEDED so C hosts resolve the Python C API themselves."""
+    exe = _patchelf()
+    needed = subprocess.run([exe, "--print-needed", str(binary)], check=True, capture_output=True, text=True)
+    if LIBPYTHON not in needed.stdout.split():
+        subprocess.run([exe, "--add-needed", LIBPYTHON, str(binary)], check=True)
+
+
+def _fmt(value: float) -> str:
+    """xs:double lexical form (INF, not Python's inf)."""
+    if value == float("inf"):
+        return "INF"
+    if value == float("-inf"):
+        return "-INF"
+    return repr(float(value))
+
+
+def improve_model_description(xml: bytes) -> bytes:
+    """Add units, types, bounds and a complete ModelStructure to pythonfmu's modelDescription.xml.
+
+    Raises RuntimeError if pythonfmu's variables do not match VARIABLES by name and value
+    reference (the binary addresses variables by value reference, so nothing may be renumbered).
+    """
+    root = ET.fromstring(xml)
+    for element in root.iter():  # drop pythonfmu's pretty-printing so the output indents cleanly
+        element.text = element.text if element.text and element.text.strip() else None
+        element.tail = None
+    scalars = root.findall("ModelVariables/ScalarVariable")
+    found = [(sv.get("name"), int(sv.get("valueReference", "-1"))) for sv in scalars]
+    expected = [(v.name, i) for i, v in enumerate(VARIABLES)]
+    if found != expected:
+        raise RuntimeError(f"pythonfmu's variables {found} do not match fmu_plant.interface {expected}")
+
+    children = list(root)
+    insert_at = children.index(root.find("CoSimulation")) + 1
+    root.insert(insert_at, _unit_definitions())
+    root.insert(insert_at + 1, _type_definitions())
+
+    for var, sv in zip(VARIABLES, scalars):
+        typed = sv[0]
+        if var.causality == "output":
+            sv.set("initial", "calculated")
+        if var.quantity is not None:
+            typed.set("declaredType", var.quantity)
+            typed.set("unit", var.unit)
+        if var.min is not None:
+            typed.set("min", _fmt(var.min) if not var.is_integer else str(int(var.min)))
+        if var.max is not None:
+            typed.set("max", _fmt(var.max) if not var.is_integer else str(int(var.max)))
+        if "start" in typed.attrib and not var.is_integer:
+            typed.set("start", _fmt(var.start))
+
+    old = root.find("ModelStructure")
+    structure = ET.Element("ModelStructure")
+    outputs = ET.SubElement(structure, "Outputs")
+    initial = ET.SubElement(structure, "InitialUnknowns")
+    for i, var in enumerate(VARIABLES):
+        if var.causality != "output":
+            continue
+        # Co-simulation: outputs are states, with no direct feedthrough from the inputs.
+        ET.SubElement(outputs, "Unknown", index=str(i + 1), dependencies="")
+        deps = " ".join(str(j + 1) for j in sorted(VR[name] for name in var.depends_on))
+        ET.SubElement(initial, "Unknown", index=str(i + 1), dependencies=deps)
+    root.remove(old)
+    root.append(structure)
+    return parseString(ET.tostring(root, "UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
+
+
+def _unit_definitions() -> ET.Element:
+    units = ET.Element("UnitDefinitions")
+    for name in sorted({v.unit for v in VARIABLES if v.unit is not None}):
+        unit = ET.SubElement(units, "Unit", name=name)
+        ET.SubElement(unit, "BaseUnit", {k: str(e) for k, e in _BASE_UNITS[name].items()})
+    return units
+
+
+def _type_definitions() -> ET.Element:
+    types = ET.Element("TypeDefinitions")
+    for quantity in sorted({v.quantity for v in VARIABLES if v.quantity is not None}):
+        simple = ET.SubElement(types, "SimpleType", name=quantity)
+        ET.SubElement(simple, "Real", quantity=quantity, unit=QUANTITY_UNITS[quantity])
+    return types
