@@ -19,9 +19,10 @@ Conversion rules (the same arithmetic as cantools, so the bytes are identical):
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from cantools.database.can import Message as DbcMessage
@@ -115,11 +116,13 @@ class MessageCodec:
     """Encoder/decoder of one E2E-protected DBC message (AUTOSAR E2E P01 variant 1A layout).
 
     ``fields`` names the DBC signals (in order) that make up the message value; the DBC must also
-    hold ``crc`` (bits 0..7) and ``counter`` (bits 8..11), little-endian, unsigned.
+    hold ``crc`` (bits 0..7) and ``counter`` (bits 8..11), little-endian, unsigned. At construction
+    the layout table is turned into two straight-line Python functions (no per-signal loop or
+    dispatch at run time); their text is kept in ``source`` for inspection.
     """
 
-    __slots__ = ("name", "frame_id", "length", "data_id", "cycle_time_s", "fields", "layouts",
-                 "_seed", "_needs_big", "_encode_specs", "_decode_specs")
+    __slots__ = ("name", "frame_id", "length", "data_id", "cycle_time_s", "fields", "layouts", "source",
+                 "_seed", "encode", "decode_values")
 
     def __init__(self, message: DbcMessage, fields: Sequence[str]) -> None:
         self.name: str = message.name
@@ -138,75 +141,20 @@ class MessageCodec:
         _require_e2e_signal(message.name, signals, CRC_SIGNAL, start=0, length=8)
         _require_e2e_signal(message.name, signals, COUNTER_SIGNAL, start=8, length=4)
         payload = set(signals) - {CRC_SIGNAL, COUNTER_SIGNAL}
-        if payload != set(fields):
+        if payload != set(fields) or len(fields) != len(payload):
             raise ValueError(
-                f"message {message.name!r}: DBC signals {sorted(payload)} differ from the fields {sorted(fields)}"
+                f"message {message.name!r}: DBC signals {sorted(payload)} differ from the fields {list(fields)}"
             )
         self.fields: tuple[str, ...] = tuple(fields)
         self.layouts: tuple[SignalLayout, ...] = tuple(SignalLayout.from_dbc(signals[f], message.length) for f in fields)
         self._seed = p01_seed(self.data_id)
-        self._needs_big = any(layout.big_endian for layout in self.layouts)
-        self._encode_specs = tuple(
-            (lo.name, lo.big_endian, lo.shift, lo.mask, lo.physical, lo.wraps_angle, lo.minimum, lo.maximum,
-             lo.scale, lo.offset, lo.raw_min, lo.raw_max)
-            for lo in self.layouts
-        )
-        self._decode_specs = tuple(
-            (lo.big_endian, lo.shift, lo.mask, (1 << (lo.length - 1)) if lo.is_signed else 0, 1 << lo.length,
-             lo.physical, lo.scale, lo.offset)
-            for lo in self.layouts
-        )
-
-    def encode(self, values: Sequence[float | int], counter: int) -> bytes:
-        """The frame payload for ``values`` (in ``fields`` order) with alive ``counter``; CRC filled in.
-
-        Raises :class:`ProtocolError` for a non-finite physical value or an invalid discrete one.
-        """
-        little = counter << 8
-        big = 0
-        for value, (name, big_endian, shift, mask, physical, wraps, lo, hi, scale, offset, raw_lo, raw_hi) in zip(
-            values, self._encode_specs
-        ):
-            if physical:
-                if type(value) is not float:
-                    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                        raise ProtocolError(f"{self.name}.{name}={value!r} is not a real number")
-                    try:
-                        value = float(value)
-                    except OverflowError:
-                        raise ProtocolError(f"{self.name}.{name}={value!r} is not a finite float") from None
-                if not math.isfinite(value):
-                    raise ProtocolError(f"{self.name}.{name}={value!r} is not finite; refusing to encode it")
-                if wraps:
-                    value = (value + math.pi) % _TWO_PI - math.pi
-                if value < lo:
-                    value = lo
-                elif value > hi:
-                    value = hi
-                raw = round((value - offset) / scale)
-                if raw < raw_lo:
-                    raw = raw_lo
-                elif raw > raw_hi:
-                    raw = raw_hi
-            else:
-                if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
-                    raise ProtocolError(
-                        f"{self.name}.{name}={value!r} must be an int in {int(lo)}..{int(hi)}"
-                    )
-                raw = int(value)
-            if big_endian:
-                big |= (raw & mask) << shift
-            else:
-                little |= (raw & mask) << shift
-        if big:
-            little |= int.from_bytes(big.to_bytes(self.length, "big"), "little")
-        data = bytearray(little.to_bytes(self.length, "little"))
-        register = self._seed
-        table = CRC8_TABLE
-        for byte in data[1:]:
-            register = table[register ^ byte]
-        data[0] = register
-        return bytes(data)
+        self.source, namespace = _generate(self.name, self.length, self._seed, self.layouts)
+        exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)  # noqa: S102 - our own text
+        self.encode: Callable[[Sequence[float | int], int], bytes] = namespace["encode"]
+        """encode(values, counter) -> payload: ``values`` in ``fields`` order, CRC filled in.
+        Raises :class:`ProtocolError` for a non-finite physical value or an invalid discrete one."""
+        self.decode_values: Callable[[bytes], tuple[float | int, ...]] = namespace["decode_values"]
+        """decode_values(payload) -> values in ``fields`` order (payload of the DBC length; no E2E check)."""
 
     def crc_ok(self, data: bytes) -> bool:
         """True when byte 0 is the E2E P01 CRC of ``data`` (which must have the DBC length)."""
@@ -216,17 +164,75 @@ class MessageCodec:
             register = table[register ^ byte]
         return register == data[0]
 
-    def decode_values(self, data: bytes) -> tuple[float | int, ...]:
-        """Signal values (in ``fields`` order) of a payload of the DBC length; no E2E check."""
-        little = int.from_bytes(data, "little")
-        big = int.from_bytes(data, "big") if self._needs_big else 0
-        values = []
-        for big_endian, shift, mask, sign_bit, span, physical, scale, offset in self._decode_specs:
-            raw = ((big if big_endian else little) >> shift) & mask
-            if raw & sign_bit:
-                raw -= span
-            values.append(raw * scale + offset if physical else raw)
-        return tuple(values)
+
+def _generate(name: str, length: int, seed: int, layouts: Sequence[SignalLayout]) -> tuple[str, dict]:
+    """Source of ``encode``/``decode_values`` for ``layouts`` and the namespace it runs in.
+
+    Every constant goes through the namespace (never formatted into the text), so the generated
+    arithmetic uses exactly the floats cantools parsed.
+    """
+    namespace: dict = {
+        "_TABLE": CRC8_TABLE, "_SEED": seed, "_PI": math.pi, "_TWO_PI": _TWO_PI,
+        "_real": functools.partial(_as_real, name), "_refusal": functools.partial(_refusal, name),
+    }
+    args = ", ".join(f"v{i}" for i in range(len(layouts)))
+    enc = [f"def encode(values, counter):", f"    {args}, = values", "    little = counter << 8", "    big = 0"]
+    dec = ["def decode_values(data):", "    little = int.from_bytes(data, 'little')"]
+    if any(lo.big_endian for lo in layouts):
+        dec.append("    big = int.from_bytes(data, 'big')")
+    outs = []
+    for i, lo in enumerate(layouts):
+        v, word = f"v{i}", "big" if lo.big_endian else "little"
+        namespace.update({
+            f"_name{i}": lo.name, f"_lo{i}": lo.minimum, f"_hi{i}": lo.maximum, f"_scale{i}": lo.scale,
+            f"_offset{i}": lo.offset, f"_rawlo{i}": lo.raw_min, f"_rawhi{i}": lo.raw_max,
+        })
+        if lo.physical:
+            enc += [
+                f"    if type({v}) is not float: {v} = _real(_name{i}, {v})",
+                f"    if {v} - {v} != 0.0: raise _refusal(_name{i}, {v}, 'is not finite')",  # NaN and +-inf
+                *([f"    {v} = ({v} + _PI) % _TWO_PI - _PI"] if lo.wraps_angle else []),
+                f"    if {v} < _lo{i}: {v} = _lo{i}",
+                f"    elif {v} > _hi{i}: {v} = _hi{i}",
+                f"    r = round(({v} - _offset{i}) / _scale{i})",
+                f"    if r < _rawlo{i}: r = _rawlo{i}",
+                f"    elif r > _rawhi{i}: r = _rawhi{i}",
+                f"    {word} |= (r & {lo.mask}) << {lo.shift}",
+            ]
+        else:
+            enc += [
+                f"    if type({v}) is bool or not isinstance({v}, int) or not _lo{i} <= {v} <= _hi{i}:",
+                f"        raise _refusal(_name{i}, {v}, 'must be an int in {int(lo.minimum)}..{int(lo.maximum)}')",
+                f"    {word} |= (int({v}) & {lo.mask}) << {lo.shift}",
+            ]
+        raw = f"(({word} >> {lo.shift}) & {lo.mask})"
+        if lo.is_signed:
+            sign = 1 << (lo.length - 1)
+            raw = f"(({raw} ^ {sign}) - {sign})"  # two's complement sign extension
+        outs.append(f"{raw} * _scale{i} + _offset{i}" if lo.physical else raw)
+    if any(lo.big_endian for lo in layouts):
+        enc.append(f"    little |= int.from_bytes(big.to_bytes({length}, 'big'), 'little')")
+    enc += [
+        f"    register = _SEED",
+        f"    for byte in little.to_bytes({length}, 'little')[1:]:",
+        f"        register = _TABLE[register ^ byte]",
+        f"    return (little | register).to_bytes({length}, 'little')",
+    ]
+    dec.append(f"    return ({', '.join(outs)},)")
+    return "\n".join(enc + [""] + dec) + "\n", namespace
+
+
+def _as_real(message: str, name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise _refusal(message, name, value, "is not a real number")
+    try:
+        return float(value)
+    except OverflowError:
+        raise _refusal(message, name, value, "is not a finite float") from None
+
+
+def _refusal(message: str, name: str, value: object, why: str) -> ProtocolError:
+    return ProtocolError(f"{message}.{name}={value!r} {why}; refusing to encode it")
 
 
 def _require_e2e_signal(message: str, signals: dict[str, DbcSignal], name: str, start: int, length: int) -> None:
