@@ -1,0 +1,357 @@
+"""Service configuration: a TOML file parsed into frozen, validated dataclasses.
+
+Every section and key is documented in ``packaging/service.toml``. Unknown sections and keys
+are errors, and so are wrong types and out-of-range values: ``ConfigError`` names the key
+(``section.key``), the value and what is allowed. The ``[controller]`` table (minus ``kind``)
+is the law's own config (``controller_service.law.params``), validated by the law.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+from can_protocol import CanProtocol, FrameReceiver, ProtocolError
+from can_protocol.e2e import MAX_DELTA_COUNTER_LIMIT
+from controller_service.law import CONFIG_TYPES, controller_config
+from controller_service.law.params import AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
+from controller_service.law.reference import REFERENCE_PRESETS
+
+FRAME_LOG_SUFFIXES = (".log", ".asc", ".blf")
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+class ConfigError(ValueError):
+    """A bad configuration entry: ``key`` (dotted path), the offending ``value``, what is ``allowed``."""
+
+    def __init__(self, key: str, value: object, allowed: str) -> None:
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"config key '{key}' = {value!r} is not allowed: {allowed}")
+
+    def within(self, section: str) -> ConfigError:
+        """The same error with its key prefixed by ``section``."""
+        return ConfigError(f"{section}.{self.key}", self.value, self.allowed)
+
+
+def _type_ok(value: object, hint: Any) -> bool:
+    origin = typing.get_origin(hint)
+    if origin is Literal:
+        return value in typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_type_ok(value, arg) for arg in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, hint)
+
+
+def _describe(hint: Any) -> str:
+    origin = typing.get_origin(hint)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(hint))
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_describe(a) for a in typing.get_args(hint) if a is not type(None))
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(hint, str(hint))
+
+
+def _in_range(key: str, value: float, lo: float, hi: float, lo_open: bool = False) -> None:
+    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        raise ConfigError(key, value, f"{'(' if lo_open else '['}{lo}, {hi}]")
+
+
+class _Section:
+    """Base of the config sections: checks field types, then ``_check`` checks ranges."""
+
+    NAME: ClassVar[str]
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if not _type_ok(value, hints[f.name]):
+                raise ConfigError(f.name, value, _describe(hints[f.name]))
+            if hints[f.name] is float and isinstance(value, int):
+                object.__setattr__(self, f.name, float(value))
+        self._check()
+
+    def _check(self) -> None:
+        """Range checks of the section; raise ConfigError naming the field."""
+
+    @classmethod
+    def from_table(cls, table: object) -> Any:
+        """Build the section from its TOML table; errors are reported as ``NAME.key``."""
+        if not isinstance(table, Mapping):
+            raise ConfigError(cls.NAME, table, "a table")
+        names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+        for key in table:
+            if key not in names:
+                raise ConfigError(f"{cls.NAME}.{key}", table[key], f"unknown key; known keys: {', '.join(names)}")
+        try:
+            return cls(**table)
+        except ConfigError as error:
+            raise error.within(cls.NAME) from None
+
+
+@dataclass(frozen=True)
+class BusConfig(_Section):
+    """python-can bus arguments; a missing key falls back to python-can's config file and
+    environment (``~/.canrc``, ``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_BITRATE``)."""
+
+    NAME: ClassVar[str] = "bus"
+    interface: str | None = None
+    channel: str | None = None
+    bitrate: int | None = None
+
+    def _check(self) -> None:
+        if self.bitrate is not None:
+            _in_range("bitrate", self.bitrate, 1, 1_000_000)
+
+    def can_kwargs(self) -> dict[str, Any]:
+        """The keys that are set, as ``can.Bus`` keyword arguments."""
+        return {k: v for k, v in (("interface", self.interface), ("channel", self.channel), ("bitrate", self.bitrate)) if v is not None}
+
+
+@dataclass(frozen=True)
+class ProtocolConfig(_Section):
+    """Frame ids and E2E checking; None keeps ``can_protocol``'s defaults."""
+
+    NAME: ClassVar[str] = "protocol"
+    base_id: int | None = None
+    max_delta_counter: int | None = None
+
+    def _check(self) -> None:
+        if self.base_id is not None:
+            try:
+                CanProtocol(self.base_id)
+            except ProtocolError as error:
+                raise ConfigError("base_id", self.base_id, str(error)) from None
+        if self.max_delta_counter is not None:
+            _in_range("max_delta_counter", self.max_delta_counter, 1, MAX_DELTA_COUNTER_LIMIT)
+
+    def make_protocol(self) -> CanProtocol:
+        """The protocol with this base id (the DBC's ids when unset)."""
+        return CanProtocol() if self.base_id is None else CanProtocol(self.base_id)
+
+    def make_receiver(self, protocol: CanProtocol) -> FrameReceiver:
+        """A receiver with this E2E counter tolerance (the protocol's default when unset)."""
+        if self.max_delta_counter is None:
+            return protocol.receiver()
+        return protocol.receiver(self.max_delta_counter)
+
+
+@dataclass(frozen=True)
+class ControlConfig(_Section):
+    """Sample time, reference trajectory and heartbeat.
+
+    ``period_s`` is the law's sample time T; the reference is sampled at t = k T where k counts
+    law updates since the first RUNNING update (paused in SAFE_STOP, resumed on recovery).
+    The reference preset is placed with M_r(0) at (reference_x0_m, reference_y0_m) heading
+    reference_theta0_rad, for a reference robot of mass-center offset reference_d_m (see (7)).
+    Feedback frames spaced by more than ``(1 + period_tolerance) T`` or less than
+    ``(1 - period_tolerance) T`` count as period violations when ``check_period`` is set (turn it
+    off for lockstep simulation, where frames come as fast as the simulator runs).
+    """
+
+    NAME: ClassVar[str] = "control"
+    period_s: float = 0.001
+    check_period: bool = True
+    period_tolerance: float = 0.5
+    reference: str = "paper-circle"
+    reference_d_m: float = 0.25
+    reference_x0_m: float = 0.0
+    reference_y0_m: float = 0.0
+    reference_theta0_rad: float = 0.0
+    heartbeat_period_s: float = 0.1
+
+    def _check(self) -> None:
+        _in_range("period_s", self.period_s, 0.0, 1.0, lo_open=True)
+        _in_range("period_tolerance", self.period_tolerance, 0.0, 10.0, lo_open=True)
+        _in_range("reference_d_m", self.reference_d_m, -10.0, 10.0)
+        for name in ("reference_x0_m", "reference_y0_m", "reference_theta0_rad"):
+            _in_range(name, getattr(self, name), -1e6, 1e6)
+        _in_range("heartbeat_period_s", self.heartbeat_period_s, 0.001, 60.0)
+        if self.reference not in REFERENCE_PRESETS:
+            raise ConfigError("reference", self.reference, "one of " + ", ".join(sorted(REFERENCE_PRESETS)))
+
+
+@dataclass(frozen=True)
+class PoseConfig(_Section):
+    """Where the pose of M comes from (see ``controller_service.service.odometry``).
+
+    ``max_propagation_s``: in "frames" mode, how long the pose may be propagated by odometry
+    after the last pose frame before feedback sets count as incomplete. The initial axle-center
+    pose is the start of dead reckoning in "odometry" mode (unused in "frames" mode).
+    """
+
+    NAME: ClassVar[str] = "pose"
+    source: Literal["frames", "odometry"] = "frames"
+    max_propagation_s: float = 0.1
+    initial_axle_x_m: float = 0.0
+    initial_axle_y_m: float = 0.0
+    initial_theta_rad: float = 0.0
+
+    def _check(self) -> None:
+        _in_range("max_propagation_s", self.max_propagation_s, 0.0, 3600.0)
+        for name in ("initial_axle_x_m", "initial_axle_y_m", "initial_theta_rad"):
+            _in_range(name, getattr(self, name), -1e6, 1e6)
+
+
+@dataclass(frozen=True)
+class SafetyConfig(_Section):
+    """When to enter SAFE_STOP and how to leave it."""
+
+    NAME: ClassVar[str] = "safety"
+    feedback_timeout_s: float = 0.05
+    reject_window_s: float = 1.0
+    max_rejected_in_window: int = 20
+    bus_error_window_s: float = 1.0
+    max_bus_errors_in_window: int = 10
+    stop_on_error_passive: bool = True
+    allow_recovery: bool = True
+    recovery_sets: int = 10
+    send_timeout_s: float = 0.0002
+
+    def _check(self) -> None:
+        _in_range("feedback_timeout_s", self.feedback_timeout_s, 0.0, 60.0, lo_open=True)
+        _in_range("reject_window_s", self.reject_window_s, 0.0, 3600.0, lo_open=True)
+        _in_range("max_rejected_in_window", self.max_rejected_in_window, 0, 1_000_000)
+        _in_range("bus_error_window_s", self.bus_error_window_s, 0.0, 3600.0, lo_open=True)
+        _in_range("max_bus_errors_in_window", self.max_bus_errors_in_window, 0, 1_000_000)
+        _in_range("recovery_sets", self.recovery_sets, 1, 1_000_000)
+        _in_range("send_timeout_s", self.send_timeout_s, 0.0, 0.1)
+
+
+@dataclass(frozen=True)
+class LoggingConfig(_Section):
+    """Log format and level, status-line interval (0 = off), optional log of every frame."""
+
+    NAME: ClassVar[str] = "logging"
+    format: Literal["human", "json"] = "human"
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    status_interval_s: float = 1.0
+    frame_log: str | None = None
+
+    def _check(self) -> None:
+        if self.status_interval_s != 0.0:
+            _in_range("status_interval_s", self.status_interval_s, 0.01, 86400.0)
+        if self.frame_log is not None and Path(self.frame_log).suffix.lower() not in FRAME_LOG_SUFFIXES:
+            raise ConfigError("frame_log", self.frame_log, "a path ending in " + ", ".join(FRAME_LOG_SUFFIXES))
+
+
+_LAW_UNKNOWN = re.compile(r"unknown key\(s\) \[([^\]]*)\]")
+_LAW_FIELD = re.compile(r"^([A-Za-z_]\w*)((?:\[\d+\])*) = ")
+
+
+def _find_key(table: Mapping[str, Any], name: str, prefix: str) -> str | None:
+    """Dotted path of the first key called ``name`` in a nested table."""
+    for key, value in table.items():
+        if key == name:
+            return f"{prefix}.{key}"
+        if isinstance(value, Mapping):
+            found = _find_key(value, name, f"{prefix}.{key}")
+            if found is not None:
+                return found
+    return None
+
+
+def _law_error(table: Mapping[str, Any], error: Exception) -> ConfigError:
+    """Map the law's ValueError/TypeError to a ConfigError keyed by the offending field's path."""
+    message = str(error)
+    unknown = _LAW_UNKNOWN.search(message)
+    name = unknown.group(1).split(",")[0].strip(" '\"") if unknown else None
+    if name is None and (m := _LAW_FIELD.match(message)):
+        name = m.group(1)
+    path = _find_key(table, name, "controller") if name else None
+    value = _lookup(table, path) if path else table
+    return ConfigError(path or "controller", value, message)
+
+
+def _lookup(table: Mapping[str, Any], path: str) -> Any:
+    value: Any = table
+    for part in path.split(".")[1:]:
+        value = value[part]
+    return value
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """The whole service configuration (one TOML file)."""
+
+    controller_kind: str = "adaptive"
+    controller: ControllerConfig = field(default_factory=AdaptiveConfig)
+    bus: BusConfig = field(default_factory=BusConfig)
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    pose: PoseConfig = field(default_factory=PoseConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+
+    SECTIONS: ClassVar[dict[str, type[_Section]]] = {
+        s.NAME: s for s in (BusConfig, ProtocolConfig, ControlConfig, PoseConfig, SafetyConfig, LoggingConfig)
+    }
+
+    def __post_init__(self) -> None:
+        if self.controller_kind not in CONFIG_TYPES:
+            raise ConfigError("controller.kind", self.controller_kind, "one of " + ", ".join(CONFIG_TYPES))
+        expected = CONFIG_TYPES[self.controller_kind]
+        if not isinstance(self.controller, expected):
+            raise ConfigError("controller", type(self.controller).__name__, f"a {expected.__name__}")
+        if self.safety.feedback_timeout_s < self.control.period_s:
+            raise ConfigError(
+                "safety.feedback_timeout_s", self.safety.feedback_timeout_s, f">= control.period_s = {self.control.period_s}"
+            )
+
+    @property
+    def geometry(self) -> RobotGeometry:
+        """Wheel radius r and half track R the controller assumes (to turn wheel speeds into V)."""
+        law = self.controller.law if isinstance(self.controller, KnownOffsetConfig) else self.controller
+        return law.geometry
+
+    @property
+    def d_hat0_m(self) -> float:
+        """The mass-center offset the controller assumes before its first update (d_hat(0) or the known d)."""
+        return self.controller.d_hat0_m if isinstance(self.controller, AdaptiveConfig) else self.controller.d_m
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ServiceConfig:
+        """Build from a parsed TOML document; raises ConfigError naming the first bad key."""
+        known = [*cls.SECTIONS, "controller"]
+        for key in data:
+            if key not in known:
+                raise ConfigError(key, data[key], f"unknown section; known sections: {', '.join(known)}")
+        sections = {name: section.from_table(data[name]) for name, section in cls.SECTIONS.items() if name in data}
+        table = data.get("controller", {})
+        if not isinstance(table, Mapping):
+            raise ConfigError("controller", table, "a table")
+        law_table = {k: v for k, v in table.items() if k != "kind"}
+        kind = table.get("kind", "adaptive")
+        if kind not in CONFIG_TYPES:
+            raise ConfigError("controller.kind", kind, "one of " + ", ".join(CONFIG_TYPES))
+        try:
+            law_config = controller_config(kind, law_table)
+        except (ValueError, TypeError) as error:
+            raise _law_error(law_table, error) from None
+        return cls(controller_kind=kind, controller=law_config, **sections)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ServiceConfig:
+        """Read and validate a TOML file; an unreadable or malformed file is a ConfigError too."""
+        try:
+            with open(path, "rb") as f:
+                data = tomllib.load(f)
+        except OSError as error:
+            raise ConfigError("--config", str(path), f"a readable TOML file ({error.strerror})") from None
+        except tomllib.TOMLDecodeError as error:
+            raise ConfigError("--config", str(path), f"valid TOML ({error})") from None
+        return cls.from_dict(data)

@@ -1,0 +1,349 @@
+"""The control loop: a thin, event-driven shell around the pure tracking law.
+
+One frame in (``handle``), at most one torque frame out. The trigger is the drive's encoder
+feedback: every E2E-accepted ``EncoderFeedback`` frame is answered by exactly one fresh
+``TorqueCommand`` frame, the law's torque when the feedback set is complete (encoder speeds plus
+a known pose, see ``odometry``) and the state is RUNNING, zero torque otherwise. Torques are
+never handed to ``send_periodic``: on SocketCAN that runs in the kernel's broadcast manager and
+would keep sending the last torque of a hung loop.
+
+The sample time is the configured control period T (not the measured frame spacing, which is
+only checked: ``period_violations``); the reference is sampled at t = k T, where k counts law
+updates since the first RUNNING update. The reference clock pauses in SAFE_STOP and resumes at
+the next sample on recovery, so the reference waits for a robot that was stopped instead of
+running away from it. The same code path serves a real 1 kHz drive and a lockstep simulator.
+
+Timers (``poll``, called by ``run`` after every frame and on every receive timeout, which is
+set to the time left until the next deadline): stale feedback, heartbeat, status line.
+SAFE_STOP reasons: FEEDBACK_TIMEOUT / POSE_TIMEOUT (no valid set within the feedback timeout),
+E2E_ERROR (too many rejected frames in the window), BUS_ERROR (bus-off, error-passive, bus
+errors or failed sends, see ``bus_faults``), DRIVE_FAULT (a drive reports state FAULT),
+NON_FINITE_OUTPUT, OPERATOR (shutdown). In SAFE_STOP the law is not updated (adaptation frozen).
+Besides the one answer per encoder frame, a zero-torque frame goes out when the last torque
+sent was non-zero and no valid set arrived within the feedback timeout, and at shutdown.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import can
+
+from can_protocol import CanProtocol, ControllerHeartbeat, DriveStatus, EncoderFeedback, PoseMeasurement, TorqueCommand
+from can_protocol.messages import DriveFault, DriveState
+from controller_service.law import make_controller, make_reference
+from controller_service.law.reference import Reference
+from controller_service.law.types import ControlOutput, Measurement, TrackingController
+from controller_service.service.bus_faults import BusHealth, ErrorFrame
+from controller_service.service.config import ServiceConfig
+from controller_service.service.logs import LOGGER_NAME, log_event
+from controller_service.service.odometry import Pose, PoseEstimator
+from controller_service.service.states import ControllerState, StateMachine, StopReason, Transition
+from controller_service.service.stats import LoopTimes, WindowCounter
+
+# Upper bound of one blocking receive, so that a stop request is seen within this time.
+MAX_WAIT_S = 0.1
+
+
+class ControlLoop:
+    """The service's loop around one controller and one reference on an injected bus.
+
+    ``clock`` is the monotonic time source of the timers (tests pass a fake one); ``frame_log``
+    receives every frame received and sent (a python-can ``Listener`` such as ``can.Logger``).
+    """
+
+    def __init__(
+        self,
+        config: ServiceConfig,
+        bus: can.BusABC,
+        controller: TrackingController,
+        reference: Reference,
+        *,
+        protocol: CanProtocol | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        frame_log: can.Listener | None = None,
+        logger: logging.Logger | None = None,
+    ) -> None:
+        self.config = config
+        self.bus = bus
+        self.controller = controller
+        self.reference = reference
+        self.clock = clock
+        self.frame_log = frame_log
+        self.log = logger if logger is not None else logging.getLogger(LOGGER_NAME)
+        self.protocol = protocol if protocol is not None else config.protocol.make_protocol()
+        self.sender = self.protocol.sender()
+        self.receiver = config.protocol.make_receiver(self.protocol)
+        self.period_s = config.control.period_s
+        self._period_tolerance_s = config.control.period_tolerance * self.period_s
+        self._r_m = config.geometry.r_m
+        self._R_m = config.geometry.R_m
+        self._d_hat_m = config.d_hat0_m
+        pose = config.pose
+        self.estimator = PoseEstimator(
+            pose.source,
+            pose.max_propagation_s,
+            Pose(pose.initial_axle_x_m, pose.initial_axle_y_m, pose.initial_theta_rad),
+            initial_theta_hint_rad=reference.sample(0.0).theta_rad,
+        )
+        safety = config.safety
+        self.state_machine = StateMachine(safety.allow_recovery, safety.recovery_sets, self._on_transition)
+        self.bus_health = BusHealth(safety.bus_error_window_s, safety.max_bus_errors_in_window, safety.stop_on_error_passive)
+        self._rejects = WindowCounter(safety.reject_window_s)
+        self._drive_fault: str | None = None
+        self._send_timeout_s = safety.send_timeout_s
+
+        self.k = 0
+        """Law updates so far; the reference is sampled at k * period_s."""
+        self.last_output: ControlOutput | None = None
+        self.rx: Counter[str] = Counter()
+        self.tx: Counter[str] = Counter()
+        self.incomplete_sets = 0
+        self.period_violations = 0
+        self.loop_times = LoopTimes()
+        self._last_stamp: float | None = None
+        self._torque_nonzero = False
+
+        now = clock()
+        self._last_valid_s = now
+        self._last_encoder_s = now
+        self._next_heartbeat_s = now
+        interval = config.logging.status_interval_s
+        self._status_interval_s = interval if interval > 0.0 else math.inf
+        self._next_status_s = now + self._status_interval_s
+        self._status_mark = (now, 0)
+
+    @classmethod
+    def from_config(cls, config: ServiceConfig, bus: can.BusABC, **kwargs: Any) -> ControlLoop:
+        """The loop with the controller and reference the config names."""
+        c = config.control
+        reference = make_reference(c.reference, c.reference_d_m, (c.reference_x0_m, c.reference_y0_m, c.reference_theta0_rad))
+        return cls(config, bus, make_controller(config.controller_kind, config.controller), reference, **kwargs)
+
+    @property
+    def state(self) -> ControllerState:
+        return self.state_machine.state
+
+    @property
+    def reason(self) -> StopReason:
+        return self.state_machine.reason
+
+    # ----------------------------------------------------------------- frames in
+
+    def handle(self, msg: can.Message) -> None:
+        """Process one received frame; an encoder frame is answered by one torque frame."""
+        t0 = time.perf_counter()
+        now = self.clock()
+        if self.frame_log is not None:
+            self.frame_log(msg)
+        if msg.is_error_frame:
+            self._on_error_frame(ErrorFrame.from_message(msg), now)
+            return
+        decoded = self.receiver.decode(msg)
+        if decoded is None:
+            self.rx["other"] += 1
+            return
+        value = decoded.value
+        if value is None:
+            self.rx["rejected"] += 1
+            self._on_rejected(now)
+            return
+        kind = type(value)
+        self.rx[kind.__name__] += 1
+        if kind is EncoderFeedback:
+            self._on_encoder(value, msg.timestamp, now, t0)
+        elif kind is PoseMeasurement:
+            self.estimator.on_pose_frame(Pose(value.x_m, value.y_m, value.theta_rad))
+        elif kind is DriveStatus:
+            self._on_drive_status(value, now)
+
+    def _on_encoder(self, feedback: EncoderFeedback, stamp: float, now: float, t0: float) -> None:
+        T = self.period_s
+        if self.config.control.check_period and self._last_stamp is not None:
+            if abs(stamp - self._last_stamp - T) > self._period_tolerance_s:
+                self.period_violations += 1
+        self._last_stamp = stamp
+        self._last_encoder_s = now
+        w_right, w_left = feedback.w_right_radps, feedback.w_left_radps
+        v = 0.5 * self._r_m * (w_right + w_left)
+        w = 0.5 * self._r_m * (w_right - w_left) / self._R_m
+        pose = self.estimator.advance(v, w, T, self._d_hat_m)
+        if pose is None:
+            self.incomplete_sets += 1
+            self._send_torque(0.0, 0.0, now, t0)
+            return
+        self._last_valid_s = now
+        sm = self.state_machine
+        if sm.state is not ControllerState.RUNNING:
+            fault = self.active_fault(now)
+            if not sm.on_valid_set(fault is None, now):
+                self._send_torque(0.0, 0.0, now, t0)
+                return
+        out = self.controller.update(self.reference.sample(self.k * T), Measurement(pose.x_m, pose.y_m, pose.theta_rad, v, w), T)
+        if not (math.isfinite(out.tau_right_Nm) and math.isfinite(out.tau_left_Nm) and math.isfinite(out.d_hat)):
+            sm.fault(StopReason.NON_FINITE_OUTPUT, now, f"tau=({out.tau_right_Nm}, {out.tau_left_Nm}) d_hat={out.d_hat}")
+            self._send_torque(0.0, 0.0, now, t0)
+            return
+        self.k += 1
+        self.last_output = out
+        self._d_hat_m = out.d_hat
+        self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
+
+    def _on_rejected(self, now: float) -> None:
+        self._rejects.add(now)
+        count = self._rejects.count(now)
+        if count > self.config.safety.max_rejected_in_window:
+            self.state_machine.fault(StopReason.E2E_ERROR, now, f"{count} rejected frames in {self._rejects.window_s} s")
+
+    def _on_error_frame(self, frame: ErrorFrame, now: float) -> None:
+        self.rx["error_frame"] += 1
+        before = self.bus_health.condition
+        self.bus_health.on_error_frame(frame, now)
+        if self.bus_health.condition is not before:
+            log_event(self.log, "bus_condition", logging.WARNING, condition=self.bus_health.condition.value, frame=frame.label)
+        detail = self.bus_health.fault(now)
+        if detail is not None:
+            self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
+
+    def _on_drive_status(self, status: DriveStatus, now: float) -> None:
+        if status.state == DriveState.FAULT:
+            detail = "drive FAULT flags=" + "|".join(f.name or "" for f in DriveFault if status.fault_flags & f)
+            if self._drive_fault != detail:
+                self._drive_fault = detail
+                self.state_machine.fault(StopReason.DRIVE_FAULT, now, detail)
+        else:
+            self._drive_fault = None
+
+    def active_fault(self, now: float) -> tuple[StopReason, str] | None:
+        """The fault condition that holds now (it blocks INIT -> RUNNING and recovery), if any."""
+        detail = self.bus_health.fault(now)
+        if detail is not None:
+            return StopReason.BUS_ERROR, detail
+        count = self._rejects.count(now)
+        if count > self.config.safety.max_rejected_in_window:
+            return StopReason.E2E_ERROR, f"{count} rejected frames in {self._rejects.window_s} s"
+        if self._drive_fault is not None:
+            return StopReason.DRIVE_FAULT, self._drive_fault
+        return None
+
+    # ---------------------------------------------------------------- frames out
+
+    def _send_torque(self, tau_right_Nm: float, tau_left_Nm: float, now: float, t0: float | None = None) -> None:
+        self._torque_nonzero = tau_right_Nm != 0.0 or tau_left_Nm != 0.0
+        self._send(self.sender.encode(TorqueCommand(tau_right_Nm, tau_left_Nm)), "TorqueCommand", now)
+        if t0 is not None:
+            self.loop_times.add(time.perf_counter() - t0)
+
+    def _send(self, msg: can.Message, kind: str, now: float) -> None:
+        """Send one frame; a failure (ENOBUFS, full queue, bus down) is counted, never raised."""
+        try:
+            self.bus.send(msg, timeout=self._send_timeout_s)
+        except can.CanError as error:
+            self.bus_health.on_tx_failure(error, now)
+            detail = self.bus_health.fault(now)
+            if detail is not None:
+                self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
+            return
+        self.tx[kind] += 1
+        if self.frame_log is not None:
+            msg.timestamp = time.time()
+            msg.is_rx = False
+            self.frame_log(msg)
+
+    def _send_heartbeat(self, now: float) -> None:
+        beat = ControllerHeartbeat(int(self.state_machine.state), int(self.state_machine.reason))
+        self._send(self.sender.encode(beat), "ControllerHeartbeat", now)
+
+    def _on_transition(self, transition: Transition) -> None:
+        level = logging.WARNING if transition.new is ControllerState.SAFE_STOP else logging.INFO
+        log_event(
+            self.log, "state", level,
+            old=transition.old.name, new=transition.new.name, reason=transition.reason.name,
+            detail=transition.detail, k=self.k,
+        )
+        self._send_heartbeat(transition.t_s)
+
+    # -------------------------------------------------------------------- timers
+
+    def poll(self) -> None:
+        """Run the timers: stale feedback, heartbeat, status line."""
+        now = self.clock()
+        timeout_s = self.config.safety.feedback_timeout_s
+        if now - self._last_valid_s > timeout_s:
+            if self.state_machine.state is ControllerState.RUNNING:
+                stale = now - self._last_encoder_s > timeout_s
+                reason = StopReason.FEEDBACK_TIMEOUT if stale else StopReason.POSE_TIMEOUT
+                self.state_machine.fault(reason, now, f"no valid feedback set for {now - self._last_valid_s:.4g} s")
+            if self._torque_nonzero:
+                self._send_torque(0.0, 0.0, now)
+        if now >= self._next_heartbeat_s:
+            self._send_heartbeat(now)
+            self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.control.heartbeat_period_s, now)
+        if now >= self._next_status_s:
+            log_event(self.log, "status", **self.status(now))
+            self.loop_times.reset()
+            self._status_mark = (now, self.tx["TorqueCommand"])
+            self._next_status_s += self._status_interval_s
+
+    def next_wakeup_s(self) -> float:
+        """Seconds until the earliest timer deadline (at most MAX_WAIT_S, at least 0)."""
+        now = self.clock()
+        deadlines = [self._next_heartbeat_s, self._next_status_s]
+        if self.state_machine.state is ControllerState.RUNNING or self._torque_nonzero:
+            deadlines.append(self._last_valid_s + self.config.safety.feedback_timeout_s)
+        return min(MAX_WAIT_S, max(0.0, min(deadlines) - now))
+
+    def status(self, now: float | None = None) -> dict[str, Any]:
+        """State, torque-frame rate, loop time p50/p99 since the last status line, frame counters."""
+        now = self.clock() if now is None else now
+        t_mark, tx_mark = self._status_mark
+        p50_us, p99_us = self.loop_times.summary_us()
+        elapsed = now - t_mark
+        return {
+            "state": self.state.name,
+            "reason": self.reason.name,
+            "rate_hz": (self.tx["TorqueCommand"] - tx_mark) / elapsed if elapsed > 0.0 else 0.0,
+            "loop_p50_us": p50_us,
+            "loop_p99_us": p99_us,
+            "updates": self.k,
+            "rx": dict(self.rx),
+            "tx": dict(self.tx),
+            "rejected": self.rejected(),
+            "incomplete_sets": self.incomplete_sets,
+            "period_violations": self.period_violations,
+            "bus": self.bus_health.condition.value,
+            "error_frames": dict(self.bus_health.error_frames),
+            "tx_failures": dict(self.bus_health.tx_failures),
+        }
+
+    def rejected(self) -> dict[str, int]:
+        """Rejected frames so far by E2E reason (WRONGCRC, REPEATED, WRONGSEQUENCE, WRONGDLC)."""
+        return {status.name: n for status, n in self.receiver.counts.items() if not status.accepted and n}
+
+    # ------------------------------------------------------------------ run/stop
+
+    def run(self, stop_event: threading.Event) -> None:
+        """Receive and handle frames until ``stop_event`` is set, then ``shutdown``."""
+        bus, handle, poll, wakeup = self.bus, self.handle, self.poll, self.next_wakeup_s
+        log_event(self.log, "started", state=self.state.name, channel=str(bus.channel_info), period_s=self.period_s)
+        try:
+            while not stop_event.is_set():
+                msg = bus.recv(wakeup())
+                if msg is not None:
+                    handle(msg)
+                poll()
+        finally:
+            self.shutdown()
+
+    def shutdown(self) -> None:
+        """Command zero torque, enter SAFE_STOP (OPERATOR) and log the final status."""
+        now = self.clock()
+        self._send_torque(0.0, 0.0, now)
+        self.state_machine.fault(StopReason.OPERATOR, now, "shutdown")
+        log_event(self.log, "stopped", **self.status(now))

@@ -1,0 +1,52 @@
+"""Small counters for the loop: events in a sliding time window, and loop-time percentiles."""
+
+from __future__ import annotations
+
+from collections import deque
+
+
+class WindowCounter:
+    """Number of events within the last ``window_s`` seconds (times are monotonic seconds)."""
+
+    def __init__(self, window_s: float) -> None:
+        if not window_s > 0.0:
+            raise ValueError(f"window_s = {window_s!r}: must be > 0")
+        self.window_s = window_s
+        self._times: deque[float] = deque()
+
+    def add(self, t_s: float) -> None:
+        self._times.append(t_s)
+
+    def count(self, t_s: float) -> int:
+        """Events in (t_s - window_s, t_s]; older ones are forgotten."""
+        times = self._times
+        horizon = t_s - self.window_s
+        while times and times[0] <= horizon:
+            times.popleft()
+        return len(times)
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile (0-100) of ``values`` by nearest rank; NaN for no values."""
+    if not values:
+        return float("nan")
+    ordered = sorted(values)
+    k = min(len(ordered) - 1, max(0, round(q / 100.0 * (len(ordered) - 1))))
+    return ordered[k]
+
+
+class LoopTimes:
+    """Loop times (feedback set received -> torque frame sent) of the current status interval."""
+
+    def __init__(self) -> None:
+        self.samples: list[float] = []
+
+    def add(self, seconds: float) -> None:
+        self.samples.append(seconds)
+
+    def summary_us(self) -> tuple[float, float]:
+        """(p50, p99) in microseconds of the samples since the last ``reset``."""
+        return percentile(self.samples, 50.0) * 1e6, percentile(self.samples, 99.0) * 1e6
+
+    def reset(self) -> None:
+        self.samples = []
