@@ -8,9 +8,12 @@ Readings of the paper made here (see the notes, items 1 and 4):
 * (29) as derived: ``d_hat' = -(1/a) e2 (k2 S - eta2)`` with ``S = e1 Z2r - e2 Z1r + e2 d_hat + e3``;
   the printed third term ``k2 e2 d_hat`` is available as ``d_hat_law="printed"`` for comparison only.
 * ``Y`` of (19) needs ``v_c'`` and ``w_c'``. They are computed analytically from the measured
-  ``V = (v, w)`` and the reference's derivatives; the only unknown, ``d`` in ``e2'`` of (10), is
-  replaced by ``d_hat`` (certainty equivalence). The resulting ``w_c'`` differs from the true one by
-  ``-k2 (d_hat - Z1r)(d - d_hat)(w - w_r)``, which vanishes when ``d_hat = d``.
+  ``V = (v, w)`` and the reference's derivatives, with ``e1'``, ``e2'``, ``e3'`` from (10); the only
+  unknown, ``d`` in ``e2' = -e1 w - Z1r (w - w_r) + d (w - w_r)``, is replaced by ``d_hat``
+  (certainty equivalence). The resulting ``w_c'`` differs from the true one by
+  ``-k2 (d_hat - Z1r)(d - d_hat)(w - w_r)``, which vanishes when ``d_hat = d`` or ``w = w_r``.
+  (Taking ``Z2r'`` from the reference sample inside ``e2'`` instead would leave an error
+  ``(d - d_hat) w`` that persists at ``w = w_r`` and stalls the tracking.)
 * The adaptation (28), (29) is integrated in discrete time at the control rate: ``update`` computes
   the torque with the current estimates, then advances ``d_hat`` and ``phi_hat`` by one explicit
   Euler step of ``dt_s`` (then clips them to the optional projection box).
@@ -162,9 +165,12 @@ class _CertaintyEquivalenceLaw:
         d_hat_dot = d_hat_rate(kin, d_hat, eta2, k2, self._a, self._d_hat_law) if self._adapt_d else 0.0
 
         # v_c', w_c' analytically: (10) with the measured V, d -> d_hat in e2' (certainty equivalence).
-        de1 = w * (e2 + Z2r) + v - dZ1r
-        de2 = (d_hat - e1 - Z1r) * w - dZ2r
-        de3 = w - ref.w_radps
+        # (10) holds for a reference robot (7) sharing the robot's d, so d_hat replaces d in both
+        # Z2' and Z2r': the error (d - d_hat)(w - w_r) vanishes as w -> w_r.
+        dw = w - ref.w_radps
+        de1 = e2 * w + Z2r * dw + v - ref.v_mps
+        de2 = -e1 * w + (d_hat - Z1r) * dw
+        de3 = dw
         dS = de1 * Z2r + e1 * dZ2r + de2 * (d_hat - Z1r) - e2 * dZ1r + e2 * d_hat_dot + de3
         dv_c = ref.dv_mps2 - k1 * de1
         dw_c = ref.dw_radps2 - k2 * dS
