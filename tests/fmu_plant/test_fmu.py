@@ -1,0 +1,306 @@
+"""RobotPlant.fmu through fmpy and a plain C host, against the plain model."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2Discard
+from fmpy.model_description import ModelDescription
+from fmpy.validation import validate_fmu
+
+from fmu_plant.build import LIBPYTHON, LINUX_BINARY, _patchelf
+from fmu_plant.interface import QUANTITY_UNITS, VARIABLES, VR
+from fmu_plant.model import OUTPUT_NAMES, PlantParams, PlantState, RobotModel
+
+TOL = 1e-9
+OUT_VRS = [VR[name] for name in OUTPUT_NAMES]
+HERE = Path(__file__).resolve().parent
+
+# Start values (FMU names) of the scenarios, and the model each one means.
+SCENARIOS: dict[str, dict[str, float]] = {
+    "defaults": {},
+    "friction-disturbance-noise": {
+        "viscous": 0.05, "coulomb": 0.2, "coulomb_smoothing": 0.05, "dist_force": 0.3, "dist_moment": -0.1,
+        "dist_amplitude_force": 1.0, "dist_amplitude_moment": 0.2, "dist_frequency": 1.5, "dist_noise_std": 0.5,
+        "dist_seed": 42, "v0": 0.5, "omega0": 0.2,
+    },
+    "paper-initial-state-saturated": {
+        "x0": 0.1, "y0": -0.1, "theta0": 0.1, "v0": 10.0, "omega0": 10.0, "tau_max": 0.8, "m": 25.0, "d": 0.2,
+        "phi_right0": 1.0, "phi_left0": -1.0,
+    },
+}
+
+
+def model_for(start: dict[str, float]) -> RobotModel:
+    """The plain model the FMU start values describe (field mapping from fmu_plant.interface)."""
+    params = {v.field: start[v.name] for v in VARIABLES if v.name in start and v.field in PlantParams.__dataclass_fields__}
+    state = {v.field: start[v.name] for v in VARIABLES if v.name in start and v.field in PlantState.__dataclass_fields__}
+    return RobotModel(PlantParams(**params), PlantState(**state))
+
+
+class Plant:
+    """One FMU2Slave instance, initialized with the given start values."""
+
+    def __init__(self, unzipped: Path, md: ModelDescription, name: str, start: dict[str, float],
+                 logging: bool = False) -> None:
+        self.fmu: FMU2Slave | None = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipped),
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        self.fmu.instantiate(loggingOn=logging)
+        self.initialize(start)
+
+    def initialize(self, start: dict[str, float]) -> None:
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        for name, value in start.items():
+            if name == "dist_seed":
+                self.fmu.setInteger([VR[name]], [int(value)])
+            else:
+                self.fmu.setReal([VR[name]], [value])
+        self.fmu.exitInitializationMode()
+
+    def step(self, t: float, dt: float, tau_right: float, tau_left: float) -> None:
+        self.fmu.setReal([VR["tau_right"], VR["tau_left"]], [tau_right, tau_left])
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=dt)
+
+    def outputs(self) -> list[float]:
+        return self.fmu.getReal(OUT_VRS)
+
+    def close(self) -> None:
+        if self.fmu is not None:
+            self.fmu.terminate()
+            self.fmu.freeInstance()
+            self.fmu = None
+
+
+@pytest.fixture(scope="module")
+def md(fmu_path: Path) -> ModelDescription:
+    return read_model_description(str(fmu_path))
+
+
+@pytest.fixture(scope="module")
+def unzipped(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return Path(extract(str(fmu_path), unzipdir=str(tmp_path_factory.mktemp("unzipped"))))
+
+
+@pytest.fixture
+def plant_factory(unzipped: Path, md: ModelDescription) -> Iterator:
+    plants: list[Plant] = []
+
+    def make(start: dict[str, float], name: str = "plant", logging: bool = False) -> Plant:
+        plants.append(Plant(unzipped, md, name, start, logging))
+        return plants[-1]
+
+    yield make
+    for plant in plants:
+        plant.close()
+
+
+def torques(t: float) -> tuple[float, float]:
+    """A test input: both wheels driven, turning both ways."""
+    return 1.0 + 0.5 * math.sin(3.0 * t), 0.8 * math.cos(2.0 * t)
+
+
+def test_fmpy_validation_reports_no_problems(fmu_path: Path) -> None:
+    assert validate_fmu(str(fmu_path)) == []
+
+
+def test_model_description_is_complete(md: ModelDescription) -> None:
+    assert [(v.name, v.valueReference) for v in md.modelVariables] == [(v.name, i) for i, v in enumerate(VARIABLES)]
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert float(md.defaultExperiment.stepSize) == 1e-3
+    units = {u.name for u in md.unitDefinitions}
+    for v, spec in zip(md.modelVariables, VARIABLES):
+        assert v.description
+        if spec.quantity is not None:
+            assert v.unit == QUANTITY_UNITS[spec.quantity] and v.unit in units and v.declaredType is not None
+    assert {v.name for v in md.modelVariables if v.causality == "input"} == {"tau_right", "tau_left"}
+    assert [v.variable.name for v in md.outputs] == list(OUTPUT_NAMES)
+    assert [u.variable.name for u in md.initialUnknowns] == list(OUTPUT_NAMES)
+    x_c = next(u for u in md.initialUnknowns if u.variable.name == "x_c")
+    assert {v.name for v in x_c.dependencies} == {"d", "x0", "theta0"}
+    tau_max = next(v for v in md.modelVariables if v.name == "tau_max")
+    assert float(tau_max.start) == math.inf and tau_max.min == "0.0"
+
+
+def test_binary_needs_libpython(fmu_path: Path, tmp_path: Path) -> None:
+    binary = tmp_path / "RobotPlant.so"
+    with zipfile.ZipFile(fmu_path) as z:
+        binary.write_bytes(z.read(LINUX_BINARY))
+    needed = subprocess.run([_patchelf(), "--print-needed", str(binary)], check=True, capture_output=True, text=True)
+    assert LIBPYTHON in needed.stdout.split()
+
+
+def test_simulate_fmu_with_input_signals_matches_model(fmu_path: Path) -> None:
+    start = SCENARIOS["friction-disturbance-noise"]
+    sig_t = np.linspace(0.0, 3.0, 301)
+    sig = np.array([torques(t) for t in sig_t])
+    signals = np.array(list(zip(sig_t, sig[:, 0], sig[:, 1])),
+                       dtype=[("time", np.float64), ("tau_right", np.float64), ("tau_left", np.float64)])
+    result = simulate_fmu(str(fmu_path), start_time=0.0, stop_time=3.0, step_size=1e-3, output_interval=1e-3,
+                          input=signals, output=list(OUTPUT_NAMES), start_values=start, fmi_type="CoSimulation")
+    times = result["time"]
+    assert len(times) == 3001
+    model = model_for(start)
+    for k in range(len(times)):
+        expected = model.output_values()
+        for name, value in zip(OUTPUT_NAMES, expected):
+            assert result[name][k] == pytest.approx(value, abs=TOL), (name, times[k])
+        if k + 1 < len(times):
+            model.t_s = times[k]
+            tau_r = np.interp(times[k], sig_t, sig[:, 0])
+            tau_l = np.interp(times[k], sig_t, sig[:, 1])
+            model.do_step(times[k + 1] - times[k], tau_r, tau_l)
+
+
+@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+@pytest.mark.parametrize("dt", [1e-3, 1e-2])
+def test_step_by_step_matches_model(plant_factory, scenario: str, dt: float) -> None:
+    start = SCENARIOS[scenario]
+    plant = plant_factory(start)
+    model = model_for(start)
+    assert plant.outputs() == pytest.approx(model.output_values(), abs=TOL)
+    for k in range(round(2.0 / dt)):
+        t = k * dt
+        plant.step(t, dt, *torques(t))
+        model.t_s = t
+        model.do_step(dt, *torques(t))
+        assert plant.outputs() == pytest.approx(model.output_values(), abs=TOL)
+
+
+def test_two_instances_at_once_stay_independent(plant_factory) -> None:
+    starts = [SCENARIOS["defaults"], {**SCENARIOS["paper-initial-state-saturated"], "tau_max": 5.0}]
+    plants = [plant_factory(s, name=f"plant{i}") for i, s in enumerate(starts)]
+    models = [model_for(s) for s in starts]
+    for k in range(500):
+        t = k * 1e-3
+        for sign, plant, model in zip((1.0, -1.0), plants, models):
+            plant.step(t, 1e-3, sign * 2.0, 0.5)
+            model.do_step(1e-3, sign * 2.0, 0.5)
+    for plant, model in zip(plants, models):
+        assert plant.outputs() == pytest.approx(model.output_values(), abs=TOL)
+    assert plants[0].outputs() != pytest.approx(plants[1].outputs(), abs=1e-3)
+
+
+def run_trajectory(plant: Plant, t0: float, steps: int) -> list[list[float]]:
+    rows = []
+    for k in range(steps):
+        t = t0 + k * 1e-3
+        plant.step(t, 1e-3, *torques(t))
+        rows.append(plant.outputs())
+    return rows
+
+
+def test_reset_and_reinstantiate_start_over(plant_factory) -> None:
+    start = SCENARIOS["friction-disturbance-noise"]
+    plant = plant_factory(start)
+    first = run_trajectory(plant, 0.0, 300)
+    plant.fmu.reset()
+    plant.initialize(start)
+    assert run_trajectory(plant, 0.0, 300) == first
+    plant.close()
+    again = plant_factory(start, name="again")
+    assert run_trajectory(again, 0.0, 300) == first
+
+
+@pytest.mark.parametrize("serialize", [False, True], ids=["get-set", "serialize-deserialize"])
+def test_state_round_trip_restores_every_state(plant_factory, serialize: bool) -> None:
+    """From a saved state the same inputs give bit-identical outputs (noise and wheel angles included)."""
+    start = SCENARIOS["friction-disturbance-noise"]
+    plant = plant_factory(start)
+    run_trajectory(plant, 0.0, 400)
+    state = plant.fmu.getFMUstate()
+    continued = run_trajectory(plant, 0.4, 300)
+    if serialize:
+        data = plant.fmu.serializeFMUstate(state)
+        other = plant_factory(SCENARIOS["defaults"], name="restored")  # other parameters until restored
+        restored_state = other.fmu.deSerializeFMUstate(data)
+        other.fmu.setFMUstate(restored_state)
+        assert run_trajectory(other, 0.4, 300) == continued
+        other.fmu.freeFMUstate(restored_state)
+    else:
+        plant.fmu.setFMUstate(state)
+        assert run_trajectory(plant, 0.4, 300) == continued
+    plant.fmu.freeFMUstate(state)
+
+
+@pytest.mark.parametrize("tau_right", [math.nan, math.inf, -math.inf, 1e308], ids=["nan", "inf", "-inf", "diverges"])
+def test_bad_torque_discards_the_step_and_keeps_the_state(plant_factory, capsys, tau_right: float) -> None:
+    plant = plant_factory(SCENARIOS["paper-initial-state-saturated"] | {"tau_max": math.inf}, logging=True)
+    run_trajectory(plant, 0.0, 10)
+    before = plant.outputs()
+    with pytest.raises(FMICallException) as info:
+        plant.step(0.01, 1e-3, tau_right, 1e308 if tau_right == 1e308 else 0.0)
+    assert info.value.status == fmi2Discard
+    assert plant.outputs() == before
+    assert "state unchanged" in capsys.readouterr().out
+    # The instance is still usable and continues as if the bad step never happened.
+    model = model_for(SCENARIOS["paper-initial-state-saturated"] | {"tau_max": math.inf})
+    for k in range(10):
+        model.do_step(1e-3, *torques(k * 1e-3))
+    plant.step(0.01, 1e-3, 1.0, 1.0)
+    model.do_step(1e-3, 1.0, 1.0)
+    assert plant.outputs() == pytest.approx(model.output_values(), abs=TOL)
+
+
+@pytest.mark.parametrize(("name", "value", "field"), [("m", -1.0, "m_kg"), ("I", 1.0, "I_kgm2"), ("r", 0.0, "r_m")])
+def test_invalid_parameter_is_reported_and_every_step_rejected(plant_factory, capsys, name: str, value: float,
+                                                               field: str) -> None:
+    plant = plant_factory({name: value}, logging=True)
+    with pytest.raises(FMICallException) as info:
+        plant.step(0.0, 1e-3, 1.0, 1.0)
+    assert info.value.status == fmi2Discard
+    assert f"PlantParams.{field} = {value!r}" in capsys.readouterr().out
+
+
+def c_host_run(host: Path, binary: Path, guid: str, resources: Path, steps: int) -> subprocess.CompletedProcess:
+    args = [str(host), str(binary), guid, resources.as_uri(), str(steps), "0.001", "1.5", "0.5",
+            str(VR["tau_right"]), str(VR["tau_left"]), *map(str, OUT_VRS)]
+    # A clean environment: no LD_PRELOAD, no LD_LIBRARY_PATH, no PYTHONPATH, no venv.
+    return subprocess.run(args, env={}, capture_output=True, text=True, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc is not None, "the C-host test needs a C compiler: apt-get install gcc"
+    host = tmp_path_factory.mktemp("c_host") / "c_host"
+    subprocess.run([cc, "-Wall", "-o", str(host), str(HERE / "c_host.c"), "-ldl"], check=True)
+    return host
+
+
+def test_c_host_loads_and_steps_the_fmu_without_ld_preload(c_host: Path, unzipped: Path, md: ModelDescription) -> None:
+    run = c_host_run(c_host, unzipped / LINUX_BINARY, md.guid, unzipped / "resources", 1000)
+    assert run.returncode == 0, run.stdout + run.stderr
+    lines = run.stdout.split("\n")
+    assert lines[:2] == ["version 2.0", "status 0"]
+    model = RobotModel(PlantParams())
+    for _ in range(1000):
+        model.do_step(1e-3, 1.5, 0.5)
+    assert [float(x) for x in lines[2:2 + len(OUTPUT_NAMES)]] == pytest.approx(model.output_values(), abs=TOL)
+
+
+def test_c_host_rejects_the_unpatched_pythonfmu_binary(c_host: Path, unzipped: Path, md: ModelDescription) -> None:
+    """Proves the host is honest: without the DT_NEEDED entry, Python's symbols do not resolve."""
+    import pythonfmu
+
+    raw = Path(pythonfmu.__file__).parent / "resources/binaries/linux64/libpythonfmu-export.so"
+    run = c_host_run(c_host, raw, md.guid, unzipped / "resources", 1)
+    assert run.returncode == 2 and "undefined symbol: _Py" in run.stdout
+
+
+def test_cli_build_writes_a_valid_fmu(tmp_path: Path) -> None:
+    from fmu_plant.cli import main
+
+    assert main(["build", "-o", str(tmp_path / "out")]) == 0
+    built = tmp_path / "out" / "RobotPlant.fmu"
+    assert validate_fmu(str(built)) == []
+
