@@ -31,6 +31,8 @@ _PARAMETERS = frozenset(i for i, v in enumerate(VARIABLES) if v.causality == "pa
 _OUT_FIRST = OUTPUT_VRS[0]
 _OUT_END = OUTPUT_VRS[-1] + 1
 _VR_TAU_RIGHT, _VR_TAU_LEFT = INPUT_VRS
+_INPUT_LIST = list(INPUT_VRS)
+_OUTPUT_LIST = list(OUTPUT_VRS)
 _STATE_KEYS = ("values", "t_s", "state", "initialized")
 
 
@@ -97,12 +99,17 @@ class RobotPlant(Fmi2Slave):
 
     def get_real(self, vrs: list[int]) -> list[float]:
         values = self._values
+        if vrs == _OUTPUT_LIST:  # the usual request: every output, one slice
+            return values[_OUT_FIRST:_OUT_END]
         return [values[vr] for vr in vrs]
 
     get_integer = get_real
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         store = self._values
+        if vrs == _INPUT_LIST:  # the usual request: both torques
+            store[_VR_TAU_RIGHT], store[_VR_TAU_LEFT] = values
+            return
         for vr, value in zip(vrs, values):
             if vr in _INPUTS or (vr in _PARAMETERS and not self._initialized):
                 store[vr] = value
