@@ -1,0 +1,127 @@
+"""ServiceConfig: the example file parses, every bad key or value is refused with the key named."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import pytest
+
+from controller_service.law.params import AdaptiveConfig, FierroLewisConfig, KnownOffsetConfig
+from controller_service.service.config import ConfigError, ServiceConfig
+
+REPO = Path(__file__).resolve().parents[3]
+EXAMPLE = REPO / "packaging" / "service.toml"
+
+
+def test_example_file_parses_and_sets_every_section() -> None:
+    config = ServiceConfig.from_toml(EXAMPLE)
+    text = EXAMPLE.read_text()
+    for section in (*ServiceConfig.SECTIONS, "controller"):
+        assert f"[{section}]" in text
+    for name, section in ServiceConfig.SECTIONS.items():
+        for key in (f.name for f in dataclasses.fields(section)):
+            assert f"{key} =" in text, f"{name}.{key} is not documented in {EXAMPLE.name}"
+    assert config.bus.interface == "socketcan"
+
+
+def test_defaults_without_any_table() -> None:
+    config = ServiceConfig.from_dict({})
+    assert isinstance(config.controller, AdaptiveConfig)
+    assert config.control.period_s == 0.001
+    assert config.pose.source == "frames"
+
+
+@pytest.mark.parametrize(
+    ("kind", "table", "expected_type", "d_hat0"),
+    [
+        ("adaptive", {"d_hat0_m": 0.1}, AdaptiveConfig, 0.1),
+        ("known-offset", {"d_m": 0.3}, KnownOffsetConfig, 0.3),
+        ("fierro-lewis", {"d_m": 0.2, "geometry": {"r_m": 0.1}}, FierroLewisConfig, 0.2),
+    ],
+)
+def test_controller_kinds(kind: str, table: dict, expected_type: type, d_hat0: float) -> None:
+    config = ServiceConfig.from_dict({"controller": {"kind": kind, **table}})
+    assert isinstance(config.controller, expected_type)
+    assert config.d_hat0_m == d_hat0
+
+
+def test_integer_accepted_for_float_field() -> None:
+    config = ServiceConfig.from_dict({"safety": {"feedback_timeout_s": 1}})
+    assert config.safety.feedback_timeout_s == 1.0 and isinstance(config.safety.feedback_timeout_s, float)
+
+
+BAD = [
+    ({"nonsense": {}}, "nonsense"),
+    ({"bus": {"speed": 500000}}, "bus.speed"),
+    ({"bus": {"bitrate": 0}}, "bus.bitrate"),
+    ({"bus": {"bitrate": 2_000_000}}, "bus.bitrate"),
+    ({"bus": {"bitrate": "fast"}}, "bus.bitrate"),
+    ({"bus": {"channel": 0}}, "bus.channel"),
+    ({"bus": "can0"}, "bus"),
+    ({"protocol": {"base_id": 0x7FF}}, "protocol.base_id"),
+    ({"protocol": {"base_id": -1}}, "protocol.base_id"),
+    ({"protocol": {"max_delta_counter": 0}}, "protocol.max_delta_counter"),
+    ({"protocol": {"max_delta_counter": 15}}, "protocol.max_delta_counter"),
+    ({"control": {"period_s": 0.0}}, "control.period_s"),
+    ({"control": {"period_s": -0.001}}, "control.period_s"),
+    ({"control": {"period_s": math.nan}}, "control.period_s"),
+    ({"control": {"period_s": math.inf}}, "control.period_s"),
+    ({"control": {"period_s": True}}, "control.period_s"),
+    ({"control": {"check_period": 1}}, "control.check_period"),
+    ({"control": {"period_tolerance": 0.0}}, "control.period_tolerance"),
+    ({"control": {"reference": "square"}}, "control.reference"),
+    ({"control": {"heartbeat_period_s": 0.0}}, "control.heartbeat_period_s"),
+    ({"control": {"rate_hz": 1000}}, "control.rate_hz"),
+    ({"pose": {"source": "gps"}}, "pose.source"),
+    ({"pose": {"max_propagation_s": -1.0}}, "pose.max_propagation_s"),
+    ({"pose": {"initial_theta_rad": math.nan}}, "pose.initial_theta_rad"),
+    ({"safety": {"feedback_timeout_s": 0.0}}, "safety.feedback_timeout_s"),
+    ({"safety": {"feedback_timeout_s": 0.0005}}, "safety.feedback_timeout_s"),
+    ({"safety": {"max_rejected_in_window": -1}}, "safety.max_rejected_in_window"),
+    ({"safety": {"max_rejected_in_window": 2.5}}, "safety.max_rejected_in_window"),
+    ({"safety": {"reject_window_s": 0.0}}, "safety.reject_window_s"),
+    ({"safety": {"recovery_sets": 0}}, "safety.recovery_sets"),
+    ({"safety": {"allow_recovery": "yes"}}, "safety.allow_recovery"),
+    ({"safety": {"send_timeout_s": 1.0}}, "safety.send_timeout_s"),
+    ({"logging": {"format": "xml"}}, "logging.format"),
+    ({"logging": {"level": "verbose"}}, "logging.level"),
+    ({"logging": {"status_interval_s": 0.001}}, "logging.status_interval_s"),
+    ({"logging": {"frame_log": "frames.txt"}}, "logging.frame_log"),
+    ({"controller": {"kind": "pid"}}, "controller.kind"),
+    ({"controller": "adaptive"}, "controller"),
+    ({"controller": {"d_hat0_m": math.nan}}, "controller.d_hat0_m"),
+    ({"controller": {"gains": {"k1": -2.0}}}, "controller.gains.k1"),
+    ({"controller": {"gains": {"k7": 1.0}}}, "controller.gains.k7"),
+    ({"controller": {"geometry": {"r_m": 0.0}}}, "controller.geometry.r_m"),
+    ({"controller": {"kind": "known-offset", "law": {"tau_max_Nm": -1.0}}}, "controller.law.tau_max_Nm"),
+    ({"controller": {"kind": "fierro-lewis", "m_kg": 0.0}}, "controller.m_kg"),
+]
+
+
+@pytest.mark.parametrize(("data", "key"), BAD, ids=[key for _, key in BAD])
+def test_bad_config_names_the_key(data: dict, key: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        ServiceConfig.from_dict(data)
+    assert info.value.key == key
+    assert key in str(info.value)
+
+
+def test_error_names_value_and_allowed_range() -> None:
+    with pytest.raises(ConfigError) as info:
+        ServiceConfig.from_dict({"control": {"period_s": 2.0}})
+    assert info.value.value == 2.0
+    assert "(0.0, 1.0]" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [("[control\nperiod_s = 1", "valid TOML"), (None, "readable")],
+)
+def test_unreadable_or_malformed_file(tmp_path: Path, text: str | None, fragment: str) -> None:
+    path = tmp_path / "service.toml"
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(ConfigError, match=fragment):
+        ServiceConfig.from_toml(path)
