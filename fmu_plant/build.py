@@ -53,8 +53,6 @@ _BASE_UNITS: dict[str, dict[str, int]] = {
 
 def build_fmu(out_dir: Path) -> Path:
     """Write ``out_dir/RobotPlant.fmu`` (creating ``out_dir``) and return its path."""
-    from pythonfmu import FmuBuilder
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / f"{MODEL_IDENTIFIER}.fmu"
@@ -65,17 +63,14 @@ def build_fmu(out_dir: Path) -> Path:
         shutil.copy2(SLAVE_SCRIPT, stage)
         for name in SHIPPED_MODULES:
             shutil.copy2(PACKAGE_DIR / name, stage / "fmu_plant")
-        path_before = list(sys.path)
-        try:
-            raw = FmuBuilder.build_FMU(
-                stage / SLAVE_SCRIPT.name,
-                dest=tmp_dir,
-                project_files=[stage / "fmu_plant"],
-                canGetAndSetFMUstate=True,
-                canSerializeFMUstate=True,
-            )
-        finally:
-            sys.path[:] = path_before  # the builder prepends the staging directory
+        raw = tmp_dir / f"{MODEL_IDENTIFIER}.fmu"
+        # A separate process: pythonfmu's builder imports the script and edits sys.path, and a
+        # process that has loaded a pythonfmu FMU may have the FMU's (binary-less) pythonfmu copy imported.
+        subprocess.run(
+            [sys.executable, "-m", "pythonfmu", "build", "-f", str(stage / SLAVE_SCRIPT.name), "-d", str(raw),
+             "--handle-state", "--serialize-state", str(stage / "fmu_plant")],
+            check=True, cwd=tmp_dir, capture_output=True, text=True,
+        )
         binary = tmp_dir / "RobotPlant.so"
         with zipfile.ZipFile(raw) as src:
             binary.write_bytes(src.read(LINUX_BINARY))

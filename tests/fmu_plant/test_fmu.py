@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import zipfile
 from collections.abc import Iterator
+from importlib.metadata import distribution
 from pathlib import Path
 
 import numpy as np
@@ -290,9 +291,8 @@ def test_c_host_loads_and_steps_the_fmu_without_ld_preload(c_host: Path, unzippe
 
 def test_c_host_rejects_the_unpatched_pythonfmu_binary(c_host: Path, unzipped: Path, md: ModelDescription) -> None:
     """Proves the host is honest: without the DT_NEEDED entry, Python's symbols do not resolve."""
-    import pythonfmu
-
-    raw = Path(pythonfmu.__file__).parent / "resources/binaries/linux64/libpythonfmu-export.so"
+    # Located through the distribution: in this process `import pythonfmu` may give an FMU's embedded copy.
+    raw = Path(str(distribution("pythonfmu").locate_file("pythonfmu/resources/binaries/linux64/libpythonfmu-export.so")))
     run = c_host_run(c_host, raw, md.guid, unzipped / "resources", 1)
     assert run.returncode == 2 and "undefined symbol: _Py" in run.stdout
 
