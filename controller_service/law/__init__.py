@@ -62,7 +62,8 @@ def make_controller(kind: str, config: ControllerConfig | Mapping[str, Any] | No
     ``config`` is the kind's config dataclass, a mapping of its fields (nested mappings for nested
     configs), or None for the defaults (the paper's Section 4).
     """
-    return _CONTROLLERS[kind](controller_config(kind, config))
+    resolved = controller_config(kind, config)
+    return _CONTROLLERS[kind](resolved)
 
 
 __all__ = [
