@@ -9,7 +9,7 @@ FMU := build/RobotPlant.fmu
 .PHONY: setup fmu demo test test-host test-vcan bench paper clean
 
 $(VENV)/.installed: pyproject.toml
-	@tools/ensure-python.sh "$(PYTHON)"
+	@tools/ensure-system-deps.sh "$(PYTHON)"
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
