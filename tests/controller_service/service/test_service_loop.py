@@ -1,0 +1,492 @@
+"""ControlLoop on python-can's virtual bus with a scripted fake drive (no FMU).
+
+Frames reach the loop through ``loop.handle`` (deterministic, with a fake clock) or through the
+bus with ``loop.run`` in a thread; torque and heartbeat frames are read back on the drive side.
+Expected torques come from the pure law, called directly on the same (bus-quantized) signals.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import random
+import threading
+import uuid
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from can_protocol import (
+    CanProtocol,
+    ControllerHeartbeat,
+    DriveFault,
+    DriveState,
+    DriveStatus,
+    EncoderFeedback,
+    FrameSender,
+    PoseMeasurement,
+    StopReason,
+    TorqueCommand,
+    quantize,
+)
+from controller_service.law import make_controller, make_reference
+from controller_service.law.types import ControlOutput, Measurement, ReferenceSample
+from controller_service.service.bus_faults import ErrorClass
+from controller_service.service.config import ServiceConfig
+from controller_service.service.logs import configure_logging
+from controller_service.service.loop import ControlLoop
+from controller_service.service.odometry import Pose, mass_center
+from controller_service.service.states import ControllerState
+
+class FakeClock:
+    """A monotonic clock the test advances by hand."""
+
+    def __init__(self, t_s: float = 1000.0) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+    def advance(self, dt_s: float) -> None:
+        self.t_s += dt_s
+
+
+@pytest.fixture
+def clock() -> FakeClock:
+    return FakeClock()
+
+
+@pytest.fixture
+def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    """(controller side, drive side) on a virtual channel no other test uses; unbounded queues."""
+    channel = f"svc-{uuid.uuid4().hex}"
+    ctl = can.Bus(interface="virtual", channel=channel)
+    drv = can.Bus(interface="virtual", channel=channel)
+    yield ctl, drv
+    ctl.shutdown()
+    drv.shutdown()
+
+
+T = 0.001
+BASE: dict[str, dict[str, Any]] = {
+    "control": {"period_s": T, "check_period": False, "reference": "slow-circle"},
+    "logging": {"status_interval_s": 0},
+    "safety": {"feedback_timeout_s": 0.05, "recovery_sets": 3, "max_rejected_in_window": 5},
+}
+
+
+def make_config(**sections: dict[str, Any]) -> ServiceConfig:
+    data = {name: dict(table) for name, table in BASE.items()}
+    for name, table in sections.items():
+        data.setdefault(name, {}).update(table)
+    return ServiceConfig.from_dict(data)
+
+
+def set_frames(sender: FrameSender, pose: Pose | None, w_right: float, w_left: float) -> list[can.Message]:
+    """One feedback set as the drive sends it: the pose frame (if any) first, then the encoder frame."""
+    out = [] if pose is None else [sender.encode(PoseMeasurement(*pose))]
+    return [*out, sender.encode(EncoderFeedback(w_right, w_left))]
+
+
+class FakeDrive:
+    """The drive and localization side: encodes feedback, reads back what the controller sent."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        protocol = CanProtocol()
+        self.sender = protocol.sender()
+        self.receiver = protocol.receiver()
+
+    def frames(self, pose: Pose | None, w_right: float, w_left: float) -> list[can.Message]:
+        return set_frames(self.sender, pose, w_right, w_left)
+
+    def received(self) -> list[Any]:
+        values = []
+        while (msg := self.bus.recv(0.0)) is not None:
+            decoded = self.receiver.decode(msg)
+            assert decoded is not None and decoded.value is not None
+            values.append(decoded.value)
+        return values
+
+    def torques(self) -> list[TorqueCommand]:
+        return [v for v in self.received() if isinstance(v, TorqueCommand)]
+
+
+def script(k: int) -> tuple[Pose, float, float]:
+    """A deterministic feedback set k: pose of M near the reference start, wheel speeds [rad/s]."""
+    return Pose(0.05 + 0.002 * k, -0.04 + 0.001 * k, 0.1 + 0.003 * k), 3.0 + 0.05 * k, 3.3 - 0.02 * k
+
+
+class Twin:
+    """The pure law fed exactly what crossed the bus: the expected torque of every update."""
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.controller = make_controller(config.controller_kind, config.controller)
+        c = config.control
+        self.reference = make_reference(c.reference, c.reference_d_m, (c.reference_x0_m, c.reference_y0_m, c.reference_theta0_rad))
+        self.geometry = config.geometry
+        self.k = 0
+
+    def measurement(self, pose: Pose, w_right: float, w_left: float) -> Measurement:
+        p = quantize(PoseMeasurement(*pose))
+        e = quantize(EncoderFeedback(w_right, w_left))
+        g = self.geometry
+        return Measurement.from_wheel_speeds(p.x_m, p.y_m, p.theta_rad, e.w_right_radps, e.w_left_radps, g.r_m, g.R_m)
+
+    def update(self, meas: Measurement) -> tuple[TorqueCommand, ControlOutput]:
+        out = self.controller.update(self.reference.sample(self.k * T), meas, T)
+        self.k += 1
+        return quantize(TorqueCommand(out.tau_right_Nm, out.tau_left_Nm)), out
+
+
+def feed(loop: ControlLoop, clock: FakeClock, frames: Iterable[can.Message]) -> None:
+    for msg in frames:
+        loop.handle(msg)
+    loop.poll()
+    clock.advance(T)
+
+
+@pytest.fixture
+def rig(buses: tuple[can.BusABC, can.BusABC], clock: FakeClock):
+    def build(config: ServiceConfig | None = None, **kwargs: Any) -> tuple[ControlLoop, FakeDrive]:
+        loop = ControlLoop.from_config(config or make_config(), buses[0], clock=clock, **kwargs)
+        return loop, FakeDrive(buses[1])
+
+    return build
+
+
+def run_sets(loop: ControlLoop, drive: FakeDrive, clock: FakeClock, twin: Twin, ks: range) -> None:
+    """Feed sets ``ks`` while RUNNING; each must give one torque frame equal to the twin's."""
+    for k in ks:
+        pose, w_r, w_l = script(k)
+        feed(loop, clock, drive.frames(pose, w_r, w_l))
+        expected, _ = twin.update(twin.measurement(pose, w_r, w_l))
+        assert drive.torques() == [expected], f"set {k}"
+        assert loop.state is ControllerState.RUNNING
+
+
+def test_one_torque_frame_per_set_equal_to_the_pure_law(rig, clock: FakeClock) -> None:
+    loop, drive = rig()
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(60))
+    assert loop.k == 60 and loop.tx["TorqueCommand"] == 60
+    assert loop.last_output is not None and loop.last_output.d_hat != loop.config.d_hat0_m  # it adapts
+
+
+def test_init_waits_for_a_complete_set_then_runs(rig, clock: FakeClock) -> None:
+    loop, drive = rig()
+    assert loop.state is ControllerState.INIT
+    feed(loop, clock, drive.frames(None, 3.0, 3.0))  # encoder only, no pose yet: incomplete
+    assert loop.state is ControllerState.INIT and loop.incomplete_sets == 1
+    received = drive.received()
+    assert TorqueCommand(0.0, 0.0) in received
+    assert ControllerHeartbeat(ControllerState.INIT, StopReason.NONE) in received
+    pose, w_r, w_l = script(0)
+    feed(loop, clock, drive.frames(pose, w_r, w_l))
+    assert loop.state is ControllerState.RUNNING
+    received = drive.received()
+    assert ControllerHeartbeat(ControllerState.RUNNING, StopReason.NONE) in received
+    twin = Twin(loop.config)
+    assert [v for v in received if isinstance(v, TorqueCommand)] == [twin.update(twin.measurement(pose, w_r, w_l))[0]]
+
+
+@pytest.mark.parametrize(
+    ("stale", "reason"),
+    [("silence", StopReason.FEEDBACK_TIMEOUT), ("encoder-only", StopReason.POSE_TIMEOUT)],
+)
+def test_stale_feedback_stops_with_zero_torque(rig, clock: FakeClock, stale: str, reason: StopReason) -> None:
+    loop, drive = rig(make_config(pose={"max_propagation_s": 0.0045}))
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(5))
+    answers: list[TorqueCommand] = []
+    for _ in range(60):  # 60 ms > feedback_timeout_s = 50 ms
+        feed(loop, clock, drive.frames(None, 3.0, 3.0) if stale == "encoder-only" else [])
+        answers += drive.torques()
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is reason
+    assert answers and answers[-1] == TorqueCommand(0.0, 0.0)
+    if stale == "silence":
+        assert answers == [TorqueCommand(0.0, 0.0)]  # exactly one zero frame, no feedback to answer
+    else:
+        assert len(answers) == 60 and all(a == TorqueCommand(0.0, 0.0) for a in answers[4:])
+    assert loop.k == 5 + (4 if stale == "encoder-only" else 0)  # 4 sets bridged by odometry ran the law
+    assert ControllerHeartbeat(ControllerState.SAFE_STOP, reason) in [*drive.received(), *heartbeats_after_poll(loop, drive, clock)]
+
+
+def heartbeats_after_poll(loop: ControlLoop, drive: FakeDrive, clock: FakeClock) -> list[Any]:
+    clock.advance(loop.config.control.heartbeat_period_s)
+    loop.poll()
+    return drive.received()
+
+
+@pytest.mark.parametrize("allow_recovery", [True, False])
+def test_recovery_resumes_law_and_reference_where_they_stopped(rig, clock: FakeClock, allow_recovery: bool) -> None:
+    loop, drive = rig(make_config(safety={"allow_recovery": allow_recovery}))
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(5))
+    clock.advance(0.1)
+    loop.poll()
+    assert loop.state is ControllerState.SAFE_STOP
+    drive.received()
+    for k in range(5, 7):  # recovery_sets = 3: two zero answers, the law frozen
+        feed(loop, clock, drive.frames(*script(k)))
+        assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+        assert loop.k == 5
+    pose, w_r, w_l = script(7)
+    feed(loop, clock, drive.frames(pose, w_r, w_l))
+    if allow_recovery:
+        assert loop.state is ControllerState.RUNNING
+        # The twin skipped sets 5 and 6 too: same adaptation state, reference at t = 5 T.
+        assert drive.torques() == [twin.update(twin.measurement(pose, w_r, w_l))[0]]
+        assert loop.k == 6
+    else:
+        assert loop.state is ControllerState.SAFE_STOP
+        assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+
+
+def corrupt(msg: can.Message, how: str) -> can.Message:
+    data = bytearray(msg.data)
+    if how == "crc":
+        data[3] ^= 0x40
+    elif how == "dlc":
+        data = data[:5]
+    return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, dlc=len(data), data=data)
+
+
+def test_rejected_frames_are_counted_by_reason_then_stop(rig, clock: FakeClock) -> None:
+    loop, drive = rig()
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(2))
+    pose, w_r, w_l = script(2)
+    good = drive.sender.encode(EncoderFeedback(w_r, w_l))
+    for _ in range(5):
+        drive.sender.encode(EncoderFeedback(w_r, w_l))  # lost on the way: the counter jumps by 6
+    jumped = drive.sender.encode(EncoderFeedback(w_r, w_l))
+    feed(loop, clock, [corrupt(good, "crc"), corrupt(good, "dlc"), good, good, jumped])
+    assert loop.rejected() == {"WRONGCRC": 1, "WRONGDLC": 1, "REPEATED": 1, "WRONGSEQUENCE": 1}
+    assert loop.state is ControllerState.RUNNING  # 4 rejected <= max_rejected_in_window = 5
+    assert len(drive.torques()) == 1  # only `good` was accepted
+    feed(loop, clock, [corrupt(good, "crc"), corrupt(good, "crc")])
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.E2E_ERROR
+    assert loop.rejected()["WRONGCRC"] == 3
+
+
+def random_frames(n: int, seed: int) -> list[can.Message]:
+    rng = random.Random(seed)
+    frames = []
+    for _ in range(n):
+        kind = rng.random()
+        dlc = rng.choice([0, 1, 5, 7, 8, 8, 8, 8])
+        data = bytes(rng.getrandbits(8) for _ in range(dlc))
+        if kind < 0.02:
+            frames.append(can.Message(arbitration_id=rng.getrandbits(10), is_error_frame=True, dlc=8, data=data.ljust(8, b"\0")))
+        elif kind < 0.04:
+            frames.append(can.Message(arbitration_id=rng.randrange(0x100, 0x10A), is_remote_frame=True, dlc=dlc))
+        elif kind < 0.06:
+            frames.append(can.Message(arbitration_id=rng.getrandbits(29), is_extended_id=True, dlc=dlc, data=data))
+        else:
+            arbitration_id = rng.randrange(0x100, 0x10A) if kind < 0.9 else rng.getrandbits(11)
+            frames.append(can.Message(arbitration_id=arbitration_id, is_extended_id=False, dlc=dlc, data=data))
+    return frames
+
+
+def test_100k_random_frames_never_crash_and_every_accepted_encoder_frame_is_answered(rig, clock: FakeClock) -> None:
+    loop, drive = rig()
+    run_sets(loop, drive, clock, Twin(loop.config), range(3))
+    frames = random_frames(100_000, seed=5)
+    for i, msg in enumerate(frames):
+        loop.handle(msg)
+        if i % 100 == 0:
+            loop.poll()
+            clock.advance(T)
+    assert sum(loop.rx.values()) == 100_000 + 6
+    rejected = loop.rejected()
+    assert {"WRONGCRC", "WRONGDLC", "WRONGSEQUENCE"} <= set(rejected) <= {"WRONGCRC", "WRONGDLC", "WRONGSEQUENCE", "REPEATED"}
+    assert rejected["WRONGCRC"] > 10_000 and rejected["WRONGDLC"] > 10_000
+    assert loop.rx["rejected"] == sum(rejected.values())
+    assert loop.rx["error_frame"] > 1000 and loop.rx["other"] > 1000
+    assert loop.state is ControllerState.SAFE_STOP
+    # One answer per accepted encoder frame (random ones with a valid CRC included), plus at most
+    # the single zero frame of a stale-feedback timeout while the last torque was non-zero.
+    answered = len(drive.torques()) + 3
+    assert answered == loop.tx["TorqueCommand"]
+    assert answered - loop.rx["EncoderFeedback"] in (0, 1)
+
+
+class NaNController:
+    """A law gone wrong: finite for ``good`` updates, then NaN torques."""
+
+    name = "nan"
+
+    def __init__(self, good: int) -> None:
+        self.good = good
+        self.updates = 0
+
+    def update(self, ref: ReferenceSample, meas: Measurement, dt_s: float) -> ControlOutput:
+        self.updates += 1
+        tau = 1.0 if self.updates <= self.good else math.nan
+        return ControlOutput(tau, -tau, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2, (1.0, 1.0, 1.0))
+
+    def reset(self) -> None:
+        self.updates = 0
+
+
+def test_non_finite_output_stops_for_good(buses, clock: FakeClock) -> None:
+    config = make_config()
+    c = config.control
+    controller = NaNController(good=2)
+    loop = ControlLoop(config, buses[0], controller, make_reference(c.reference, c.reference_d_m), clock=clock)
+    drive = FakeDrive(buses[1])
+    answers = []
+    for k in range(10):
+        feed(loop, clock, drive.frames(*script(k)))
+        answers += drive.torques()
+    assert answers == [TorqueCommand(1.0, -1.0)] * 2 + [TorqueCommand(0.0, 0.0)] * 8
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.NON_FINITE_OUTPUT
+    assert controller.updates == 3  # frozen after the NaN, no recovery despite valid feedback
+
+
+def error_frame(classes: int, data1: int = 0) -> can.Message:
+    return can.Message(arbitration_id=classes, is_error_frame=True, dlc=8, data=bytes([0, data1, 0, 0, 0, 0, 0, 0]))
+
+
+def test_bus_off_stops_until_the_controller_restarts(rig, clock: FakeClock) -> None:
+    loop, drive = rig()
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(3))
+    feed(loop, clock, [error_frame(ErrorClass.BUSOFF)])
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.BUS_ERROR
+    for k in range(3, 8):  # bus-off holds: no recovery however good the feedback
+        feed(loop, clock, drive.frames(*script(k)))
+        assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+    feed(loop, clock, [error_frame(ErrorClass.RESTARTED)])
+    for k in range(8, 11):
+        feed(loop, clock, drive.frames(*script(k)))
+    assert loop.state is ControllerState.RUNNING
+    assert loop.status()["error_frames"] == {"BUSOFF": 1, "RESTARTED": 1}
+
+
+class FullQueueBus(can.BusABC):
+    """A bus whose transmit queue is always full, as SocketCAN reports it (ENOBUFS)."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="full")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("Failed to transmit: No buffer space available", 105)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
+def test_enobufs_is_a_counted_fault_not_a_crash(clock: FakeClock) -> None:
+    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 4}), FullQueueBus(), clock=clock)
+    sender = CanProtocol().sender()
+    for k in range(3):
+        feed(loop, clock, set_frames(sender, *script(k)))
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.BUS_ERROR
+    assert loop.bus_health.tx_failures["ENOBUFS"] >= 5
+    assert loop.tx["TorqueCommand"] == 0
+
+
+def test_drive_fault_stops_and_recovers_when_the_drive_is_enabled(rig, clock: FakeClock) -> None:
+    loop, drive = rig()
+    run_sets(loop, drive, clock, Twin(loop.config), range(2))
+    feed(loop, clock, [drive.sender.encode(DriveStatus(DriveState.FAULT, DriveFault.CMD_TIMEOUT))])
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.DRIVE_FAULT
+    for k in range(2, 6):
+        feed(loop, clock, drive.frames(*script(k)))
+    assert loop.state is ControllerState.SAFE_STOP
+    feed(loop, clock, [drive.sender.encode(DriveStatus(DriveState.ENABLED, 0))])
+    for k in range(6, 9):
+        feed(loop, clock, drive.frames(*script(k)))
+    assert loop.state is ControllerState.RUNNING
+
+
+def test_period_violations_counted_from_frame_timestamps(rig, clock: FakeClock) -> None:
+    loop, drive = rig(make_config(control={"check_period": True, "period_tolerance": 0.5}))
+    stamps = [0.0, 0.001, 0.002, 0.005, 0.006, 0.0062, 0.0072]  # one late gap, one early frame
+    for k, stamp in enumerate(stamps):
+        frames = drive.frames(*script(k))
+        frames[-1].timestamp = stamp
+        feed(loop, clock, frames)
+    assert loop.period_violations == 2
+    assert loop.k == len(stamps)  # counted, not acted upon
+
+
+def test_odometry_source_runs_without_pose_frames(rig, clock: FakeClock) -> None:
+    config = make_config(pose={"source": "odometry", "initial_axle_x_m": -0.2, "initial_axle_y_m": 0.05})
+    loop, drive = rig(config)
+    twin = Twin(config)
+    g = config.geometry
+    axle = Pose(-0.2, 0.05, 0.0)
+    d_hat = config.d_hat0_m
+    for k in range(2):  # zero wheel speeds: C stays put, M = C + d_hat e(theta) moves with d_hat
+        feed(loop, clock, drive.frames(None, 0.0, 0.0))
+        m = mass_center(axle, d_hat)
+        expected, out = twin.update(Measurement.from_wheel_speeds(*m, 0.0, 0.0, g.r_m, g.R_m))
+        assert drive.torques() == [expected]
+        d_hat = out.d_hat
+    assert loop.state is ControllerState.RUNNING
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_frame_log_holds_every_frame_in_and_out(rig, clock: FakeClock, tmp_path: Path, suffix: str) -> None:
+    path = tmp_path / f"frames{suffix}"
+    writer = can.Logger(path)
+    loop, drive = rig(frame_log=writer)
+    for k in range(3):
+        feed(loop, clock, drive.frames(*script(k)))
+    writer.stop()
+    logged = list(can.LogReader(path))
+    assert len(logged) == sum(loop.rx.values()) + sum(loop.tx.values())
+    ids = [m.arbitration_id for m in logged]
+    assert ids.count(0x100) == 3 and ids.count(0x101) == 3 and ids.count(0x102) == 3
+
+
+def test_status_line_in_json(rig, clock: FakeClock) -> None:
+    stream = io.StringIO()
+    logger = configure_logging("json", "info", stream)
+    loop, drive = rig(make_config(logging={"status_interval_s": 0.01}), logger=logger)
+    for k in range(12):
+        feed(loop, clock, drive.frames(*script(k)))
+    status = [json.loads(line) for line in stream.getvalue().splitlines() if '"status"' in line]
+    assert status, stream.getvalue()
+    line = status[0]
+    assert line["event"] == "status" and line["state"] == "RUNNING"
+    assert line["rate_hz"] == pytest.approx(1000.0, rel=0.15)
+    assert line["loop_p50_us"] > 0 and line["loop_p99_us"] >= line["loop_p50_us"]
+    assert line["rx"]["EncoderFeedback"] >= 10 and line["rejected"] == {}
+
+
+def test_run_in_lockstep_then_stop_commands_zero_torque(buses: tuple[can.BusABC, can.BusABC]) -> None:
+    """The real loop on the bus: the drive publishes, waits for the answer, steps; then stop."""
+    config = make_config(logging={"status_interval_s": 0}, safety={"feedback_timeout_s": 1.0})
+    loop = ControlLoop.from_config(config, buses[0])
+    drive = FakeDrive(buses[1])
+    twin = Twin(config)
+    stop = threading.Event()
+    thread = threading.Thread(target=loop.run, args=(stop,))
+    thread.start()
+    try:
+        for k in range(200):
+            pose, w_r, w_l = script(k)
+            for msg in drive.frames(pose, w_r, w_l):
+                drive.bus.send(msg)
+            while True:
+                msg = drive.bus.recv(2.0)
+                assert msg is not None, f"no answer to set {k}"
+                value = drive.receiver.decode(msg).value
+                if isinstance(value, TorqueCommand):
+                    break
+            assert value == twin.update(twin.measurement(pose, w_r, w_l))[0]
+    finally:
+        stop.set()
+        thread.join(5.0)
+    assert not thread.is_alive()
+    after = drive.received()
+    assert [v for v in after if isinstance(v, TorqueCommand)] == [TorqueCommand(0.0, 0.0)]
+    assert after[-1] == ControllerHeartbeat(ControllerState.SAFE_STOP, StopReason.OPERATOR)
