@@ -1,0 +1,192 @@
+"""``robot-hil``: the hardware-in-the-loop rig.
+
+* ``robot-hil run``: a closed-loop run of a scenario, drive emulator (the plant FMU) against the
+  controller service over CAN; writes the frame log, metrics.json and the plot into ``--out``.
+* ``robot-hil drive``: the drive-emulator side alone, as its own process (``run`` starts it on a
+  real bus such as vcan0, next to ``controller-service run``).
+
+Exit codes: 0 done; 2 bad arguments or parameters (the message names the field); 1 the run failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import can
+
+from controller_service.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
+from robot_hil.drive_emulator import DriveConfig, DriveEmulator
+from robot_hil.clocks import make_clock
+from robot_hil.rig import CONTROLLER_WAIT_S, RigConfig, default_drive_config, progress_bar, run_rig
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+DEFAULT_FMU = Path("build/RobotPlant.fmu")
+
+
+def _assignment(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` with VALUE read as JSON (numbers, true/false, lists), else kept as a string."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE")
+    try:
+        return key, json.loads(raw)
+    except json.JSONDecodeError:
+        return key, raw
+
+
+def _add_drive_options(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("drive emulator and faults")
+    g.add_argument("--cmd-timeout-s", type=float, help="command watchdog [s] (default: 2 control periods)")
+    g.add_argument("--tau-limit-Nm", type=float, default=float("inf"), help="drive torque limit per wheel [N.m]")
+    g.add_argument("--pose-every", type=int, default=1, help="a pose frame every N cycles (default 1)")
+    g.add_argument("--encoder-cpr", type=int, default=0, help="encoder counts per wheel revolution (0 = exact speeds)")
+    g.add_argument("--speed-noise-std-radps", type=float, default=0.0, help="Gaussian noise on the wheel speeds [rad/s]")
+    g.add_argument("--loss", type=float, default=0.0, help="probability that a frame to or from the drive is lost")
+    g.add_argument("--delay-periods", type=int, default=0, help="transport delay of the drive's frames [periods]")
+    g.add_argument("--seed", type=int, default=0, help="seed of noise and loss")
+    g.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    g.add_argument("--lockstep-wait-s", type=float, default=1.0,
+                   help="lockstep: wall time to wait for the answer to a feedback frame [s]")
+    g.add_argument("--fmu", type=Path, default=DEFAULT_FMU, help=f"the plant FMU (default {DEFAULT_FMU}; `make fmu`)")
+    g.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+
+
+def _drive_config(args: argparse.Namespace, scenario: Scenario) -> DriveConfig:
+    overrides = {
+        "tau_limit_Nm": args.tau_limit_Nm, "pose_every_n_cycles": args.pose_every, "encoder_cpr": args.encoder_cpr,
+        "speed_noise_std_radps": args.speed_noise_std_radps, "loss_probability": args.loss,
+        "delay_periods": args.delay_periods, "seed": args.seed,
+    }
+    if args.cmd_timeout_s is not None:
+        overrides["cmd_timeout_s"] = args.cmd_timeout_s
+    return default_drive_config(scenario, **overrides)
+
+
+def _set_path(doc: dict[str, Any], dotted: str, value: Any, what: str) -> None:
+    """Set ``doc[a][b]... = value`` for ``dotted`` = "a.b..."; the key must exist already."""
+    *parents, leaf = dotted.split(".")
+    node = doc
+    for part in parents:
+        node = node.get(part)
+        if not isinstance(node, dict):
+            raise ValueError(f"{what} {dotted!r}: {part!r} is not a table")
+    if leaf not in node:
+        raise ValueError(f"{what} {dotted!r} is unknown; known here: {sorted(node)}")
+    node[leaf] = value
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """The preset with the duration, rate, plant, initial-state and controller overrides applied
+    (through ``Scenario.to_dict``/``from_dict``, so every value is validated as in a scenario file)."""
+    data = scenario_preset(args.preset, args.controller).to_dict()
+    if args.duration_s is not None:
+        data["duration_s"] = args.duration_s
+    if args.control_rate_hz is not None:
+        if not args.control_rate_hz > 0:
+            raise ValueError(f"--control-rate-hz = {args.control_rate_hz!r} is out of range (allowed: > 0)")
+        data["control_period_s"] = 1.0 / args.control_rate_hz
+    data["plant"].update(args.plant or ())
+    data["initial_state"].update(args.initial or ())
+    for key, value in args.controller_param or ():
+        _set_path(data["controller_config"], key, value, "--controller-param")
+    return Scenario.from_dict(data)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from robot_hil.report import summary, write_outputs
+
+    interface = args.interface or args.bus
+    if args.bus != "virtual" and args.interface is None:
+        raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: 'virtual'; else give --interface)")
+    scenario = scenario_from_args(args)
+    cfg = RigConfig(
+        scenario=scenario, fmu_path=args.fmu, drive=_drive_config(args, scenario), clock=args.clock,
+        lockstep_wait_s=args.lockstep_wait_s, interface=interface, channel=args.channel,
+    )
+    if not cfg.fmu_path.is_file():
+        raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
+    args.out.mkdir(parents=True, exist_ok=True)
+    result = run_rig(cfg, args.out, progress=args.progress and cfg.n_cycles >= 5000)
+    metrics = write_outputs(result, args.out, plots=args.plots)
+    print(summary(metrics, args.out, plots=args.plots))
+    return EXIT_OK
+
+
+def cmd_drive(args: argparse.Namespace) -> int:
+    scenario = Scenario.from_dict(json.loads(args.scenario.read_text()))
+    drive_cfg = _drive_config(args, scenario)
+    clock = make_clock(args.clock, args.lockstep_wait_s)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
+    signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+    n_cycles = round(scenario.duration_s / scenario.control_period_s)
+    tick, close_bar = progress_bar(n_cycles, args.progress and n_cycles >= 5000)
+    with can.Bus(interface=args.interface, channel=args.channel) as bus:
+        drive = DriveEmulator(args.fmu, scenario.plant, scenario.initial_state, bus, clock, drive_cfg)
+        drive.wait_for_controller(args.wait_for_controller_s)
+        try:
+            trace = drive.run(n_cycles, stop=stop, on_cycle=tick)
+        finally:
+            close_bar()
+    trace.save(args.trace)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="robot-hil", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="closed-loop HIL run of a scenario", description=cmd_run.__doc__)
+    s = run.add_argument_group("scenario")
+    s.add_argument("--preset", choices=sorted(SCENARIO_PRESETS), default="paper-circle")
+    s.add_argument("--controller", choices=("adaptive", "known-offset", "fierro-lewis"), default="adaptive")
+    s.add_argument("--duration-s", type=float, help="simulated time [s] (default: the preset's)")
+    s.add_argument("--control-rate-hz", type=float, help="control rate [Hz] (default: the preset's, 1000)")
+    s.add_argument("--plant", type=_assignment, action="append", metavar="FIELD=VALUE",
+                   help="plant parameter (fmu_plant.model.PlantParams field), repeatable")
+    s.add_argument("--initial", type=_assignment, action="append", metavar="FIELD=VALUE",
+                   help="initial state (PlantState field), repeatable")
+    s.add_argument("--controller-param", type=_assignment, action="append", metavar="PATH=VALUE",
+                   help="controller parameter by dotted path, e.g. gains.k1=3 or d_hat0_m=0.2, repeatable")
+    b = run.add_argument_group("bus")
+    b.add_argument("--bus", default="virtual", help="'virtual': both sides in this process (default)")
+    b.add_argument("-i", "--interface", help="python-can interface (e.g. socketcan): each side its own process")
+    b.add_argument("-c", "--channel", help="python-can channel (e.g. vcan0)")
+    _add_drive_options(run)
+    run.add_argument("--out", type=Path, default=Path("out/hil"), help="output directory (default out/hil)")
+    run.add_argument("--no-plots", dest="plots", action="store_false", help="do not write the plot")
+    run.set_defaults(func=cmd_run)
+
+    drive = sub.add_parser("drive", help="the drive emulator alone, on a real bus", description=cmd_drive.__doc__)
+    drive.add_argument("--scenario", type=Path, required=True, help="scenario JSON (Scenario.to_dict)")
+    drive.add_argument("-i", "--interface", required=True, help="python-can interface (e.g. socketcan)")
+    drive.add_argument("-c", "--channel", required=True, help="python-can channel (e.g. vcan0)")
+    drive.add_argument("--trace", type=Path, required=True, help="write the drive trace here (.npz)")
+    drive.add_argument("--wait-for-controller-s", type=float, default=CONTROLLER_WAIT_S,
+                       help="wall time to wait for the controller's first heartbeat [s]")
+    _add_drive_options(drive)
+    drive.set_defaults(func=cmd_drive)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ValueError as error:
+        print(f"robot-hil: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except (RuntimeError, OSError, TimeoutError, can.CanError) as error:
+        print(f"robot-hil: failed: {error}", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

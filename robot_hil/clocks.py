@@ -1,0 +1,108 @@
+"""The drive emulator's two clocks: lockstep (deterministic, as fast as possible) and real time.
+
+One control cycle k of the drive is: publish the feedback of the plant at t_k, then step the
+plant from t_k to t_k + T. A clock decides where the drive listens for torque commands:
+
+* ``LockstepClock``: between publishing and stepping, wait for the command that answers this
+  feedback (or ``wait_s`` of wall time if none comes). The command computed from the feedback
+  of t_k is applied over [t_k, t_k + T]: no sample of delay, like a zero-order-hold simulation.
+  Wall time never enters the result, so a run is reproducible bit for bit.
+* ``RealtimeClock``: step at once with the latest valid command, then listen until the next
+  wall-clock tick t0 + (k + 1) T. The command computed from the feedback of t_k arrives during
+  that window and is applied over [t_{k+1}, t_{k+2}]: one sample of delay, as on a real drive
+  that latches its set-point at the next tick.
+
+Drive time (``now_s``), which the command watchdog uses, is simulated time k T in lockstep and
+the wall clock since ``start`` in real time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+Listen = Callable[[float, bool], None]
+"""``listen(deadline, until_command)``: handle frames until the ``time.monotonic()`` deadline,
+returning early at the first valid torque command when ``until_command``."""
+
+
+class Clock(Protocol):
+    """Where the drive listens in a cycle, and what time its watchdog sees."""
+
+    name: str
+
+    def start(self) -> None: ...
+
+    def now_s(self, k: int, period_s: float) -> float: ...
+
+    def before_step(self, listen: Listen, k: int, period_s: float, answer_expected: bool) -> None: ...
+
+    def after_step(self, listen: Listen, k: int, period_s: float) -> None: ...
+
+
+def _check_positive(owner: str, name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{owner}.{name} = {value!r} is out of range (allowed: > 0, finite)")
+
+
+@dataclass(frozen=True)
+class LockstepClock:
+    """Wait for the answer to each feedback before stepping; drive time is k * period."""
+
+    wait_s: float = 1.0
+    """Wall time [s] to wait for the command that answers a feedback before stepping without it."""
+    name: str = field(default="lockstep", init=False)
+
+    def __post_init__(self) -> None:
+        _check_positive(type(self).__name__, "wait_s", self.wait_s)
+
+    def start(self) -> None:
+        """Nothing to do: lockstep time does not depend on the wall clock."""
+
+    def now_s(self, k: int, period_s: float) -> float:
+        return k * period_s
+
+    def before_step(self, listen: Listen, k: int, period_s: float, answer_expected: bool) -> None:
+        # With no answer expected (its trigger frame was lost on purpose), only drain what is there.
+        listen(time.monotonic() + (self.wait_s if answer_expected else 0.0), answer_expected)
+
+    def after_step(self, listen: Listen, k: int, period_s: float) -> None:
+        """Nothing to do: the next cycle publishes at once."""
+
+
+@dataclass
+class RealtimeClock:
+    """Step on the wall clock at the control rate, with whatever command has arrived by then."""
+
+    name: str = field(default="realtime", init=False)
+    t0_s: float = field(default=0.0, init=False)
+    overruns: int = field(default=0, init=False)
+    """Cycles whose work ended after their tick: the machine could not hold the rate."""
+
+    def start(self) -> None:
+        self.t0_s = time.monotonic()
+        self.overruns = 0
+
+    def now_s(self, k: int, period_s: float) -> float:
+        return time.monotonic() - self.t0_s
+
+    def before_step(self, listen: Listen, k: int, period_s: float, answer_expected: bool) -> None:
+        listen(0.0, False)
+
+    def after_step(self, listen: Listen, k: int, period_s: float) -> None:
+        deadline = self.t0_s + (k + 1) * period_s
+        if time.monotonic() > deadline:
+            self.overruns += 1
+        listen(deadline, False)
+
+
+def make_clock(name: str, lockstep_wait_s: float = 1.0) -> Clock:
+    """The clock called ``name``: "lockstep" (waiting ``lockstep_wait_s`` for each answer) or "realtime"."""
+    if name == "lockstep":
+        return LockstepClock(lockstep_wait_s)
+    if name == "realtime":
+        return RealtimeClock()
+    raise ValueError(f"clock = {name!r} is out of range (allowed: 'lockstep', 'realtime')")

@@ -1,0 +1,374 @@
+"""The motor drives of the robot, emulated around the plant FMU, on a CAN bus.
+
+Each control cycle k the drive emulator
+
+1. reads the FMU outputs at t_k and publishes a pose frame (every ``pose_every_n_cycles``
+   cycles, like a localization unit at its own rate) and then an encoder feedback frame (the
+   controller's trigger), with a drive status frame at a low rate and on every change;
+2. takes the latest valid torque command (protocol receiver with the E2E checks), where and how
+   long it listens being up to the clock (``robot_hil.clocks``);
+3. applies it the way a real drive would: zero torque when no valid command came within
+   ``cmd_timeout_s`` (the watchdog; status FAULT with CMD_TIMEOUT), each wheel limited to
+   ``tau_limit_Nm`` (TORQUE_LIMITED);
+4. steps the FMU from t_k to t_k + T.
+
+Optional measurement and wire effects, all seeded: encoder quantization (``encoder_cpr``
+counts per wheel revolution; the speed is the count difference over one period), Gaussian
+speed noise, loss of any frame the drive sends or receives with ``loss_probability``, and a
+transport delay of ``delay_periods`` control periods on every frame it sends.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+
+from can_protocol import (
+    CanProtocol,
+    ControllerHeartbeat,
+    DriveFault,
+    DriveState,
+    DriveStatus,
+    EncoderFeedback,
+    PoseMeasurement,
+    TorqueCommand,
+)
+from fmpy.fmi1 import FMICallException
+
+from fmu_plant.model import PlantParams, PlantState
+from robot_hil.clocks import Clock
+from robot_hil.fmu import FmuPlant, PlantOutputs
+
+TRACE_COLUMNS: tuple[str, ...] = (
+    "t_s",
+    "x_m",
+    "y_m",
+    "theta_rad",
+    "v_mps",
+    "w_radps",
+    "w_right_radps",
+    "w_left_radps",
+    "meas_w_right_radps",
+    "meas_w_left_radps",
+    "cmd_tau_right_Nm",
+    "cmd_tau_left_Nm",
+    "tau_right_Nm",
+    "tau_left_Nm",
+    "state",
+    "fault_flags",
+    "latency_s",
+)
+"""Columns of the drive trace, one row per cycle: plant at t_k, encoder reading, last valid
+command, torque applied over [t_k, t_k + T], status, and the wall time from the encoder frame
+sent to its answer received (NaN without an answer in that cycle)."""
+
+
+def _check(owner: str, name: str, value: object, ok: bool, allowed: str) -> None:
+    if isinstance(value, bool) or not ok:
+        raise ValueError(f"{owner}.{name} = {value!r} is out of range (allowed: {allowed})")
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """How the emulated drives behave (SI units). Validated at construction."""
+
+    control_period_s: float
+    """T: the drive's cycle [s] (> 0)."""
+    cmd_timeout_s: float
+    """Watchdog: with no valid command for longer than this [s], the drive commands zero torque (> 0)."""
+    tau_limit_Nm: float = math.inf
+    """Torque limit per wheel [N.m] (> 0, inf = off)."""
+    pose_every_n_cycles: int = 1
+    """A pose frame every n cycles (>= 1; 1 = every cycle, the HIL default)."""
+    status_period_s: float = 0.1
+    """A drive status frame at this period [s] (rounded to whole cycles), and at every change of state or flags (> 0)."""
+    encoder_cpr: int = 0
+    """Encoder counts per wheel revolution (0 = exact speeds; else >= 4)."""
+    speed_noise_std_radps: float = 0.0
+    """Standard deviation of Gaussian noise on each measured wheel speed [rad/s] (>= 0)."""
+    loss_probability: float = 0.0
+    """Probability that a frame sent or received by the drive is lost on the wire ([0, 1))."""
+    delay_periods: int = 0
+    """Transport delay of every frame the drive sends, in control periods (>= 0)."""
+    seed: int = 0
+    """Seed of the noise and of the frame loss (>= 0)."""
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        for name in ("control_period_s", "cmd_timeout_s", "status_period_s"):
+            v = getattr(self, name)
+            _check(owner, name, v, isinstance(v, (int, float)) and math.isfinite(v) and v > 0, "> 0, finite")
+        v = self.tau_limit_Nm
+        _check(owner, "tau_limit_Nm", v, isinstance(v, (int, float)) and v > 0, "> 0 or inf")
+        for name, lower in (("pose_every_n_cycles", 1), ("delay_periods", 0), ("seed", 0)):
+            v = getattr(self, name)
+            _check(owner, name, v, isinstance(v, int) and v >= lower, f"integer >= {lower}")
+        v = self.encoder_cpr
+        _check(owner, "encoder_cpr", v, isinstance(v, int) and (v == 0 or v >= 4), "0 (off) or integer >= 4")
+        v = self.speed_noise_std_radps
+        _check(owner, "speed_noise_std_radps", v, isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, ">= 0")
+        v = self.loss_probability
+        _check(owner, "loss_probability", v, isinstance(v, (int, float)) and 0.0 <= v < 1.0, "[0, 1)")
+
+
+@dataclass(frozen=True)
+class DriveTrace:
+    """What the drives saw and did, one row per cycle (columns: TRACE_COLUMNS)."""
+
+    rows: np.ndarray
+    frames_sent: Counter[str]
+    frames_lost: Counter[str]
+    frames_received: Counter[str]
+    rejected: Counter[str]
+    wall_s: float
+    overruns: int
+
+    def column(self, name: str) -> np.ndarray:
+        return self.rows[:, TRACE_COLUMNS.index(name)]
+
+    def save(self, path: Path) -> None:
+        """Write the trace as .npz (rows, columns and counters), for a parent process to read."""
+        np.savez(
+            path,
+            rows=self.rows,
+            columns=np.array(TRACE_COLUMNS),
+            counters=np.array(
+                [repr({k: dict(getattr(self, k)) for k in ("frames_sent", "frames_lost", "frames_received", "rejected")})]
+            ),
+            wall_s=self.wall_s,
+            overruns=self.overruns,
+        )
+
+    @classmethod
+    def load(cls, path: Path) -> DriveTrace:
+        import ast
+
+        with np.load(path) as z:
+            if tuple(z["columns"]) != TRACE_COLUMNS:
+                raise ValueError(f"{path}: columns {tuple(z['columns'])} differ from {TRACE_COLUMNS}")
+            counters = ast.literal_eval(str(z["counters"][0]))
+            return cls(
+                rows=z["rows"],
+                frames_sent=Counter(counters["frames_sent"]),
+                frames_lost=Counter(counters["frames_lost"]),
+                frames_received=Counter(counters["frames_received"]),
+                rejected=Counter(counters["rejected"]),
+                wall_s=float(z["wall_s"]),
+                overruns=int(z["overruns"]),
+            )
+
+
+class DriveEmulator:
+    """The two wheel drives and the localization source, around one instance of the plant FMU."""
+
+    def __init__(
+        self,
+        fmu_path: Path,
+        params: PlantParams,
+        initial: PlantState,
+        bus: can.BusABC,
+        clock: Clock,
+        config: DriveConfig,
+        protocol: CanProtocol | None = None,
+    ) -> None:
+        self.config = config
+        self.clock = clock
+        self._bus = bus
+        protocol = protocol if protocol is not None else CanProtocol()
+        self._sender = protocol.sender()
+        self._receiver = protocol.receiver()
+        self._plant = FmuPlant(fmu_path, params, initial)
+        self._rng_noise = random.Random(f"{config.seed}:noise")
+        self._rng_loss = random.Random(f"{config.seed}:loss")
+        self._rad_per_count = 2.0 * math.pi / config.encoder_cpr if config.encoder_cpr else 0.0
+        self._delayed: deque[tuple[int, str, can.Message]] = deque()
+        self._cmd: TorqueCommand = TorqueCommand(0.0, 0.0)
+        self._t_cmd_s: float | None = None
+        self._t_answer: float | None = None
+        self._e2e_error = False
+        self._k = 0
+        self._sent: Counter[str] = Counter()
+        self._lost: Counter[str] = Counter()
+        self._received: Counter[str] = Counter()
+        self._counts_prev: tuple[int, int] | None = None
+
+    # -- the wire -------------------------------------------------------------------------
+    def _lose(self) -> bool:
+        p = self.config.loss_probability
+        return p > 0.0 and self._rng_loss.random() < p
+
+    def _transmit(self, kind: str, value: object, k: int) -> bool:
+        """Encode and send one frame (after the transport delay); True when it is on the bus now."""
+        msg = self._sender.encode(value)
+        if self._lose():
+            self._lost[kind] += 1
+            return False
+        if self.config.delay_periods:
+            self._delayed.append((k + self.config.delay_periods, kind, msg))
+            return False
+        self._send(kind, msg)
+        return True
+
+    def _release_delayed(self, k: int) -> set[str]:
+        """Send the delayed frames that are due at cycle k; return their kinds."""
+        kinds = set()
+        while self._delayed and self._delayed[0][0] <= k:
+            _, kind, msg = self._delayed.popleft()
+            self._send(kind, msg)
+            kinds.add(kind)
+        return kinds
+
+    def _send(self, kind: str, msg: can.Message) -> None:
+        self._bus.send(msg)
+        self._sent[kind] += 1
+
+    def _listen(self, deadline: float, until_command: bool) -> None:
+        """Handle received frames until ``deadline`` (time.monotonic); see robot_hil.clocks.Listen."""
+        bus = self._bus
+        while True:
+            msg = bus.recv(max(0.0, deadline - time.monotonic()))
+            if msg is None:
+                return
+            if self._handle(msg) and until_command:
+                return
+
+    def _handle(self, msg: can.Message) -> bool:
+        """One received frame; True when it was a torque command (valid, or lost on the wire)."""
+        decoded = self._receiver.decode(msg)
+        if decoded is None:
+            return False
+        value = decoded.value
+        if value is None:
+            self._e2e_error = True
+            return False
+        kind = type(value).__name__
+        self._received[kind] += 1
+        if not isinstance(value, TorqueCommand):
+            return False
+        if self._t_answer is None:
+            self._t_answer = time.perf_counter()
+        if self._lose():
+            self._lost[kind] += 1
+            return True
+        self._cmd = value
+        self._t_cmd_s = self.clock.now_s(self._k, self.config.control_period_s)
+        return True
+
+    # -- the drive ------------------------------------------------------------------------
+    def _measure(self, out: PlantOutputs) -> tuple[float, float]:
+        """Wheel speeds as the encoders report them [rad/s]."""
+        w_r, w_l = out.w_right_radps, out.w_left_radps
+        if self._rad_per_count:
+            q = self._rad_per_count
+            T = self.config.control_period_s
+            counts = (math.floor(out.phi_right_rad / q), math.floor(out.phi_left_rad / q))
+            if self._counts_prev is None:  # a previous period at the present speed
+                self._counts_prev = (math.floor((out.phi_right_rad - w_r * T) / q), math.floor((out.phi_left_rad - w_l * T) / q))
+            w_r = (counts[0] - self._counts_prev[0]) * q / T
+            w_l = (counts[1] - self._counts_prev[1]) * q / T
+            self._counts_prev = counts
+        std = self.config.speed_noise_std_radps
+        if std > 0.0:
+            w_r += self._rng_noise.gauss(0.0, std)
+            w_l += self._rng_noise.gauss(0.0, std)
+        return w_r, w_l
+
+    def _applied_torque(self, now_s: float) -> tuple[float, float, int, int]:
+        """Watchdog and torque limits: (tau_right, tau_left, state, fault_flags) for this step."""
+        flags = DriveFault.E2E_ERROR if self._e2e_error else 0
+        self._e2e_error = False
+        if self._t_cmd_s is None:
+            return 0.0, 0.0, DriveState.READY, flags
+        # The tolerance keeps k*T - j*T == timeout (lockstep time) from tripping on rounding.
+        if now_s - self._t_cmd_s > self.config.cmd_timeout_s + 1e-9:
+            return 0.0, 0.0, DriveState.FAULT, flags | DriveFault.CMD_TIMEOUT
+        lim = self.config.tau_limit_Nm
+        tau_r = min(max(self._cmd.tau_right_Nm, -lim), lim)
+        tau_l = min(max(self._cmd.tau_left_Nm, -lim), lim)
+        if tau_r != self._cmd.tau_right_Nm or tau_l != self._cmd.tau_left_Nm:
+            flags |= DriveFault.TORQUE_LIMITED
+        return tau_r, tau_l, DriveState.ENABLED, flags
+
+    def wait_for_controller(self, timeout_s: float) -> None:
+        """Block until a controller heartbeat is seen, so that no cycle runs before the controller listens.
+
+        Raises TimeoutError after ``timeout_s`` [s] of wall time without one.
+        """
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0.0:
+            msg = self._bus.recv(left)
+            if msg is None:
+                break
+            decoded = self._receiver.decode(msg)
+            if decoded is not None and decoded.message_type is ControllerHeartbeat:
+                return
+        raise TimeoutError(f"no controller heartbeat within {timeout_s} s on {self._bus.channel_info}")
+
+    def run(
+        self,
+        n_cycles: int,
+        stop: threading.Event | None = None,
+        on_cycle: Callable[[int], None] | None = None,
+    ) -> DriveTrace:
+        """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace."""
+        cfg = self.config
+        T = cfg.control_period_s
+        status_every = max(1, round(cfg.status_period_s / T))
+        clock = self.clock
+        listen = self._listen
+        rows: list[tuple[float, ...]] = []
+        status: tuple[int, int] | None = None
+        clock.start()
+        wall0 = time.perf_counter()
+        try:
+            for k in range(n_cycles):
+                if stop is not None and stop.is_set():
+                    break
+                self._k = k
+                out = self._plant.outputs()
+                w_r, w_l = self._measure(out)
+                released = self._release_delayed(k)
+                if k % cfg.pose_every_n_cycles == 0:
+                    self._transmit("PoseMeasurement", PoseMeasurement(out.x_m, out.y_m, out.theta_rad), k)
+                self._t_answer = None
+                t_sent = time.perf_counter()
+                sent = self._transmit("EncoderFeedback", EncoderFeedback(w_r, w_l), k)
+                clock.before_step(listen, k, T, sent or "EncoderFeedback" in released)
+                tau_r, tau_l, state, flags = self._applied_torque(clock.now_s(k, T))
+                failed = False
+                try:
+                    self._plant.step(T, tau_r, tau_l)
+                except (ValueError, FMICallException):  # the FMU refused the step: a drive fault, not a crash
+                    failed = True
+                    tau_r, tau_l, state, flags = 0.0, 0.0, DriveState.FAULT, flags | DriveFault.PLANT_ERROR
+                if (state, flags) != status or k % status_every == 0:
+                    self._transmit("DriveStatus", DriveStatus(state, flags), k)
+                    status = (state, flags)
+                clock.after_step(listen, k, T)
+                latency = math.nan if self._t_answer is None else self._t_answer - t_sent
+                rows.append((k * T, *out[:7], w_r, w_l, self._cmd.tau_right_Nm, self._cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency))
+                if failed:
+                    break
+                if on_cycle is not None:
+                    on_cycle(k)
+        finally:
+            wall = time.perf_counter() - wall0
+            self._plant.close()
+        return DriveTrace(
+            rows=np.array(rows, dtype=float).reshape(-1, len(TRACE_COLUMNS)),
+            frames_sent=self._sent,
+            frames_lost=self._lost,
+            frames_received=self._received,
+            rejected=Counter({s.name: n for s, n in self._receiver.counts.items() if not s.accepted}),
+            wall_s=wall,
+            overruns=getattr(clock, "overruns", 0),
+        )

@@ -1,0 +1,127 @@
+"""The plant FMU (``RobotPlant.fmu``) driven through fmpy's ``FMU2Slave``: the FMU itself, not the Python model.
+
+The hot path (``step`` then ``outputs``) calls fmpy's raw FMI functions with ctypes arrays
+allocated once, so one control cycle costs one ``fmi2SetReal``, one ``fmi2DoStep`` and one
+``fmi2GetReal``.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+from ctypes import c_double, c_uint
+from pathlib import Path
+from types import TracebackType
+from typing import NamedTuple
+
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from fmu_plant.interface import VARIABLES
+from fmu_plant.model import PlantParams, PlantState
+
+class PlantOutputs(NamedTuple):
+    """The FMU outputs used by a drive: pose of M, body velocities, wheel speeds and angles (SI)."""
+
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_mps: float
+    w_radps: float
+    w_right_radps: float
+    w_left_radps: float
+    phi_right_rad: float
+    phi_left_rad: float
+
+
+_OUTPUT_NAMES = ("x", "y", "theta", "v", "omega", "w_right", "w_left", "phi_right", "phi_left")
+
+
+class FmuPlant:
+    """One instance of the plant FMU, initialised with ``params`` and ``initial`` and ready to step.
+
+    ``step`` refuses non-finite torques with ValueError before anything reaches the FMU.
+    Use as a context manager (or call ``close``) to free the instance and its unpacked files.
+    """
+
+    def __init__(self, fmu_path: Path, params: PlantParams, initial: PlantState = PlantState()) -> None:
+        fmu_path = Path(fmu_path)
+        if not fmu_path.is_file():
+            raise ValueError(f"fmu_path = {str(fmu_path)!r} is not a file (build it with `make fmu`)")
+        md = read_model_description(str(fmu_path))
+        if md.coSimulation is None:
+            raise ValueError(f"{fmu_path} has no co-simulation interface")
+        self._vr = {v.name: v for v in md.modelVariables}
+        self._unzip = Path(tempfile.mkdtemp(prefix="robot-plant-"))
+        extract(str(fmu_path), str(self._unzip))
+        self._fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=str(self._unzip),
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName="drive",
+        )
+        self._fmu.instantiate()
+        self._fmu.setupExperiment(startTime=0.0)
+        self._fmu.enterInitializationMode()
+        self._apply_start_values(params, initial)
+        self._fmu.exitInitializationMode()
+        self.t_s = 0.0
+        self._in_vr = (c_uint * 2)(*self._refs(("tau_right", "tau_left")))
+        self._in_val = (c_double * 2)()
+        self._out_vr = (c_uint * len(_OUTPUT_NAMES))(*self._refs(_OUTPUT_NAMES))
+        self._out_val = (c_double * len(_OUTPUT_NAMES))()
+
+    def _refs(self, names: tuple[str, ...]) -> list[int]:
+        missing = [n for n in names if n not in self._vr]
+        if missing:
+            raise ValueError(f"the FMU has no variable(s) {missing}")
+        return [self._vr[n].valueReference for n in names]
+
+    def _apply_start_values(self, params: PlantParams, initial: PlantState) -> None:
+        """Every parameter and initial state of the FMU from ``params`` and ``initial`` (fmu_plant.interface)."""
+        reals: dict[str, float] = {}
+        integers: dict[str, int] = {}
+        for var in VARIABLES:
+            if var.causality != "parameter":
+                continue
+            source = initial if var.field in PlantState.__dataclass_fields__ else params
+            value = getattr(source, var.field)
+            if var.is_integer:
+                integers[var.name] = value
+            else:
+                reals[var.name] = value
+        self._fmu.setReal(self._refs(tuple(reals)), list(reals.values()))
+        if integers:
+            self._fmu.setInteger(self._refs(tuple(integers)), list(integers.values()))
+
+    def step(self, dt_s: float, tau_right_Nm: float, tau_left_Nm: float) -> None:
+        """Hold the wheel torques [N.m] for ``dt_s`` [s] and advance the FMU (one fmi2DoStep)."""
+        if not (math.isfinite(tau_right_Nm) and math.isfinite(tau_left_Nm)):
+            raise ValueError(f"torques ({tau_right_Nm!r}, {tau_left_Nm!r}) N.m must be finite")
+        self._in_val[0] = tau_right_Nm
+        self._in_val[1] = tau_left_Nm
+        fmu = self._fmu
+        fmu.fmi2SetReal(fmu.component, self._in_vr, 2, self._in_val)
+        fmu.fmi2DoStep(fmu.component, self.t_s, dt_s, 1)
+        self.t_s += dt_s
+
+    def outputs(self) -> PlantOutputs:
+        """The current outputs (one fmi2GetReal)."""
+        fmu = self._fmu
+        fmu.fmi2GetReal(fmu.component, self._out_vr, len(_OUTPUT_NAMES), self._out_val)
+        return PlantOutputs._make(self._out_val)
+
+    def close(self) -> None:
+        """Terminate and free the FMU instance, then remove its unpacked files."""
+        if self._fmu is not None:
+            self._fmu.terminate()
+            self._fmu.freeInstance()
+            self._fmu = None  # type: ignore[assignment]
+            shutil.rmtree(self._unzip, ignore_errors=True)
+
+    def __enter__(self) -> FmuPlant:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
