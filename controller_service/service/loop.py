@@ -98,6 +98,8 @@ class ControlLoop:
         self._rejects = WindowCounter(safety.reject_window_s)
         self._drive_fault: str | None = None
         self._send_timeout_s = safety.send_timeout_s
+        self._feedback_timeout_s = safety.feedback_timeout_s
+        self._check_period = config.control.check_period
 
         self.k = 0
         """Law updates so far; the reference is sampled at k * period_s."""
@@ -118,6 +120,8 @@ class ControlLoop:
         self._status_interval_s = interval if interval > 0.0 else math.inf
         self._next_status_s = now + self._status_interval_s
         self._status_mark = (now, 0)
+        self.deadline_s = now
+        """Monotonic time of the next timer deadline (``run`` calls ``poll`` once it has passed)."""
 
     @classmethod
     def from_config(cls, config: ServiceConfig, bus: can.BusABC, **kwargs: Any) -> ControlLoop:
@@ -165,7 +169,7 @@ class ControlLoop:
 
     def _on_encoder(self, feedback: EncoderFeedback, stamp: float, now: float, t0: float) -> None:
         T = self.period_s
-        if self.config.control.check_period and self._last_stamp is not None:
+        if self._check_period and self._last_stamp is not None:
             if abs(stamp - self._last_stamp - T) > self._period_tolerance_s:
                 self.period_violations += 1
         self._last_stamp = stamp
@@ -272,9 +276,9 @@ class ControlLoop:
     # -------------------------------------------------------------------- timers
 
     def poll(self) -> None:
-        """Run the timers: stale feedback, heartbeat, status line."""
+        """Run the timers (stale feedback, heartbeat, status line) and set ``deadline_s``."""
         now = self.clock()
-        timeout_s = self.config.safety.feedback_timeout_s
+        timeout_s = self._feedback_timeout_s
         if now - self._last_valid_s > timeout_s:
             if self.state_machine.state is ControllerState.RUNNING:
                 stale = now - self._last_encoder_s > timeout_s
@@ -290,14 +294,9 @@ class ControlLoop:
             self.loop_times.reset()
             self._status_mark = (now, self.tx["TorqueCommand"])
             self._next_status_s += self._status_interval_s
-
-    def next_wakeup_s(self) -> float:
-        """Seconds until the earliest timer deadline (at most MAX_WAIT_S, at least 0)."""
-        now = self.clock()
-        deadlines = [self._next_heartbeat_s, self._next_status_s]
-        if self.state_machine.state is ControllerState.RUNNING or self._torque_nonzero:
-            deadlines.append(self._last_valid_s + self.config.safety.feedback_timeout_s)
-        return min(MAX_WAIT_S, max(0.0, min(deadlines) - now))
+        stale_s = self._last_valid_s + timeout_s
+        # A valid set arriving later only moves the stale deadline later: one early poll, no miss.
+        self.deadline_s = min(self._next_heartbeat_s, self._next_status_s, stale_s if stale_s > now else now + timeout_s)
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """State, torque-frame rate, loop time p50/p99 since the last status line, frame counters."""
@@ -329,15 +328,21 @@ class ControlLoop:
     # ------------------------------------------------------------------ run/stop
 
     def run(self, stop_event: threading.Event) -> None:
-        """Receive and handle frames until ``stop_event`` is set, then ``shutdown``."""
-        bus, handle, poll, wakeup = self.bus, self.handle, self.poll, self.next_wakeup_s
+        """Receive and handle frames until ``stop_event`` is set, then ``shutdown``.
+
+        Each receive waits at most until the next timer deadline (and at most MAX_WAIT_S, so a
+        stop request is seen promptly); the timers run when their deadline has passed.
+        """
+        bus, handle, poll, clock = self.bus, self.handle, self.poll, self.clock
         log_event(self.log, "started", state=self.state.name, channel=str(bus.channel_info), period_s=self.period_s)
         try:
+            poll()
             while not stop_event.is_set():
-                msg = bus.recv(wakeup())
+                msg = bus.recv(min(MAX_WAIT_S, max(0.0, self.deadline_s - clock())))
                 if msg is not None:
                     handle(msg)
-                poll()
+                if clock() >= self.deadline_s:
+                    poll()
         finally:
             self.shutdown()
 

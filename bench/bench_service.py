@@ -1,0 +1,115 @@
+"""Service latency: feedback set sent -> its torque frame back, on python-can's virtual bus.
+
+Two responders answer the same scripted drive in the same process and run: a bare python-can
+echo (receive the pose and encoder frames, send a pre-built torque frame) and the controller
+service's ``ControlLoop.run`` (decode + E2E check, odometry, one law update, encode, send).
+The drive measures each round trip from sending the encoder frame to receiving the torque
+frame; both responders pay the same two virtual-bus hops, so the ratio is the service's cost
+over the bare receive-then-send. Rounds alternate echo and service to share machine noise.
+The service's own loop time (encoder frame in ``handle`` -> torque frame sent) is reported too.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+import uuid
+from collections.abc import Callable
+
+import can
+
+from bench.common import Row, percentile
+from can_protocol import CanProtocol, EncoderFeedback, PoseMeasurement, TorqueCommand
+from controller_service.service.config import ServiceConfig
+from controller_service.service.loop import ControlLoop
+
+TARGET_RATIO = 2.0
+CYCLES = 2000
+ROUNDS = 3
+WARMUP = 200
+
+
+def _drive(bus: can.BusABC, cycles: int) -> list[float]:
+    """Publish pose + encoder frames, wait for each answer; round-trip times [s] after warm-up."""
+    sender = CanProtocol().sender()
+    samples = []
+    for k in range(cycles + WARMUP):
+        t = k * 1e-3
+        bus.send(sender.encode(PoseMeasurement(0.5 * math.sin(0.5 * t), 1.0 - 0.5 * math.cos(0.5 * t), 0.5 * t)))
+        encoder = sender.encode(EncoderFeedback(3.4 + 0.01 * math.sin(t), 3.3))
+        t0 = time.perf_counter()
+        bus.send(encoder)
+        while True:
+            msg = bus.recv(2.0)
+            if msg is None:
+                raise RuntimeError(f"no answer to feedback set {k}")
+            if msg.arbitration_id == 0x100:
+                break
+        if k >= WARMUP:
+            samples.append(time.perf_counter() - t0)
+    return samples
+
+
+def _echo(bus: can.BusABC, stop: threading.Event) -> None:
+    """The bare baseline: receive, and answer every encoder frame with a fixed torque frame."""
+    reply = CanProtocol().sender().encode(TorqueCommand(0.0, 0.0))
+    while not stop.is_set():
+        msg = bus.recv(0.1)
+        if msg is not None and msg.arbitration_id == 0x101:
+            bus.send(reply)
+
+
+def _round(responder: Callable[[can.BusABC, threading.Event], None]) -> list[float]:
+    channel = f"bench-service-{uuid.uuid4().hex}"
+    side, drive = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    stop = threading.Event()
+    thread = threading.Thread(target=responder, args=(side, stop))
+    thread.start()
+    try:
+        return _drive(drive, CYCLES)
+    finally:
+        stop.set()
+        thread.join()
+        side.shutdown()
+        drive.shutdown()
+
+
+def run() -> list[Row]:
+    config = ServiceConfig.from_dict(
+        {
+            "control": {"check_period": False, "reference": "slow-circle"},
+            "safety": {"feedback_timeout_s": 1.0},
+            "logging": {"status_interval_s": 0},
+        }
+    )
+    loop_times: list[float] = []
+
+    quiet = logging.getLogger("bench.service")
+    quiet.addHandler(logging.NullHandler())
+    quiet.propagate = False
+
+    def service(bus: can.BusABC, stop: threading.Event) -> None:
+        loop = ControlLoop.from_config(config, bus, logger=quiet)
+        loop.run(stop)
+        loop_times.extend(loop.loop_times.samples[WARMUP:])
+
+    echo_s: list[float] = []
+    service_s: list[float] = []
+    for _ in range(ROUNDS):
+        echo_s += _round(_echo)
+        service_s += _round(service)
+    echo50, echo99 = percentile(echo_s, 50) * 1e6, percentile(echo_s, 99) * 1e6
+    svc50, svc99 = percentile(service_s, 50) * 1e6, percentile(service_s, 99) * 1e6
+    note = f"virtual bus, {ROUNDS}x{CYCLES} cycles, round trip seen by the drive"
+    return [
+        Row("service: echo round trip p50", echo50, "us", note="bare python-can recv -> send"),
+        Row("service: echo round trip p99", echo99, "us"),
+        Row("service: round trip p50", svc50, "us", note=note),
+        Row("service: round trip p99", svc99, "us"),
+        Row("service: p50 over echo p50", svc50 / echo50, "x", f"<= {TARGET_RATIO}", svc50 / echo50 <= TARGET_RATIO),
+        Row("service: p99 over echo p99", svc99 / echo99, "x", f"<= {TARGET_RATIO}", svc99 / echo99 <= TARGET_RATIO),
+        Row("service: loop time p50", percentile(loop_times, 50) * 1e6, "us", note="encoder frame in -> torque frame sent"),
+        Row("service: loop time p99", percentile(loop_times, 99) * 1e6, "us"),
+    ]
