@@ -93,7 +93,7 @@ def run() -> list[Row]:
     def service(bus: can.BusABC, stop: threading.Event) -> None:
         loop = ControlLoop.from_config(config, bus, logger=quiet)
         loop.run(stop)
-        loop_times.extend(loop.loop_times.samples[WARMUP:])
+        loop_times.extend(list(loop.loop_times.samples)[WARMUP:])
 
     echo_s: list[float] = []
     service_s: list[float] = []

@@ -13,8 +13,8 @@ updates since the first RUNNING update. The reference clock pauses in SAFE_STOP 
 the next sample on recovery, so the reference waits for a robot that was stopped instead of
 running away from it. The same code path serves a real 1 kHz drive and a lockstep simulator.
 
-Timers (``poll``, called by ``run`` after every frame and on every receive timeout, which is
-set to the time left until the next deadline): stale feedback, heartbeat, status line.
+Timers (``poll``; ``run`` receives with a timeout of the time left until ``deadline_s`` and
+calls ``poll`` once it has passed): stale feedback, heartbeat, status line.
 SAFE_STOP reasons: FEEDBACK_TIMEOUT / POSE_TIMEOUT (no valid set within the feedback timeout),
 E2E_ERROR (too many rejected frames in the window), BUS_ERROR (bus-off, error-passive, bus
 errors or failed sends, see ``bus_faults``), DRIVE_FAULT (a drive reports state FAULT),

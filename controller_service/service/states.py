@@ -14,6 +14,7 @@ SAFE_STOP  zero torque is commanded and the law is not updated (adaptation froze
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -52,7 +53,8 @@ class StateMachine:
         self.recovery_sets = recovery_sets
         self.state = ControllerState.INIT
         self.reason = StopReason.NONE
-        self.transitions: list[Transition] = []
+        self.transitions: deque[Transition] = deque(maxlen=1000)
+        """The latest transitions, oldest first."""
         self._on_transition = on_transition
         self._healthy_sets = 0
 

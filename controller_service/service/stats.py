@@ -36,17 +36,21 @@ def percentile(values: list[float], q: float) -> float:
 
 
 class LoopTimes:
-    """Loop times (feedback set received -> torque frame sent) of the current status interval."""
+    """Loop times (feedback set received -> torque frame sent) of the current status interval.
 
-    def __init__(self) -> None:
-        self.samples: list[float] = []
+    Only the latest ``max_samples`` are kept, so memory stays bounded when no status line resets it.
+    """
+
+    def __init__(self, max_samples: int = 100_000) -> None:
+        self.samples: deque[float] = deque(maxlen=max_samples)
 
     def add(self, seconds: float) -> None:
         self.samples.append(seconds)
 
     def summary_us(self) -> tuple[float, float]:
         """(p50, p99) in microseconds of the samples since the last ``reset``."""
-        return percentile(self.samples, 50.0) * 1e6, percentile(self.samples, 99.0) * 1e6
+        values = list(self.samples)
+        return percentile(values, 50.0) * 1e6, percentile(values, 99.0) * 1e6
 
     def reset(self) -> None:
-        self.samples = []
+        self.samples.clear()
