@@ -49,6 +49,7 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
         "law_updates": len(result.controller.t_s),
         "frames_by_type": dict(sorted(result.frames_by_type.items())),
         "rejected": {"by_drive": dict(drive.rejected), "by_service": dict(result.service_rejected)},
+        "service_transitions": result.service_transitions,
         "drive": {
             "frames_sent": dict(drive.frames_sent),
             "frames_lost_on_purpose": dict(drive.frames_lost),

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import logging
 import math
 import os
 import signal
@@ -221,8 +222,27 @@ class RigResult:
     controller: Trace
     frames_by_type: Counter[str]
     service_rejected: dict[str, int]
+    service_transitions: list[dict[str, str]]
+    """The service's state changes: old, new, reason, detail (and the law update count k)."""
     wall_s: float
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def transitions(loop: ControlLoop) -> list[dict[str, str]]:
+    """The loop's state changes, JSON-ready."""
+    return [
+        {"old": t.old.name, "new": t.new.name, "reason": t.reason.name, "detail": t.detail}
+        for t in loop.state_machine.transitions
+    ]
+
+
+def quiet_logger() -> logging.Logger:
+    """The in-process service's logger: its events end up in metrics.json, not on the terminal."""
+    log = logging.getLogger("robot_hil.service")
+    log.propagate = False
+    if not log.handlers:
+        log.addHandler(logging.NullHandler())
+    return log
 
 
 def progress_bar(total: int, enabled: bool) -> tuple[Callable[[int], None], Callable[[], None]]:
@@ -259,7 +279,8 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigRes
     stop = threading.Event()
     tick, close_bar = progress_bar(cfg.n_cycles, progress)
     try:
-        loop = ControlLoop(config, service_bus, controller, sc.make_reference(), protocol=protocol, frame_log=recorder)
+        loop = ControlLoop(config, service_bus, controller, sc.make_reference(), protocol=protocol, frame_log=recorder,
+                           logger=quiet_logger())
         service = threading.Thread(target=loop.run, args=(stop,), name="controller-service", daemon=True)
         drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, cfg.make_clock(), cfg.drive, protocol)
         wall0 = time.perf_counter()
@@ -274,7 +295,7 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigRes
     recorder.close()
     drive_bus.shutdown()
     service_bus.shutdown()
-    return RigResult(cfg, trace, controller.trace(), recorder.by_type, loop.rejected(), wall)
+    return RigResult(cfg, trace, controller.trace(), recorder.by_type, loop.rejected(), transitions(loop), wall)
 
 
 def python_command(module: str, *args: str) -> list[str]:
@@ -368,7 +389,7 @@ def run_processes(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigR
     config = ServiceConfig.from_toml(service_path)
     replayed, loop, mismatch = replay_controller(can.LogReader(str(out_dir / FRAME_LOG)), config, cfg.scenario)
     return RigResult(
-        cfg, trace, replayed, recorder.by_type, loop.rejected(), wall,
+        cfg, trace, replayed, recorder.by_type, loop.rejected(), transitions(loop), wall,
         extra={"replay_max_torque_mismatch_Nm": mismatch, "service_exit_code": service_rc},
     )
 
@@ -398,7 +419,9 @@ def replay_controller(frames: Iterable[can.Message], config: ServiceConfig, scen
     sink = can.Bus(interface="virtual", channel=channel)
     tap = can.Bus(interface="virtual", channel=channel)
     try:
-        loop = ControlLoop(config, sink, controller, scenario.make_reference(), protocol=protocol, clock=lambda: now[0])
+        loop = ControlLoop(
+            config, sink, controller, scenario.make_reference(), protocol=protocol, clock=lambda: now[0], logger=quiet_logger()
+        )
         for msg in frames:
             if msg.arbitration_id in own_ids and not msg.is_error_frame:
                 torques(msg, logged_rx, logged)

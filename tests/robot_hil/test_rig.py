@@ -1,0 +1,138 @@
+"""The HIL rig on python-can's virtual bus: the controller service's loop against the drive emulator (FMU)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tomllib
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from can_protocol import CanProtocol
+from controller_service.metrics import posture_error_norm, tracking_metrics
+from controller_service.scenario import scenario_preset
+from controller_service.service.config import ServiceConfig
+from controller_service.simulation import simulate
+from robot_hil.rig import FRAME_LOG, RigConfig, default_drive_config, replay_controller, run_virtual, service_config_dict, to_toml
+
+SCENARIO = replace(scenario_preset("slow-circle"), duration_s=12.0, control_period_s=0.01)
+
+
+def rig(fmu_path: Path, **drive: object) -> RigConfig:
+    return RigConfig(SCENARIO, fmu_path, default_drive_config(SCENARIO, **drive))
+
+
+@pytest.fixture(scope="module")
+def clean_run(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("hil")
+    return run_virtual(rig(fmu_path), out), out
+
+
+def test_closed_loop_converges_like_the_simulation(clean_run) -> None:
+    result, _ = clean_run
+    hil = tracking_metrics(result.controller)
+    sim = tracking_metrics(simulate(SCENARIO))
+    e = posture_error_norm(result.controller)
+    assert e[-1] < 0.15 * e[0]
+    # Same law, same plant (the FMU), zero-order hold in lockstep: only the protocol's quantization differs.
+    assert hil["iae_posture"] == pytest.approx(sim["iae_posture"], rel=0.01)
+    assert hil["final_posture_error"] == pytest.approx(sim["final_posture_error"], rel=0.05, abs=1e-3)
+    assert len(result.controller.t_s) == len(result.drive.rows) == round(SCENARIO.duration_s / SCENARIO.control_period_s)
+    assert [t["new"] for t in result.service_transitions] == ["RUNNING", "SAFE_STOP"]
+
+
+def test_lockstep_is_deterministic(clean_run, fmu_path: Path, tmp_path: Path) -> None:
+    again = run_virtual(rig(fmu_path), tmp_path)
+    first = clean_run[0]
+    latency = first.drive.rows.shape[1] - 1  # wall time: the one column that may differ
+    np.testing.assert_array_equal(first.drive.rows[:, :latency], again.drive.rows[:, :latency])
+    np.testing.assert_array_equal(first.controller.d_hat, again.controller.d_hat)
+
+
+def test_frame_log_has_every_frame_and_replays_to_the_same_controller(clean_run) -> None:
+    result, out = clean_run
+    protocol = CanProtocol()
+    names = {protocol.frame_id(t): t.__name__ for t in protocol.message_types}
+    frames = list(can.LogReader(str(out / FRAME_LOG)))
+    assert Counter(names[f.arbitration_id] for f in frames) == result.frames_by_type
+    sent = result.drive.frames_sent
+    for kind in ("EncoderFeedback", "PoseMeasurement", "DriveStatus"):
+        assert result.frames_by_type[kind] == sent[kind]
+    # One torque frame per encoder frame, and the zero-torque frame of the shutdown.
+    assert result.frames_by_type["TorqueCommand"] == sent["EncoderFeedback"] + 1
+
+    config = ServiceConfig.from_dict(service_config_dict(result.config))
+    replayed, loop, mismatch = replay_controller(frames, config, SCENARIO)
+    assert mismatch == 0.0
+    np.testing.assert_array_equal(replayed.d_hat, result.controller.d_hat)
+    np.testing.assert_array_equal(replayed.e1, result.controller.e1)
+    assert loop.rejected() == result.service_rejected
+
+
+def test_five_percent_frame_loss_still_converges(fmu_path: Path, tmp_path: Path) -> None:
+    result = run_virtual(rig(fmu_path, loss_probability=0.05, seed=1), tmp_path)
+    lost = result.drive.frames_lost
+    assert lost["EncoderFeedback"] > 0 and lost["PoseMeasurement"] > 0 and lost["TorqueCommand"] > 0
+    e = posture_error_norm(result.controller)
+    assert e[-1] < 0.25 * e[0]
+    clean = tracking_metrics(simulate(SCENARIO))
+    assert tracking_metrics(result.controller)["iae_posture"] < 1.5 * clean["iae_posture"]
+    # Three commands missing in a row (lost feedback or lost answers) trip the 2-period watchdog;
+    # the service stops on the drive's FAULT status and resumes once the drive is enabled again.
+    *during, shutdown = result.service_transitions
+    assert shutdown["reason"] == "OPERATOR" and during[-1]["new"] == "RUNNING"
+    assert {t["reason"] for t in during if t["new"] == "SAFE_STOP"} <= {"DRIVE_FAULT"}
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_generated_service_config_is_valid_toml(fmu_path: Path, clock: str) -> None:
+    cfg = replace(rig(fmu_path), clock=clock, interface="socketcan", channel="vcan0")
+    doc = service_config_dict(cfg)
+    assert tomllib.loads(to_toml(doc)) == doc
+    config = ServiceConfig.from_dict(doc)
+    assert config.control.period_s == SCENARIO.control_period_s
+    assert config.control.check_period is (clock == "realtime")
+    assert config.bus.can_kwargs() == {"interface": "socketcan", "channel": "vcan0"}
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "robot_hil.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_cli_run_writes_log_metrics_and_plot(fmu_path: Path, tmp_path: Path) -> None:
+    done = run_cli("run", "--preset", "slow-circle", "--duration-s", "2", "--control-rate-hz", "100",
+                   "--fmu", str(fmu_path), "--out", str(tmp_path), "--encoder-cpr", "4096")
+    assert done.returncode == 0, done.stderr
+    assert "real-time factor" in done.stdout and "IAE" in done.stdout
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["cycles"] == 200 and metrics["drive"]["fault_injection"]["encoder_cpr"] == 4096
+    assert metrics["frames_by_type"]["EncoderFeedback"] == 200
+    assert metrics["loop_latency_us"]["p50"] > 0 and metrics["real_time_factor"] > 0
+    assert set(metrics["tracking"]) >= {"iae_posture", "posture_settling_s", "final_posture_error"}
+    assert (tmp_path / "hil.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / FRAME_LOG).stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["--loss", "1.5"], "loss_probability"),
+        (["--plant", "m_kg=-1"], "m_kg"),
+        (["--plant", "mass=3"], "mass"),
+        (["--controller-param", "gains.k9=1"], "k9"),
+        (["--control-rate-hz", "0"], "control-rate-hz"),
+        (["--bus", "can0"], "--bus"),
+        (["--fmu", "/nonexistent.fmu"], "--fmu"),
+    ],
+)
+def test_cli_rejects_bad_values_naming_them(fmu_path: Path, tmp_path: Path, args: list[str], named: str) -> None:
+    base = ["run", "--duration-s", "0.1", "--out", str(tmp_path)]
+    done = run_cli(*base, *(["--fmu", str(fmu_path)] if "--fmu" not in args else []), *args)
+    assert done.returncode == 2
+    assert named in done.stderr
