@@ -10,12 +10,18 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 from fmu_plant.model import RobotModel
 
 from controller_service.law import ControlOutput, Measurement, ReferenceSample
 from controller_service.scenario import Scenario
+
+
+def _table(rows: Sequence[Sequence[float]], width: int) -> np.ndarray:
+    """Rows of floats as an (n, width) array (fromiter: several times faster than np.array on tuples)."""
+    return np.fromiter(chain.from_iterable(rows), dtype=float, count=len(rows) * width).reshape(len(rows), width)
 
 
 @dataclass(frozen=True)
@@ -69,11 +75,13 @@ class Trace:
                 f"lengths differ: t_s {n}, measurements {len(measurements)}, "
                 f"references {len(references)}, outputs {len(outputs)}"
             )
-        meas = np.array(measurements, dtype=float).reshape(n, len(Measurement._fields))
-        ref = np.array(references, dtype=float).reshape(n, len(ReferenceSample._fields))
-        out_cols = list(zip(*outputs)) if n else [()] * len(ControlOutput._fields)
-        out = {name: np.array(col, dtype=float) for name, col in zip(ControlOutput._fields, out_cols)}
-        out["phi_hat"] = out["phi_hat"].reshape(n, 3)
+        meas = _table(measurements, len(Measurement._fields))
+        ref = _table(references, len(ReferenceSample._fields))
+        phi_at = ControlOutput._fields.index("phi_hat")
+        flat = _table([o[:phi_at] + o[phi_at + 1 :] for o in outputs], len(ControlOutput._fields) - 1)
+        scalar_names = ControlOutput._fields[:phi_at] + ControlOutput._fields[phi_at + 1 :]
+        out = {name: flat[:, i] for i, name in enumerate(scalar_names)}
+        out["phi_hat"] = _table([o.phi_hat for o in outputs], 3)
         return cls(
             controller=controller,
             t_s=np.asarray(t_s, dtype=float),
