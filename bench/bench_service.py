@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+import statistics
 import threading
 import time
 import uuid
@@ -22,6 +23,8 @@ import can
 
 from bench.common import Row, percentile
 from can_protocol import CanProtocol, EncoderFeedback, PoseMeasurement, TorqueCommand
+from controller_service.law import make_controller, make_reference
+from controller_service.law.types import Measurement
 from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 
@@ -76,6 +79,65 @@ def _round(responder: Callable[[can.BusABC, threading.Event], None]) -> list[flo
         drive.shutdown()
 
 
+class _NullBus(can.BusABC):
+    """Sends go nowhere: the one-thread split measures the service's own work, no bus hop."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="null")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
+def _feedback_frames(n: int) -> list[tuple[can.Message, can.Message]]:
+    sender = CanProtocol().sender()
+    frames = []
+    for k in range(n):
+        t = k * 1e-3
+        pose = PoseMeasurement(0.5 * math.sin(0.5 * t), 1.0 - 0.5 * math.cos(0.5 * t), 0.5 * t)
+        frames.append((sender.encode(pose), sender.encode(EncoderFeedback(3.4 + 0.01 * math.sin(t), 3.3))))
+    return frames
+
+
+def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, float, float]:
+    """Median per-set cost [us] in one thread: whole ``handle``, protocol codec alone, law + reference alone."""
+    n = CYCLES
+
+    def handle() -> float:
+        loop = ControlLoop.from_config(config, _NullBus(), logger=logger)
+        frames = _feedback_frames(n)
+        t0 = time.perf_counter()
+        for pose, encoder in frames:
+            loop.handle(pose)
+            loop.handle(encoder)
+        return (time.perf_counter() - t0) / n
+
+    def codec() -> float:
+        protocol = CanProtocol()
+        receiver, sender = protocol.receiver(), protocol.sender()
+        frames = _feedback_frames(n)
+        t0 = time.perf_counter()
+        for pose, encoder in frames:
+            receiver.decode(pose)
+            receiver.decode(encoder)
+            sender.encode(TorqueCommand(1.0, -1.0))
+        return (time.perf_counter() - t0) / n
+
+    def law() -> float:
+        controller = make_controller(config.controller_kind, config.controller)
+        reference = make_reference(config.control.reference, config.control.reference_d_m)
+        meas = [Measurement(0.5 * math.sin(0.5e-3 * k), 1.0 - 0.5 * math.cos(0.5e-3 * k), 0.5e-3 * k, 0.5, 0.5) for k in range(n)]
+        t0 = time.perf_counter()
+        for k, m in enumerate(meas):
+            controller.update(reference.sample(k * 1e-3), m, 1e-3)
+        return (time.perf_counter() - t0) / n
+
+    return tuple(statistics.median(f() for _ in range(5)) * 1e6 for f in (handle, codec, law))  # type: ignore[return-value]
+
+
 def run() -> list[Row]:
     config = ServiceConfig.from_dict(
         {
@@ -89,6 +151,7 @@ def run() -> list[Row]:
     quiet = logging.getLogger("bench.service")
     quiet.addHandler(logging.NullHandler())
     quiet.propagate = False
+    handle_us, codec_us, law_us = _split_us(config, quiet)
 
     def service(bus: can.BusABC, stop: threading.Event) -> None:
         loop = ControlLoop.from_config(config, bus, logger=quiet)
@@ -112,4 +175,8 @@ def run() -> list[Row]:
         Row("service: p99 over echo p99", svc99 / echo99, "x", f"<= {TARGET_RATIO}", svc99 / echo99 <= TARGET_RATIO),
         Row("service: loop time p50", percentile(loop_times, 50) * 1e6, "us", note="encoder frame in -> torque frame sent"),
         Row("service: loop time p99", percentile(loop_times, 99) * 1e6, "us"),
+        Row("service: handle() per feedback set, one thread", handle_us, "us", note="pose + encoder frame, no bus"),
+        Row("service: of which protocol codec", codec_us, "us", note="2 decodes + 1 encode (can_protocol)"),
+        Row("service: of which law update + reference", law_us, "us"),
+        Row("service: of which service glue", handle_us - codec_us - law_us, "us", note="odometry, states, counters"),
     ]

@@ -163,7 +163,7 @@ class ControlLoop:
         if kind is EncoderFeedback:
             self._on_encoder(value, msg.timestamp, now, t0)
         elif kind is PoseMeasurement:
-            self.estimator.on_pose_frame(Pose(value.x_m, value.y_m, value.theta_rad))
+            self.estimator.on_pose_frame(value)
         elif kind is DriveStatus:
             self._on_drive_status(value, now)
 

@@ -24,7 +24,7 @@ Both sources keep C as the integrated state and output M = C + d_hat (cos theta,
 from __future__ import annotations
 
 import math
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, Protocol
 
 PoseSource = Literal["frames", "odometry"]
 
@@ -38,6 +38,19 @@ class Pose(NamedTuple):
     x_m: float
     y_m: float
     theta_rad: float
+
+
+class PoseLike(Protocol):
+    """Anything with a pose's fields (a ``Pose``, or a decoded ``PoseMeasurement`` frame)."""
+
+    @property
+    def x_m(self) -> float: ...
+
+    @property
+    def y_m(self) -> float: ...
+
+    @property
+    def theta_rad(self) -> float: ...
 
 
 def integrate_unicycle(pose: Pose, v_mps: float, w_radps: float, dt_s: float) -> Pose:
@@ -85,11 +98,11 @@ class PoseEstimator:
         self.theta_hint_rad = initial_theta_hint_rad
         self.max_propagation_s = max_propagation_s
         self._axle: Pose | None = initial_axle_pose if source == "odometry" else None
-        self._pending: Pose | None = None
+        self._pending: PoseLike | None = None
         self._since_frame_s = 0.0
         self._last_v: tuple[float, float] | None = None
 
-    def on_pose_frame(self, m: Pose) -> None:
+    def on_pose_frame(self, m: PoseLike) -> None:
         """A pose frame of M arrived; it becomes the pose at the next feedback set."""
         if self.source == "frames":
             self._pending = m
