@@ -190,7 +190,7 @@ def _metric_cells(m: dict[str, Any]) -> tuple[str, str]:
 def readings_table(rows: Sequence[dict[str, Any]], duration_s: float) -> str:
     """Markdown table of the sweep (settling times below 0.01 of both controllers)."""
     lines = [
-        f"| phi_hat(0) | Gamma | reference start | d_hat(0) [m] | (29) | posture < 0.01: proposed | [18] | velocity < 0.01: proposed | [18] | final d_hat [m] | peak torque proposed [N m] |",
+        "| phi_hat(0) | Gamma | reference start | d_hat(0) [m] | (29) | posture < 0.01: proposed | [18] | velocity < 0.01: proposed | [18] | final d_hat [m] | peak torque proposed [N m] |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
@@ -345,9 +345,16 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_float(text: str) -> float:
+def _finite_float(text: str) -> float:
     value = float(text)
-    if not (math.isfinite(value) and value > 0.0):
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: allowed finite")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _finite_float(text)
+    if not value > 0.0:
         raise argparse.ArgumentTypeError(f"{text!r} is out of range: allowed finite > 0")
     return value
 
@@ -365,7 +372,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help="Gamma: identity, or diag of the printed (0.8, 1.5, 0.3)")
     p.add_argument("--reference-start", choices=["origin", "robot", "error-coordinates", "centered"],
                    default=DEFAULT_READING.reference_start, help="reference's initial pose (see Reading)")
-    p.add_argument("--d-hat0", type=float, default=DEFAULT_READING.d_hat0_m, help="d_hat(0) [m]")
+    p.add_argument("--d-hat0", type=_finite_float, default=DEFAULT_READING.d_hat0_m, help="d_hat(0) [m]")
     p.add_argument("--d-hat-law", choices=["derived", "printed"], default=DEFAULT_READING.d_hat_law,
                    help="(29) as derived (notes item 1) or as printed")
     p.add_argument("--no-sweep", action="store_true", help="skip the sweep over the readings")
