@@ -15,6 +15,7 @@ odrive-messages crate's messages.rs lists the same payloads).
 from __future__ import annotations
 
 import math
+import statistics
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -39,6 +40,7 @@ BITRATES = (1_000_000, 500_000)
 TARGET_LOAD = 0.30
 TARGET_SPEEDUP = 10.0  # issue 4: "struct-based packing with a table-driven CRC is about ten times cheaper"
 CALLS = 5_000
+PAIRS = 9
 CYCLE = (TorqueCommand(12.3456, -7.25), EncoderFeedback(116.6667, 16.6667), PoseMeasurement(12.345, -3.21, 2.5))
 QUANTIZATION_PRESETS = ("paper-circle", "slow-circle")
 
@@ -62,8 +64,7 @@ def _codec_rows() -> list[Row]:
     def fast_cycle() -> None:
         for codec, v, payload in zip(codecs, values, payloads):
             codec.encode(v, 3)
-            if codec.crc_ok(payload):
-                codec.decode_values(payload)
+            codec.decode_checked(payload)  # E2E CRC check, then the values
 
     seeds = [p01_seed(c.data_id) for c in codecs]
 
@@ -80,15 +81,18 @@ def _codec_rows() -> list[Row]:
         for msg in CYCLE:
             rx.decode(tx.encode(msg))
 
-    fast_s = median_per_call_s(fast_cycle, CALLS)
-    cantools_s = median_per_call_s(cantools_cycle, CALLS // 5)
+    # Interleaved pairs, so that the load of a shared machine hits both sides alike.
+    pairs = [(median_per_call_s(fast_cycle, CALLS, repeats=1), median_per_call_s(cantools_cycle, CALLS // 5, repeats=1))
+             for _ in range(PAIRS)]
+    fast_s = statistics.median(f for f, _ in pairs)
+    cantools_s = statistics.median(c for _, c in pairs)
+    speedup = statistics.median(c / f for f, c in pairs)
     frames_s = median_per_call_s(frame_cycle, CALLS)
-    speedup = cantools_s / fast_s
     return [
         Row("protocol: encode+decode per cycle, fast codec", fast_s * 1e6, "us", note="torque+encoder+pose, E2E CRC"),
         Row("protocol: encode+decode per cycle, cantools", cantools_s * 1e6, "us", note="strict encode, same CRC"),
         Row("protocol: cantools / fast codec", speedup, "x", f">= {TARGET_SPEEDUP:g}x", speedup >= TARGET_SPEEDUP,
-            "same run"),
+            f"same run, median of {PAIRS} interleaved pairs"),
         Row("protocol: sender+receiver per cycle (can.Message)", frames_s * 1e6, "us",
             note="incl. can.Message construction and E2E state"),
     ]

@@ -2,10 +2,11 @@
 
 Nothing about a layout is written here: start bits, lengths, signedness, byte order, scale,
 offset and limits come from cantools' parsed :class:`cantools.database.can.Message`. The payload
-is handled as one integer word per byte order (``int.from_bytes``), so a signal is a shift and a
-mask; the E2E CRC uses the 256-entry table of :mod:`can_protocol.e2e` started from the
-precomputed data-ID seed. Tests check every result bit-exact against cantools' strict encode and
-its decode.
+is packed and unpacked with :mod:`struct` as little-endian 16-bit words, so a signal is a few
+shifts and masks of small ints (Motorola signals use one big-endian payload integer); the E2E CRC
+is computed, and checked, as the XOR of one table lookup per word (the linearity of the CRC over
+GF(2), :func:`can_protocol.e2e.p01_word_tables`) instead of a byte-by-byte register chain. Tests check every result bit-exact against cantools' strict encode
+and its decode, and the word tables against the specified chaining.
 
 Conversion rules (the same arithmetic as cantools, so the bytes are identical):
 
@@ -22,13 +23,14 @@ from __future__ import annotations
 import functools
 import math
 import numbers
+import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from cantools.database.can import Message as DbcMessage
 from cantools.database.can import Signal as DbcSignal
 
-from can_protocol.e2e import CRC8_TABLE, p01_seed
+from can_protocol.e2e import p01_check_constant, p01_seed, p01_word_format, p01_word_tables
 from can_protocol.errors import ProtocolError
 
 CRC_SIGNAL = "crc"
@@ -117,12 +119,12 @@ class MessageCodec:
 
     ``fields`` names the DBC signals (in order) that make up the message value; the DBC must also
     hold ``crc`` (bits 0..7) and ``counter`` (bits 8..11), little-endian, unsigned. At construction
-    the layout table is turned into two straight-line Python functions (no per-signal loop or
+    the layout table is turned into straight-line Python functions (no per-signal loop or
     dispatch at run time); their text is kept in ``source`` for inspection.
     """
 
     __slots__ = ("name", "frame_id", "length", "data_id", "cycle_time_s", "fields", "layouts", "source",
-                 "_seed", "encode", "decode_values")
+                 "_seed", "encode", "decode_values", "decode_checked", "crc_ok")
 
     def __init__(self, message: DbcMessage, fields: Sequence[str]) -> None:
         self.name: str = message.name
@@ -148,78 +150,135 @@ class MessageCodec:
         self.fields: tuple[str, ...] = tuple(fields)
         self.layouts: tuple[SignalLayout, ...] = tuple(SignalLayout.from_dbc(signals[f], message.length) for f in fields)
         self._seed = p01_seed(self.data_id)
-        self.source, namespace = _generate(self.name, self.length, self._seed, self.layouts)
+        self.source, namespace = _generate(self.name, self.length, self.data_id, self.layouts)
         exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)  # noqa: S102 - our own text
         self.encode: Callable[[Sequence[float | int], int], bytes] = namespace["encode"]
         """encode(values, counter) -> payload: ``values`` in ``fields`` order, CRC filled in.
         Raises :class:`ProtocolError` for a non-finite physical value or an invalid discrete one."""
         self.decode_values: Callable[[bytes], tuple[float | int, ...]] = namespace["decode_values"]
         """decode_values(payload) -> values in ``fields`` order (payload of the DBC length; no E2E check)."""
-
-    def crc_ok(self, data: bytes) -> bool:
-        """True when byte 0 is the E2E P01 CRC of ``data`` (which must have the DBC length)."""
-        register = self._seed
-        table = CRC8_TABLE
-        for byte in data[1:]:
-            register = table[register ^ byte]
-        return register == data[0]
+        self.decode_checked: Callable[[bytes], tuple[float | int, ...] | None] = namespace["decode_checked"]
+        """decode_checked(payload) -> values in ``fields`` order when byte 0 is the E2E P01 CRC of
+        ``payload`` (of the DBC length), else None; the counter is not checked here."""
+        self.crc_ok: Callable[[bytes], bool] = namespace["crc_ok"]
+        """crc_ok(payload) -> True when byte 0 is the E2E P01 CRC of ``payload`` (of the DBC length)."""
 
 
-def _generate(name: str, length: int, seed: int, layouts: Sequence[SignalLayout]) -> tuple[str, dict]:
-    """Source of ``encode``/``decode_values`` for ``layouts`` and the namespace it runs in.
+def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayout]) -> tuple[str, dict]:
+    """Source of ``encode``/``decode_values``/``decode_checked``/``crc_ok`` and the namespace it runs in.
 
-    Every constant goes through the namespace (never formatted into the text), so the generated
-    arithmetic uses exactly the floats cantools parsed.
+    The frame is handled as its little-endian 16-bit words (``struct``): the words the E2E check
+    tables are indexed by (:func:`can_protocol.e2e.p01_word_tables`), and small ints, which CPython
+    shifts and masks much faster than one 64-bit payload int. A little-endian signal is split
+    into its pieces in each word; Motorola (big-endian) signals go through one big-endian payload
+    int instead. Every constant goes through the namespace (never formatted into the text), so the
+    generated arithmetic uses exactly the floats cantools parsed. Steps that cannot change a
+    result for this layout are left out at generation time: the raw clamp when the saturated value
+    always rounds inside the raw range, ``- offset`` / ``+ offset`` for a zero offset (with a
+    positive scale, so not even the sign of a zero changes).
     """
+    tables = p01_word_tables(length)
+    widths = [min(16, 8 * length - 16 * j) for j in range(len(tables))]
+    words = [f"u{j}" for j in range(len(tables))]
+    layout = struct.Struct(p01_word_format(length))
     namespace: dict = {
-        "_TABLE": CRC8_TABLE, "_SEED": seed, "_PI": math.pi, "_TWO_PI": _TWO_PI,
+        "_K": p01_check_constant(data_id, length), "_words": layout.unpack, "_pack": layout.pack,
+        **{f"_W{j}": table for j, table in enumerate(tables)},
+        "_PI": math.pi, "_TWO_PI": _TWO_PI,
         "_real": functools.partial(_as_real, name), "_refusal": functools.partial(_refusal, name),
     }
+    crc = " ^ ".join(f"_W{j}[{u}]" for j, u in enumerate(words))
+    unpack = f"    {', '.join(words)}, = _words(data)"
+    motorola = any(lo.big_endian for lo in layouts)
     args = ", ".join(f"v{i}" for i in range(len(layouts)))
-    enc = [f"def encode(values, counter):", f"    {args}, = values", "    little = counter << 8", "    big = 0"]
-    dec = ["def decode_values(data):", "    little = int.from_bytes(data, 'little')"]
-    if any(lo.big_endian for lo in layouts):
-        dec.append("    big = int.from_bytes(data, 'big')")
+    enc = ["def encode(values, counter):", f"    {args}, = values"]
+    pieces: list[list[str]] = [["counter << 8"]] + [[] for _ in words[1:]]
+    big_parts: list[str] = []
     outs = []
     for i, lo in enumerate(layouts):
-        v, word = f"v{i}", "big" if lo.big_endian else "little"
+        v = f"v{i}"
         namespace.update({
             f"_name{i}": lo.name, f"_lo{i}": lo.minimum, f"_hi{i}": lo.maximum, f"_scale{i}": lo.scale,
             f"_offset{i}": lo.offset, f"_rawlo{i}": lo.raw_min, f"_rawhi{i}": lo.raw_max,
+            f"_saturate{i}": functools.partial(_saturate, name, lo.name, lo.minimum, lo.maximum),
         })
+        zero_offset = lo.offset == 0 and lo.scale > 0
         if lo.physical:
-            enc += [
-                f"    if type({v}) is not float: {v} = _real(_name{i}, {v})",
-                f"    if {v} - {v} != 0.0: raise _refusal(_name{i}, {v}, 'is not finite')",  # NaN and +-inf
-                *([f"    {v} = ({v} + _PI) % _TWO_PI - _PI"] if lo.wraps_angle else []),
-                f"    if {v} < _lo{i}: {v} = _lo{i}",
-                f"    elif {v} > _hi{i}: {v} = _hi{i}",
-                f"    r = round(({v} - _offset{i}) / _scale{i})",
-                f"    if r < _rawlo{i}: r = _rawlo{i}",
-                f"    elif r > _rawhi{i}: r = _rawhi{i}",
-                f"    {word} |= (r & {lo.mask}) << {lo.shift}",
-            ]
+            enc.append(f"    if type({v}) is not float: {v} = _real(_name{i}, {v})")
+            if lo.wraps_angle:  # wrapping turns +-inf into NaN: refuse before, naming the value sent
+                enc += [
+                    f"    if {v} - {v} != 0.0: raise _refusal(_name{i}, {v}, 'is not finite')",
+                    f"    {v} = ({v} + _PI) % _TWO_PI - _PI",
+                ]
+            enc.append(f"    if not _lo{i} <= {v} <= _hi{i}: {v} = _saturate{i}({v})")  # NaN/inf raise there
+            enc.append(f"    r{i} = round({v} / _scale{i})" if zero_offset else f"    r{i} = round(({v} - _offset{i}) / _scale{i})")
+            if not _rounds_inside_raw_range(lo):
+                enc += [f"    if r{i} < _rawlo{i}: r{i} = _rawlo{i}", f"    elif r{i} > _rawhi{i}: r{i} = _rawhi{i}"]
         else:
             enc += [
                 f"    if type({v}) is bool or not isinstance({v}, int) or not _lo{i} <= {v} <= _hi{i}:",
                 f"        raise _refusal(_name{i}, {v}, 'must be an int in {int(lo.minimum)}..{int(lo.maximum)}')",
-                f"    {word} |= (int({v}) & {lo.mask}) << {lo.shift}",
+                f"    r{i} = int({v})",
             ]
-        raw = f"(({word} >> {lo.shift}) & {lo.mask})"
+        if lo.big_endian:
+            big_parts.append(f"(r{i} & {lo.mask}) << {lo.shift}")
+            raw = f"(big >> {lo.shift} & {lo.mask})"
+        else:
+            raw_pieces = []
+            for j, (u, width) in enumerate(zip(words, widths)):
+                first, last = max(lo.shift, 16 * j), min(lo.shift + lo.length, 16 * j + width)
+                if first >= last:
+                    continue
+                bits = (1 << (last - first)) - 1
+                at = first - 16 * j  # bit of the piece in word j; first - lo.shift: its bit in the signal
+                pieces[j].append(_shifted(f"({_shifted(f'r{i}', lo.shift - first)} & {bits})", at))
+                taken = _shifted(u, -at) if at + last - first == width else f"({_shifted(u, -at)} & {bits})"
+                raw_pieces.append(_shifted(taken, first - lo.shift))
+            raw = f"({' | '.join(raw_pieces)})"
         if lo.is_signed:
             sign = 1 << (lo.length - 1)
             raw = f"(({raw} ^ {sign}) - {sign})"  # two's complement sign extension
-        outs.append(f"{raw} * _scale{i} + _offset{i}" if lo.physical else raw)
-    if any(lo.big_endian for lo in layouts):
-        enc.append(f"    little |= int.from_bytes(big.to_bytes({length}, 'big'), 'little')")
-    enc += [
-        f"    register = _SEED",
-        f"    for byte in little.to_bytes({length}, 'little')[1:]:",
-        f"        register = _TABLE[register ^ byte]",
-        f"    return (little | register).to_bytes({length}, 'little')",
-    ]
-    dec.append(f"    return ({', '.join(outs)},)")
-    return "\n".join(enc + [""] + dec) + "\n", namespace
+        if not lo.physical:
+            outs.append(raw)
+        else:
+            outs.append(f"{raw} * _scale{i}" if zero_offset else f"{raw} * _scale{i} + _offset{i}")
+    if motorola:
+        little = " | ".join(_shifted(f"({' | '.join(p)})", 16 * j) for j, p in enumerate(pieces) if p)
+        enc += [
+            f"    little = {little} | int.from_bytes(({' | '.join(big_parts)}).to_bytes({length}, 'big'), 'little')",
+            f"    {', '.join(words)}, = _words(little.to_bytes({length}, 'little'))",
+        ]
+    else:
+        enc += [f"    {u} = {' | '.join(p) or '0'}" for u, p in zip(words, pieces)]
+    enc.append(f"    return _pack(u0 | (_K ^ {crc}), {', '.join(words[1:])})")
+    values = ([f"    big = int.from_bytes(data, 'big')"] if motorola else []) + [f"    return ({', '.join(outs)},)"]
+    dec = ["def decode_values(data):", unpack, *values]
+    checked = ["def decode_checked(data):", unpack, f"    if {crc} != _K:", "        return None", *values]
+    check = ["def crc_ok(data):", unpack, f"    return {crc} == _K"]
+    return "\n".join(enc + [""] + dec + [""] + checked + [""] + check) + "\n", namespace
+
+
+def _shifted(term: str, left: int) -> str:
+    """``term`` shifted left by ``left`` bits (right for a negative count), as source text."""
+    if left == 0:
+        return term
+    return f"({term} << {left})" if left > 0 else f"({term} >> {-left})"
+
+
+def _rounds_inside_raw_range(lo: SignalLayout) -> bool:
+    """True when every value saturated to [minimum, maximum] rounds to a raw value in range.
+
+    Subtraction, division and ``round`` are monotonic, so the two range ends bound every result.
+    """
+    ends = [round((x - lo.offset) / lo.scale) for x in (lo.minimum, lo.maximum)]
+    return lo.raw_min <= min(ends) and max(ends) <= lo.raw_max
+
+
+def _saturate(message: str, name: str, minimum: float, maximum: float, value: float) -> float:
+    """``value`` (outside [minimum, maximum] or NaN) saturated; non-finite values are refused."""
+    if value - value != 0.0:  # NaN and +-inf
+        raise _refusal(message, name, value, "is not finite")
+    return minimum if value < minimum else maximum
 
 
 def _as_real(message: str, name: str, value: object) -> float:

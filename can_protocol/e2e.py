@@ -25,6 +25,7 @@ Library", SWS E2ELibrary, and "Specification of CRC Routines", SWS CRCLibrary):
 from __future__ import annotations
 
 import enum
+import functools
 from collections.abc import Iterable
 
 CRC8_POLY = 0x1D
@@ -84,6 +85,52 @@ def p01_crc(data_id: int, data: bytes) -> int:
 def p01_seed(data_id: int) -> int:
     """CRC register after the data ID bytes (mode BOTH): ``p01_crc`` = register run over data[1:] from it."""
     return crc8_register((data_id & 0xFF, data_id >> 8), 0x00)
+
+
+def p01_check_constant(data_id: int, length: int) -> int:
+    """K of :func:`p01_word_tables` for ``data_id`` and ``length``-byte frames: the register after
+    the data ID and ``length - 1`` zero bytes, i.e. the CRC of an all-zero frame body."""
+    return crc8_register(bytes(length - 1), p01_seed(data_id))
+
+
+@functools.cache
+def p01_word_tables(length: int) -> tuple[tuple[int, ...], ...]:
+    """Per-position tables of the profile 1 check of a ``length``-byte frame, 16 bits at a time.
+
+    The CRC register is linear over GF(2) in its start value and its data (one step,
+    ``CRC8_TABLE[register ^ byte]``, is: the table of a linear shift register is linear), so the
+    register run over data[1:] from the data-ID seed is the XOR of the register run over zeros from
+    the seed (:func:`p01_check_constant`) and of one term per data byte, that byte's own
+    contribution with zeros elsewhere. Grouping the frame's bytes into little-endian 16-bit words
+    w_j = f[2j] | f[2j+1] << 8 (an odd last byte is a word of its own) and letting byte 0, the CRC,
+    contribute itself:
+
+        f[0] ^ crc8_register(f[1:], seed) == K ^ tables[0][w_0] ^ tables[1][w_1] ^ ...
+
+    So a frame's CRC is right iff the XOR of the looked-up words equals K, and the CRC of a frame
+    whose byte 0 is zero is K ^ that XOR: ceil(length / 2) lookups without a data-dependent chain
+    instead of length - 1 chained steps. Tuples of small ints (the fastest subscript in CPython);
+    a 16-bit table is 64 Ki entries (512 KiB of references), built once per frame length.
+    """
+    if not 2 <= length <= 8:
+        raise ValueError(f"length={length!r} out of range 2..8 bytes")
+    per_byte = [tuple(range(256))]  # byte 0 (the CRC) enters the check as itself
+    for position in range(1, length):
+        zeros_before, zeros_after = bytes(position - 1), bytes(length - 1 - position)
+        per_byte.append(tuple(crc8_register(zeros_before + bytes((b,)) + zeros_after, 0x00) for b in range(256)))
+    tables = []
+    for j in range(0, length, 2):
+        low = per_byte[j]
+        if j + 1 == length:
+            tables.append(low)
+        else:
+            tables.append(tuple([high ^ lo for high in per_byte[j + 1] for lo in low]))
+    return tuple(tables)
+
+
+def p01_word_format(length: int) -> str:
+    """The :mod:`struct` format splitting a ``length``-byte frame into the words of :func:`p01_word_tables`."""
+    return "<" + "H" * (length // 2) + "B" * (length % 2)
 
 
 def next_counter(counter: int) -> int:

@@ -232,6 +232,51 @@ def test_motorola_and_offset_signals_are_bit_exact_with_cantools(values: dict, c
     assert MIXED_CODEC.decode_values(payload) == tuple(reference[f] for f in MIXED_FIELDS)
 
 
+SHORT_DBC = """VERSION ""
+BU_: A
+BO_ 513 Short: 5 A
+ SG_ crc : 0|8@1+ (1,0) [0|255] "" A
+ SG_ counter : 8|4@1+ (1,0) [0|14] "" A
+ SG_ flag : 12|1@1+ (1,0) [0|1] "" A
+ SG_ angle : 13|27@1- (1e-06,0) [-60|60] "" A
+BA_DEF_ BO_ "E2E_DataID" INT 0 65535;
+BA_DEF_DEF_ "E2E_DataID" 0;
+BA_ "E2E_DataID" BO_ 513 4242;
+"""
+SHORT = cantools.database.load_string(SHORT_DBC, database_format="dbc").get_message_by_name("Short")
+SHORT_FIELDS = ("flag", "angle")
+SHORT_CODEC = MessageCodec(SHORT, SHORT_FIELDS)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    values=st.fixed_dictionaries({f: _value_strategy(SHORT.get_signal_by_name(f)) for f in SHORT_FIELDS}),
+    counter=st.integers(0, 14),
+    payload=st.binary(min_size=5, max_size=5),
+)
+def test_odd_length_frames_are_bit_exact_with_cantools(values: dict, counter: int, payload: bytes) -> None:
+    # 5 bytes: the last 16-bit word of the codec is a single byte, the signal spans three words.
+    fast = SHORT_CODEC.encode(tuple(values[f] for f in SHORT_FIELDS), counter)
+    assert fast == _cantools_frame(SHORT, values, counter, 4242)
+    reference = SHORT.decode(payload, decode_choices=False)
+    assert SHORT_CODEC.decode_values(payload) == tuple(reference[f] for f in SHORT_FIELDS)
+
+
+CODECS = [PROTO.codec(t) for t in MESSAGE_TYPES] + [MIXED_CODEC, SHORT_CODEC]
+
+
+@pytest.mark.parametrize("codec", CODECS, ids=lambda c: c.name)
+@settings(max_examples=200, deadline=None)
+@given(data=st.data(), crc_right=st.booleans())
+def test_checked_decode_is_the_crc_check_then_the_decode(codec: MessageCodec, data: st.DataObject, crc_right: bool) -> None:
+    payload = data.draw(st.binary(min_size=codec.length, max_size=codec.length))
+    if crc_right:
+        payload = bytes([p01_crc(codec.data_id, payload)]) + payload[1:]
+    crc_ok = payload[0] == p01_crc(codec.data_id, payload)
+    assert codec.crc_ok(payload) is crc_ok
+    assert codec.decode_checked(payload) == (codec.decode_values(payload) if crc_ok else None)
+
+
 @pytest.mark.parametrize(
     ("signal_lines", "match"),
     [

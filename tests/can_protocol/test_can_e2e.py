@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -13,8 +15,11 @@ from can_protocol.e2e import (
     crc8_register,
     crc8_sae_j1850,
     next_counter,
+    p01_check_constant,
     p01_crc,
     p01_seed,
+    p01_word_format,
+    p01_word_tables,
 )
 
 
@@ -50,6 +55,21 @@ def test_p01_crc_matches_independent_vectors(frame: bytes, crc: int) -> None:
 @given(st.integers(0, 0xFFFF), st.binary(min_size=2, max_size=8))
 def test_p01_seed_shortcut_equals_the_specified_chaining(data_id: int, frame: bytes) -> None:
     assert crc8_register(frame[1:], p01_seed(data_id)) == p01_crc(data_id, frame)
+
+
+@given(st.integers(0, 0xFFFF), st.binary(min_size=2, max_size=8))
+def test_p01_word_tables_equal_the_specified_chaining(data_id: int, frame: bytes) -> None:
+    # The codec's CRC: XOR of one lookup per 16-bit word (linearity over GF(2)), no chained steps.
+    check = p01_check_constant(data_id, len(frame))
+    for table, word in zip(p01_word_tables(len(frame)), struct.unpack(p01_word_format(len(frame)), frame), strict=True):
+        check ^= table[word]
+    assert check == frame[0] ^ p01_crc(data_id, frame)
+
+
+@pytest.mark.parametrize("length", [1, 9])
+def test_p01_word_tables_refuse_lengths_beyond_classic_can(length: int) -> None:
+    with pytest.raises(ValueError, match="length"):
+        p01_word_tables(length)
 
 
 def test_p01_crc_rejects_data_id_beyond_16_bits() -> None:
