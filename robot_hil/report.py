@@ -26,7 +26,8 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
 
     ``loop_latency_us`` is the wall time from an encoder frame sent by the drive to the torque
     frame that answers it (bus, service and law), over the cycles that got an answer.
-    ``real_time_factor`` is simulated time over the wall time of the closed loop.
+    ``real_time_factor`` is simulated time over the wall time of the drive's cycles (the closed
+    loop; ``wall_s`` is the whole run with start-up).
     """
     cfg = result.config
     sc = cfg.scenario
@@ -44,7 +45,8 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
         "cycles": len(drive.rows),
         "simulated_s": simulated_s,
         "wall_s": result.wall_s,
-        "real_time_factor": simulated_s / result.wall_s if result.wall_s > 0 else math.inf,
+        "loop_wall_s": drive.wall_s,
+        "real_time_factor": simulated_s / drive.wall_s if drive.wall_s > 0 else math.inf,
         "tracking": tracking_metrics(result.controller),
         "law_updates": len(result.controller.t_s),
         "frames_by_type": dict(sorted(result.frames_by_type.items())),
@@ -144,7 +146,7 @@ def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
     return "\n".join([
         f"HIL {metrics['scenario']} ({metrics['controller']}), {metrics['clock']} clock, {metrics['bus']['interface']} bus: "
         f"{metrics['cycles']} cycles at {1.0 / metrics['control_period_s']:g} Hz, {metrics['simulated_s']:g} s simulated "
-        f"in {metrics['wall_s']:.2f} s (real-time factor {metrics['real_time_factor']:.1f}x)",
+        f"in {metrics['loop_wall_s']:.2f} s (real-time factor {metrics['real_time_factor']:.1f}x)",
         f"  posture error ||e||:   below {tr['threshold']:g} from {_fmt(tr['posture_settling_s'], ' s')}, "
         f"final {_fmt(tr['final_posture_error'])}, IAE {_fmt(tr['iae_posture'])}",
         f"  velocity error ||eta||: below {tr['threshold']:g} from {_fmt(tr['velocity_settling_s'], ' s')}, "

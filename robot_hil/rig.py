@@ -350,46 +350,85 @@ def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 20.0) -> int:
     return int(proc.returncode)
 
 
-def run_processes(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigResult:
-    """Each side its own OS process on ``cfg.interface``/``cfg.channel``; this process logs the bus."""
-    scenario_path, service_path = write_run_files(cfg, out_dir)
-    trace_path = out_dir / "drive.npz"
-    protocol = CanProtocol()
-    listener = open_listener(cfg.interface, str(cfg.channel))
-    recorder = FrameRecorder(out_dir / FRAME_LOG, protocol)
-    service_log = open(out_dir / "service.log", "wb")
-    service = drive = None
-    try:
-        wall0 = time.perf_counter()
-        service = subprocess.Popen(
-            python_command("controller_service.cli", "run", "--config", str(service_path)),
-            stdout=service_log, stderr=subprocess.STDOUT,
+class ProcessRig:
+    """The two processes of a multi-process run, and this process's listener writing the frame log.
+
+    ``with ProcessRig(cfg, out_dir) as rig:`` starts ``controller-service run`` and then
+    ``robot-hil drive`` (which waits for the service's first heartbeat); ``pump`` records frames
+    while they run; leaving the block stops whatever still runs (SIGTERM) and closes the log.
+    """
+
+    def __init__(self, cfg: RigConfig, out_dir: Path, progress: bool = False) -> None:
+        self.cfg = cfg
+        self.out_dir = out_dir
+        self.scenario_path, self.service_path = write_run_files(cfg, out_dir)
+        self.trace_path = out_dir / "drive.npz"
+        self.progress = progress
+        self.service: subprocess.Popen[bytes]
+        self.drive: subprocess.Popen[bytes]
+
+    def __enter__(self) -> ProcessRig:
+        self.listener = open_listener(self.cfg.interface, str(self.cfg.channel))
+        self.recorder = FrameRecorder(self.out_dir / FRAME_LOG, CanProtocol())
+        self._service_log = open(self.out_dir / "service.log", "wb")
+        self.service = subprocess.Popen(
+            python_command("controller_service.cli", "run", "--config", str(self.service_path)),
+            stdout=self._service_log, stderr=subprocess.STDOUT,
         )
-        drive = subprocess.Popen(drive_command(cfg, scenario_path, trace_path, progress))
-        while drive.poll() is None:
-            recorder.drain(listener, 0.05)
-            if service.poll() is not None:
-                break
-        drive_rc = drive.wait()
+        try:
+            self.drive = subprocess.Popen(drive_command(self.cfg, self.scenario_path, self.trace_path, self.progress))
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def pump(self, until: Callable[[can.Message], bool] | None = None, timeout_s: float = math.inf) -> bool:
+        """Record frames until ``until(frame)`` holds (True), or either process exits or ``timeout_s`` passes (False)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.listener.recv(0.05)
+            if msg is not None:
+                self.recorder(msg)
+                if until is not None and until(msg):
+                    return True
+            elif self.drive.poll() is not None or self.service.poll() is not None:
+                return False
+        return False
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            for proc in (getattr(self, "drive", None), self.service):
+                if proc is not None:
+                    stop_process(proc)
+            self.recorder.drain(self.listener, 0.2)
+        finally:
+            self.recorder.close()
+            self.listener.shutdown()
+            self._service_log.close()
+
+
+def run_processes(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigResult:
+    """Each side its own OS process on ``cfg.interface``/``cfg.channel``; this process logs the bus.
+
+    The drive runs the scenario to its end; then the service gets SIGTERM (it commands zero
+    torque and exits 0). The controller's trace comes from ``replay_controller`` on the log.
+    """
+    with ProcessRig(cfg, out_dir, progress) as rig:
+        wall0 = time.perf_counter()
+        rig.pump()
         wall = time.perf_counter() - wall0
-        service_rc = stop_process(service)
-        recorder.drain(listener, 0.2)
-    finally:
-        for proc in (drive, service):
-            if proc is not None:
-                stop_process(proc)
-        recorder.close()
-        listener.shutdown()
-        service_log.close()
+        if rig.service.poll() is not None:
+            raise RuntimeError(f"controller-service exited early with {rig.service.returncode} (see {out_dir / 'service.log'})")
+        drive_rc = rig.drive.wait()
+        service_rc = stop_process(rig.service)
     if drive_rc != 0:
         raise RuntimeError(f"robot-hil drive exited with {drive_rc}")
     if service_rc != 0:
         raise RuntimeError(f"controller-service exited with {service_rc} (see {out_dir / 'service.log'})")
-    trace = DriveTrace.load(trace_path)
-    config = ServiceConfig.from_toml(service_path)
+    config = ServiceConfig.from_toml(rig.service_path)
     replayed, loop, mismatch = replay_controller(can.LogReader(str(out_dir / FRAME_LOG)), config, cfg.scenario)
     return RigResult(
-        cfg, trace, replayed, recorder.by_type, loop.rejected(), transitions(loop), wall,
+        cfg, DriveTrace.load(rig.trace_path), replayed, rig.recorder.by_type, loop.rejected(), transitions(loop), wall,
         extra={"replay_max_torque_mismatch_Nm": mismatch, "service_exit_code": service_rc},
     )
 

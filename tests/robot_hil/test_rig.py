@@ -85,8 +85,8 @@ def test_five_percent_frame_loss_still_converges(fmu_path: Path, tmp_path: Path)
     assert tracking_metrics(result.controller)["iae_posture"] < 1.5 * clean["iae_posture"]
     # Three commands missing in a row (lost feedback or lost answers) trip the 2-period watchdog;
     # the service stops on the drive's FAULT status and resumes once the drive is enabled again.
-    *during, shutdown = result.service_transitions
-    assert shutdown["reason"] == "OPERATOR" and during[-1]["new"] == "RUNNING"
+    during = [t for t in result.service_transitions if t["reason"] != "OPERATOR"]
+    assert during[-1]["new"] == "RUNNING"
     assert {t["reason"] for t in during if t["new"] == "SAFE_STOP"} <= {"DRIVE_FAULT"}
 
 

@@ -1,0 +1,86 @@
+"""HIL over SocketCAN: drive emulator (the plant FMU) and controller service as two OS processes on vcan0.
+
+Lockstep clock and a short slow-circle run at 100 Hz, so nothing depends on how fast the machine
+(or the VM, where Python runs about 18x slower) is; no wall-clock assertions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import can
+import pytest
+
+from can_protocol import CanProtocol, EncoderFeedback, TorqueCommand
+from controller_service.metrics import posture_error_norm, tracking_metrics
+from controller_service.scenario import scenario_preset
+from controller_service.simulation import simulate
+from robot_hil.rig import FRAME_LOG, RigConfig, RigResult, default_drive_config, run_processes
+
+SCENARIO = replace(scenario_preset("slow-circle"), duration_s=6.0, control_period_s=0.01)
+
+
+def socketcan_rig(fmu_path: Path, channel: str, **drive: object) -> RigConfig:
+    """Lockstep over SocketCAN with generous wall-time margins (a slow VM must not trip a timeout)."""
+    return RigConfig(
+        SCENARIO, fmu_path, default_drive_config(SCENARIO, **drive), clock="lockstep", lockstep_wait_s=5.0,
+        interface="socketcan", channel=channel, feedback_timeout_s=3.0,
+    )
+
+
+@pytest.fixture(scope="module")
+def clean_run(fmu_path: Path, vcan_channel: str, tmp_path_factory: pytest.TempPathFactory) -> tuple[RigResult, Path]:
+    out = tmp_path_factory.mktemp("hil-vcan")
+    return run_processes(socketcan_rig(fmu_path, vcan_channel), out), out
+
+
+def test_closed_loop_converges(clean_run) -> None:
+    result, _ = clean_run
+    e = posture_error_norm(result.controller)
+    assert len(result.drive.rows) == round(SCENARIO.duration_s / SCENARIO.control_period_s)
+    assert len(result.controller.t_s) == len(result.drive.rows)  # one law update per cycle
+    assert e[-1] < 0.35 * e[0]
+    assert result.drive.frames_received["TorqueCommand"] == result.drive.frames_sent["EncoderFeedback"]
+
+
+def test_iae_within_ten_percent_of_the_in_process_simulation(clean_run) -> None:
+    result, _ = clean_run
+    # The replayed controller is the service's own computation: its torques equal the logged frames.
+    assert result.extra["replay_max_torque_mismatch_Nm"] == 0.0
+    hil = tracking_metrics(result.controller)["iae_posture"]
+    # Lockstep applies each answer over [t_k, t_k + T] like the simulation's zero-order hold, so the
+    # only difference is the protocol's quantization (no sample of delay to model).
+    sim = tracking_metrics(simulate(SCENARIO))["iae_posture"]
+    assert hil == pytest.approx(sim, rel=0.10)
+
+
+def test_sigterm_to_the_service_puts_a_zero_torque_frame_on_the_bus(clean_run) -> None:
+    result, out = clean_run
+    protocol = CanProtocol()
+    receiver = protocol.receiver()
+    values = [d.value for f in can.LogReader(str(out / FRAME_LOG)) if (d := receiver.decode(f)) is not None and d.value is not None]
+    last_feedback = max(i for i, v in enumerate(values) if isinstance(v, EncoderFeedback))
+    torques = [v for v in values[last_feedback + 1 :] if isinstance(v, TorqueCommand)]
+    # The answer to the last feedback, then the shutdown's zero torque (the rig stops the service with SIGTERM).
+    assert torques[-1] == TorqueCommand(0.0, 0.0)
+    assert any(t != TorqueCommand(0.0, 0.0) for t in torques[:-1])
+    assert result.extra["service_exit_code"] == 0
+
+
+def test_every_frame_is_in_the_log(clean_run) -> None:
+    result, _ = clean_run
+    for kind in ("EncoderFeedback", "PoseMeasurement", "DriveStatus"):
+        assert result.frames_by_type[kind] == result.drive.frames_sent[kind]
+    assert result.frames_by_type["TorqueCommand"] == result.drive.frames_sent["EncoderFeedback"] + 1
+    assert result.service_rejected == {} and dict(result.drive.rejected) == {}
+
+
+def test_five_percent_frame_loss_still_converges(fmu_path: Path, vcan_channel: str, tmp_path: Path) -> None:
+    result = run_processes(socketcan_rig(fmu_path, vcan_channel, loss_probability=0.05, seed=1), tmp_path)
+    assert sum(result.drive.frames_lost.values()) > 0
+    e = posture_error_norm(result.controller)
+    assert e[-1] < 0.5 * e[0]
+    during = [t for t in result.service_transitions if t["reason"] != "OPERATOR"]
+    assert during[-1]["new"] == "RUNNING"
+    assert {t["reason"] for t in during if t["new"] == "SAFE_STOP"} <= {"DRIVE_FAULT"}
