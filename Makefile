@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 OUT ?= out
 FMU := build/RobotPlant.fmu
 
-.PHONY: setup fmu demo test test-host test-vcan bench paper clean
+.PHONY: setup fmu demo test test-host test-vcan bench bench-vcan paper clean
 
 $(VENV)/.installed: pyproject.toml
 	@tools/ensure-system-deps.sh "$(PYTHON)"
@@ -36,6 +36,10 @@ test-vcan: fmu
 
 bench: fmu
 	$(PY) -m bench
+
+# The HIL's per-cycle cost over vcan against a bare python-can echo, where vcan0 is (natively or in the VM).
+bench-vcan: fmu
+	tools/vcan-exec.sh $(CURDIR)/$(PY) -m bench.bench_hil --vcan
 
 paper: setup
 	$(VENV)/bin/controller-service paper --out docs/paper
