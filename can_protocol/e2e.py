@@ -156,13 +156,19 @@ class E2EStatus(enum.Enum):
     WRONGDLC = "WRONGDLC"
     """Payload length differs from the DBC length: rejected before any other check."""
 
+    # Members are singletons compared by identity, so identity hashing is consistent with
+    # equality; it is a C slot, where Enum's default hashes the name in Python code (the
+    # receivers count every frame in Counters keyed by status).
+    __hash__ = object.__hash__
+
     @property
     def accepted(self) -> bool:
         """True when the frame's value may be used (OK, INITIAL, OKSOMELOST)."""
-        return self in _ACCEPTED
+        return self in ACCEPTED_STATUSES
 
 
-_ACCEPTED = frozenset({E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OKSOMELOST})
+ACCEPTED_STATUSES = frozenset({E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OKSOMELOST})
+"""The statuses whose frame value may be used (:attr:`E2EStatus.accepted`)."""
 
 
 class P01Checker:

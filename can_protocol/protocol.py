@@ -6,6 +6,8 @@ import collections
 import dataclasses
 import functools
 import math
+import operator
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from typing import Generic, TypeVar
@@ -14,7 +16,7 @@ import can
 import cantools
 
 from can_protocol.codec import MessageCodec
-from can_protocol.e2e import E2EStatus, P01Checker, next_counter
+from can_protocol.e2e import ACCEPTED_STATUSES, E2EStatus, P01Checker, next_counter
 from can_protocol.errors import ProtocolError
 from can_protocol.messages import MESSAGE_TYPES, Message
 
@@ -128,7 +130,7 @@ class CanProtocol:
         codec = self._codecs.get(message_type)
         if codec is None:
             raise ProtocolError(f"{message_type.__name__} is not a message of this protocol")
-        values = codec.decode_values(codec.encode(_field_values(msg, codec.fields), 0))
+        values = codec.decode_values(codec.encode(_values_getter(codec.fields)(msg), 0))
         out = message_type(*values)
         theta = getattr(msg, "theta_rad", None)
         if theta is not None:
@@ -136,15 +138,23 @@ class CanProtocol:
         return out
 
 
-def _field_values(msg: object, fields: tuple[str, ...]) -> tuple:
-    return tuple(getattr(msg, name) for name in fields)
+@functools.cache
+def _values_getter(fields: tuple[str, ...]) -> Callable[[object], tuple]:
+    """A function returning the ``fields`` of a message as a tuple (``attrgetter``, C speed)."""
+    if len(fields) == 1:
+        name = fields[0]
+        return lambda msg: (getattr(msg, name),)
+    return operator.attrgetter(*fields)
 
 
 class FrameSender:
     """Encodes messages into ``can.Message`` frames with E2E P01 CRC and alive counter."""
 
     def __init__(self, protocol: CanProtocol) -> None:
-        self._routes = {t: (protocol.frame_id(t), protocol.codec(t)) for t in protocol.message_types}
+        self._routes = {}
+        for t in protocol.message_types:
+            codec = protocol.codec(t)
+            self._routes[t] = (protocol.frame_id(t), codec.encode, codec.length, _values_getter(codec.fields))
         self._counters = dict.fromkeys(self._routes, 0)
 
     def encode(self, msg: Message, timestamp: float = 0.0) -> can.Message:
@@ -157,13 +167,11 @@ class FrameSender:
         route = self._routes.get(message_type)
         if route is None:
             raise ProtocolError(f"{message_type.__name__} is not a message of this protocol")
-        frame_id, codec = route
+        frame_id, encode, length, values = route
         counter = self._counters[message_type]
-        data = codec.encode(_field_values(msg, codec.fields), counter)
+        data = encode(values(msg), counter)
         self._counters[message_type] = next_counter(counter)
-        return can.Message(
-            timestamp=timestamp, arbitration_id=frame_id, is_extended_id=False, dlc=codec.length, data=data
-        )
+        return can.Message(timestamp=timestamp, arbitration_id=frame_id, is_extended_id=False, dlc=length, data=data)
 
 
 class FrameReceiver:
@@ -180,14 +188,17 @@ class FrameReceiver:
         except ValueError as exc:
             raise ProtocolError(str(exc)) from None
         self.max_delta_counter = max_delta_counter
-        self._routes = {
-            protocol.frame_id(t): (t, protocol.codec(t), checkers[t]) for t in protocol.message_types
-        }
         self._checkers = checkers
         self.counts: collections.Counter[E2EStatus] = collections.Counter()
         self.counts_by_type: dict[type, collections.Counter[E2EStatus]] = {
             t: collections.Counter() for t in protocol.message_types
         }
+        self._routes = {}
+        for t in protocol.message_types:
+            codec = protocol.codec(t)
+            rejections = {s: Decoded(None, s, t) for s in E2EStatus if not s.accepted}  # immutable: shared
+            self._routes[protocol.frame_id(t)] = (t, codec.decode_checked, codec.length, checkers[t],
+                                                  self.counts_by_type[t], rejections)
 
     def reset(self) -> None:
         """Forget every counter: the next valid frame of each type is INITIAL again (counts are kept)."""
@@ -200,19 +211,18 @@ class FrameReceiver:
         route = self._routes.get(m.arbitration_id)
         if route is None:
             return None
-        message_type, codec, checker = route
+        message_type, decode_checked, length, checker, type_counts, rejections = route
         data = m.data
-        if data is None or len(data) != codec.length or m.dlc != codec.length:
+        if data is None or len(data) != length or m.dlc != length:
             status = E2EStatus.WRONGDLC
-        elif not codec.crc_ok(data):
-            status = E2EStatus.WRONGCRC
         else:
-            status = checker.check_counter(data[1] & 0x0F)
+            values = decode_checked(data)  # None: wrong CRC
+            status = E2EStatus.WRONGCRC if values is None else checker.check_counter(data[1] & 0x0F)
         self.counts[status] += 1
-        self.counts_by_type[message_type][status] += 1
-        if not status.accepted:
-            return Decoded(None, status, message_type)
-        return Decoded(message_type(*codec.decode_values(bytes(data))), status, message_type)
+        type_counts[status] += 1
+        if status not in ACCEPTED_STATUSES:
+            return rejections[status]
+        return Decoded(message_type(*values), status, message_type)
 
 
 @functools.cache
