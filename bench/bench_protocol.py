@@ -60,15 +60,32 @@ def _codec_rows() -> list[Row]:
     payloads = [c.encode(v, 3) for c, v in zip(codecs, values)]
     dbc = [db.get_message_by_name(c.name) for c in codecs]
     signal_dicts = [dict(zip(c.fields, v)) for c, v in zip(codecs, values)]
+    seeds = [p01_seed(c.data_id) for c in codecs]
+
+    def fast_encode() -> None:
+        for codec, v in zip(codecs, values):
+            codec.encode(v, 3)
+
+    def fast_decode() -> None:
+        for codec, payload in zip(codecs, payloads):
+            codec.decode_checked(payload)  # E2E CRC check, then the values
+
+    def cantools_encode() -> None:  # cantools packs the signals; the CRC is the specified table loop
+        for message, seed, signals in zip(dbc, seeds, signal_dicts):
+            raw = bytearray(message.encode({"crc": 0, "counter": 3, **signals}, strict=True))
+            raw[0] = crc8_register(raw[1:], seed)
+
+    def cantools_decode() -> None:
+        for message, codec, payload in zip(dbc, codecs, payloads):
+            if codec.crc_ok(payload):
+                message.decode(payload)
 
     def fast_cycle() -> None:
         for codec, v, payload in zip(codecs, values, payloads):
             codec.encode(v, 3)
-            codec.decode_checked(payload)  # E2E CRC check, then the values
+            codec.decode_checked(payload)
 
-    seeds = [p01_seed(c.data_id) for c in codecs]
-
-    def cantools_cycle() -> None:  # cantools packs the signals; the CRC is the same table loop
+    def cantools_cycle() -> None:
         for message, codec, seed, signals, payload in zip(dbc, codecs, seeds, signal_dicts, payloads):
             raw = bytearray(message.encode({"crc": 0, "counter": 3, **signals}, strict=True))
             raw[0] = crc8_register(raw[1:], seed)
@@ -81,21 +98,28 @@ def _codec_rows() -> list[Row]:
         for msg in CYCLE:
             rx.decode(tx.encode(msg))
 
-    # Interleaved pairs, so that the load of a shared machine hits both sides alike.
-    pairs = [(median_per_call_s(fast_cycle, CALLS, repeats=1), median_per_call_s(cantools_cycle, CALLS // 5, repeats=1))
-             for _ in range(PAIRS)]
-    fast_s = statistics.median(f for f, _ in pairs)
-    cantools_s = statistics.median(c for _, c in pairs)
-    speedup = statistics.median(c / f for f, c in pairs)
+    fast_s, cantools_s, speedup = _interleaved(fast_cycle, cantools_cycle)
+    _, _, encode_speedup = _interleaved(fast_encode, cantools_encode)
+    _, _, decode_speedup = _interleaved(fast_decode, cantools_decode)
     frames_s = median_per_call_s(frame_cycle, CALLS)
     return [
         Row("protocol: encode+decode per cycle, fast codec", fast_s * 1e6, "us", note="torque+encoder+pose, E2E CRC"),
         Row("protocol: encode+decode per cycle, cantools", cantools_s * 1e6, "us", note="strict encode, same CRC"),
         Row("protocol: cantools / fast codec", speedup, "x", f">= {TARGET_SPEEDUP:g}x", speedup >= TARGET_SPEEDUP,
             f"same run, median of {PAIRS} interleaved pairs"),
+        Row("protocol: of which encode, cantools / fast codec", encode_speedup, "x", note="incl. CRC"),
+        Row("protocol: of which decode, cantools / fast codec", decode_speedup, "x", note="incl. CRC check"),
         Row("protocol: sender+receiver per cycle (can.Message)", frames_s * 1e6, "us",
             note="incl. can.Message construction and E2E state"),
     ]
+
+
+def _interleaved(fast: Callable[[], None], slow: Callable[[], None]) -> tuple[float, float, float]:
+    """(fast [s], slow [s], slow/fast): medians of interleaved pairs, so machine load hits both alike."""
+    pairs = [(median_per_call_s(fast, CALLS, repeats=1), median_per_call_s(slow, CALLS // 5, repeats=1))
+             for _ in range(PAIRS)]
+    return (statistics.median(f for f, _ in pairs), statistics.median(s for _, s in pairs),
+            statistics.median(s / f for f, s in pairs))
 
 
 def _bus_load_rows() -> list[Row]:
