@@ -298,6 +298,11 @@ class DriveEmulator:
             flags |= DriveFault.TORQUE_LIMITED
         return tau_r, tau_l, DriveState.ENABLED, flags
 
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time of the current cycle, k T [s]."""
+        return self._k * self.config.control_period_s
+
     def wait_for_controller(self, timeout_s: float) -> None:
         """Block until a controller heartbeat is seen, so that no cycle runs before the controller listens.
 

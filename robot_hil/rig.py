@@ -76,8 +76,10 @@ class RigConfig:
     channel: str | None = None
     """python-can channel (e.g. "vcan0"); None on the virtual bus (a private channel is made)."""
     feedback_timeout_s: float | None = None
-    """The service's stale-feedback timeout [s]; None: 0.5 s in lockstep (wall time is not sim
-    time there), else max(5 T, 0.05 s)."""
+    """The service's stale-feedback timeout [s]; None: 5 s in lockstep, else max(5 T, 0.05 s).
+    In lockstep on the virtual bus the service's timers run on the drive's simulated time; as
+    separate processes they run on the wall clock, where a lockstep cycle may take any time (a
+    loaded machine, a VM), hence the long default."""
 
     def __post_init__(self) -> None:
         if self.clock not in ("lockstep", "realtime"):
@@ -112,7 +114,7 @@ def service_config_dict(cfg: RigConfig) -> dict[str, Any]:
     x0, y0, th0 = sc.reference_pose0 if sc.reference_pose0 is not None else (0.0, 0.0, 0.0)
     timeout = cfg.feedback_timeout_s
     if timeout is None:
-        timeout = 0.5 if cfg.clock == "lockstep" else max(5.0 * T, 0.05)
+        timeout = 5.0 if cfg.clock == "lockstep" else max(5.0 * T, 0.05)
     doc: dict[str, Any] = {
         "controller": {"kind": sc.controller, **sc.controller_config.to_dict()},  # type: ignore[union-attr]
         "control": {
@@ -274,15 +276,18 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigRes
     config = ServiceConfig.from_dict(service_config_dict(cfg))
     service_bus = can.Bus(interface="virtual", channel=channel)
     drive_bus = can.Bus(interface="virtual", channel=channel)
+    drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, cfg.make_clock(), cfg.drive, protocol)
+    # Lockstep: the service's timers (feedback timeout, heartbeat) run on simulated time, so that a
+    # stall of this machine cannot change the run; real time: the wall clock, as on a robot.
+    clock = (lambda: drive.sim_time_s) if cfg.clock == "lockstep" else time.monotonic
     recorder = FrameRecorder(out_dir / FRAME_LOG, protocol)
     controller = RecordingController(sc.make_controller(), sc.control_period_s)
+    loop = ControlLoop(config, service_bus, controller, sc.make_reference(), protocol=protocol, frame_log=recorder,
+                       clock=clock, logger=quiet_logger())
     stop = threading.Event()
+    service = threading.Thread(target=loop.run, args=(stop,), name="controller-service", daemon=True)
     tick, close_bar = progress_bar(cfg.n_cycles, progress)
     try:
-        loop = ControlLoop(config, service_bus, controller, sc.make_reference(), protocol=protocol, frame_log=recorder,
-                           logger=quiet_logger())
-        service = threading.Thread(target=loop.run, args=(stop,), name="controller-service", daemon=True)
-        drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, cfg.make_clock(), cfg.drive, protocol)
         wall0 = time.perf_counter()
         service.start()
         drive.wait_for_controller(CONTROLLER_WAIT_S)
@@ -291,10 +296,11 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigRes
     finally:
         stop.set()
         close_bar()
-    service.join()
-    recorder.close()
-    drive_bus.shutdown()
-    service_bus.shutdown()
+        if service.is_alive():
+            service.join()
+        recorder.close()
+        drive_bus.shutdown()
+        service_bus.shutdown()
     return RigResult(cfg, trace, controller.trace(), recorder.by_type, loop.rejected(), transitions(loop), wall)
 
 
@@ -383,7 +389,9 @@ class ProcessRig:
         return self
 
     def pump(self, until: Callable[[can.Message], bool] | None = None, timeout_s: float = math.inf) -> bool:
-        """Record frames until ``until(frame)`` holds (True), or either process exits or ``timeout_s`` passes (False)."""
+        """Record frames until ``until(frame)`` holds (True), or until a process that was running
+        when ``pump`` was called exits or ``timeout_s`` passes (False)."""
+        running = [p for p in (self.drive, self.service) if p.poll() is None]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             msg = self.listener.recv(0.05)
@@ -391,7 +399,7 @@ class ProcessRig:
                 self.recorder(msg)
                 if until is not None and until(msg):
                     return True
-            elif self.drive.poll() is not None or self.service.poll() is not None:
+            elif any(p.poll() is not None for p in running):
                 return False
         return False
 
