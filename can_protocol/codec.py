@@ -180,9 +180,15 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
     tables = p01_word_tables(length)
     widths = [min(16, 8 * length - 16 * j) for j in range(len(tables))]
     words = [f"u{j}" for j in range(len(tables))]
-    layout = struct.Struct(p01_word_format(length))
+    layout = p01_word_format(length)
+    # A signed signal in the frame's top bits is read through a signed last word, whose sign
+    # extension is then free; its check-table index is negative, and Python's negative index
+    # into the 2**width-entry table is the same entry as the unsigned word's.
+    top_signed = any(lo.is_signed and not lo.big_endian and lo.shift + lo.length == 8 * length for lo in layouts)
     namespace: dict = {
-        "_K": p01_check_constant(data_id, length), "_words": layout.unpack, "_pack": layout.pack,
+        "_K": p01_check_constant(data_id, length),
+        "_pack": struct.Struct(layout).pack, "_unsigned_words": struct.Struct(layout).unpack,
+        "_words": struct.Struct(layout[:-1] + layout[-1].lower() if top_signed else layout).unpack,
         **{f"_W{j}": table for j, table in enumerate(tables)},
         "_PI": math.pi, "_TWO_PI": _TWO_PI,
         "_real": functools.partial(_as_real, name), "_refusal": functools.partial(_refusal, name),
@@ -235,7 +241,7 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
                 taken = _shifted(u, -at) if at + last - first == width else f"({_shifted(u, -at)} & {bits})"
                 raw_pieces.append(_shifted(taken, first - lo.shift))
             raw = f"({' | '.join(raw_pieces)})"
-        if lo.is_signed:
+        if lo.is_signed and not (top_signed and lo.shift + lo.length == 8 * length):
             sign = 1 << (lo.length - 1)
             raw = f"(({raw} ^ {sign}) - {sign})"  # two's complement sign extension
         if not lo.physical:
@@ -246,7 +252,7 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
         little = " | ".join(_shifted(f"({' | '.join(p)})", 16 * j) for j, p in enumerate(pieces) if p)
         enc += [
             f"    little = {little} | int.from_bytes(({' | '.join(big_parts)}).to_bytes({length}, 'big'), 'little')",
-            f"    {', '.join(words)}, = _words(little.to_bytes({length}, 'little'))",
+            f"    {', '.join(words)}, = _unsigned_words(little.to_bytes({length}, 'little'))",
         ]
     else:
         enc += [f"    {u} = {' | '.join(p) or '0'}" for u, p in zip(words, pieces)]
