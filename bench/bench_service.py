@@ -27,6 +27,7 @@ from controller_service.law import make_controller, make_reference
 from controller_service.law.types import Measurement
 from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
+from controller_service.service.odometry import Pose, PoseEstimator
 
 TARGET_RATIO = 2.0
 CYCLES = 2000
@@ -102,8 +103,8 @@ def _feedback_frames(n: int) -> list[tuple[can.Message, can.Message]]:
     return frames
 
 
-def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, float, float]:
-    """Median per-set cost [us] in one thread: whole ``handle``, protocol codec alone, law + reference alone."""
+def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, float, float, float]:
+    """Median per-set cost [us] in one thread: whole ``handle``, protocol codec, law + reference, pose estimator."""
     n = CYCLES
 
     def handle() -> float:
@@ -135,7 +136,18 @@ def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, flo
             controller.update(reference.sample(k * 1e-3), m, 1e-3)
         return (time.perf_counter() - t0) / n
 
-    return tuple(statistics.median(f() for _ in range(5)) * 1e6 for f in (handle, codec, law))  # type: ignore[return-value]
+    def odometry() -> float:
+        pose = config.pose
+        estimator = PoseEstimator(pose.source, pose.max_propagation_s,
+                                  Pose(pose.initial_axle_x_m, pose.initial_axle_y_m, pose.initial_theta_rad))
+        poses = [PoseMeasurement(0.5 * math.sin(0.5e-3 * k), 1.0 - 0.5 * math.cos(0.5e-3 * k), 0.5e-3 * k) for k in range(n)]
+        t0 = time.perf_counter()
+        for m in poses:
+            estimator.on_pose_frame(m)
+            estimator.advance(0.5, 0.5, 1e-3, 0.1)
+        return (time.perf_counter() - t0) / n
+
+    return tuple(statistics.median(f() for _ in range(5)) * 1e6 for f in (handle, codec, law, odometry))  # type: ignore[return-value]
 
 
 def run() -> list[Row]:
@@ -151,7 +163,7 @@ def run() -> list[Row]:
     quiet = logging.getLogger("bench.service")
     quiet.addHandler(logging.NullHandler())
     quiet.propagate = False
-    handle_us, codec_us, law_us = _split_us(config, quiet)
+    handle_us, codec_us, law_us, odometry_us = _split_us(config, quiet)
 
     def service(bus: can.BusABC, stop: threading.Event) -> None:
         loop = ControlLoop.from_config(config, bus, logger=quiet)
@@ -178,5 +190,7 @@ def run() -> list[Row]:
         Row("service: handle() per feedback set, one thread", handle_us, "us", note="pose + encoder frame, no bus"),
         Row("service: of which protocol codec", codec_us, "us", note="2 decodes + 1 encode (can_protocol)"),
         Row("service: of which law update + reference", law_us, "us"),
-        Row("service: of which service glue", handle_us - codec_us - law_us, "us", note="odometry, states, counters"),
+        Row("service: of which pose estimator", odometry_us, "us", note="pose frame + advance (odometry)"),
+        Row("service: of which service glue", handle_us - codec_us - law_us - odometry_us, "us",
+            note="loop code: states, counters, clocks, Measurement"),
     ]
