@@ -5,9 +5,10 @@
   threads, frame log on, no plot). Real-time factor = simulated time / wall time of the process,
   start-up included. Target: at least 10x.
 * ``run_vcan()`` (``make bench-vcan``, in the vcan VM or wherever vcan0 exists): the same loop with
-  each side its own process on vcan0; per-cycle cost = the drive's loop wall time / cycles, against
-  the bare python-can echo round trip (``bench.vcan_echo``, thread mode) measured in the same
-  machine right after. Target: at most 2x.
+  each side its own process on vcan0; per-cycle cost = the drive's loop wall time / cycles, once
+  as ``robot-hil run`` does it (a third process logs every frame) and once the two processes
+  alone, against the bare python-can echo round trip (``bench.vcan_echo``, thread mode) measured
+  in the same machine right after. Target (two processes alone): at most 2x.
 """
 
 from __future__ import annotations
@@ -24,6 +25,17 @@ from pathlib import Path
 
 from bench.__main__ import HEADER
 from bench.common import Row
+from controller_service.scenario import scenario_preset
+from robot_hil.drive_emulator import DriveTrace
+from robot_hil.rig import (
+    RigConfig,
+    default_drive_config,
+    drive_command,
+    python_command,
+    run_processes,
+    stop_process,
+    write_run_files,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 FMU = REPO / "build" / "RobotPlant.fmu"
@@ -58,26 +70,40 @@ def run() -> list[Row]:
     ]
 
 
+def _loop_alone_per_cycle_s(cfg: RigConfig, out: Path) -> float:
+    """Drive loop wall time per cycle of the two processes with nothing else on the bus (no rig listener)."""
+    scenario_path, service_path = write_run_files(cfg, out)
+    trace_path = out / "drive.npz"
+    service = subprocess.Popen(python_command("controller_service.cli", "run", "--config", str(service_path)),
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        subprocess.run(drive_command(cfg, scenario_path, trace_path), check=True)
+    finally:
+        stop_process(service)
+    trace = DriveTrace.load(trace_path)
+    return trace.wall_s / len(trace.rows)
+
+
 def run_vcan(channel: str = "vcan0") -> list[Row]:
     """Per-cycle cost of the two-process HIL on ``channel`` against the bare echo, same machine, same run."""
     from bench.vcan_echo import echo_round_trips_s
-    from controller_service.scenario import scenario_preset
-    from robot_hil.rig import RigConfig, default_drive_config, run_processes
 
     sc = replace(scenario_preset("paper-circle"), duration_s=VCAN_CYCLES * 1e-3)
     cfg = RigConfig(sc, FMU, default_drive_config(sc), clock="lockstep", lockstep_wait_s=5.0, interface="socketcan",
                     channel=channel, feedback_timeout_s=3.0)
     with tempfile.TemporaryDirectory() as tmp:
-        result = run_processes(cfg, Path(tmp))
-    per_cycle_ms = result.drive.wall_s / len(result.drive.rows) * 1e3
+        result = run_processes(cfg, Path(tmp) / "logged")
+        alone_ms = _loop_alone_per_cycle_s(cfg, Path(tmp) / "alone") * 1e3
+    logged_ms = result.drive.wall_s / len(result.drive.rows) * 1e3
     echo_ms = statistics.median(echo_round_trips_s(channel, n=VCAN_CYCLES, mode="thread")) * 1e3
-    ratio = per_cycle_ms / echo_ms
+    ratio = alone_ms / echo_ms
+    what = f"{VCAN_CYCLES} cycles of paper-circle at 1 kHz, pose every cycle; drive loop wall / cycles"
     return [
-        Row("HIL per cycle over vcan (2 processes, lockstep)", per_cycle_ms, "ms", "", None,
-            f"{len(result.drive.rows)} cycles of paper-circle at 1 kHz, drive loop wall / cycles"),
+        Row("HIL per cycle over vcan, 2 processes + the rig's frame log", logged_ms, "ms", "", None, what),
+        Row("HIL per cycle over vcan, 2 processes alone", alone_ms, "ms", "", None, what),
         Row("bare python-can echo round trip over vcan (thread)", echo_ms, "ms", "", None, f"median of {VCAN_CYCLES}"),
-        Row("HIL per cycle / bare echo round trip", ratio, "x", f"<= {VCAN_RATIO_TARGET:g}x", ratio <= VCAN_RATIO_TARGET,
-            "same machine, same run"),
+        Row("HIL per cycle (alone) / bare echo round trip", ratio, "x", f"<= {VCAN_RATIO_TARGET:g}x",
+            ratio <= VCAN_RATIO_TARGET, "same machine, same run"),
     ]
 
 

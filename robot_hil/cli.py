@@ -22,9 +22,15 @@ from typing import Any
 import can
 
 from controller_service.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
-from robot_hil.drive_emulator import DriveConfig, DriveEmulator
 from robot_hil.clocks import make_clock
-from robot_hil.rig import CONTROLLER_WAIT_S, RigConfig, default_drive_config, progress_bar, run_rig
+from robot_hil.drive_emulator import DriveConfig, DriveEmulator
+from robot_hil.rig import (
+    CONTROLLER_WAIT_S,
+    RigConfig,
+    default_drive_config,
+    progress_bar,
+    run_rig,
+)
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 DEFAULT_FMU = Path("build/RobotPlant.fmu")

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+from fmpy.fmi1 import FMICallException
 
 from can_protocol import (
     CanProtocol,
@@ -42,8 +43,6 @@ from can_protocol import (
     PoseMeasurement,
     TorqueCommand,
 )
-from fmpy.fmi1 import FMICallException
-
 from fmu_plant.model import PlantParams, PlantState
 from robot_hil.clocks import Clock
 from robot_hil.fmu import FmuPlant, PlantOutputs
@@ -215,8 +214,7 @@ class DriveEmulator:
         if self.config.delay_periods:
             self._delayed.append((k + self.config.delay_periods, kind, msg))
             return False
-        self._send(kind, msg)
-        return True
+        return self._send(kind, msg)
 
     def _release_delayed(self, k: int) -> set[str]:
         """Send the delayed frames that are due at cycle k; return their kinds."""
@@ -227,9 +225,15 @@ class DriveEmulator:
             kinds.add(kind)
         return kinds
 
-    def _send(self, kind: str, msg: can.Message) -> None:
-        self._bus.send(msg)
+    def _send(self, kind: str, msg: can.Message) -> bool:
+        """Put one frame on the bus; a failed send (e.g. ENOBUFS on SocketCAN) is counted, not raised."""
+        try:
+            self._bus.send(msg)
+        except can.CanError:
+            self._lost[f"{kind} (send failed)"] += 1
+            return False
         self._sent[kind] += 1
+        return True
 
     def _listen(self, deadline: float, until_command: bool) -> None:
         """Handle received frames until ``deadline`` (time.monotonic); see robot_hil.clocks.Listen."""
@@ -360,7 +364,8 @@ class DriveEmulator:
                     status = (state, flags)
                 clock.after_step(listen, k, T)
                 latency = math.nan if self._t_answer is None else self._t_answer - t_sent
-                rows.append((k * T, *out[:7], w_r, w_l, self._cmd.tau_right_Nm, self._cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency))
+                cmd = self._cmd
+                rows.append((k * T, *out[:7], w_r, w_l, cmd.tau_right_Nm, cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency))
                 if failed:
                     break
                 if on_cycle is not None:

@@ -21,6 +21,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmu_plant.interface import VARIABLES
 from fmu_plant.model import PlantParams, PlantState
 
+
 class PlantOutputs(NamedTuple):
     """The FMU outputs used by a drive: pose of M, body velocities, wheel speeds and angles (SI)."""
 

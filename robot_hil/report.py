@@ -10,7 +10,11 @@ from typing import Any
 import numpy as np
 
 from can_protocol import DriveFault
-from controller_service.metrics import posture_error_norm, tracking_metrics, velocity_error_norm
+from controller_service.metrics import (
+    posture_error_norm,
+    tracking_metrics,
+    velocity_error_norm,
+)
 from robot_hil.rig import FRAME_LOG, RigResult
 
 METRICS_FILE = "metrics.json"
@@ -54,7 +58,7 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
         "service_transitions": result.service_transitions,
         "drive": {
             "frames_sent": dict(drive.frames_sent),
-            "frames_lost_on_purpose": dict(drive.frames_lost),
+            "frames_lost": dict(drive.frames_lost),  # fault injection, or a failed send
             "watchdog_cycles": int(np.count_nonzero(flags & DriveFault.CMD_TIMEOUT)),
             "torque_limited_cycles": int(np.count_nonzero(flags & DriveFault.TORQUE_LIMITED)),
             "realtime_overruns": drive.overruns,
@@ -86,16 +90,17 @@ def plot(result: RigResult, path: Path) -> Path:
     t = drive.column("t_s")
     fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
     a = ax[0, 0]
-    a.plot(ctrl.x_r_m, ctrl.y_r_m, "k--", lw=1, label="reference $M_r$")
-    a.plot(drive.column("x_m"), drive.column("y_m"), lw=1.2, label="robot $M$ (FMU)")
+    a.plot(drive.column("x_m"), drive.column("y_m"), lw=0.6, label="robot $M$ (FMU)")
+    a.plot(ctrl.x_r_m, ctrl.y_r_m, "k--", lw=1, zorder=3, label="reference $M_r$")
+    a.plot(drive.column("x_m")[:1], drive.column("y_m")[:1], "o", color="C3", zorder=4, label="start")
     a.set(xlabel="x [m]", ylabel="y [m]", title="Trajectory", aspect="equal")
-    a.legend(loc="upper right")
+    a.legend(loc="center", fontsize="small")
     a = ax[0, 1]
-    for name in ("e1", "e2", "e3"):
-        a.plot(ctrl.t_s, getattr(ctrl, name), lw=1, label=f"${name[0]}_{name[1]}$")
-    a.plot(ctrl.t_s, posture_error_norm(ctrl), "k", lw=1, label=r"$\|e\|$")
-    a.plot(ctrl.t_s, velocity_error_norm(ctrl), "0.5", lw=1, label=r"$\|\eta\|$")
-    a.set(xlabel="t [s]", ylabel="error", title="Posture error (8) and velocity error (17)")
+    tiny = 1e-9  # keeps exact zeros on the log axis
+    a.semilogy(ctrl.t_s, posture_error_norm(ctrl) + tiny, lw=1, label=r"posture $\|(e_1, e_2, e_3)\|$ (8)")
+    a.semilogy(ctrl.t_s, velocity_error_norm(ctrl) + tiny, lw=1, alpha=0.8, label=r"velocity $\|\eta\|$ (17)")
+    a.axhline(0.01, color="k", ls=":", lw=1, label="0.01")
+    a.set(xlabel="t [s] (controller's reference time)", ylabel="error norm", title="Tracking errors")
     a.legend(loc="upper right")
     a = ax[1, 0]
     a.plot(t, drive.column("tau_right_Nm"), lw=1, label=r"$\tau_R$")

@@ -45,7 +45,12 @@ from typing import Any
 import can
 
 from can_protocol import CanProtocol, ControllerHeartbeat, FrameReceiver, TorqueCommand
-from controller_service.law.types import ControlOutput, Measurement, ReferenceSample, TrackingController
+from controller_service.law.types import (
+    ControlOutput,
+    Measurement,
+    ReferenceSample,
+    TrackingController,
+)
 from controller_service.scenario import Scenario
 from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
@@ -436,12 +441,15 @@ def run_processes(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigR
     config = ServiceConfig.from_toml(rig.service_path)
     replayed, loop, mismatch = replay_controller(can.LogReader(str(out_dir / FRAME_LOG)), config, cfg.scenario)
     return RigResult(
-        cfg, DriveTrace.load(rig.trace_path), replayed, rig.recorder.by_type, loop.rejected(), transitions(loop), wall,
+        cfg, DriveTrace.load(rig.trace_path), replayed, rig.recorder.by_type, loop.rejected(), transitions(loop),
+        wall,
         extra={"replay_max_torque_mismatch_Nm": mismatch, "service_exit_code": service_rc},
     )
 
 
-def replay_controller(frames: Iterable[can.Message], config: ServiceConfig, scenario: Scenario) -> tuple[Trace, ControlLoop, float]:
+def replay_controller(
+    frames: Iterable[can.Message], config: ServiceConfig, scenario: Scenario
+) -> tuple[Trace, ControlLoop, float]:
     """Feed the logged frames the service received to a second ControlLoop with the same config.
 
     The loop's clock is the frames' timestamps, and its timers run before and after each frame as

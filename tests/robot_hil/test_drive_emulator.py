@@ -95,7 +95,9 @@ def drive_against(fmu_path: Path) -> Iterator[Callable[..., tuple[DriveTrace, Sc
     T = 10 ms, lockstep) for ``n_cycles`` against a ScriptedController on a fresh virtual channel."""
     buses: list[can.BusABC] = []
 
-    def run(script: TorqueScript, n_cycles: int, clock: Clock | None = None, **config: object) -> tuple[DriveTrace, ScriptedController]:
+    def run(
+        script: TorqueScript, n_cycles: int, clock: Clock | None = None, **config: object
+    ) -> tuple[DriveTrace, ScriptedController]:
         channel = f"hil-test-{next(_channels)}"
         drive_bus, ctl_bus = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
         buses.extend((drive_bus, ctl_bus))

@@ -19,7 +19,15 @@ from controller_service.metrics import posture_error_norm, tracking_metrics
 from controller_service.scenario import scenario_preset
 from controller_service.service.config import ServiceConfig
 from controller_service.simulation import simulate
-from robot_hil.rig import FRAME_LOG, RigConfig, default_drive_config, replay_controller, run_virtual, service_config_dict, to_toml
+from robot_hil.rig import (
+    FRAME_LOG,
+    RigConfig,
+    default_drive_config,
+    replay_controller,
+    run_virtual,
+    service_config_dict,
+    to_toml,
+)
 
 SCENARIO = replace(scenario_preset("slow-circle"), duration_s=12.0, control_period_s=0.01)
 

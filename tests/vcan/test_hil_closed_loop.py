@@ -16,7 +16,13 @@ from can_protocol import CanProtocol, EncoderFeedback, TorqueCommand
 from controller_service.metrics import posture_error_norm, tracking_metrics
 from controller_service.scenario import scenario_preset
 from controller_service.simulation import simulate
-from robot_hil.rig import FRAME_LOG, RigConfig, RigResult, default_drive_config, run_processes
+from robot_hil.rig import (
+    FRAME_LOG,
+    RigConfig,
+    RigResult,
+    default_drive_config,
+    run_processes,
+)
 
 SCENARIO = replace(scenario_preset("slow-circle"), duration_s=6.0, control_period_s=0.01)
 
@@ -59,7 +65,8 @@ def test_sigterm_to_the_service_puts_a_zero_torque_frame_on_the_bus(clean_run) -
     result, out = clean_run
     protocol = CanProtocol()
     receiver = protocol.receiver()
-    values = [d.value for f in can.LogReader(str(out / FRAME_LOG)) if (d := receiver.decode(f)) is not None and d.value is not None]
+    frames = can.LogReader(str(out / FRAME_LOG))
+    values = [d.value for f in frames if (d := receiver.decode(f)) is not None and d.value is not None]
     last_feedback = max(i for i, v in enumerate(values) if isinstance(v, EncoderFeedback))
     torques = [v for v in values[last_feedback + 1 :] if isinstance(v, TorqueCommand)]
     # The answer to the last feedback, then the shutdown's zero torque (the rig stops the service with SIGTERM).
