@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -31,6 +32,7 @@ from robot_hil.rig import (
     RigConfig,
     default_drive_config,
     drive_command,
+    one_core,
     python_command,
     run_processes,
     stop_process,
@@ -75,9 +77,9 @@ def _loop_alone_per_cycle_s(cfg: RigConfig, out: Path) -> float:
     scenario_path, service_path = write_run_files(cfg, out)
     trace_path = out / "drive.npz"
     service = subprocess.Popen(python_command("controller_service.cli", "run", "--config", str(service_path)),
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=one_core(cfg))
     try:
-        subprocess.run(drive_command(cfg, scenario_path, trace_path), check=True)
+        subprocess.run(drive_command(cfg, scenario_path, trace_path), check=True, preexec_fn=one_core(cfg))
     finally:
         stop_process(service)
     trace = DriveTrace.load(trace_path)
@@ -96,13 +98,22 @@ def run_vcan(channel: str = "vcan0") -> list[Row]:
         alone_ms = _loop_alone_per_cycle_s(cfg, Path(tmp) / "alone") * 1e3
     logged_ms = result.drive.wall_s / len(result.drive.rows) * 1e3
     echo_ms = statistics.median(echo_round_trips_s(channel, n=VCAN_CYCLES, mode="thread")) * 1e3
-    ratio = alone_ms / echo_ms
-    what = f"{VCAN_CYCLES} cycles of paper-circle at 1 kHz, pose every cycle; drive loop wall / cycles"
+    # The echo's two threads on one core too, as the lockstep HIL's two processes (rig.one_core).
+    affinity = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(affinity)})
+    try:
+        echo_one_core_ms = statistics.median(echo_round_trips_s(channel, n=VCAN_CYCLES, mode="thread")) * 1e3
+    finally:
+        os.sched_setaffinity(0, affinity)
+    ratio = alone_ms / echo_one_core_ms
+    what = f"{VCAN_CYCLES} cycles of paper-circle at 1 kHz, pose every cycle, both on one core; drive loop wall / cycles"
     return [
         Row("HIL per cycle over vcan, 2 processes + the rig's frame log", logged_ms, "ms", "", None, what),
         Row("HIL per cycle over vcan, 2 processes alone", alone_ms, "ms", "", None, what),
-        Row("bare python-can echo round trip over vcan (thread)", echo_ms, "ms", "", None, f"median of {VCAN_CYCLES}"),
-        Row("HIL per cycle (alone) / bare echo round trip", ratio, "x", f"<= {VCAN_RATIO_TARGET:g}x",
+        Row("bare python-can echo round trip over vcan (2 threads)", echo_ms, "ms", "", None, f"median of {VCAN_CYCLES}"),
+        Row("bare python-can echo round trip over vcan (2 threads, one core)", echo_one_core_ms, "ms", "", None,
+            f"median of {VCAN_CYCLES}"),
+        Row("HIL per cycle (alone) / bare echo round trip (one core)", ratio, "x", f"<= {VCAN_RATIO_TARGET:g}x",
             ratio <= VCAN_RATIO_TARGET, "same machine, same run"),
     ]
 

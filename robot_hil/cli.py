@@ -106,6 +106,8 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """Run a scenario closed-loop: the drive emulator (plant FMU) against the controller service over CAN,
+    then write frames.log, metrics.json and hil.png into --out and print a summary."""
     from robot_hil.report import summary, write_outputs
 
     interface = args.interface or args.bus
@@ -126,6 +128,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_drive(args: argparse.Namespace) -> int:
+    """The drive emulator alone on a real bus, until the scenario ends or SIGTERM/SIGINT; then write --trace."""
     scenario = Scenario.from_dict(json.loads(args.scenario.read_text()))
     drive_cfg = _drive_config(args, scenario)
     clock = make_clock(args.clock, args.lockstep_wait_s)

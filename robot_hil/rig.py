@@ -292,7 +292,12 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigRes
     stop = threading.Event()
     service = threading.Thread(target=loop.run, args=(stop,), name="controller-service", daemon=True)
     tick, close_bar = progress_bar(cfg.n_cycles, progress)
+    affinity = os.sched_getaffinity(0)
     try:
+        # Both threads on one core (the service thread inherits this thread's affinity): under the
+        # GIL they alternate anyway, and a same-core hand-off avoids a cross-core wake-up per frame
+        # (on a 2-core VM: 2.6x -> 6.9x real time at 1 kHz).
+        os.sched_setaffinity(0, {min(affinity)})
         wall0 = time.perf_counter()
         service.start()
         drive.wait_for_controller(CONTROLLER_WAIT_S)
@@ -303,6 +308,7 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigRes
         close_bar()
         if service.is_alive():
             service.join()
+        os.sched_setaffinity(0, affinity)
         recorder.close()
         drive_bus.shutdown()
         service_bus.shutdown()
@@ -322,6 +328,18 @@ def write_run_files(cfg: RigConfig, out_dir: Path) -> tuple[Path, Path]:
     service_path = out_dir / "service.toml"
     service_path.write_text(to_toml(service_config_dict(cfg)))
     return scenario_path, service_path
+
+
+def one_core(cfg: RigConfig) -> Callable[[], None] | None:
+    """For ``subprocess.Popen(preexec_fn=)``: in lockstep, both sides of the loop on one core.
+
+    The lockstep drive and the service strictly alternate, so they never need two cores, and a
+    same-core hand-off saves the cross-core wake-up of every frame. None in real time.
+    """
+    if cfg.clock != "lockstep":
+        return None
+    cpu = min(os.sched_getaffinity(0))
+    return lambda: os.sched_setaffinity(0, {cpu})
 
 
 def drive_command(cfg: RigConfig, scenario_path: Path, trace_path: Path, progress: bool = False) -> list[str]:
@@ -384,10 +402,12 @@ class ProcessRig:
         self._service_log = open(self.out_dir / "service.log", "wb")
         self.service = subprocess.Popen(
             python_command("controller_service.cli", "run", "--config", str(self.service_path)),
-            stdout=self._service_log, stderr=subprocess.STDOUT,
+            stdout=self._service_log, stderr=subprocess.STDOUT, preexec_fn=one_core(self.cfg),
         )
         try:
-            self.drive = subprocess.Popen(drive_command(self.cfg, self.scenario_path, self.trace_path, self.progress))
+            self.drive = subprocess.Popen(
+                drive_command(self.cfg, self.scenario_path, self.trace_path, self.progress), preexec_fn=one_core(self.cfg)
+            )
         except BaseException:
             self.__exit__()
             raise
