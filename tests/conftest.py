@@ -18,3 +18,17 @@ def fmu_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from fmu_plant.build import build_fmu
 
     return build_fmu(tmp_path_factory.mktemp("fmu"))
+
+
+def _register_hypothesis_profiles() -> None:
+    """CI runs the property tests derandomized (reproducible); elsewhere they explore new examples."""
+    import os
+
+    from hypothesis import settings
+
+    settings.register_profile("ci", derandomize=True, print_blob=True)
+    if os.environ.get("CI"):
+        settings.load_profile("ci")
+
+
+_register_hypothesis_profiles()

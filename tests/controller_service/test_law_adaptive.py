@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from fmu_plant.model import PlantParams, PlantState
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from controller_service.law import (
@@ -73,6 +73,7 @@ def kinematic_lyapunov_trace(ref, pose0, d, d_hat0, gains, duration_s, h):
     k2=st.floats(0.1, 2.0),
     a=st.floats(0.2, 5.0),
 )
+@example(preset="paper-circle", dx=0.0, dy=0.0, dth=0.0, d=-0.25, d_tilde0=0.125, k1=1.0, k2=1.0, a=1.0)
 def test_kinematic_lyapunov_23_is_non_increasing(preset, dx, dy, dth, d, d_tilde0, k1, k2, a) -> None:
     ref = make_reference(preset, d)
     s0 = ref.sample(0.0)
@@ -80,7 +81,11 @@ def test_kinematic_lyapunov_23_is_non_increasing(preset, dx, dy, dth, d, d_tilde
     h = 1e-3 if preset == "paper-circle" else 1e-2
     L1 = kinematic_lyapunov_trace(ref, (s0.x_m + dx, s0.y_m + dy, s0.theta_rad + dth), d, d + d_tilde0, gains, 2.0, h)
     assert np.all(np.diff(L1) <= 1e-10 * (1.0 + L1[0]))
-    assert L1[-1] < L1[0] or L1[0] < 1e-12
+    posture0 = L1[0] - 0.5 * a * d_tilde0**2  # 1/2 |e(0)|^2
+    if posture0 > 1e-12:
+        assert L1[-1] < L1[0]
+    else:  # e = 0 is invariant under (21), (22): L1 stays at 1/2 a d_tilde^2 (d_tilde is not observable there)
+        assert abs(L1[-1] - L1[0]) <= 1e-10 * (1.0 + L1[0])
 
 
 def _lyapunov_rate_25(law: str, e, d, d_hat, gains):
