@@ -185,7 +185,8 @@ class P01Checker:
         self.last_valid_counter = 0
         self.wait_for_first_data = True
         self.lost_data = 0
-        """Frames lost before the last OKSOMELOST frame (E2E_P01CheckStateType.LostData)."""
+        """Frames lost just before the last accepted frame, 0 unless it was OKSOMELOST
+        (E2E_P01CheckStateType.LostData)."""
 
     def reset(self) -> None:
         """Back to the initial state: the next frame with a correct CRC is INITIAL."""

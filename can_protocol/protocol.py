@@ -51,11 +51,17 @@ def unwrap_angle(theta_prev_rad: float, theta_wrapped_rad: float) -> float:
 
 @dataclass(frozen=True, slots=True)
 class Decoded(Generic[T]):
-    """One received frame of a known id: its value (None when rejected), E2E status and type."""
+    """One received frame of a known id: its value (None when rejected), E2E status and type.
+
+    ``lost`` is the number of frames of that type lost just before this one, from the alive
+    counter's jump (delta - 1): 0 unless the status is OKSOMELOST. A jump beyond the receiver's
+    ``max_delta_counter`` is a rejected WRONGSEQUENCE, whose loss is unknown (counters are modulo 15).
+    """
 
     value: T | None
     status: E2EStatus
     message_type: type | None = None
+    lost: int = 0
 
     @property
     def accepted(self) -> bool:
@@ -222,7 +228,7 @@ class FrameReceiver:
         type_counts[status] += 1
         if status not in ACCEPTED_STATUSES:
             return rejections[status]
-        return Decoded(message_type(*values), status, message_type)
+        return Decoded(message_type(*values), status, message_type, checker.lost_data)
 
 
 @functools.cache

@@ -8,10 +8,22 @@ never handed to ``send_periodic``: on SocketCAN that runs in the kernel's broadc
 would keep sending the last torque of a hung loop.
 
 The sample time is the configured control period T (not the measured frame spacing, which is
-only checked: ``period_violations``); the reference is sampled at t = k T, where k counts law
-updates since the first RUNNING update. The reference clock pauses in SAFE_STOP and resumes at
-the next sample on recovery, so the reference waits for a robot that was stopped instead of
-running away from it. The same code path serves a real 1 kHz drive and a lockstep simulator.
+only checked: ``period_violations``). The drive sends one encoder frame per period, so an
+accepted encoder frame whose E2E alive counter jumped by 1 + n (n frames lost, ``Decoded.lost``)
+comes (1 + n) T after the previous accepted one: odometry propagates over (1 + n) T, the period
+check expects that spacing, and, when the previous accepted encoder frame was a law update, the
+reference clock advances by 1 + n periods and the law's adaptation step is dt = (1 + n) T.
+
+Reference clock: the reference is sampled at t = k T, where k counts control periods since the
+first RUNNING update, lost frames included; it runs only across consecutive law updates. The
+law's update at t_k integrates its adaptation explicitly to the next expected sample t_k + T;
+when that sample comes n periods late, the next update's dt = (1 + n) T makes up the gap, so
+the adaptation time after every update is k T (the sum of the dt passed equals k T). The clock
+pauses in SAFE_STOP and on incomplete sets (zero torque, law not updated, frames lost meanwhile
+not added) and resumes at the next sample with dt = T: the reference waits for a robot that was
+stopped instead of running away from it. A gap longer than ``max_delta_counter`` - 1 frames is
+a WRONGSEQUENCE (rejected: counters are modulo 15, so its length is unknown) and is not added.
+The same code path serves a real 1 kHz drive and a lockstep simulator.
 
 Timers (``poll``; ``run`` receives with a timeout of the time left until ``deadline_s`` and
 calls ``poll`` once it has passed): stale feedback, heartbeat, status line.
@@ -102,7 +114,13 @@ class ControlLoop:
         self._check_period = config.control.check_period
 
         self.k = 0
-        """Law updates so far; the reference is sampled at k * period_s."""
+        """Control periods of reference time so far (law updates plus credited lost frames); the
+        next update samples the reference at k * period_s."""
+        self.updates = 0
+        self.lost_frames = 0
+        """Encoder frames lost (counter jumps of accepted frames), credited to the clock or not."""
+        self._clock_running = False
+        """The previous accepted encoder frame was a law update: frames lost since then are reference time."""
         self.last_output: ControlOutput | None = None
         self.rx: Counter[str] = Counter()
         self.tx: Counter[str] = Counter()
@@ -161,23 +179,27 @@ class ControlLoop:
         kind = type(value)
         self.rx[kind.__name__] += 1
         if kind is EncoderFeedback:
-            self._on_encoder(value, msg.timestamp, now, t0)
+            self._on_encoder(value, decoded.lost, msg.timestamp, now, t0)
         elif kind is PoseMeasurement:
             self.estimator.on_pose_frame(value)
         elif kind is DriveStatus:
             self._on_drive_status(value, now)
 
-    def _on_encoder(self, feedback: EncoderFeedback, stamp: float, now: float, t0: float) -> None:
+    def _on_encoder(self, feedback: EncoderFeedback, lost: int, stamp: float, now: float, t0: float) -> None:
+        """One accepted encoder frame, ``lost`` frames after the previous accepted one."""
         T = self.period_s
+        elapsed_s = (1 + lost) * T
+        self.lost_frames += lost
         if self._check_period and self._last_stamp is not None:
-            if abs(stamp - self._last_stamp - T) > self._period_tolerance_s:
+            if abs(stamp - self._last_stamp - elapsed_s) > self._period_tolerance_s:
                 self.period_violations += 1
         self._last_stamp = stamp
         self._last_encoder_s = now
+        clock_running, self._clock_running = self._clock_running, False
         w_right, w_left = feedback.w_right_radps, feedback.w_left_radps
         v = 0.5 * self._r_m * (w_right + w_left)
         w = 0.5 * self._r_m * (w_right - w_left) / self._R_m
-        pose = self.estimator.advance(v, w, T, self._d_hat_m)
+        pose = self.estimator.advance(v, w, elapsed_s, self._d_hat_m)
         if pose is None:
             self.incomplete_sets += 1
             self._send_torque(0.0, 0.0, now, t0)
@@ -189,12 +211,17 @@ class ControlLoop:
             if not sm.on_valid_set(fault is None, now):
                 self._send_torque(0.0, 0.0, now, t0)
                 return
-        out = self.controller.update(self.reference.sample(self.k * T), Measurement(pose.x_m, pose.y_m, pose.theta_rad, v, w), T)
+        periods = 1 + lost if clock_running else 1
+        k = self.k + periods - 1
+        meas = Measurement(pose.x_m, pose.y_m, pose.theta_rad, v, w)
+        out = self.controller.update(self.reference.sample(k * T), meas, periods * T)
         if not (math.isfinite(out.tau_right_Nm) and math.isfinite(out.tau_left_Nm) and math.isfinite(out.d_hat)):
             sm.fault(StopReason.NON_FINITE_OUTPUT, now, f"tau=({out.tau_right_Nm}, {out.tau_left_Nm}) d_hat={out.d_hat}")
             self._send_torque(0.0, 0.0, now, t0)
             return
-        self.k += 1
+        self.k = k + 1
+        self.updates += 1
+        self._clock_running = True
         self.last_output = out
         self._d_hat_m = out.d_hat
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
@@ -310,7 +337,8 @@ class ControlLoop:
             "rate_hz": (self.tx["TorqueCommand"] - tx_mark) / elapsed if elapsed > 0.0 else 0.0,
             "loop_p50_us": p50_us,
             "loop_p99_us": p99_us,
-            "updates": self.k,
+            "updates": self.updates,
+            "lost_frames": self.lost_frames,
             "rx": dict(self.rx),
             "tx": dict(self.tx),
             "rejected": self.rejected(),

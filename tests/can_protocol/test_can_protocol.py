@@ -157,6 +157,26 @@ def test_every_rejection_reason_is_reported_and_counted(proto: CanProtocol, make
     assert sum(rx.counts_by_type[TorqueCommand].values()) == 0
 
 
+@pytest.mark.parametrize(
+    ("received", "lost"),
+    [
+        ((0, 1, 2), (0, 0, 0)),
+        ((0, 2, 3), (0, 1, 0)),  # frame 1 lost, then in sequence again
+        ((0, 4, 6), (0, 3, 1)),  # delta 4 = max, then delta 2
+        ((0, 1, 6, 7), (0, 0, 0, 0)),  # delta 5 > max: WRONGSEQUENCE (loss unknown), resynchronised
+    ],
+    ids=["in-sequence", "lost-1", "lost-3-then-1", "jump-beyond-max"],
+)
+def test_decoded_lost_counts_the_frames_missing_before_this_one(
+    proto: CanProtocol, received: tuple[int, ...], lost: tuple[int, ...]
+) -> None:
+    frames = _sequence(proto, 8)
+    rx = proto.receiver(max_delta_counter=4)
+    decoded = [rx.decode(frames[i]) for i in received]
+    assert tuple(d.lost for d in decoded) == lost
+    assert all(d.status is E2EStatus.OKSOMELOST for d in decoded if d.lost)
+
+
 def test_frame_of_one_message_under_the_id_of_another_fails_the_crc(proto: CanProtocol) -> None:
     torque = proto.sender().encode(SAMPLES[TorqueCommand])
     forged = _frame(proto.frame_id(EncoderFeedback), bytes(torque.data))

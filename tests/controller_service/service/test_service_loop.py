@@ -39,7 +39,7 @@ from controller_service.service.bus_faults import ErrorClass
 from controller_service.service.config import ServiceConfig
 from controller_service.service.logs import configure_logging
 from controller_service.service.loop import ControlLoop
-from controller_service.service.odometry import Pose, mass_center
+from controller_service.service.odometry import Pose, integrate_unicycle, mass_center
 from controller_service.service.states import ControllerState
 
 class FakeClock:
@@ -138,8 +138,14 @@ class Twin:
         return Measurement.from_wheel_speeds(p.x_m, p.y_m, p.theta_rad, e.w_right_radps, e.w_left_radps, g.r_m, g.R_m)
 
     def update(self, meas: Measurement) -> tuple[TorqueCommand, ControlOutput]:
-        out = self.controller.update(self.reference.sample(self.k * T), meas, T)
+        """The next update of an unbroken clock: reference at k T, adaptation step T."""
+        expected = self.law(meas, self.k * T, T)
         self.k += 1
+        return expected
+
+    def law(self, meas: Measurement, t_s: float, dt_s: float) -> tuple[TorqueCommand, ControlOutput]:
+        """The pure law's update with the reference at ``t_s`` and adaptation step ``dt_s``."""
+        out = self.controller.update(self.reference.sample(t_s), meas, dt_s)
         return quantize(TorqueCommand(out.tau_right_Nm, out.tau_left_Nm)), out
 
 
@@ -245,6 +251,120 @@ def test_recovery_resumes_law_and_reference_where_they_stopped(rig, clock: FakeC
     else:
         assert loop.state is ControllerState.SAFE_STOP
         assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+
+
+class Recording:
+    """The config's law and reference, recording the (t, dt, measurement) and output of every law update."""
+
+    def __init__(self, config: ServiceConfig) -> None:
+        twin = Twin(config)
+        self.controller, self.reference = twin.controller, twin.reference
+        self.name = self.controller.name
+        self.calls: list[tuple[float, float, Measurement]] = []
+        self.outputs: list[ControlOutput] = []
+        self._t_s = math.nan
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        self._t_s = t_s
+        return self.reference.sample(t_s)
+
+    def update(self, ref: ReferenceSample, meas: Measurement, dt_s: float) -> ControlOutput:
+        self.calls.append((self._t_s, dt_s, meas))
+        self.outputs.append(self.controller.update(ref, meas, dt_s))
+        return self.outputs[-1]
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+
+def recording_rig(buses: tuple[can.BusABC, can.BusABC], clock: FakeClock, config: ServiceConfig) -> tuple[ControlLoop, FakeDrive, Recording]:
+    recording = Recording(config)
+    loop = ControlLoop(config, buses[0], recording, recording, clock=clock)
+    return loop, FakeDrive(buses[1]), recording
+
+
+def lose(drive: FakeDrive, n: int) -> None:
+    """``n`` feedback sets sent by the drive and lost on the bus (their alive counters advance)."""
+    for _ in range(n):
+        drive.frames(*script(0))
+
+
+@pytest.mark.parametrize(
+    ("lost_before", "t_periods", "dt_periods", "violations"),
+    [
+        ((0, 0, 1, 0, 2, 0), (0, 1, 3, 4, 7, 8), (1, 1, 2, 1, 3, 1), 0),
+        ((1, 0), (0, 1), (1, 1), 0),  # lost before the first update: no clock yet
+        # 3 lost > max_delta_counter - 1: set 2 is a WRONGSEQUENCE (rejected, unanswered) and
+        # set 3 is in sequence again: the gap's length is unknown and not added.
+        ((0, 0, 3, 0), (0, 1, 2), (1, 1, 1), 1),
+    ],
+    ids=["lost-1-and-2", "lost-before-first", "gap-beyond-max-delta"],
+)
+def test_lost_encoder_frames_advance_the_reference_clock_and_the_adaptation_step(
+    buses, clock: FakeClock, lost_before: tuple[int, ...], t_periods: tuple[int, ...], dt_periods: tuple[int, ...],
+    violations: int,
+) -> None:
+    config = make_config(control={"check_period": True, "period_tolerance": 0.1}, protocol={"max_delta_counter": 3})
+    loop, drive, recording = recording_rig(buses, clock, config)
+    twin = Twin(config)
+    sent = 0
+    answered: list[tuple[int, TorqueCommand, Measurement]] = []
+    for k, lost in enumerate(lost_before):
+        lose(drive, lost)
+        sent += lost
+        frames = drive.frames(*script(k))
+        frames[-1].timestamp = sent * T  # the drive's send time: one frame per period
+        sent += 1
+        feed(loop, clock, frames)
+        answered += [(k, torque, twin.measurement(*script(k))) for torque in drive.torques()]
+    assert [t for t, _, _ in recording.calls] == pytest.approx([n * T for n in t_periods], abs=1e-15)
+    assert [dt for _, dt, _ in recording.calls] == pytest.approx([n * T for n in dt_periods], abs=1e-15)
+    assert len(answered) == len(recording.calls) == len(t_periods) == loop.updates
+    for (k, torque, sent_meas), (_, _, meas), t_n, dt_n in zip(answered, recording.calls, t_periods, dt_periods):
+        assert meas == pytest.approx(sent_meas, rel=1e-14, abs=1e-15), f"set {k}"  # heading unwrapping: ulps
+        assert torque == twin.law(meas, t_n * T, dt_n * T)[0], f"set {k}"
+    assert loop.k == t_periods[-1] + 1
+    assert loop.period_violations == violations
+    assert loop.status()["lost_frames"] == sum(dt_periods) - len(dt_periods)  # every counted loss was credited here
+
+
+def test_reference_clock_pauses_in_safe_stop_whatever_was_lost_and_runs_again_after_recovery(
+    buses, clock: FakeClock
+) -> None:
+    config = make_config()
+    loop, drive, recording = recording_rig(buses, clock, config)
+    for k in range(3):
+        feed(loop, clock, drive.frames(*script(k)))
+    clock.advance(0.1)
+    loop.poll()
+    assert loop.state is ControllerState.SAFE_STOP
+    for k, lost in zip(range(3, 6), (2, 1, 2)):  # recovery_sets = 3: the third set recovers
+        lose(drive, lost)
+        feed(loop, clock, drive.frames(*script(k)))
+    assert loop.state is ControllerState.RUNNING
+    lose(drive, 1)
+    feed(loop, clock, drive.frames(*script(6)))
+    # Frozen at k = 3 through SAFE_STOP; the recovering update resumes at the next sample with
+    # dt = T; a loss after it counts again.
+    assert [(round(t / T), round(dt / T)) for t, dt, _ in recording.calls] == [(0, 1), (1, 1), (2, 1), (3, 1), (5, 2)]
+    assert loop.k == 6 and loop.updates == 5
+    assert sum(dt for _, dt, _ in recording.calls) == pytest.approx(loop.k * T)
+
+
+def test_odometry_propagates_over_the_lost_periods(buses, clock: FakeClock) -> None:
+    config = make_config(pose={"source": "odometry", "initial_axle_x_m": -0.2, "initial_axle_y_m": 0.05})
+    loop, drive, recording = recording_rig(buses, clock, config)
+    g = config.geometry
+    speeds = [quantize(EncoderFeedback(*script(k)[1:])) for k in range(2)]
+    feed(loop, clock, drive.frames(None, *script(0)[1:]))
+    lose(drive, 2)
+    feed(loop, clock, drive.frames(None, *script(1)[1:]))
+    (v0, w0), (v1, w1) = ((0.5 * g.r_m * (e.w_right_radps + e.w_left_radps),
+                           0.5 * g.r_m * (e.w_right_radps - e.w_left_radps) / g.R_m) for e in speeds)
+    axle = integrate_unicycle(Pose(-0.2, 0.05, 0.0), 0.5 * (v0 + v1), 0.5 * (w0 + w1), 3 * T)
+    m = mass_center(axle, recording.outputs[0].d_hat)  # M placed with the d_hat of the update before
+    meas = recording.calls[1][2]
+    assert (meas.x_m, meas.y_m, meas.theta_rad) == pytest.approx(m, rel=1e-12)
 
 
 def corrupt(msg: can.Message, how: str) -> can.Message:
