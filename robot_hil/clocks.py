@@ -4,7 +4,8 @@ One control cycle k of the drive is: publish the feedback of the plant at t_k, t
 plant from t_k to t_k + T. A clock decides where the drive listens for torque commands:
 
 * ``LockstepClock``: between publishing and stepping, wait for the command that answers this
-  feedback (or ``wait_s`` of wall time if none comes). The command computed from the feedback
+  feedback (or ``wait_s`` of wall time if none comes); or, with ``serve``, run the other side in
+  this thread and take its answer from the queue. The command computed from the feedback
   of t_k is applied over [t_k, t_k + T]: no sample of delay, like a zero-order-hold simulation.
   Wall time never enters the result, so a run is reproducible bit for bit.
 * ``RealtimeClock``: step at once with the latest valid command, then listen until the next
@@ -54,6 +55,10 @@ class LockstepClock:
 
     wait_s: float = 1.0
     """Wall time [s] to wait for the command that answers a feedback before stepping without it."""
+    serve: Callable[[], None] | None = None
+    """The other side of the bus, run in the drive's thread (the one-process rig): called where
+    the drive would wait, after which its answer is queued already, so the drive only drains its
+    queue. None: the other side runs elsewhere and the drive waits up to ``wait_s``."""
     name: str = field(default="lockstep", init=False)
 
     def __post_init__(self) -> None:
@@ -66,6 +71,10 @@ class LockstepClock:
         return k * period_s
 
     def before_step(self, listen: Listen, k: int, period_s: float, answer_expected: bool) -> None:
+        if self.serve is not None:
+            self.serve()
+            listen(0.0, answer_expected)
+            return
         # With no answer expected (its trigger frame was lost on purpose), only drain what is there.
         listen(time.monotonic() + (self.wait_s if answer_expected else 0.0), answer_expected)
 

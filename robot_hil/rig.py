@@ -2,8 +2,9 @@
 
 Two arrangements, one result (``RigResult``):
 
-* ``interface="virtual"``: one process, python-can's in-process ``virtual`` bus; the service's
-  ``ControlLoop`` runs in a thread, the drive emulator in the calling thread.
+* ``interface="virtual"``: one process, python-can's in-process ``virtual`` bus; the drive
+  emulator runs in the calling thread, and the service's ``ControlLoop`` in lockstep takes its
+  turns in the same thread (``serve_pending``), in real time in a thread of its own.
 * any other python-can interface (``socketcan`` on ``vcan0``): each side is its own OS process,
   ``controller-service run --config <generated toml>`` and ``robot-hil drive``; they share
   nothing but CAN frames. The rig process only listens (the frame log).
@@ -55,7 +56,7 @@ from controller_service.scenario import Scenario
 from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 from controller_service.simulation import Trace
-from robot_hil.clocks import Clock, make_clock
+from robot_hil.clocks import Clock, LockstepClock, make_clock
 from robot_hil.drive_emulator import DriveConfig, DriveEmulator, DriveTrace
 
 PROGRESS_CYCLES = 100
@@ -267,13 +268,36 @@ def progress_bar(total: int, enabled: bool) -> tuple[Callable[[int], None], Call
     return update, bar.close
 
 
-def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigResult:
-    """Both sides in this process on a private virtual bus (the service loop in a thread).
+def serve_pending(loop: ControlLoop) -> None:
+    """Handle every frame queued on ``loop``'s bus and run its timers when due, without waiting.
+
+    One pass of ``ControlLoop.run`` with nothing left to wait for: the one-thread lockstep rig
+    calls it where the drive would wait for the answer to its feedback.
+    """
+    bus, handle, poll, clock = loop.bus, loop.handle, loop.poll, loop.clock
+    while (msg := bus.recv(0.0)) is not None:
+        handle(msg)
+        if clock() >= loop.deadline_s:
+            poll()
+    if clock() >= loop.deadline_s:
+        poll()
+
+
+def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False, service_thread: bool | None = None) -> RigResult:
+    """Both sides in this process on a private virtual bus.
+
+    ``service_thread``: run the service's ``ControlLoop.run`` in a thread of its own (default: in
+    real time only). In lockstep the two sides strictly take turns, so by default they share this
+    thread: after publishing its feedback the drive runs ``serve_pending`` (the loop's ``handle``
+    and ``poll`` on every queued frame, answering the encoder frame) and then reads the answer
+    from its queue; the same frames through the same code, without two thread hand-offs per cycle.
 
     The service sees every frame the drive sends, so its frame log (``ControlLoop(frame_log=)``,
     frames received and sent) is the log of every frame on this two-party bus; a third bus to
     listen would add one copy of every frame to the virtual bus's fan-out.
     """
+    if service_thread is None:
+        service_thread = cfg.clock != "lockstep"
     out_dir.mkdir(parents=True, exist_ok=True)
     channel = f"robot-hil-{os.getpid()}-{next(_virtual_channels)}"
     sc = cfg.scenario
@@ -281,27 +305,35 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigRes
     config = ServiceConfig.from_dict(service_config_dict(cfg))
     service_bus = can.Bus(interface="virtual", channel=channel)
     drive_bus = can.Bus(interface="virtual", channel=channel)
-    drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, cfg.make_clock(), cfg.drive, protocol)
+    # ``loop`` is bound below, before the drive runs and the clock calls ``serve``.
+    clock = cfg.make_clock() if service_thread else LockstepClock(cfg.lockstep_wait_s, serve=lambda: serve_pending(loop))
+    drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol)
     # Lockstep: the service's timers (feedback timeout, heartbeat) run on simulated time, so that a
     # stall of this machine cannot change the run; real time: the wall clock, as on a robot.
-    clock = (lambda: drive.sim_time_s) if cfg.clock == "lockstep" else time.monotonic
+    service_clock = (lambda: drive.sim_time_s) if cfg.clock == "lockstep" else time.monotonic
     recorder = FrameRecorder(out_dir / FRAME_LOG, protocol)
     controller = RecordingController(sc.make_controller(), sc.control_period_s)
     loop = ControlLoop(config, service_bus, controller, sc.make_reference(), protocol=protocol, frame_log=recorder,
-                       clock=clock, logger=quiet_logger())
+                       clock=service_clock, logger=quiet_logger())
     stop = threading.Event()
     service = threading.Thread(target=loop.run, args=(stop,), name="controller-service", daemon=True)
     tick, close_bar = progress_bar(cfg.n_cycles, progress)
     affinity = os.sched_getaffinity(0)
     try:
-        # Both threads on one core (the service thread inherits this thread's affinity): under the
-        # GIL they alternate anyway, and a same-core hand-off avoids a cross-core wake-up per frame
-        # (on a 2-core VM: 2.6x -> 6.9x real time at 1 kHz).
-        os.sched_setaffinity(0, {min(affinity)})
         wall0 = time.perf_counter()
-        service.start()
+        if service_thread:
+            # Both threads on one core (the service thread inherits this thread's affinity): under
+            # the GIL they alternate anyway, and a same-core hand-off avoids a cross-core wake-up
+            # per frame (on a 2-core VM: 2.6x -> 6.9x real time at 1 kHz in lockstep).
+            os.sched_setaffinity(0, {min(affinity)})
+            service.start()
+        else:
+            loop.poll()  # its first heartbeat
         drive.wait_for_controller(CONTROLLER_WAIT_S)
         trace = drive.run(cfg.n_cycles, on_cycle=tick)
+        if not service_thread:
+            serve_pending(loop)  # the last cycle's status frame
+            loop.shutdown()
         wall = time.perf_counter() - wall0
     finally:
         stop.set()

@@ -63,6 +63,19 @@ def test_lockstep_is_deterministic(clean_run, fmu_path: Path, tmp_path: Path) ->
     np.testing.assert_array_equal(first.controller.d_hat, again.controller.d_hat)
 
 
+@pytest.mark.parametrize("drive", [{}, {"loss_probability": 0.05, "seed": 1}], ids=["clean", "5% loss"])
+def test_one_thread_lockstep_equals_the_service_in_its_own_thread(fmu_path: Path, tmp_path: Path, drive: dict) -> None:
+    cfg = rig(fmu_path, **drive)
+    inline = run_virtual(cfg, tmp_path / "inline")
+    threaded = run_virtual(cfg, tmp_path / "threaded", service_thread=True)
+    latency = inline.drive.rows.shape[1] - 1  # wall time: the one column that may differ
+    np.testing.assert_array_equal(inline.drive.rows[:, :latency], threaded.drive.rows[:, :latency])
+    np.testing.assert_array_equal(inline.controller.d_hat, threaded.controller.d_hat)
+    assert tracking_metrics(inline.controller)["iae_posture"] == tracking_metrics(threaded.controller)["iae_posture"]
+    assert inline.frames_by_type == threaded.frames_by_type
+    assert inline.service_transitions == threaded.service_transitions
+
+
 def test_frame_log_has_every_frame_and_replays_to_the_same_controller(clean_run) -> None:
     result, out = clean_run
     protocol = CanProtocol()
