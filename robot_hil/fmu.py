@@ -1,8 +1,9 @@
 """The plant FMU (``RobotPlant.fmu``) driven through fmpy's ``FMU2Slave``: the FMU itself, not the Python model.
 
-The hot path (``step`` then ``outputs``) calls fmpy's raw FMI functions with ctypes arrays
-allocated once, so one control cycle costs one ``fmi2SetReal``, one ``fmi2DoStep`` and one
-``fmi2GetReal``.
+The hot path (``step`` then ``outputs``) calls the FMU's C functions (the ctypes functions fmpy
+loaded, with its argument types) on ctypes arrays allocated once, so one control cycle costs one
+``fmi2SetReal``, one ``fmi2DoStep`` and one ``fmi2GetReal``, checked for status as fmpy checks it,
+without fmpy's per-call logging wrapper.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from types import TracebackType
 from typing import NamedTuple
 
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2Warning
 
 from fmu_plant.interface import VARIABLES
 from fmu_plant.model import PlantParams, PlantState
@@ -37,6 +39,12 @@ class PlantOutputs(NamedTuple):
 
 
 _OUTPUT_NAMES = ("x", "y", "theta", "v", "omega", "w_right", "w_left", "phi_right", "phi_left")
+
+
+def _check(function: str, status: int) -> None:
+    """Raise fmpy's FMICallException for a status worse than fmi2Warning, as fmpy's wrappers do."""
+    if status > fmi2Warning:
+        raise FMICallException(function=function, status=status)
 
 
 class FmuPlant:
@@ -72,6 +80,8 @@ class FmuPlant:
         self._in_val = (c_double * 2)()
         self._out_vr = (c_uint * len(_OUTPUT_NAMES))(*self._refs(_OUTPUT_NAMES))
         self._out_val = (c_double * len(_OUTPUT_NAMES))()
+        dll = self._fmu.dll  # its functions carry the argtypes fmpy set when it loaded them
+        self._set_real, self._do_step, self._get_real = dll.fmi2SetReal, dll.fmi2DoStep, dll.fmi2GetReal
 
     def _refs(self, names: tuple[str, ...]) -> list[int]:
         missing = [n for n in names if n not in self._vr]
@@ -102,16 +112,15 @@ class FmuPlant:
             raise ValueError(f"torques ({tau_right_Nm!r}, {tau_left_Nm!r}) N.m must be finite")
         self._in_val[0] = tau_right_Nm
         self._in_val[1] = tau_left_Nm
-        fmu = self._fmu
-        fmu.fmi2SetReal(fmu.component, self._in_vr, 2, self._in_val)
-        fmu.fmi2DoStep(fmu.component, self.t_s, dt_s, 1)
+        component = self._fmu.component
+        _check("fmi2SetReal", self._set_real(component, self._in_vr, 2, self._in_val))
+        _check("fmi2DoStep", self._do_step(component, self.t_s, dt_s, 1))
         self.t_s += dt_s
 
     def outputs(self) -> PlantOutputs:
         """The current outputs (one fmi2GetReal)."""
-        fmu = self._fmu
-        fmu.fmi2GetReal(fmu.component, self._out_vr, len(_OUTPUT_NAMES), self._out_val)
-        return PlantOutputs._make(self._out_val)
+        _check("fmi2GetReal", self._get_real(self._fmu.component, self._out_vr, len(_OUTPUT_NAMES), self._out_val))
+        return PlantOutputs._make(self._out_val[:])
 
     def close(self) -> None:
         """Terminate and free the FMU instance, then remove its unpacked files."""
