@@ -15,6 +15,7 @@ from controller_service.metrics import (
     tracking_metrics,
     velocity_error_norm,
 )
+from controller_service.paper import plot_trajectory
 from robot_hil.rig import FRAME_LOG, RigResult
 
 METRICS_FILE = "metrics.json"
@@ -80,7 +81,8 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
 
 
 def plot(result: RigResult, path: Path) -> Path:
-    """One figure of the run: trajectory against the reference, posture and velocity errors, torques, d_hat."""
+    """One figure of the run: trajectory against the reference (first laps and last lap, from the
+    controller's measurements: the pose frames), posture and velocity errors, torques, d_hat."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -89,12 +91,8 @@ def plot(result: RigResult, path: Path) -> Path:
     drive, ctrl = result.drive, result.controller
     t = drive.column("t_s")
     fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
-    a = ax[0, 0]
-    a.plot(drive.column("x_m"), drive.column("y_m"), lw=0.6, label="robot $M$ (FMU)")
-    a.plot(ctrl.x_r_m, ctrl.y_r_m, "k--", lw=1, zorder=3, label="reference $M_r$")
-    a.plot(drive.column("x_m")[:1], drive.column("y_m")[:1], "o", color="C3", zorder=4, label="start")
-    a.set(xlabel="x [m]", ylabel="y [m]", title="Trajectory", aspect="equal")
-    a.legend(loc="center", fontsize="small")
+    plot_trajectory(ax[0, 0], ctrl, robot="robot (M) as measured")
+    ax[0, 0].set_title("Trajectory (as the paper's Fig. 2)")
     a = ax[0, 1]
     tiny = 1e-9  # keeps exact zeros on the log axis
     a.semilogy(ctrl.t_s, posture_error_norm(ctrl) + tiny, lw=1, label=r"posture $\|(e_1, e_2, e_3)\|$ (8)")
