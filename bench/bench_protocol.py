@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import statistics
 from collections.abc import Callable
-from typing import TypeVar
 
 from bench.common import Row, median_per_call_s
 from can_protocol.e2e import crc8_register, p01_seed
@@ -30,7 +29,6 @@ from can_protocol import (
     TorqueCommand,
     load_database,
     quantize,
-    unwrap_angle,
 )
 
 CONTROL_RATE_HZ = 1000.0
@@ -43,8 +41,6 @@ CALLS = 5_000
 PAIRS = 9
 CYCLE = (TorqueCommand(12.3456, -7.25), EncoderFeedback(116.6667, 16.6667), PoseMeasurement(12.345, -3.21, 2.5))
 QUANTIZATION_PRESETS = ("paper-circle", "slow-circle")
-
-M = TypeVar("M")
 
 
 def frame_bits_worst_case(data_bytes: int) -> int:
@@ -149,52 +145,38 @@ def _bus_load_rows() -> list[Row]:
     return rows
 
 
-def closed_loop_over_bus(preset: str, bus: Callable[[M], M]) -> dict:
-    """Tracking metrics of ``preset`` with every signal passed through ``bus`` (identity or quantize).
+def _quantization_rows() -> list[Row]:
+    """Tracking metrics of each preset's closed loop, exact and with every signal as the frames carry it.
 
-    Same loop as ``controller_service.simulation.simulate`` (zero-order hold at the control
-    period), but the law sees what the frames carry: wheel speeds (EncoderFeedback), the pose
-    (PoseMeasurement, theta unwrapped as a receiver does), and the plant gets the torques of the
-    TorqueCommand frame.
+    ``simulate`` with hooks: the law sees the pose (PoseMeasurement, theta keeping its turns as
+    a receiver unwraps it) and the wheel speeds (EncoderFeedback) after quantization, and the
+    plant gets the torques of the TorqueCommand frame.
     """
     from controller_service.law import Measurement
     from controller_service.metrics import tracking_metrics
     from controller_service.scenario import scenario_preset
-    from controller_service.simulation import Trace
-    from fmu_plant.model import RobotModel
+    from controller_service.simulation import simulate
 
-    scenario = scenario_preset(preset)
-    r_m, R_m = scenario.plant.r_m, scenario.plant.R_m
-    dt = scenario.control_period_s
-    plant = RobotModel(scenario.plant, scenario.initial_state)
-    reference = scenario.make_reference()
-    controller = scenario.make_controller()
-    state = plant.state
-    theta_prev = state.theta_rad
-    times, measurements, references, outputs = [], [], [], []
-    steps = round(scenario.duration_s / dt)
-    for k in range(steps + 1):
-        wheels = bus(EncoderFeedback((state.v_mps + R_m * state.w_radps) / r_m, (state.v_mps - R_m * state.w_radps) / r_m))
-        pose = bus(PoseMeasurement(state.x_m, state.y_m, state.theta_rad))
-        theta_prev = unwrap_angle(theta_prev, pose.theta_rad)
-        meas = Measurement.from_wheel_speeds(pose.x_m, pose.y_m, theta_prev, wheels.w_right_radps, wheels.w_left_radps, r_m, R_m)
-        ref = reference.sample(k * dt)
-        out = controller.update(ref, meas, dt)
-        times.append(k * dt)
-        measurements.append(meas)
-        references.append(ref)
-        outputs.append(out)
-        if k < steps:
-            torque = bus(TorqueCommand(out.tau_right_Nm, out.tau_left_Nm))
-            state = plant.do_step(dt, torque.tau_right_Nm, torque.tau_left_Nm)
-    return tracking_metrics(Trace.from_samples(controller.name, times, measurements, references, outputs))
+    def measured_over_can(r_m: float, R_m: float) -> Callable[[Measurement], Measurement]:
+        def measure(meas: Measurement) -> Measurement:
+            pose = quantize(PoseMeasurement(meas.x_m, meas.y_m, meas.theta_rad))
+            wheels = quantize(EncoderFeedback((meas.v_mps + R_m * meas.w_radps) / r_m, (meas.v_mps - R_m * meas.w_radps) / r_m))
+            return Measurement.from_wheel_speeds(
+                pose.x_m, pose.y_m, pose.theta_rad, wheels.w_right_radps, wheels.w_left_radps, r_m, R_m
+            )
 
+        return measure
 
-def _quantization_rows() -> list[Row]:
+    def torque_over_can(tau_right_Nm: float, tau_left_Nm: float) -> tuple[float, float]:
+        frame = quantize(TorqueCommand(tau_right_Nm, tau_left_Nm))
+        return frame.tau_right_Nm, frame.tau_left_Nm
+
     rows = []
     for preset in QUANTIZATION_PRESETS:
-        exact = closed_loop_over_bus(preset, lambda m: m)
-        over_can = closed_loop_over_bus(preset, quantize)
+        scenario = scenario_preset(preset)
+        measure = measured_over_can(scenario.plant.r_m, scenario.plant.R_m)
+        exact = tracking_metrics(simulate(scenario))
+        over_can = tracking_metrics(simulate(scenario, measure=measure, actuate=torque_over_can))
         rel_iae = (over_can["iae_posture"] - exact["iae_posture"]) / exact["iae_posture"]
         rows.append(Row(f"protocol: quantization, {preset}: IAE posture change", 100.0 * rel_iae, "%",
                         note=f"IAE {exact['iae_posture']:.6g} unquantized -> {over_can['iae_posture']:.6g}"))

@@ -1,14 +1,15 @@
 """Closed-loop simulation: the in-process plant model and a tracking law under zero-order hold.
 
 At each control instant t_k = k T (T = ``control_period_s``) the law sees the exact plant state
-(no sensor model) and the reference sample at t_k; its torque is held over [t_k, t_k + T) while
-the plant integrates (16) and (2) by RK4. The paper's control is continuous; a fine period
-(1 ms for the reproduction) approximates it.
+(no sensor model, unless a ``measure`` hook gives one) and the reference sample at t_k; its
+torque (through an optional ``actuate`` hook) is held over [t_k, t_k + T) while the plant
+integrates (16) and (2) by RK4. The paper's control is continuous; a fine period (1 ms for the
+reproduction) approximates it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import chain
 
@@ -99,9 +100,18 @@ class Trace:
         )
 
 
-def simulate(scenario: Scenario) -> Trace:
+def simulate(
+    scenario: Scenario,
+    *,
+    measure: Callable[[Measurement], Measurement] | None = None,
+    actuate: Callable[[float, float], tuple[float, float]] | None = None,
+) -> Trace:
     """Run ``scenario`` from t = 0 to ``duration_s``; rows at t_k = k T for k = 0 .. round(duration / T).
 
+    ``measure`` maps the exact measurement (pose of M, v, w) to the one the law sees, e.g. the
+    quantization of the CAN frames; the trace records what the law saw. ``actuate`` maps the
+    law's torques (tau_right, tau_left) [N.m] to those applied to the plant, e.g. the torque
+    frame's quantization; the trace records the law's. None (the default) is the identity.
     The last row's torque is computed but not applied. Raises ValueError if the plant or the law
     reports a non-finite value.
     """
@@ -118,6 +128,8 @@ def simulate(scenario: Scenario) -> Trace:
     for k in range(steps + 1):
         t = k * dt
         meas = Measurement(state.x_m, state.y_m, state.theta_rad, state.v_mps, state.w_radps)
+        if measure is not None:
+            meas = measure(meas)
         ref = reference.sample(t)
         out = controller.update(ref, meas, dt)
         times.append(t)
@@ -125,5 +137,8 @@ def simulate(scenario: Scenario) -> Trace:
         references.append(ref)
         outputs.append(out)
         if k < steps:
-            state = plant.do_step(dt, out.tau_right_Nm, out.tau_left_Nm)
+            tau_right, tau_left = out.tau_right_Nm, out.tau_left_Nm
+            if actuate is not None:
+                tau_right, tau_left = actuate(tau_right, tau_left)
+            state = plant.do_step(dt, tau_right, tau_left)
     return Trace.from_samples(controller.name, times, measurements, references, outputs)

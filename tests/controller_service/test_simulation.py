@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -11,6 +11,7 @@ from controller_service.law import ControlOutput, Measurement, ReferenceSample
 from controller_service.metrics import settling_time_s, tracking_metrics
 from controller_service.scenario import scenario_preset
 from controller_service.simulation import Trace, simulate
+from fmu_plant.model import RobotModel
 
 
 def test_simulate_rows_are_the_control_instants() -> None:
@@ -24,6 +25,21 @@ def test_simulate_rows_are_the_control_instants() -> None:
     assert (trace.x_r_m[-1], trace.y_r_m[-1], trace.theta_r_rad[-1]) == (ref.x_m, ref.y_m, ref.theta_rad)
     assert trace.phi_hat.shape == (51, 3)
     assert trace.controller == "adaptive"
+
+
+def test_simulate_hooks_change_what_the_law_sees_and_what_the_plant_gets() -> None:
+    scenario = replace(scenario_preset("slow-circle"), duration_s=0.2, control_period_s=0.01)
+    plain = simulate(scenario)
+    identity = simulate(scenario, measure=lambda m: m, actuate=lambda r, l: (r, l))
+    for f in fields(Trace):
+        assert np.array_equal(getattr(identity, f.name), getattr(plain, f.name)), f.name
+    # The law sees x shifted by 0.1 m; the plant gets no torque and coasts.
+    hooked = simulate(scenario, measure=lambda m: m._replace(x_m=m.x_m + 0.1), actuate=lambda r, l: (0.0, 0.0))
+    plant = RobotModel(scenario.plant, scenario.initial_state)
+    coasting = [scenario.initial_state.x_m] + [plant.do_step(0.01, 0.0, 0.0).x_m for _ in range(20)]
+    assert hooked.x_m.tolist() == [x + 0.1 for x in coasting]
+    assert np.all(np.abs(hooked.tau_right_Nm) > 0.0)  # the trace keeps the law's torques
+    assert not np.array_equal(hooked.e1, plain.e1)
 
 
 def test_trace_from_samples_checks_lengths() -> None:
