@@ -1,9 +1,9 @@
 """HIL rig: closed-loop real-time factor on the virtual bus, and per-cycle cost over vcan against a bare echo.
 
 * ``run()`` (``make bench``, host): the whole ``robot-hil run`` process, timed from outside, for the
-  paper's circle at 1 kHz in lockstep on the virtual bus (drive emulator and service loop in two
-  threads, frame log on, no plot). Real-time factor = simulated time / wall time of the process,
-  start-up included. Target: at least 10x.
+  paper's circle at 1 kHz in lockstep on the virtual bus (drive emulator and service loop taking
+  turns in one thread, frame log on, no plot). Real-time factor = simulated time / wall time of
+  the process, start-up included. Target: at least 10x.
 * ``run_vcan()`` (``make bench-vcan``, in the vcan VM or wherever vcan0 exists): the same loop with
   each side its own process on vcan0; per-cycle cost = the drive's loop wall time / cycles, once
   as ``robot-hil run`` does it (a third process logs every frame) and once the two processes
@@ -44,19 +44,20 @@ FMU = REPO / "build" / "RobotPlant.fmu"
 RTF_TARGET = 10.0
 VCAN_RATIO_TARGET = 2.0
 SIM_S = 20.0
-REPEATS = 3
+REPEATS = 5
 VCAN_CYCLES = 1000
 
 
-def _rtf_once(out: Path) -> tuple[float, float]:
-    """(whole-process RTF, in-loop RTF from metrics.json) of one paper-circle run at 1 kHz."""
+def _rtf_once(out: Path) -> tuple[float, float, float]:
+    """(whole-process RTF, in-loop RTF from metrics.json, process wall time outside the loop [s])
+    of one paper-circle run at 1 kHz."""
     cmd = [sys.executable, "-m", "robot_hil.cli", "run", "--preset", "paper-circle", "--duration-s", str(SIM_S),
            "--bus", "virtual", "--clock", "lockstep", "--fmu", str(FMU), "--out", str(out), "--no-plots", "--no-progress"]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, cwd=REPO)
     wall = time.perf_counter() - t0
     metrics = json.loads((out / "metrics.json").read_text())
-    return SIM_S / wall, float(metrics["real_time_factor"])
+    return SIM_S / wall, float(metrics["real_time_factor"]), wall - float(metrics["loop_wall_s"])
 
 
 def run() -> list[Row]:
@@ -64,11 +65,14 @@ def run() -> list[Row]:
         samples = [_rtf_once(Path(tmp) / f"run{i}") for i in range(REPEATS)]
     whole = statistics.median(s[0] for s in samples)
     loop = statistics.median(s[1] for s in samples)
+    outside = statistics.median(s[2] for s in samples)
     return [
         Row("HIL lockstep RTF, virtual bus, 1 kHz (whole `robot-hil run` process)", whole, "x real time",
             f">= {RTF_TARGET:g}x", whole >= RTF_TARGET, f"paper-circle {SIM_S:g} s, median of {REPEATS}, start-up included"),
         Row("HIL lockstep RTF, same runs, drive loop only", loop, "x real time", "", None,
             "from metrics.json: cycles / loop wall time"),
+        Row("HIL process wall time outside the drive loop, same runs", outside, "s", "", None,
+            "interpreter, imports, FMU set-up, trace and metrics.json"),
     ]
 
 

@@ -26,6 +26,7 @@ log cannot drop frames under a run's burst.
 
 from __future__ import annotations
 
+import gc
 import itertools
 import json
 import logging
@@ -319,6 +320,11 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False, service_t
     service = threading.Thread(target=loop.run, args=(stop,), name="controller-service", daemon=True)
     tick, close_bar = progress_bar(cfg.n_cycles, progress)
     affinity = os.sched_getaffinity(0)
+    # The loop makes no reference cycles, but the controller's records (NamedTuples, which the
+    # cyclic collector never untracks) grow by three per cycle, and each full collection re-scans
+    # them all: about 8 % of a 100 s run at 1 kHz. So no cyclic collection while it runs.
+    collecting = gc.isenabled()
+    gc.disable()
     try:
         wall0 = time.perf_counter()
         if service_thread:
@@ -341,6 +347,8 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False, service_t
         if service.is_alive():
             service.join()
         os.sched_setaffinity(0, affinity)
+        if collecting:
+            gc.enable()
         recorder.close()
         drive_bus.shutdown()
         service_bus.shutdown()
