@@ -108,13 +108,14 @@ def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, flo
     n = CYCLES
 
     def handle() -> float:
-        loop = ControlLoop.from_config(config, _NullBus(), logger=logger)
-        frames = _feedback_frames(n)
-        t0 = time.perf_counter()
-        for pose, encoder in frames:
-            loop.handle(pose)
-            loop.handle(encoder)
-        return (time.perf_counter() - t0) / n
+        with _NullBus() as bus:
+            loop = ControlLoop.from_config(config, bus, logger=logger)
+            frames = _feedback_frames(n)
+            t0 = time.perf_counter()
+            for pose, encoder in frames:
+                loop.handle(pose)
+                loop.handle(encoder)
+            return (time.perf_counter() - t0) / n
 
     def codec() -> float:
         protocol = CanProtocol()
