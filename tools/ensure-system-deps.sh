@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # System prerequisites of `make setup`: a Python >= 3.11 that can create a venv, a shared libpython
-# (the FMU's binary links it) and a C compiler (the test that loads the FMU from a plain C host).
+# (the FMU's binary links it), a C compiler (the test that loads the FMU from a plain C host) and
+# systemd-analyze (the test that verifies the shipped systemd unit).
 # On Debian as root, missing packages are installed with apt; elsewhere the missing piece is named.
 set -euo pipefail
 py="${1:-}"
@@ -14,6 +15,7 @@ missing=()
 "$py" -c 'import ctypes.util, sys; sys.exit(0 if ctypes.util.find_library("python'"$ver"'") else 1)' \
   || ldconfig -p 2>/dev/null | grep -q "libpython${ver}.so.1.0" || missing+=("libpython${ver}")
 command -v cc >/dev/null || missing+=("gcc")
+command -v systemd-analyze >/dev/null || missing+=("systemd")
 [ ${#missing[@]} -eq 0 ] && exit 0
 
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
