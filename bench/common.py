@@ -7,6 +7,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from controller_service.service.stats import percentile
+
+__all__ = ["Row", "median_per_call_s", "percentile"]
+
 
 @dataclass(frozen=True)
 class Row:
@@ -33,10 +37,3 @@ def median_per_call_s(fn: Callable[[], object], calls: int, repeats: int = 7) ->
             fn()
         samples.append((time.perf_counter() - t0) / calls)
     return statistics.median(samples)
-
-
-def percentile(values: list[float], q: float) -> float:
-    """The q-th percentile (0-100) by nearest rank."""
-    ordered = sorted(values)
-    k = min(len(ordered) - 1, max(0, round(q / 100.0 * (len(ordered) - 1))))
-    return ordered[k]
