@@ -95,8 +95,9 @@ def plot(result: RigResult, path: Path) -> Path:
     ax[0, 0].set_title("Trajectory (as the paper's Fig. 2)")
     a = ax[0, 1]
     tiny = 1e-9  # keeps exact zeros on the log axis
-    a.semilogy(ctrl.t_s, posture_error_norm(ctrl) + tiny, lw=1, label=r"posture $\|(e_1, e_2, e_3)\|$ (8)")
-    a.semilogy(ctrl.t_s, velocity_error_norm(ctrl) + tiny, lw=1, alpha=0.8, label=r"velocity $\|\eta\|$ (17)")
+    # The velocity error carries the protocol's quantization as a band; the posture error is drawn over it.
+    a.semilogy(ctrl.t_s, velocity_error_norm(ctrl) + tiny, lw=1, alpha=0.6, color="C1", label=r"velocity $\|\eta\|$ (17)")
+    a.semilogy(ctrl.t_s, posture_error_norm(ctrl) + tiny, lw=1.5, color="C0", label=r"posture $\|(e_1, e_2, e_3)\|$ (8)")
     a.axhline(0.01, color="k", ls=":", lw=1, label="0.01")
     a.set(xlabel="t [s] (controller's reference time)", ylabel="error norm", title="Tracking errors")
     a.legend(loc="upper right")
