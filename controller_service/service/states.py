@@ -83,13 +83,13 @@ class StateMachine:
             return False
         if self.state is ControllerState.INIT:
             self._go(ControllerState.RUNNING, StopReason.NONE, t_s)
-            return True
+            return self.state is ControllerState.RUNNING  # the callback (heartbeat send) may have faulted
         if not self.can_recover:
             return False
         self._healthy_sets += 1
         if self._healthy_sets >= self.recovery_sets:
             self._go(ControllerState.RUNNING, StopReason.NONE, t_s)
-            return True
+            return self.state is ControllerState.RUNNING  # the callback (heartbeat send) may have faulted
         return False
 
     def fault(self, reason: StopReason, t_s: float, detail: str = "") -> bool:

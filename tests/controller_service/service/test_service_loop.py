@@ -610,3 +610,37 @@ def test_run_in_lockstep_then_stop_commands_zero_torque(buses: tuple[can.BusABC,
     after = drive.received()
     assert [v for v in after if isinstance(v, TorqueCommand)] == [TorqueCommand(0.0, 0.0)]
     assert after[-1] == ControllerHeartbeat(ControllerState.SAFE_STOP, StopReason.OPERATOR)
+
+
+
+class FailingHeartbeatBus(can.BusABC):
+    """A bus on which every ControllerHeartbeat send fails (ENOBUFS); other frames go out."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="heartbeat-fails")
+        self.sent: list[can.Message] = []
+        self._heartbeat_id = CanProtocol().frame_id(ControllerHeartbeat)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == self._heartbeat_id:
+            raise can.CanOperationError("Failed to transmit: No buffer space available", 105)
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
+def test_a_fault_raised_by_the_transition_to_running_keeps_torque_zero_and_the_law_frozen(clock: FakeClock) -> None:
+    """The heartbeat announcing INIT -> RUNNING fails, and that failure stops the loop (BUS_ERROR):
+    the set that triggered the transition gets zero torque and no law update."""
+    bus = FailingHeartbeatBus()
+    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 0}), bus, clock=clock)
+    for msg in set_frames(CanProtocol().sender(), *script(0)):
+        loop.handle(msg)
+    bus.shutdown()
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.BUS_ERROR
+    protocol = CanProtocol()
+    receiver = protocol.receiver()
+    torques = [receiver.decode(m).value for m in bus.sent if m.arbitration_id == protocol.frame_id(TorqueCommand)]
+    assert torques == [TorqueCommand(0.0, 0.0)]
+    assert loop.updates == 0 and loop.k == 0

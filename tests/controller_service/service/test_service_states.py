@@ -55,3 +55,17 @@ def test_repeated_fault_is_not_a_new_transition_but_a_new_reason_is() -> None:
     assert [t.reason for t in seen] == [StopReason.BUS_ERROR, StopReason.DRIVE_FAULT]
     with pytest.raises(ValueError, match="NONE"):
         sm.fault(StopReason.NONE, 0.3)
+
+
+@pytest.mark.parametrize("start", [ControllerState.INIT, ControllerState.SAFE_STOP])
+def test_a_fault_from_the_transition_callback_wins_over_the_transition_to_running(start: ControllerState) -> None:
+    """The loop's callback sends a heartbeat; if that send fails into a fault, the set is not a RUNNING one."""
+    def fail_on_running(transition: Transition) -> None:
+        if transition.new is ControllerState.RUNNING:
+            sm.fault(StopReason.BUS_ERROR, transition.t_s, "heartbeat send failed")
+
+    sm = StateMachine(allow_recovery=True, recovery_sets=1, on_transition=fail_on_running)
+    if start is ControllerState.SAFE_STOP:
+        sm.fault(StopReason.FEEDBACK_TIMEOUT, 0.0)
+    assert not sm.on_valid_set(True, 1.0)
+    assert sm.state is ControllerState.SAFE_STOP and sm.reason is StopReason.BUS_ERROR
