@@ -214,7 +214,12 @@ class ControlLoop:
         periods = 1 + lost if clock_running else 1
         k = self.k + periods - 1
         meas = Measurement(pose.x_m, pose.y_m, pose.theta_rad, v, w)
-        out = self.controller.update(self.reference.sample(k * T), meas, periods * T)
+        try:
+            out = self.controller.update(self.reference.sample(k * T), meas, periods * T)
+        except (ValueError, ArithmeticError) as error:  # the laws refuse a non-finite torque by raising
+            sm.fault(StopReason.NON_FINITE_OUTPUT, now, f"law refused the update: {error}")
+            self._send_torque(0.0, 0.0, now, t0)
+            return
         if not (math.isfinite(out.tau_right_Nm) and math.isfinite(out.tau_left_Nm) and math.isfinite(out.d_hat)):
             sm.fault(StopReason.NON_FINITE_OUTPUT, now, f"tau=({out.tau_right_Nm}, {out.tau_left_Nm}) d_hat={out.d_hat}")
             self._send_torque(0.0, 0.0, now, t0)

@@ -644,3 +644,39 @@ def test_a_fault_raised_by_the_transition_to_running_keeps_torque_zero_and_the_l
     torques = [receiver.decode(m).value for m in bus.sent if m.arbitration_id == protocol.frame_id(TorqueCommand)]
     assert torques == [TorqueCommand(0.0, 0.0)]
     assert loop.updates == 0 and loop.k == 0
+
+
+class RaisingController(NaNController):
+    """A law that refuses a non-finite torque as the shipped laws do (``ValueError``), after ``good`` updates."""
+
+    name = "raising"
+
+    def update(self, ref: ReferenceSample, meas: Measurement, dt_s: float) -> ControlOutput:
+        out = super().update(ref, meas, dt_s)
+        if not math.isfinite(out.tau_right_Nm):
+            raise ValueError(f"non-finite torque ({out.tau_right_Nm}, {out.tau_left_Nm}) from measurement {meas}")
+        return out
+
+
+def test_the_real_law_refuses_a_non_finite_torque_by_raising() -> None:
+    """Why RaisingController models the shipped law: a NaN measurement makes update raise, not return NaN."""
+    config = make_config()
+    c = config.control
+    controller = make_controller(config.controller_kind, config.controller)
+    with pytest.raises(ValueError, match="non-finite torque"):
+        controller.update(make_reference(c.reference, c.reference_d_m).sample(0.0), Measurement(math.nan, 0.0, 0.0, 0.0, 0.0), T)
+
+
+def test_a_law_that_raises_stops_for_good_instead_of_crashing_the_loop(buses, clock: FakeClock) -> None:
+    config = make_config()
+    c = config.control
+    controller = RaisingController(good=2)
+    loop = ControlLoop(config, buses[0], controller, make_reference(c.reference, c.reference_d_m), clock=clock)
+    drive = FakeDrive(buses[1])
+    answers = []
+    for k in range(10):
+        feed(loop, clock, drive.frames(*script(k)))
+        answers += drive.torques()
+    assert answers == [TorqueCommand(1.0, -1.0)] * 2 + [TorqueCommand(0.0, 0.0)] * 8
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.NON_FINITE_OUTPUT
+    assert controller.updates == 3 and loop.updates == 2
