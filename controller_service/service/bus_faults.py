@@ -8,7 +8,7 @@ details are in the 8 data bytes (data[1] controller status, data[2..3] protocol 
 data[4] transceiver, data[6]/data[7] TX/RX error counters when ``CAN_ERR_CNT`` is set).
 
 ``BusHealth`` turns them into a condition (error-active, error-passive, bus-off) and a windowed
-count of bus errors and failed sends; the loop stops with reason BUS_ERROR when it reports one.
+count of bus errors, failed sends and failed receives; the loop stops with reason BUS_ERROR when it reports one.
 """
 
 from __future__ import annotations
@@ -112,6 +112,7 @@ class BusHealth:
         self.errors = WindowCounter(window_s)
         self.error_frames: Counter[str] = Counter()
         self.tx_failures: Counter[str] = Counter()
+        self.rx_failures: Counter[str] = Counter()
         self.tx_error_count: int | None = None
         self.rx_error_count: int | None = None
 
@@ -133,6 +134,12 @@ class BusHealth:
     def on_tx_failure(self, error: can.CanError, t_s: float) -> None:
         """Account for one failed send (ENOBUFS or any other CanError): counted, never raised."""
         self.tx_failures["ENOBUFS" if is_enobufs(error) else type(error).__name__] += 1
+        self.errors.add(t_s)
+
+    def on_rx_failure(self, error: can.CanError, t_s: float) -> None:
+        """Account for one failed receive (e.g. ENETDOWN once when the link goes down, ENODEV when
+        the interface is gone), counted by errno name: a bus error, never raised."""
+        self.rx_failures[errno.errorcode.get(getattr(error, "error_code", None), type(error).__name__)] += 1
         self.errors.add(t_s)
 
     def fault(self, t_s: float) -> str | None:

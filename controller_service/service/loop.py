@@ -247,6 +247,15 @@ class ControlLoop:
         if detail is not None:
             self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
 
+    def _on_rx_failure(self, error: can.CanError) -> None:
+        """A failed receive (link down, interface gone): a counted bus error, the loop goes on."""
+        now = self.clock()
+        self.bus_health.on_rx_failure(error, now)
+        log_event(self.log, "recv_failed", logging.WARNING, error=str(error))
+        detail = self.bus_health.fault(now)
+        if detail is not None:
+            self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
+
     def _on_drive_status(self, status: DriveStatus, now: float) -> None:
         if status.state == DriveState.FAULT:
             detail = "drive FAULT flags=" + "|".join(f.name or "" for f in DriveFault if status.fault_flags & f)
@@ -352,6 +361,7 @@ class ControlLoop:
             "bus": self.bus_health.condition.value,
             "error_frames": dict(self.bus_health.error_frames),
             "tx_failures": dict(self.bus_health.tx_failures),
+            "rx_failures": dict(self.bus_health.rx_failures),
         }
 
     def rejected(self) -> dict[str, int]:
@@ -371,7 +381,13 @@ class ControlLoop:
         try:
             poll()
             while not stop_event.is_set():
-                msg = bus.recv(min(MAX_WAIT_S, max(0.0, self.deadline_s - clock())))
+                wait_s = min(MAX_WAIT_S, max(0.0, self.deadline_s - clock()))
+                try:
+                    msg = bus.recv(wait_s)
+                except can.CanError as error:
+                    self._on_rx_failure(error)
+                    stop_event.wait(wait_s)  # a receive failing at once (interface gone) must not spin
+                    msg = None
                 if msg is not None:
                     handle(msg)
                 if clock() >= self.deadline_s:

@@ -7,6 +7,7 @@ Expected torques come from the pure law, called directly on the same (bus-quanti
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 import math
@@ -680,3 +681,59 @@ def test_a_law_that_raises_stops_for_good_instead_of_crashing_the_loop(buses, cl
     assert answers == [TorqueCommand(1.0, -1.0)] * 2 + [TorqueCommand(0.0, 0.0)] * 8
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.NON_FINITE_OUTPUT
     assert controller.updates == 3 and loop.updates == 2
+
+
+class LinkDownBus(can.BusABC):
+    """A bus whose receive fails as SocketCAN's does when the link goes down: ``fail`` receives
+    raise CanOperationError ENETDOWN, then they just time out. Sends are recorded."""
+
+    def __init__(self, fail: int) -> None:
+        super().__init__(channel="link-down")
+        self.fail = fail
+        self.receives = 0
+        self.sent: list[can.Message] = []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self.receives += 1
+        if self.receives <= self.fail:
+            raise can.CanOperationError("Error receiving: Network is down", errno.ENETDOWN)
+        threading.Event().wait(min(timeout or 0.0, 0.01))
+        return None, False
+
+
+@pytest.mark.parametrize("fail", [1, 1_000_000])
+def test_a_failing_receive_is_a_counted_bus_error_not_the_end_of_the_loop(fail: int) -> None:
+    bus = LinkDownBus(fail)
+    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 0}), bus)
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            loop.run(stop)
+        except BaseException as error:  # noqa: BLE001 - the test reports it
+            errors.append(error)
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    try:
+        for _ in range(500):
+            if bus.receives > 5 or not thread.is_alive():
+                break
+            threading.Event().wait(0.01)
+        assert thread.is_alive() and not errors, errors
+    finally:
+        stop.set()
+        thread.join(5.0)
+        bus.shutdown()
+    assert not thread.is_alive() and not errors, errors
+    assert loop.bus_health.rx_failures["ENETDOWN"] == min(fail, bus.receives)
+    if fail > 1:  # a receive that keeps failing at once waits like a receive, it does not spin
+        assert bus.receives < 200
+    assert loop.reason is StopReason.OPERATOR
+    protocol = CanProtocol()
+    torque_id = protocol.frame_id(TorqueCommand)
+    assert [m for m in bus.sent if m.arbitration_id == torque_id], "shutdown commands zero torque"
