@@ -29,7 +29,8 @@ Model (SI units throughout; right wheel first):
   - Optional symmetric torque saturation ``|tau_i| <= tau_max_Nm`` before the torques enter (16).
 
 * integration: classic fixed-step RK4; one communication step ``dt_s`` is split into
-  ``ceil(dt_s / max_step_s)`` equal substeps. Torques are held constant over the step.
+  ``ceil(dt_s / max_step_s)`` equal substeps (at most ``MAX_SUBSTEPS``, else the step is
+  refused). Torques are held constant over the step.
 """
 
 from __future__ import annotations
@@ -56,6 +57,9 @@ _SEED_MAX = 2**31 - 1  # the FMU carries the seed as an fmi2Integer
 _MASK64 = (1 << 64) - 1
 _SQRT3 = math.sqrt(3.0)
 _TWO_PI = 2.0 * math.pi
+MAX_SUBSTEPS = 1_000_000
+"""Most RK4 substeps one ``do_step`` may take (about a second of CPU): a longer step is refused,
+so a host asking for a huge step size gets an error at once instead of a hang."""
 
 
 def _check_real(owner: str, name: str, value: object, lower: float, lower_open: bool, allow_inf: bool) -> None:
@@ -317,7 +321,12 @@ class RobotModel:
         phl = s0.phi_left_rad
         t_start = self._t_s
 
-        n = max(1, math.ceil(dt_s / max_step - 1e-9))
+        substeps = dt_s / max_step
+        if not substeps <= MAX_SUBSTEPS:  # also catches the overflow to inf
+            raise ValueError(
+                f"dt_s = {dt_s!r} is out of range (allowed: <= {MAX_SUBSTEPS} * max_step_s = {MAX_SUBSTEPS * max_step:g} s)"
+            )
+        n = max(1, math.ceil(substeps - 1e-9))
         h = dt_s / n
         hh = 0.5 * h
         h6 = h / 6.0

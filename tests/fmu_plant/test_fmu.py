@@ -252,6 +252,19 @@ def test_bad_torque_discards_the_step_and_keeps_the_state(plant_factory, capsys,
     assert plant.outputs() == pytest.approx(model.output_values(), abs=TOL)
 
 
+@pytest.mark.parametrize("dt_s", [1e308, 1e4], ids=["overflows", "too-many-substeps"])
+def test_huge_step_size_discards_the_step_and_keeps_the_instance(plant_factory, capsys, dt_s: float) -> None:
+    plant = plant_factory(SCENARIOS["defaults"], logging=True)
+    run_trajectory(plant, 0.0, 10)
+    before = plant.outputs()
+    with pytest.raises(FMICallException) as info:
+        plant.step(0.01, dt_s, 1.0, 1.0)
+    assert info.value.status == fmi2Discard
+    assert plant.outputs() == before
+    assert "state unchanged" in capsys.readouterr().out
+    plant.step(0.01, 1e-3, 1.0, 1.0)  # still usable
+
+
 @pytest.mark.parametrize(("name", "value", "field"), [("m", -1.0, "m_kg"), ("I", 1.0, "I_kgm2"), ("r", 0.0, "r_m")])
 def test_invalid_parameter_is_reported_and_every_step_rejected(plant_factory, capsys, name: str, value: float,
                                                                field: str) -> None:

@@ -191,6 +191,8 @@ def test_splitting_a_step_into_substeps_matches_a_finer_grid() -> None:
         (0.0, 1.0, 1.0),
         (-1e-3, 1.0, 1.0),
         (1e-3, 1e308, 1e308),  # finite input, non-finite result
+        (1e308, 0.0, 0.0),  # dt_s / max_step_s overflows
+        (1e4, 0.0, 0.0),  # 1e7 substeps: would run for many seconds (a host would hang)
     ],
 )
 def test_bad_step_raises_and_leaves_state_unchanged(dt_s: float, tau_right: float, tau_left: float) -> None:
