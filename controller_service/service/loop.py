@@ -133,6 +133,8 @@ class ControlLoop:
         now = clock()
         self._last_valid_s = now
         self._last_encoder_s = now
+        self._encoder_seen = False
+        self._last_pose_s = -math.inf
         self._next_heartbeat_s = now
         interval = config.logging.status_interval_s
         self._status_interval_s = interval if interval > 0.0 else math.inf
@@ -181,6 +183,7 @@ class ControlLoop:
         if kind is EncoderFeedback:
             self._on_encoder(value, decoded.lost, msg.timestamp, now, t0)
         elif kind is PoseMeasurement:
+            self._last_pose_s = now
             self.estimator.on_pose_frame(value)
         elif kind is DriveStatus:
             self._on_drive_status(value, now)
@@ -194,6 +197,12 @@ class ControlLoop:
             if abs(stamp - self._last_stamp - elapsed_s) > self._period_tolerance_s:
                 self.period_violations += 1
         self._last_stamp = stamp
+        timeout_s = self._feedback_timeout_s
+        if self._encoder_seen and now - self._last_encoder_s > timeout_s:
+            # Odometry cannot bridge a feedback gap: a pose from before it must not come back as current.
+            self.estimator.on_feedback_gap(keep_pending=now - self._last_pose_s <= timeout_s)
+            log_event(self.log, "feedback_gap", logging.WARNING, gap_s=now - self._last_encoder_s, pose_source=self.estimator.source)
+        self._encoder_seen = True
         self._last_encoder_s = now
         clock_running, self._clock_running = self._clock_running, False
         w_right, w_left = feedback.w_right_radps, feedback.w_left_radps

@@ -107,6 +107,18 @@ class PoseEstimator:
         if self.source == "frames":
             self._pending = m
 
+    def on_feedback_gap(self, keep_pending: bool) -> None:
+        """Encoder feedback stopped for longer than the feedback timeout: odometry cannot bridge it.
+
+        The propagated pose is dropped. With pose frames, the next set needs a pose frame that
+        arrived after the gap (``keep_pending`` says whether the waiting one did). With odometry
+        alone, dead reckoning has nothing to restart from: the pose stays unknown for good.
+        """
+        self._axle = None
+        self._last_v = None
+        if not keep_pending:
+            self._pending = None
+
     def advance(self, v_mps: float, w_radps: float, dt_s: float, d_hat_m: float) -> Pose | None:
         """Pose of M at the feedback set just received, with measured (v, w); None if unknown.
 

@@ -554,6 +554,51 @@ def test_odometry_source_runs_without_pose_frames(rig, clock: FakeClock) -> None
     assert loop.state is ControllerState.RUNNING
 
 
+def stop_by_silence(loop: ControlLoop, drive: FakeDrive, clock: FakeClock, gap_s: float = 10.0) -> None:
+    clock.advance(gap_s)
+    loop.poll()
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.FEEDBACK_TIMEOUT
+    drive.received()
+
+
+@pytest.mark.parametrize("stale_pose_waiting", [False, True])
+def test_no_recovery_on_a_pose_from_before_a_feedback_gap(rig, clock: FakeClock, stale_pose_waiting: bool) -> None:
+    loop, drive = rig(make_config(pose={"max_propagation_s": 1.0}))
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(5))
+    if stale_pose_waiting:  # a pose frame whose encoder frame never came, then the drive went silent
+        for msg in drive.frames(script(5)[0], 0.0, 0.0)[:1]:
+            loop.handle(msg)
+    stop_by_silence(loop, drive, clock)
+    for _ in range(10):  # encoder frames resume, no fresh pose: odometry must not resurrect the old pose
+        feed(loop, clock, drive.frames(None, 3.0, 3.0))
+        assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+    assert loop.state is ControllerState.SAFE_STOP and loop.k == 5
+    for k in range(6, 9):  # a fresh pose frame with each set: recovery after recovery_sets = 3
+        feed(loop, clock, drive.frames(*script(k)))
+    assert loop.state is ControllerState.RUNNING and loop.k == 6
+
+
+def test_odometry_source_does_not_recover_after_a_feedback_gap(rig, clock: FakeClock) -> None:
+    loop, drive = rig(make_config(pose={"source": "odometry", "initial_axle_x_m": -0.2, "initial_axle_y_m": 0.05}))
+    for _ in range(3):
+        feed(loop, clock, drive.frames(None, 3.0, 3.0))
+    assert loop.state is ControllerState.RUNNING and loop.k == 3
+    stop_by_silence(loop, drive, clock)
+    for _ in range(20):  # the robot may have moved during the gap: dead reckoning has lost it for good
+        feed(loop, clock, drive.frames(None, 3.0, 3.0))
+        assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+    assert loop.state is ControllerState.SAFE_STOP and loop.k == 3
+
+
+def test_a_slow_first_encoder_frame_is_no_gap(rig, clock: FakeClock) -> None:
+    loop, drive = rig(make_config(pose={"source": "odometry", "initial_axle_x_m": -0.2, "initial_axle_y_m": 0.05}))
+    clock.advance(5.0)  # the drives come up long after the service
+    loop.poll()
+    feed(loop, clock, drive.frames(None, 3.0, 3.0))
+    assert loop.state is ControllerState.RUNNING and loop.k == 1
+
+
 @pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
 def test_frame_log_holds_every_frame_in_and_out(rig, clock: FakeClock, tmp_path: Path, suffix: str) -> None:
     path = tmp_path / f"frames{suffix}"
