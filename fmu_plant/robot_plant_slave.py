@@ -131,13 +131,22 @@ class RobotPlant(Fmi2Slave):
         }
 
     def _set_fmu_state(self, state: dict[str, Any] | None) -> None:
-        if not (isinstance(state, dict) and set(state) == set(_STATE_KEYS)
-                and len(state["values"]) == len(VARIABLES)):
-            self.log("fmi2SetFMUstate: not a RobotPlant state (ignored)", Fmi2Status.error)
+        # A malformed state (e.g. from a corrupt serialized blob) is reported and ignored: an
+        # exception here would be fmi2Fatal for the host.
+        try:
+            if not (isinstance(state, dict) and set(state) == set(_STATE_KEYS)):
+                raise TypeError("wrong keys")
+            values = list(state["values"])
+            if len(values) != len(VARIABLES) or not all(isinstance(v, (int, float)) for v in values):
+                raise ValueError(f"values must be {len(VARIABLES)} numbers")
+            plant_state = PlantState(*(float(v) for v in state["state"]))
+            t_s = float(state["t_s"])
+        except (TypeError, ValueError) as error:
+            self.log(f"fmi2SetFMUstate: not a RobotPlant state ({error}); ignored", Fmi2Status.error)
             return
-        self._values = list(state["values"])
+        self._values = values
         self._initialized = bool(state["initialized"])
-        self._build_model(state["t_s"], PlantState(*state["state"]))
+        self._build_model(t_s, plant_state)
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:

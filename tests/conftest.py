@@ -11,9 +11,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session")
 def fmu_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The FMU built by `make fmu` (build/RobotPlant.fmu), or a fresh build when it is missing."""
+    """The FMU built by `make fmu` (build/RobotPlant.fmu), or a fresh build when it is missing or
+    older than any source in fmu_plant/ (so a bare `pytest` never tests a stale FMU)."""
     built = REPO / "build" / "RobotPlant.fmu"
-    if built.exists():
+    sources = (REPO / "fmu_plant").glob("*.py")
+    if built.exists() and all(src.stat().st_mtime <= built.stat().st_mtime for src in sources):
         return built
     from fmu_plant.build import build_fmu
 

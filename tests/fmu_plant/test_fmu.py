@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import subprocess
@@ -231,6 +232,35 @@ def test_state_round_trip_restores_every_state(plant_factory, serialize: bool) -
         plant.fmu.setFMUstate(state)
         assert run_trajectory(plant, 0.4, 300) == continued
     plant.fmu.freeFMUstate(state)
+
+
+@pytest.mark.parametrize(
+    "corrupt",
+    [
+        lambda s: s | {"values": "abc"},
+        lambda s: s | {"values": s["values"][:-1]},
+        lambda s: s | {"state": s["state"] + [0.0, 0.0]},
+        lambda s: s | {"state": 7},
+        lambda s: s | {"t_s": [1.0]},
+        lambda s: {k: v for k, v in s.items() if k != "t_s"},
+        lambda s: [1, 2, 3],
+    ],
+    ids=["values-not-a-list", "values-short", "state-long", "state-not-iterable", "time-not-a-number", "key-missing", "not-a-dict"],
+)
+def test_corrupt_serialized_state_is_reported_and_ignored(plant_factory, capsys, corrupt) -> None:
+    plant = plant_factory(SCENARIOS["friction-disturbance-noise"], logging=True)
+    run_trajectory(plant, 0.0, 50)
+    saved = plant.fmu.getFMUstate()
+    good = json.loads(bytes(plant.fmu.serializeFMUstate(saved)).decode("utf-8"))
+    plant.fmu.freeFMUstate(saved)
+    before = plant.outputs()
+    bad_state = plant.fmu.deSerializeFMUstate(json.dumps(corrupt(good)).encode("utf-8"))
+    plant.fmu.setFMUstate(bad_state)  # reported, not fatal
+    assert "not a RobotPlant state" in capsys.readouterr().out
+    assert plant.outputs() == before
+    expected = run_trajectory(plant_factory(SCENARIOS["friction-disturbance-noise"], name="twin"), 0.0, 60)[50:]
+    assert run_trajectory(plant, 0.05, 10) == expected
+    plant.fmu.freeFMUstate(bad_state)
 
 
 @pytest.mark.parametrize("tau_right", [math.nan, math.inf, -math.inf, 1e308], ids=["nan", "inf", "-inf", "diverges"])
