@@ -61,6 +61,8 @@ from controller_service.service.stats import LoopTimes, WindowCounter
 
 # Upper bound of one blocking receive, so that a stop request is seen within this time.
 MAX_WAIT_S = 0.1
+# Pause between attempts to send the final zero-torque frame when the bus refuses it [s].
+SHUTDOWN_RETRY_S = 0.001
 
 
 class ControlLoop:
@@ -294,7 +296,7 @@ class ControlLoop:
         if t0 is not None:
             self.loop_times.add(time.perf_counter() - t0)
 
-    def _send(self, msg: can.Message, kind: str, now: float) -> None:
+    def _send(self, msg: can.Message, kind: str, now: float) -> bool:
         """Send one frame; a failure (ENOBUFS, full queue, bus down) is counted, never raised."""
         try:
             self.bus.send(msg, timeout=self._send_timeout_s)
@@ -303,12 +305,13 @@ class ControlLoop:
             detail = self.bus_health.fault(now)
             if detail is not None:
                 self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
-            return
+            return False
         self.tx[kind] += 1
         if self.frame_log is not None:
             msg.timestamp = time.time()
             msg.is_rx = False
             self.frame_log(msg)
+        return True
 
     def _send_heartbeat(self, now: float) -> None:
         beat = ControllerHeartbeat(int(self.state_machine.state), int(self.state_machine.reason))
@@ -405,8 +408,16 @@ class ControlLoop:
             self.shutdown()
 
     def shutdown(self) -> None:
-        """Command zero torque, enter SAFE_STOP (OPERATOR) and log the final status."""
+        """Command zero torque, enter SAFE_STOP (OPERATOR) and log the final status.
+
+        A zero frame the bus refuses (full queue, bus down) is sent again, the same frame so that
+        its E2E counter stays in sequence, for up to ``feedback_timeout_s`` of wall time.
+        """
         now = self.clock()
-        self._send_torque(0.0, 0.0, now)
+        self._torque_nonzero = False
+        zero = self.sender.encode(TorqueCommand(0.0, 0.0))
+        give_up_s = time.monotonic() + self._feedback_timeout_s
+        while not self._send(zero, "TorqueCommand", self.clock()) and time.monotonic() < give_up_s:
+            time.sleep(SHUTDOWN_RETRY_S)
         self.state_machine.fault(StopReason.OPERATOR, now, "shutdown")
         log_event(self.log, "stopped", **self.status(now))

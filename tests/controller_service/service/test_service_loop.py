@@ -27,6 +27,7 @@ from can_protocol import (
     DriveFault,
     DriveState,
     DriveStatus,
+    E2EStatus,
     EncoderFeedback,
     FrameSender,
     PoseMeasurement,
@@ -511,6 +512,50 @@ def test_enobufs_is_a_counted_fault_not_a_crash(clock: FakeClock) -> None:
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.BUS_ERROR
     assert loop.bus_health.tx_failures["ENOBUFS"] >= 5
     assert loop.tx["TorqueCommand"] == 0
+
+
+class BusyThenFreeBus(can.BusABC):
+    """Refuses the first ``busy`` sends with ENOBUFS, then keeps what it is given."""
+
+    def __init__(self, busy: int) -> None:
+        super().__init__(channel="busy")
+        self.busy = busy
+        self.sent: list[can.Message] = []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.busy > 0:
+            self.busy -= 1
+            raise can.CanOperationError("Failed to transmit: No buffer space available", 105)
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
+def test_shutdown_retries_the_zero_torque_frame_with_its_counter_in_sequence(clock: FakeClock) -> None:
+    bus = BusyThenFreeBus(busy=0)
+    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 100}), bus, clock=clock)
+    sender = CanProtocol().sender()
+    for k in range(3):
+        feed(loop, clock, set_frames(sender, *script(k)))
+    receiver = CanProtocol().receiver()
+    before = [receiver.decode(m) for m in bus.sent]
+    assert [d.value for d in before if isinstance(d.value, TorqueCommand)][-1] != TorqueCommand(0.0, 0.0)
+    bus.busy, bus.sent = 5, []
+    loop.shutdown()
+    (last,) = [d for d in map(receiver.decode, bus.sent) if isinstance(d.value, TorqueCommand)]
+    assert last.value == TorqueCommand(0.0, 0.0)
+    assert last.status is E2EStatus.OK  # the retried frame kept its counter: the drive accepts it
+    assert loop.bus_health.tx_failures["ENOBUFS"] == 5
+    bus.shutdown()
+
+
+def test_shutdown_gives_up_on_a_bus_that_never_takes_the_frame(clock: FakeClock) -> None:
+    with FullQueueBus() as bus:
+        loop = ControlLoop.from_config(make_config(), bus, clock=clock)
+        loop.shutdown()  # returns (bounded by feedback_timeout_s of wall time) instead of hanging
+    assert loop.tx["TorqueCommand"] == 0 and loop.bus_health.tx_failures["ENOBUFS"] > 0
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.OPERATOR
 
 
 def test_drive_fault_stops_and_recovers_when_the_drive_is_enabled(rig, clock: FakeClock) -> None:
