@@ -505,10 +505,11 @@ class FullQueueBus(can.BusABC):
 
 
 def test_enobufs_is_a_counted_fault_not_a_crash(clock: FakeClock) -> None:
-    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 4}), FullQueueBus(), clock=clock)
-    sender = CanProtocol().sender()
-    for k in range(3):
-        feed(loop, clock, set_frames(sender, *script(k)))
+    with FullQueueBus() as bus:
+        loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 4}), bus, clock=clock)
+        sender = CanProtocol().sender()
+        for k in range(3):
+            feed(loop, clock, set_frames(sender, *script(k)))
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.BUS_ERROR
     assert loop.bus_health.tx_failures["ENOBUFS"] >= 5
     assert loop.tx["TorqueCommand"] == 0
