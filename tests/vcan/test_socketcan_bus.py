@@ -217,10 +217,13 @@ def test_a_full_transmit_queue_raises_can_operation_error_with_enobufs_at_once(
         for _ in range(1000):
             bus.send(frame)
     assert first.value.error_code == errno.ENOBUFS
-    timeout_s = 2.0
-    started_s = time.monotonic()
+    # The qdisc drains a frame every ~14 ms, and the emulated guest may be slower than that between
+    # two sends: keep sending with a timeout until one is refused, and time that refused call.
+    timeout_s = 5.0
     with pytest.raises(can.CanOperationError) as with_timeout:
-        bus.send(frame, timeout=timeout_s)
+        for _ in range(1000):
+            started_s = time.monotonic()
+            bus.send(frame, timeout=timeout_s)
     assert with_timeout.value.error_code == errno.ENOBUFS
     assert time.monotonic() - started_s < timeout_s
 
