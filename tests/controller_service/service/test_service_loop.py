@@ -456,21 +456,6 @@ class NaNController:
         self.updates = 0
 
 
-def test_non_finite_output_stops_for_good(buses, clock: FakeClock) -> None:
-    config = make_config()
-    c = config.control
-    controller = NaNController(good=2)
-    loop = ControlLoop(config, buses[0], controller, make_reference(c.reference, c.reference_d_m), clock=clock)
-    drive = FakeDrive(buses[1])
-    answers = []
-    for k in range(10):
-        feed(loop, clock, drive.frames(*script(k)))
-        answers += drive.torques()
-    assert answers == [TorqueCommand(1.0, -1.0)] * 2 + [TorqueCommand(0.0, 0.0)] * 8
-    assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.NON_FINITE_OUTPUT
-    assert controller.updates == 3  # frozen after the NaN, no recovery despite valid feedback
-
-
 def error_frame(classes: int, data1: int = 0) -> can.Message:
     return can.Message(arbitration_id=classes, is_error_frame=True, dlc=8, data=bytes([0, data1, 0, 0, 0, 0, 0, 0]))
 
@@ -759,10 +744,11 @@ def test_the_real_law_refuses_a_non_finite_torque_by_raising() -> None:
         controller.update(make_reference(c.reference, c.reference_d_m).sample(0.0), Measurement(math.nan, 0.0, 0.0, 0.0, 0.0), T)
 
 
-def test_a_law_that_raises_stops_for_good_instead_of_crashing_the_loop(buses, clock: FakeClock) -> None:
+@pytest.mark.parametrize("law", [NaNController, RaisingController], ids=["returns-nan", "raises"])
+def test_non_finite_output_stops_for_good_instead_of_crashing_the_loop(buses, clock: FakeClock, law: type[NaNController]) -> None:
     config = make_config()
     c = config.control
-    controller = RaisingController(good=2)
+    controller = law(good=2)
     loop = ControlLoop(config, buses[0], controller, make_reference(c.reference, c.reference_d_m), clock=clock)
     drive = FakeDrive(buses[1])
     answers = []
@@ -771,6 +757,7 @@ def test_a_law_that_raises_stops_for_good_instead_of_crashing_the_loop(buses, cl
         answers += drive.torques()
     assert answers == [TorqueCommand(1.0, -1.0)] * 2 + [TorqueCommand(0.0, 0.0)] * 8
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.NON_FINITE_OUTPUT
+    # frozen after the NaN, no recovery despite valid feedback
     assert controller.updates == 3 and loop.updates == 2
 
 
