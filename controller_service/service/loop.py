@@ -213,6 +213,7 @@ class ControlLoop:
         pose = self.estimator.advance(v, w, elapsed_s, self._d_hat_m)
         if pose is None:
             self.incomplete_sets += 1
+            self.state_machine.on_incomplete_set()
             self._send_torque(0.0, 0.0, now, t0)
             return
         self._last_valid_s = now

@@ -92,6 +92,11 @@ class StateMachine:
             return self.state is ControllerState.RUNNING  # the callback (heartbeat send) may have faulted
         return False
 
+    def on_incomplete_set(self) -> None:
+        """Report a feedback set that could not be used (no current pose): it breaks the run of
+        consecutive valid sets that recovery needs."""
+        self._healthy_sets = 0
+
     def fault(self, reason: StopReason, t_s: float, detail: str = "") -> bool:
         """Enter SAFE_STOP for ``reason``; returns True when the state or reason changed.
 

@@ -610,6 +610,20 @@ def test_no_recovery_on_a_pose_from_before_a_feedback_gap(rig, clock: FakeClock,
     assert loop.state is ControllerState.RUNNING and loop.k == 6
 
 
+def test_recovery_needs_consecutive_valid_sets_an_incomplete_one_restarts_the_count(rig, clock: FakeClock) -> None:
+    loop, drive = rig(make_config(pose={"max_propagation_s": 0.0005}))  # < T: a set without pose is incomplete
+    run_sets(loop, drive, clock, Twin(loop.config), range(5))
+    stop_by_silence(loop, drive, clock)
+    pattern = ["valid", "valid", "incomplete", "valid", "valid"]  # recovery_sets = 3
+    for k, kind in enumerate(pattern, start=5):
+        pose, w_r, w_l = script(k)
+        feed(loop, clock, drive.frames(pose if kind == "valid" else None, w_r, w_l))
+        assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+        assert loop.state is ControllerState.SAFE_STOP
+    feed(loop, clock, drive.frames(*script(10)))
+    assert loop.state is ControllerState.RUNNING
+
+
 def test_odometry_source_does_not_recover_after_a_feedback_gap(rig, clock: FakeClock) -> None:
     loop, drive = rig(make_config(pose={"source": "odometry", "initial_axle_x_m": -0.2, "initial_axle_y_m": 0.05}))
     for _ in range(3):
