@@ -219,19 +219,6 @@ MIXED_FIELDS = ("speed", "level", "mode", "tail")
 MIXED_CODEC = MessageCodec(MIXED, MIXED_FIELDS)
 
 
-@settings(max_examples=300, deadline=None)
-@given(
-    values=st.fixed_dictionaries({f: _value_strategy(MIXED.get_signal_by_name(f)) for f in MIXED_FIELDS}),
-    counter=st.integers(0, 14),
-    payload=st.binary(min_size=8, max_size=8),
-)
-def test_motorola_and_offset_signals_are_bit_exact_with_cantools(values: dict, counter: int, payload: bytes) -> None:
-    fast = MIXED_CODEC.encode(tuple(values[f] for f in MIXED_FIELDS), counter)
-    assert fast == _cantools_frame(MIXED, values, counter, 777)
-    reference = MIXED.decode(payload, decode_choices=False)
-    assert MIXED_CODEC.decode_values(payload) == tuple(reference[f] for f in MIXED_FIELDS)
-
-
 SHORT_DBC = """VERSION ""
 BU_: A
 BO_ 513 Short: 5 A
@@ -247,19 +234,22 @@ SHORT = cantools.database.load_string(SHORT_DBC, database_format="dbc").get_mess
 SHORT_FIELDS = ("flag", "angle")
 SHORT_CODEC = MessageCodec(SHORT, SHORT_FIELDS)
 
+# Motorola and offset signals (Mixed); a 5-byte frame whose last 16-bit codec word is a single byte
+# and whose signal spans three words (Short).
+SYNTHETIC = [(MIXED, MIXED_FIELDS, MIXED_CODEC, 777), (SHORT, SHORT_FIELDS, SHORT_CODEC, 4242)]
 
+
+@pytest.mark.parametrize(("message", "fields", "codec", "data_id"), SYNTHETIC, ids=["motorola-offset", "odd-length"])
 @settings(max_examples=300, deadline=None)
-@given(
-    values=st.fixed_dictionaries({f: _value_strategy(SHORT.get_signal_by_name(f)) for f in SHORT_FIELDS}),
-    counter=st.integers(0, 14),
-    payload=st.binary(min_size=5, max_size=5),
-)
-def test_odd_length_frames_are_bit_exact_with_cantools(values: dict, counter: int, payload: bytes) -> None:
-    # 5 bytes: the last 16-bit word of the codec is a single byte, the signal spans three words.
-    fast = SHORT_CODEC.encode(tuple(values[f] for f in SHORT_FIELDS), counter)
-    assert fast == _cantools_frame(SHORT, values, counter, 4242)
-    reference = SHORT.decode(payload, decode_choices=False)
-    assert SHORT_CODEC.decode_values(payload) == tuple(reference[f] for f in SHORT_FIELDS)
+@given(data=st.data(), counter=st.integers(0, 14))
+def test_synthetic_layouts_are_bit_exact_with_cantools(
+    message, fields: tuple[str, ...], codec: MessageCodec, data_id: int, data, counter: int
+) -> None:
+    values = data.draw(st.fixed_dictionaries({f: _value_strategy(message.get_signal_by_name(f)) for f in fields}))
+    payload = data.draw(st.binary(min_size=message.length, max_size=message.length))
+    assert codec.encode(tuple(values[f] for f in fields), counter) == _cantools_frame(message, values, counter, data_id)
+    reference = message.decode(payload, decode_choices=False)
+    assert codec.decode_values(payload) == tuple(reference[f] for f in fields)
 
 
 CODECS = [PROTO.codec(t) for t in MESSAGE_TYPES] + [MIXED_CODEC, SHORT_CODEC]
