@@ -5,19 +5,21 @@ VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= out
 FMU := build/RobotPlant.fmu
+# What the FMU is built from: a change to any of these (and only these) rebuilds it.
+FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*)
 
-.PHONY: setup fmu demo test test-host test-vcan bench bench-vcan paper clean
+.PHONY: setup fmu demo test test-host test-vcan lint bench bench-vcan paper clean
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed: pyproject.toml tools/ensure-system-deps.sh
 	@tools/ensure-system-deps.sh "$(PYTHON)"
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[dev]'
 	@touch $@
 
 setup: $(VENV)/.installed
 
-$(FMU): setup $(wildcard fmu_plant/*.py)
+$(FMU): $(FMU_INPUTS) | $(VENV)/.installed
 	$(VENV)/bin/fmu-plant build -o build
 
 fmu: $(FMU)
@@ -25,11 +27,18 @@ fmu: $(FMU)
 demo: fmu
 	$(VENV)/bin/robot-hil run --preset paper-circle --bus virtual --clock lockstep --fmu $(FMU) --out $(OUT)/demo
 
-# Host suite first, then the vcan suite (natively where vcan0 exists, else in a virtme-ng VM).
-test: test-host test-vcan
+# Linters and layer contracts, then the host suite, then the vcan suite (natively where vcan0 exists,
+# else in a virtme-ng VM).
+test: lint test-host test-vcan
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports
 
 test-host: fmu
-	$(PY) -m pytest -m "not vcan" -p no:cacheprovider
+	$(VENV)/bin/pytest -m "not vcan" -p no:cacheprovider
 
 test-vcan: fmu
 	tools/run-vcan-suite.sh
@@ -42,7 +51,7 @@ bench-vcan: fmu
 	tools/vcan-exec.sh $(CURDIR)/$(PY) -m bench.bench_hil --vcan
 
 paper: setup
-	$(VENV)/bin/controller-service paper --out docs/paper
+	$(VENV)/bin/robot-sim paper --out docs/paper
 
 clean:
 	rm -rf build $(OUT) .pytest_cache

@@ -40,8 +40,12 @@ def run() -> list[Row]:
     with tempfile.TemporaryDirectory(prefix="bench_fmu_") as tmp:
         fmu_file = _fmu_file(Path(tmp))
         md = read_model_description(str(fmu_file))
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_file), unzipdir=str(Path(tmp) / "x")),
-                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+        fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=extract(str(fmu_file), unzipdir=str(Path(tmp) / "x")),
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName="bench",
+        )
         fmu.instantiate()
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
@@ -57,8 +61,9 @@ def run() -> list[Row]:
             return fmu.getReal(out_vrs)
 
         # Interleaved rounds, so load from other processes hits both sides alike.
-        samples = [(median_per_call_s(bare_step, CALLS, repeats=1), median_per_call_s(fmu_step, CALLS, repeats=1))
-                   for _ in range(ROUNDS)]
+        samples = [
+            (median_per_call_s(bare_step, CALLS, repeats=1), median_per_call_s(fmu_step, CALLS, repeats=1)) for _ in range(ROUNDS)
+        ]
         bare_s = statistics.median(b for b, _ in samples)
         fmu_s = statistics.median(f for _, f in samples)
         ratio = statistics.median(f / b for b, f in samples)
@@ -86,9 +91,21 @@ def run() -> list[Row]:
     return [
         Row("plant step, bare model do_step (1 ms, RK4)", bare_s * 1e6, "us"),
         Row("plant step via FMU (fmpy setReal+doStep+getReal)", fmu_s * 1e6, "us"),
-        Row("FMU step / bare model step", ratio, "x", f"<= {TARGET_RATIO}", ratio <= TARGET_RATIO,
-            "same run; the fixed cost is pythonfmu's C++/Python crossing x3 and fmpy's ctypes wrappers"),
+        Row(
+            "FMU step / bare model step",
+            ratio,
+            "x",
+            f"<= {TARGET_RATIO}",
+            ratio <= TARGET_RATIO,
+            "same run; the fixed cost is pythonfmu's C++/Python crossing x3 and fmpy's ctypes wrappers",
+        ),
         Row("FMU steps per second (fmpy)", rate, "steps/s", f">= {TARGET_RATE:.0f}", rate >= TARGET_RATE),
-        Row("plant step via FMU, raw ctypes calls", raw_s * 1e6, "us", "", None,
-            f"same FMI calls without fmpy's wrappers: {raw_s / bare_s:.2f}x bare"),
+        Row(
+            "plant step via FMU, raw ctypes calls",
+            raw_s * 1e6,
+            "us",
+            "",
+            None,
+            f"same FMI calls without fmpy's wrappers: {raw_s / bare_s:.2f}x bare",
+        ),
     ]

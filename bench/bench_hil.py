@@ -26,7 +26,6 @@ from pathlib import Path
 
 from bench.__main__ import HEADER
 from bench.common import Row
-from controller_service.scenario import scenario_preset
 from robot_hil.drive_emulator import DriveTrace
 from robot_hil.rig import (
     RigConfig,
@@ -38,6 +37,7 @@ from robot_hil.rig import (
     stop_process,
     write_run_files,
 )
+from robot_sim.scenario import scenario_preset
 
 REPO = Path(__file__).resolve().parents[1]
 FMU = REPO / "build" / "RobotPlant.fmu"
@@ -51,8 +51,26 @@ VCAN_CYCLES = 1000
 def _rtf_once(out: Path) -> tuple[float, float, float]:
     """(whole-process RTF, in-loop RTF from metrics.json, process wall time outside the loop [s])
     of one paper-circle run at 1 kHz."""
-    cmd = [sys.executable, "-m", "robot_hil.cli", "run", "--preset", "paper-circle", "--duration-s", str(SIM_S),
-           "--bus", "virtual", "--clock", "lockstep", "--fmu", str(FMU), "--out", str(out), "--no-plots", "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "robot_hil.cli",
+        "run",
+        "--preset",
+        "paper-circle",
+        "--duration-s",
+        str(SIM_S),
+        "--bus",
+        "virtual",
+        "--clock",
+        "lockstep",
+        "--fmu",
+        str(FMU),
+        "--out",
+        str(out),
+        "--no-plots",
+        "--no-progress",
+    ]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, cwd=REPO)
     wall = time.perf_counter() - t0
@@ -67,12 +85,30 @@ def run() -> list[Row]:
     loop = statistics.median(s[1] for s in samples)
     outside = statistics.median(s[2] for s in samples)
     return [
-        Row("HIL lockstep RTF, virtual bus, 1 kHz (whole `robot-hil run` process)", whole, "x real time",
-            f">= {RTF_TARGET:g}x", whole >= RTF_TARGET, f"paper-circle {SIM_S:g} s, median of {REPEATS}, start-up included"),
-        Row("HIL lockstep RTF, same runs, drive loop only", loop, "x real time", "", None,
-            "from metrics.json: cycles / loop wall time"),
-        Row("HIL process wall time outside the drive loop, same runs", outside, "s", "", None,
-            "interpreter, imports, FMU set-up, trace and metrics.json"),
+        Row(
+            "HIL lockstep RTF, virtual bus, 1 kHz (whole `robot-hil run` process)",
+            whole,
+            "x real time",
+            f">= {RTF_TARGET:g}x",
+            whole >= RTF_TARGET,
+            f"paper-circle {SIM_S:g} s, median of {REPEATS}, start-up included",
+        ),
+        Row(
+            "HIL lockstep RTF, same runs, drive loop only",
+            loop,
+            "x real time",
+            "",
+            None,
+            "from metrics.json: cycles / loop wall time",
+        ),
+        Row(
+            "HIL process wall time outside the drive loop, same runs",
+            outside,
+            "s",
+            "",
+            None,
+            "interpreter, imports, FMU set-up, trace and metrics.json",
+        ),
     ]
 
 
@@ -80,8 +116,12 @@ def _loop_alone_per_cycle_s(cfg: RigConfig, out: Path) -> float:
     """Drive loop wall time per cycle of the two processes with nothing else on the bus (no rig listener)."""
     scenario_path, service_path = write_run_files(cfg, out)
     trace_path = out / "drive.npz"
-    service = subprocess.Popen(python_command("controller_service.cli", "run", "--config", str(service_path)),
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=one_core(cfg))
+    service = subprocess.Popen(
+        python_command("controller_service.cli", "run", "--config", str(service_path)),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        preexec_fn=one_core(cfg),
+    )
     try:
         subprocess.run(drive_command(cfg, scenario_path, trace_path), check=True, preexec_fn=one_core(cfg))
     finally:
@@ -95,8 +135,16 @@ def run_vcan(channel: str = "vcan0") -> list[Row]:
     from bench.vcan_echo import echo_round_trips_s
 
     sc = replace(scenario_preset("paper-circle"), duration_s=VCAN_CYCLES * 1e-3)
-    cfg = RigConfig(sc, FMU, default_drive_config(sc), clock="lockstep", lockstep_wait_s=5.0, interface="socketcan",
-                    channel=channel, feedback_timeout_s=3.0)
+    cfg = RigConfig(
+        sc,
+        FMU,
+        default_drive_config(sc),
+        clock="lockstep",
+        lockstep_wait_s=5.0,
+        interface="socketcan",
+        channel=channel,
+        feedback_timeout_s=3.0,
+    )
     with tempfile.TemporaryDirectory() as tmp:
         result = run_processes(cfg, Path(tmp) / "logged")
         alone_ms = _loop_alone_per_cycle_s(cfg, Path(tmp) / "alone") * 1e3
@@ -115,10 +163,22 @@ def run_vcan(channel: str = "vcan0") -> list[Row]:
         Row("HIL per cycle over vcan, 2 processes + the rig's frame log", logged_ms, "ms", "", None, what),
         Row("HIL per cycle over vcan, 2 processes alone", alone_ms, "ms", "", None, what),
         Row("bare python-can echo round trip over vcan (2 threads)", echo_ms, "ms", "", None, f"median of {VCAN_CYCLES}"),
-        Row("bare python-can echo round trip over vcan (2 threads, one core)", echo_one_core_ms, "ms", "", None,
-            f"median of {VCAN_CYCLES}"),
-        Row("HIL per cycle (alone) / bare echo round trip (one core)", ratio, "x", f"<= {VCAN_RATIO_TARGET:g}x",
-            ratio <= VCAN_RATIO_TARGET, "same machine, same run"),
+        Row(
+            "bare python-can echo round trip over vcan (2 threads, one core)",
+            echo_one_core_ms,
+            "ms",
+            "",
+            None,
+            f"median of {VCAN_CYCLES}",
+        ),
+        Row(
+            "HIL per cycle (alone) / bare echo round trip (one core)",
+            ratio,
+            "x",
+            f"<= {VCAN_RATIO_TARGET:g}x",
+            ratio <= VCAN_RATIO_TARGET,
+            "same machine, same run",
+        ),
     ]
 
 

@@ -105,12 +105,45 @@ def run() -> list[Row]:
         timings[kind] = median_per_call_s(cycler(controller.update), CALLS)
     timings["numpy"] = median_per_call_s(cycler(NumpyAdaptiveLaw(config).update), CALLS // 10)
     us = timings["adaptive"] * 1e6
-    rows.append(Row("law.update adaptive (pure Python)", us, "us", f"<= {TARGET_US:g} us", us <= TARGET_US,
-                    f"{1.0 / timings['adaptive']:,.0f} updates/s; 1 kHz loop = {100 * 1e3 * timings['adaptive']:.2f} % of a core"))
-    rows.append(Row("law.update adaptive (numpy, same equations)", timings["numpy"] * 1e6, "us", "", None,
-                    f"{1.0 / timings['numpy']:,.0f} updates/s"))
-    rows.append(Row("law.update speed-up pure Python vs numpy", timings["numpy"] / timings["adaptive"], "x", "> 1", timings["numpy"] > timings["adaptive"], "same run"))
+    rows.append(
+        Row(
+            "law.update adaptive (pure Python)",
+            us,
+            "us",
+            f"<= {TARGET_US:g} us",
+            us <= TARGET_US,
+            f"{1.0 / timings['adaptive']:,.0f} updates/s; 1 kHz loop = {100 * 1e3 * timings['adaptive']:.2f} % of a core",
+        )
+    )
+    rows.append(
+        Row(
+            "law.update adaptive (numpy, same equations)",
+            timings["numpy"] * 1e6,
+            "us",
+            "",
+            None,
+            f"{1.0 / timings['numpy']:,.0f} updates/s",
+        )
+    )
+    rows.append(
+        Row(
+            "law.update speed-up pure Python vs numpy",
+            timings["numpy"] / timings["adaptive"],
+            "x",
+            "> 1",
+            timings["numpy"] > timings["adaptive"],
+            "same run",
+        )
+    )
     for kind in ("known-offset", "fierro-lewis"):
-        rows.append(Row(f"law.update {kind} (pure Python)", timings[kind] * 1e6, "us", f"<= {TARGET_US:g} us", timings[kind] * 1e6 <= TARGET_US,
-                        f"{1.0 / timings[kind]:,.0f} updates/s"))
+        rows.append(
+            Row(
+                f"law.update {kind} (pure Python)",
+                timings[kind] * 1e6,
+                "us",
+                f"<= {TARGET_US:g} us",
+                timings[kind] * 1e6 <= TARGET_US,
+                f"{1.0 / timings[kind]:,.0f} updates/s",
+            )
+        )
     return rows

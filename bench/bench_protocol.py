@@ -19,7 +19,6 @@ import statistics
 from collections.abc import Callable
 
 from bench.common import Row, median_per_call_s
-from can_protocol.e2e import crc8_register, p01_seed
 from can_protocol import (
     CanProtocol,
     ControllerHeartbeat,
@@ -30,6 +29,7 @@ from can_protocol import (
     load_database,
     quantize,
 )
+from can_protocol.e2e import crc8_register, p01_seed
 
 CONTROL_RATE_HZ = 1000.0
 POSE_RATE_HZ = 100.0
@@ -101,21 +101,33 @@ def _codec_rows() -> list[Row]:
     return [
         Row("protocol: encode+decode per cycle, fast codec", fast_s * 1e6, "us", note="torque+encoder+pose, E2E CRC"),
         Row("protocol: encode+decode per cycle, cantools", cantools_s * 1e6, "us", note="strict encode, same CRC"),
-        Row("protocol: cantools / fast codec", speedup, "x", f">= {TARGET_SPEEDUP:g}x", speedup >= TARGET_SPEEDUP,
-            f"same run, median of {PAIRS} interleaved pairs"),
+        Row(
+            "protocol: cantools / fast codec",
+            speedup,
+            "x",
+            f">= {TARGET_SPEEDUP:g}x",
+            speedup >= TARGET_SPEEDUP,
+            f"same run, median of {PAIRS} interleaved pairs",
+        ),
         Row("protocol: of which encode, cantools / fast codec", encode_speedup, "x", note="incl. CRC"),
         Row("protocol: of which decode, cantools / fast codec", decode_speedup, "x", note="incl. CRC check"),
-        Row("protocol: sender+receiver per cycle (can.Message)", frames_s * 1e6, "us",
-            note="incl. can.Message construction and E2E state"),
+        Row(
+            "protocol: sender+receiver per cycle (can.Message)",
+            frames_s * 1e6,
+            "us",
+            note="incl. can.Message construction and E2E state",
+        ),
     ]
 
 
 def _interleaved(fast: Callable[[], None], slow: Callable[[], None]) -> tuple[float, float, float]:
     """(fast [s], slow [s], slow/fast): medians of interleaved pairs, so machine load hits both alike."""
-    pairs = [(median_per_call_s(fast, CALLS, repeats=1), median_per_call_s(slow, CALLS // 5, repeats=1))
-             for _ in range(PAIRS)]
-    return (statistics.median(f for f, _ in pairs), statistics.median(s for _, s in pairs),
-            statistics.median(s / f for f, s in pairs))
+    pairs = [(median_per_call_s(fast, CALLS, repeats=1), median_per_call_s(slow, CALLS // 5, repeats=1)) for _ in range(PAIRS)]
+    return (
+        statistics.median(f for f, _ in pairs),
+        statistics.median(s for _, s in pairs),
+        statistics.median(s / f for f, s in pairs),
+    )
 
 
 def _bus_load_rows() -> list[Row]:
@@ -129,19 +141,26 @@ def _bus_load_rows() -> list[Row]:
     odrive_bps = odrive_cycle * CONTROL_RATE_HZ + common_bps
     rows = [
         Row("protocol: control bits per cycle, this DBC", ours_cycle, "bit", note="torque + encoder, 2 x 8 bytes"),
-        Row("protocol: control bits per cycle, ODrive CAN Simple", odrive_cycle, "bit",
-            note="2 x torque (4 B) + 2 x encoder (8 B)"),
+        Row(
+            "protocol: control bits per cycle, ODrive CAN Simple",
+            odrive_cycle,
+            "bit",
+            note="2 x torque (4 B) + 2 x encoder (8 B)",
+        ),
     ]
     for bitrate in BITRATES:
         for name, bps in (("this DBC", ours_bps), ("ODrive CAN Simple", odrive_bps)):
             target = bitrate == 1_000_000 and name == "this DBC"
-            rows.append(Row(
-                f"protocol: bus load 1 kHz + pose 100 Hz, {name}, {bitrate // 1000} kbit/s",
-                100.0 * bps / bitrate, "%",
-                f"<= {TARGET_LOAD:.0%}" if target else "",
-                (bps / bitrate <= TARGET_LOAD) if target else None,
-                "worst-case stuffing, heartbeats 10 Hz",
-            ))
+            rows.append(
+                Row(
+                    f"protocol: bus load 1 kHz + pose 100 Hz, {name}, {bitrate // 1000} kbit/s",
+                    100.0 * bps / bitrate,
+                    "%",
+                    f"<= {TARGET_LOAD:.0%}" if target else "",
+                    (bps / bitrate <= TARGET_LOAD) if target else None,
+                    "worst-case stuffing, heartbeats 10 Hz",
+                )
+            )
     return rows
 
 
@@ -153,9 +172,9 @@ def _quantization_rows() -> list[Row]:
     plant gets the torques of the TorqueCommand frame.
     """
     from controller_service.law import Measurement
-    from controller_service.metrics import tracking_metrics
-    from controller_service.scenario import scenario_preset
-    from controller_service.simulation import simulate
+    from robot_sim.metrics import tracking_metrics
+    from robot_sim.scenario import scenario_preset
+    from robot_sim.simulation import simulate
 
     def measured_over_can(r_m: float, R_m: float) -> Callable[[Measurement], Measurement]:
         def measure(meas: Measurement) -> Measurement:
@@ -178,11 +197,23 @@ def _quantization_rows() -> list[Row]:
         exact = tracking_metrics(simulate(scenario))
         over_can = tracking_metrics(simulate(scenario, measure=measure, actuate=torque_over_can))
         rel_iae = (over_can["iae_posture"] - exact["iae_posture"]) / exact["iae_posture"]
-        rows.append(Row(f"protocol: quantization, {preset}: IAE posture change", 100.0 * rel_iae, "%",
-                        note=f"IAE {exact['iae_posture']:.6g} unquantized -> {over_can['iae_posture']:.6g}"))
-        rows.append(Row(f"protocol: quantization, {preset}: final posture error", over_can["final_posture_error"], "",
-                        note=f"unquantized {exact['final_posture_error']:.3g}; settling "
-                             f"{exact['posture_settling_s']} s -> {over_can['posture_settling_s']} s"))
+        rows.append(
+            Row(
+                f"protocol: quantization, {preset}: IAE posture change",
+                100.0 * rel_iae,
+                "%",
+                note=f"IAE {exact['iae_posture']:.6g} unquantized -> {over_can['iae_posture']:.6g}",
+            )
+        )
+        rows.append(
+            Row(
+                f"protocol: quantization, {preset}: final posture error",
+                over_can["final_posture_error"],
+                "",
+                note=f"unquantized {exact['final_posture_error']:.3g}; settling "
+                f"{exact['posture_settling_s']} s -> {over_can['posture_settling_s']} s",
+            )
+        )
     return rows
 
 

@@ -139,8 +139,9 @@ def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, flo
 
     def odometry() -> float:
         pose = config.pose
-        estimator = PoseEstimator(pose.source, pose.max_propagation_s,
-                                  Pose(pose.initial_axle_x_m, pose.initial_axle_y_m, pose.initial_theta_rad))
+        estimator = PoseEstimator(
+            pose.source, pose.max_propagation_s, Pose(pose.initial_axle_x_m, pose.initial_axle_y_m, pose.initial_theta_rad)
+        )
         poses = [PoseMeasurement(0.5 * math.sin(0.5e-3 * k), 1.0 - 0.5 * math.cos(0.5e-3 * k), 0.5e-3 * k) for k in range(n)]
         t0 = time.perf_counter()
         for m in poses:
@@ -192,6 +193,10 @@ def run() -> list[Row]:
         Row("service: of which protocol codec", codec_us, "us", note="2 decodes + 1 encode (can_protocol)"),
         Row("service: of which law update + reference", law_us, "us"),
         Row("service: of which pose estimator", odometry_us, "us", note="pose frame + advance (odometry)"),
-        Row("service: of which service glue", handle_us - codec_us - law_us - odometry_us, "us",
-            note="loop code: states, counters, clocks, Measurement"),
+        Row(
+            "service: of which service glue",
+            handle_us - codec_us - law_us - odometry_us,
+            "us",
+            note="loop code: states, counters, clocks, Measurement",
+        ),
     ]

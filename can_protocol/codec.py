@@ -5,8 +5,8 @@ offset and limits come from cantools' parsed :class:`cantools.database.can.Messa
 is packed and unpacked with :mod:`struct` as little-endian 16-bit words, so a signal is a few
 shifts and masks of small ints (Motorola signals use one big-endian payload integer); the E2E CRC
 is computed, and checked, as the XOR of one table lookup per word (the linearity of the CRC over
-GF(2), :func:`can_protocol.e2e.p01_word_tables`) instead of a byte-by-byte register chain. Tests check every result bit-exact against cantools' strict encode
-and its decode, and the word tables against the specified chaining.
+GF(2), :func:`can_protocol.e2e.p01_word_tables`) instead of a byte-by-byte register chain. Tests check every result
+bit-exact against cantools' strict encode and its decode, and the word tables against the specified chaining.
 
 Conversion rules (the same arithmetic as cantools, so the bytes are identical):
 
@@ -123,8 +123,21 @@ class MessageCodec:
     dispatch at run time); their text is kept in ``source`` for inspection.
     """
 
-    __slots__ = ("name", "frame_id", "length", "data_id", "cycle_time_s", "fields", "layouts", "source",
-                 "_seed", "encode", "decode_values", "decode_checked", "crc_ok")
+    __slots__ = (
+        "_seed",
+        "crc_ok",
+        "cycle_time_s",
+        "data_id",
+        "decode_checked",
+        "decode_values",
+        "encode",
+        "fields",
+        "frame_id",
+        "layouts",
+        "length",
+        "name",
+        "source",
+    )
 
     def __init__(self, message: DbcMessage, fields: Sequence[str]) -> None:
         self.name: str = message.name
@@ -144,14 +157,12 @@ class MessageCodec:
         _require_e2e_signal(message.name, signals, COUNTER_SIGNAL, start=8, length=4)
         payload = set(signals) - {CRC_SIGNAL, COUNTER_SIGNAL}
         if payload != set(fields) or len(fields) != len(payload):
-            raise ValueError(
-                f"message {message.name!r}: DBC signals {sorted(payload)} differ from the fields {list(fields)}"
-            )
+            raise ValueError(f"message {message.name!r}: DBC signals {sorted(payload)} differ from the fields {list(fields)}")
         self.fields: tuple[str, ...] = tuple(fields)
         self.layouts: tuple[SignalLayout, ...] = tuple(SignalLayout.from_dbc(signals[f], message.length) for f in fields)
         self._seed = p01_seed(self.data_id)
         self.source, namespace = _generate(self.name, self.length, self.data_id, self.layouts)
-        exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)  # noqa: S102 - our own text
+        exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)
         self.encode: Callable[[Sequence[float | int], int], bytes] = namespace["encode"]
         """encode(values, counter) -> payload: ``values`` in ``fields`` order, CRC filled in.
         Raises :class:`ProtocolError` for a non-finite physical value or an invalid discrete one."""
@@ -187,11 +198,14 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
     top_signed = any(lo.is_signed and not lo.big_endian and lo.shift + lo.length == 8 * length for lo in layouts)
     namespace: dict = {
         "_K": p01_check_constant(data_id, length),
-        "_pack": struct.Struct(layout).pack, "_unsigned_words": struct.Struct(layout).unpack,
+        "_pack": struct.Struct(layout).pack,
+        "_unsigned_words": struct.Struct(layout).unpack,
         "_words": struct.Struct(layout[:-1] + layout[-1].lower() if top_signed else layout).unpack,
         **{f"_W{j}": table for j, table in enumerate(tables)},
-        "_PI": math.pi, "_TWO_PI": _TWO_PI,
-        "_real": functools.partial(_as_real, name), "_refusal": functools.partial(_refusal, name),
+        "_PI": math.pi,
+        "_TWO_PI": _TWO_PI,
+        "_real": functools.partial(_as_real, name),
+        "_refusal": functools.partial(_refusal, name),
     }
     crc = " ^ ".join(f"_W{j}[{u}]" for j, u in enumerate(words))
     unpack = f"    {', '.join(words)}, = _words(data)"
@@ -203,11 +217,18 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
     outs = []
     for i, lo in enumerate(layouts):
         v = f"v{i}"
-        namespace.update({
-            f"_name{i}": lo.name, f"_lo{i}": lo.minimum, f"_hi{i}": lo.maximum, f"_scale{i}": lo.scale,
-            f"_offset{i}": lo.offset, f"_rawlo{i}": lo.raw_min, f"_rawhi{i}": lo.raw_max,
-            f"_saturate{i}": functools.partial(_saturate, name, lo.name, lo.minimum, lo.maximum),
-        })
+        namespace.update(
+            {
+                f"_name{i}": lo.name,
+                f"_lo{i}": lo.minimum,
+                f"_hi{i}": lo.maximum,
+                f"_scale{i}": lo.scale,
+                f"_offset{i}": lo.offset,
+                f"_rawlo{i}": lo.raw_min,
+                f"_rawhi{i}": lo.raw_max,
+                f"_saturate{i}": functools.partial(_saturate, name, lo.name, lo.minimum, lo.maximum),
+            }
+        )
         zero_offset = lo.offset == 0 and lo.scale > 0
         if lo.physical:
             enc.append(f"    if type({v}) is not float: {v} = _real(_name{i}, {v})")
@@ -217,7 +238,9 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
                     f"    {v} = ({v} + _PI) % _TWO_PI - _PI",
                 ]
             enc.append(f"    if not _lo{i} <= {v} <= _hi{i}: {v} = _saturate{i}({v})")  # NaN/inf raise there
-            enc.append(f"    r{i} = round({v} / _scale{i})" if zero_offset else f"    r{i} = round(({v} - _offset{i}) / _scale{i})")
+            enc.append(
+                f"    r{i} = round({v} / _scale{i})" if zero_offset else f"    r{i} = round(({v} - _offset{i}) / _scale{i})"
+            )
             if not _rounds_inside_raw_range(lo):
                 enc += [f"    if r{i} < _rawlo{i}: r{i} = _rawlo{i}", f"    elif r{i} > _rawhi{i}: r{i} = _rawhi{i}"]
         else:
@@ -257,7 +280,7 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
     else:
         enc += [f"    {u} = {' | '.join(p) or '0'}" for u, p in zip(words, pieces)]
     enc.append(f"    return _pack(u0 | (_K ^ {crc}), {', '.join(words[1:])})")
-    values = ([f"    big = int.from_bytes(data, 'big')"] if motorola else []) + [f"    return ({', '.join(outs)},)"]
+    values = (["    big = int.from_bytes(data, 'big')"] if motorola else []) + [f"    return ({', '.join(outs)},)"]
     dec = ["def decode_values(data):", unpack, *values]
     checked = ["def decode_checked(data):", unpack, f"    if {crc} != _K:", "        return None", *values]
     check = ["def crc_ok(data):", unpack, f"    return {crc} == _K"]

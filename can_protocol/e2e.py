@@ -174,13 +174,11 @@ ACCEPTED_STATUSES = frozenset({E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OKSOME
 class P01Checker:
     """Receiver state of one data ID (E2E_P01CheckStateType, event-driven: one call per frame)."""
 
-    __slots__ = ("max_delta_counter", "last_valid_counter", "wait_for_first_data", "lost_data")
+    __slots__ = ("last_valid_counter", "lost_data", "max_delta_counter", "wait_for_first_data")
 
     def __init__(self, max_delta_counter: int) -> None:
         if not 1 <= max_delta_counter <= MAX_DELTA_COUNTER_LIMIT:
-            raise ValueError(
-                f"max_delta_counter={max_delta_counter!r} out of range 1..{MAX_DELTA_COUNTER_LIMIT}"
-            )
+            raise ValueError(f"max_delta_counter={max_delta_counter!r} out of range 1..{MAX_DELTA_COUNTER_LIMIT}")
         self.max_delta_counter = max_delta_counter
         self.last_valid_counter = 0
         self.wait_for_first_data = True

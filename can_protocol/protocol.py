@@ -203,8 +203,14 @@ class FrameReceiver:
         for t in protocol.message_types:
             codec = protocol.codec(t)
             rejections = {s: Decoded(None, s, t) for s in E2EStatus if not s.accepted}  # immutable: shared
-            self._routes[protocol.frame_id(t)] = (t, codec.decode_checked, codec.length, checkers[t],
-                                                  self.counts_by_type[t], rejections)
+            self._routes[protocol.frame_id(t)] = (
+                t,
+                codec.decode_checked,
+                codec.length,
+                checkers[t],
+                self.counts_by_type[t],
+                rejections,
+            )
 
     def reset(self) -> None:
         """Forget every counter: the next valid frame of each type is INITIAL again (counts are kept)."""

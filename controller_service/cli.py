@@ -1,4 +1,4 @@
-"""``controller-service``: run the controller over CAN (``run``) or reproduce the paper (``paper``)."""
+"""``controller-service``: run the tracking controller over CAN (``run``)."""
 
 from __future__ import annotations
 
@@ -6,15 +6,13 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from controller_service.service import cli as service_cli
+
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from controller_service import paper
-    from controller_service.service import cli as service_cli
-
     parser = argparse.ArgumentParser(prog="controller-service", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     service_cli.add_parser(sub)
-    paper.add_parser(sub)
     args = parser.parse_args(argv)
     return int(args.func(args))
 

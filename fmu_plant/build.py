@@ -67,9 +67,23 @@ def build_fmu(out_dir: Path) -> Path:
         # A separate process: pythonfmu's builder imports the script and edits sys.path, and a
         # process that has loaded a pythonfmu FMU may have the FMU's (binary-less) pythonfmu copy imported.
         subprocess.run(
-            [sys.executable, "-m", "pythonfmu", "build", "-f", str(stage / SLAVE_SCRIPT.name), "-d", str(raw),
-             "--handle-state", "--serialize-state", str(stage / "fmu_plant")],
-            check=True, cwd=tmp_dir, capture_output=True, text=True,
+            [
+                sys.executable,
+                "-m",
+                "pythonfmu",
+                "build",
+                "-f",
+                str(stage / SLAVE_SCRIPT.name),
+                "-d",
+                str(raw),
+                "--handle-state",
+                "--serialize-state",
+                str(stage / "fmu_plant"),
+            ],
+            check=True,
+            cwd=tmp_dir,
+            capture_output=True,
+            text=True,
         )
         binary = tmp_dir / "RobotPlant.so"
         with zipfile.ZipFile(raw) as src:

@@ -84,26 +84,33 @@ VARIABLES: tuple[FmuVariable, ...] = (
     _output("phi_right", "Angle", "Right wheel angle (not wrapped)", "phi_right0"),
     _output("phi_left", "Angle", "Left wheel angle (not wrapped)", "phi_left0"),
     _param("m", "m_kg", "Mass", "Mass m of the robot (> 0)", **_POSITIVE),
-    _param("I", "I_kgm2", "MomentOfInertia", "Moment of inertia I about the vertical through M (I - m d^2 > 0)",
-           **_POSITIVE),
+    _param("I", "I_kgm2", "MomentOfInertia", "Moment of inertia I about the vertical through M (I - m d^2 > 0)", **_POSITIVE),
     _param("d", "d_m", "Length", "Distance d from the axle center C forward to the mass center M"),
     _param("R", "R_m", "Length", "Distance R from C to each wheel center (> 0)", **_POSITIVE),
     _param("r", "r_m", "Length", "Wheel radius r (> 0)", **_POSITIVE),
     _param("viscous", "viscous_Nms", "RotationalDampingConstant", "Viscous friction per wheel", **_POSITIVE),
-    _param("coulomb", "coulomb_Nm", "Torque", "Coulomb friction per wheel, coulomb * tanh(w_wheel / coulomb_smoothing)",
-           **_POSITIVE),
-    _param("coulomb_smoothing", "coulomb_smoothing_radps", "AngularVelocity",
-           "Wheel speed scale of the smooth Coulomb friction (> 0)", **_POSITIVE),
+    _param(
+        "coulomb", "coulomb_Nm", "Torque", "Coulomb friction per wheel, coulomb * tanh(w_wheel / coulomb_smoothing)", **_POSITIVE
+    ),
+    _param(
+        "coulomb_smoothing",
+        "coulomb_smoothing_radps",
+        "AngularVelocity",
+        "Wheel speed scale of the smooth Coulomb friction (> 0)",
+        **_POSITIVE,
+    ),
     _param("dist_force", "dist_force_N", "Force", "Constant disturbance on the force channel of (16), opposing +v"),
     _param("dist_moment", "dist_moment_Nm", "Torque", "Constant disturbance on the moment channel of (16), opposing +omega"),
-    _param("dist_amplitude_force", "dist_amplitude_N", "Force", "Amplitude of the sinusoidal force disturbance",
-           **_POSITIVE),
-    _param("dist_amplitude_moment", "dist_amplitude_Nm", "Torque", "Amplitude of the sinusoidal moment disturbance",
-           **_POSITIVE),
+    _param("dist_amplitude_force", "dist_amplitude_N", "Force", "Amplitude of the sinusoidal force disturbance", **_POSITIVE),
+    _param("dist_amplitude_moment", "dist_amplitude_Nm", "Torque", "Amplitude of the sinusoidal moment disturbance", **_POSITIVE),
     _param("dist_frequency", "dist_frequency_hz", "Frequency", "Frequency of the sinusoidal disturbances", **_POSITIVE),
-    _param("dist_noise_std", "dist_noise_std", None,
-           "Std. deviation of the bounded uniform noise on each channel, in N (force) and N.m (moment); 0 = off",
-           **_POSITIVE),
+    _param(
+        "dist_noise_std",
+        "dist_noise_std",
+        None,
+        "Std. deviation of the bounded uniform noise on each channel, in N (force) and N.m (moment); 0 = off",
+        **_POSITIVE,
+    ),
     _param("dist_seed", "dist_seed", None, "Seed of the disturbance noise", min=0, max=2**31 - 1, is_integer=True),
     _param("tau_max", "tau_max_Nm", "Torque", "Torque saturation per wheel (INF = off; > 0)", **_POSITIVE),
     _param("max_step", "max_step_s", "Time", "Upper bound of the internal RK4 step (> 0)", **_POSITIVE),
@@ -128,4 +135,4 @@ STATE_FIELDS: tuple[tuple[int, str], ...] = tuple(
     (i, v.field) for i, v in enumerate(VARIABLES) if v.field in PlantState.__dataclass_fields__
 )
 
-assert OUTPUT_VRS == tuple(range(OUTPUT_VRS[0], OUTPUT_VRS[0] + len(OUTPUT_NAMES))), "outputs must be contiguous"
+assert tuple(range(OUTPUT_VRS[0], OUTPUT_VRS[0] + len(OUTPUT_NAMES))) == OUTPUT_VRS, "outputs must be contiguous"

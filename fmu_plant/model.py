@@ -213,7 +213,7 @@ class RobotModel:
     the FMU): it runs on local floats and allocates one PlantState per call.
     """
 
-    __slots__ = ("_p", "_state", "_t_s", "_inv_m", "_inv_ibar", "_friction", "_wave", "_omega_dist")
+    __slots__ = ("_friction", "_inv_ibar", "_inv_m", "_omega_dist", "_p", "_state", "_t_s", "_wave")
 
     def __init__(self, params: PlantParams, state: PlantState = PlantState(), t_s: float = 0.0) -> None:
         if not isinstance(params, PlantParams):

@@ -24,8 +24,7 @@ from fmu_plant.interface import INPUT_VRS, OUTPUT_VRS, PARAM_FIELDS, STATE_FIELD
 from fmu_plant.model import PlantParams, PlantState, RobotModel
 
 _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output, "parameter": Fmi2Causality.parameter}
-_VARIABILITY = {"input": Fmi2Variability.continuous, "output": Fmi2Variability.continuous,
-                "parameter": Fmi2Variability.fixed}
+_VARIABILITY = {"input": Fmi2Variability.continuous, "output": Fmi2Variability.continuous, "parameter": Fmi2Variability.fixed}
 _INPUTS = frozenset(INPUT_VRS)
 _PARAMETERS = frozenset(i for i, v in enumerate(VARIABLES) if v.causality == "parameter")
 _OUT_FIRST = OUTPUT_VRS[0]

@@ -21,7 +21,6 @@ from typing import Any
 
 import can
 
-from controller_service.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
 from robot_hil.clocks import make_clock
 from robot_hil.drive_emulator import DriveConfig, DriveEmulator
 from robot_hil.rig import (
@@ -31,6 +30,7 @@ from robot_hil.rig import (
     progress_bar,
     run_rig,
 )
+from robot_sim.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 DEFAULT_FMU = Path("build/RobotPlant.fmu")
@@ -58,17 +58,22 @@ def _add_drive_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--delay-periods", type=int, default=0, help="transport delay of the drive's frames [periods]")
     g.add_argument("--seed", type=int, default=0, help="seed of noise and loss")
     g.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    g.add_argument("--lockstep-wait-s", type=float, default=1.0,
-                   help="lockstep: wall time to wait for the answer to a feedback frame [s]")
+    g.add_argument(
+        "--lockstep-wait-s", type=float, default=1.0, help="lockstep: wall time to wait for the answer to a feedback frame [s]"
+    )
     g.add_argument("--fmu", type=Path, default=DEFAULT_FMU, help=f"the plant FMU (default {DEFAULT_FMU}; `make fmu`)")
     g.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
 
 
 def _drive_config(args: argparse.Namespace, scenario: Scenario) -> DriveConfig:
     overrides = {
-        "tau_limit_Nm": args.tau_limit_Nm, "pose_every_n_cycles": args.pose_every, "encoder_cpr": args.encoder_cpr,
-        "speed_noise_std_radps": args.speed_noise_std_radps, "loss_probability": args.loss,
-        "delay_periods": args.delay_periods, "seed": args.seed,
+        "tau_limit_Nm": args.tau_limit_Nm,
+        "pose_every_n_cycles": args.pose_every,
+        "encoder_cpr": args.encoder_cpr,
+        "speed_noise_std_radps": args.speed_noise_std_radps,
+        "loss_probability": args.loss,
+        "delay_periods": args.delay_periods,
+        "seed": args.seed,
     }
     if args.cmd_timeout_s is not None:
         overrides["cmd_timeout_s"] = args.cmd_timeout_s
@@ -115,8 +120,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: 'virtual'; else give --interface)")
     scenario = scenario_from_args(args)
     cfg = RigConfig(
-        scenario=scenario, fmu_path=args.fmu, drive=_drive_config(args, scenario), clock=args.clock,
-        lockstep_wait_s=args.lockstep_wait_s, interface=interface, channel=args.channel,
+        scenario=scenario,
+        fmu_path=args.fmu,
+        drive=_drive_config(args, scenario),
+        clock=args.clock,
+        lockstep_wait_s=args.lockstep_wait_s,
+        interface=interface,
+        channel=args.channel,
     )
     if not cfg.fmu_path.is_file():
         raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
@@ -158,12 +168,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--controller", choices=("adaptive", "known-offset", "fierro-lewis"), default="adaptive")
     s.add_argument("--duration-s", type=float, help="simulated time [s] (default: the preset's)")
     s.add_argument("--control-rate-hz", type=float, help="control rate [Hz] (default: the preset's, 1000)")
-    s.add_argument("--plant", type=_assignment, action="append", metavar="FIELD=VALUE",
-                   help="plant parameter (fmu_plant.model.PlantParams field), repeatable")
-    s.add_argument("--initial", type=_assignment, action="append", metavar="FIELD=VALUE",
-                   help="initial state (PlantState field), repeatable")
-    s.add_argument("--controller-param", type=_assignment, action="append", metavar="PATH=VALUE",
-                   help="controller parameter by dotted path, e.g. gains.k1=3 or d_hat0_m=0.2, repeatable")
+    s.add_argument(
+        "--plant",
+        type=_assignment,
+        action="append",
+        metavar="FIELD=VALUE",
+        help="plant parameter (fmu_plant.model.PlantParams field), repeatable",
+    )
+    s.add_argument(
+        "--initial", type=_assignment, action="append", metavar="FIELD=VALUE", help="initial state (PlantState field), repeatable"
+    )
+    s.add_argument(
+        "--controller-param",
+        type=_assignment,
+        action="append",
+        metavar="PATH=VALUE",
+        help="controller parameter by dotted path, e.g. gains.k1=3 or d_hat0_m=0.2, repeatable",
+    )
     b = run.add_argument_group("bus")
     b.add_argument("--bus", default="virtual", help="'virtual': both sides in this process (default)")
     b.add_argument("-i", "--interface", help="python-can interface (e.g. socketcan): each side its own process")
@@ -178,8 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("-i", "--interface", required=True, help="python-can interface (e.g. socketcan)")
     drive.add_argument("-c", "--channel", required=True, help="python-can channel (e.g. vcan0)")
     drive.add_argument("--trace", type=Path, required=True, help="write the drive trace here (.npz)")
-    drive.add_argument("--wait-for-controller-s", type=float, default=CONTROLLER_WAIT_S,
-                       help="wall time to wait for the controller's first heartbeat [s]")
+    drive.add_argument(
+        "--wait-for-controller-s",
+        type=float,
+        default=CONTROLLER_WAIT_S,
+        help="wall time to wait for the controller's first heartbeat [s]",
+    )
     _add_drive_options(drive)
     drive.set_defaults(func=cmd_drive)
     return parser

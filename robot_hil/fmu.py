@@ -54,7 +54,7 @@ class FmuPlant:
     Use as a context manager (or call ``close``) to free the instance and its unpacked files.
     """
 
-    def __init__(self, fmu_path: Path, params: PlantParams, initial: PlantState = PlantState()) -> None:
+    def __init__(self, fmu_path: Path, params: PlantParams, initial: PlantState | None = None) -> None:
         fmu_path = Path(fmu_path)
         if not fmu_path.is_file():
             raise ValueError(f"fmu_path = {str(fmu_path)!r} is not a file (build it with `make fmu`)")
@@ -73,7 +73,7 @@ class FmuPlant:
         self._fmu.instantiate()
         self._fmu.setupExperiment(startTime=0.0)
         self._fmu.enterInitializationMode()
-        self._apply_start_values(params, initial)
+        self._apply_start_values(params, PlantState() if initial is None else initial)
         self._fmu.exitInitializationMode()
         self.t_s = 0.0
         self._in_vr = (c_uint * 2)(*self._refs(("tau_right", "tau_left")))

@@ -10,13 +10,13 @@ from typing import Any
 import numpy as np
 
 from can_protocol import DriveFault
-from controller_service.metrics import (
+from robot_hil.rig import FRAME_LOG, RigResult
+from robot_sim.metrics import (
     posture_error_norm,
     tracking_metrics,
     velocity_error_norm,
 )
-from controller_service.paper import plot_trajectory
-from robot_hil.rig import FRAME_LOG, RigResult
+from robot_sim.plots import plot_trajectory
 
 METRICS_FILE = "metrics.json"
 PLOT_FILE = "hil.png"
@@ -27,7 +27,7 @@ def _percentile_us(values: np.ndarray, q: float) -> float | None:
 
 
 def rig_metrics(result: RigResult) -> dict[str, Any]:
-    """Tracking metrics (controller_service.metrics, as in the reproduction) and the rig's own counters.
+    """Tracking metrics (robot_sim.metrics, as in the reproduction) and the rig's own counters.
 
     ``loop_latency_us`` is the wall time from an encoder frame sent by the drive to the torque
     frame that answers it (bus, service and law), over the cycles that got an answer.
@@ -144,22 +144,29 @@ def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
     """A few lines for the terminal."""
     tr = metrics["tracking"]
     lat = metrics["loop_latency_us"]
-    rejected = {**{f"drive {k}": v for k, v in metrics["rejected"]["by_drive"].items()},
-                **{f"service {k}": v for k, v in metrics["rejected"]["by_service"].items()}}
+    rejected = {
+        **{f"drive {k}": v for k, v in metrics["rejected"]["by_drive"].items()},
+        **{f"service {k}": v for k, v in metrics["rejected"]["by_service"].items()},
+    }
     files = [FRAME_LOG, METRICS_FILE, *([PLOT_FILE] if plots else [])]
-    return "\n".join([
-        f"HIL {metrics['scenario']} ({metrics['controller']}), {metrics['clock']} clock, {metrics['bus']['interface']} bus: "
-        f"{metrics['cycles']} cycles at {1.0 / metrics['control_period_s']:g} Hz, {metrics['simulated_s']:g} s simulated "
-        f"in {metrics['loop_wall_s']:.2f} s (real-time factor {metrics['real_time_factor']:.1f}x)",
-        f"  posture error ||e||:   below {tr['threshold']:g} from {_fmt(tr['posture_settling_s'], ' s')}, "
-        f"final {_fmt(tr['final_posture_error'])}, IAE {_fmt(tr['iae_posture'])}",
-        f"  velocity error ||eta||: below {tr['threshold']:g} from {_fmt(tr['velocity_settling_s'], ' s')}, "
-        f"final {_fmt(tr['final_velocity_error'])}",
-        f"  peak torques: right {tr['peak_tau_right_Nm']:.4g} N.m, left {tr['peak_tau_left_Nm']:.4g} N.m; "
-        f"final d_hat {tr['final_d_hat_m']:.4g} m",
-        "  frames: " + ", ".join(f"{k} {v}" for k, v in metrics["frames_by_type"].items())
-        + "; rejected: " + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "none"),
-        f"  loop latency (encoder frame -> torque frame): p50 {_fmt(lat['p50'], ' us', 3)}, p99 {_fmt(lat['p99'], ' us', 3)}; "
-        f"watchdog cycles {metrics['drive']['watchdog_cycles']}",
-        f"  wrote {', '.join(str(out_dir / f) for f in files)}",
-    ])
+    return "\n".join(
+        [
+            f"HIL {metrics['scenario']} ({metrics['controller']}), {metrics['clock']} clock, {metrics['bus']['interface']} bus: "
+            f"{metrics['cycles']} cycles at {1.0 / metrics['control_period_s']:g} Hz, {metrics['simulated_s']:g} s simulated "
+            f"in {metrics['loop_wall_s']:.2f} s (real-time factor {metrics['real_time_factor']:.1f}x)",
+            f"  posture error ||e||:   below {tr['threshold']:g} from {_fmt(tr['posture_settling_s'], ' s')}, "
+            f"final {_fmt(tr['final_posture_error'])}, IAE {_fmt(tr['iae_posture'])}",
+            f"  velocity error ||eta||: below {tr['threshold']:g} from {_fmt(tr['velocity_settling_s'], ' s')}, "
+            f"final {_fmt(tr['final_velocity_error'])}",
+            f"  peak torques: right {tr['peak_tau_right_Nm']:.4g} N.m, left {tr['peak_tau_left_Nm']:.4g} N.m; "
+            f"final d_hat {tr['final_d_hat_m']:.4g} m",
+            "  frames: "
+            + ", ".join(f"{k} {v}" for k, v in metrics["frames_by_type"].items())
+            + "; rejected: "
+            + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "none"),
+            f"  loop latency (encoder frame -> torque frame): p50 {_fmt(lat['p50'], ' us', 3)}, "
+            f"p99 {_fmt(lat['p99'], ' us', 3)}; "
+            f"watchdog cycles {metrics['drive']['watchdog_cycles']}",
+            f"  wrote {', '.join(str(out_dir / f) for f in files)}",
+        ]
+    )

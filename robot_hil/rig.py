@@ -53,12 +53,12 @@ from controller_service.law.types import (
     ReferenceSample,
     TrackingController,
 )
-from controller_service.scenario import Scenario
 from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
-from controller_service.simulation import Trace
 from robot_hil.clocks import Clock, LockstepClock, make_clock
 from robot_hil.drive_emulator import DriveConfig, DriveEmulator, DriveTrace
+from robot_sim.scenario import Scenario
+from robot_sim.simulation import Trace
 
 PROGRESS_CYCLES = 100
 CONTROLLER_WAIT_S = 30.0
@@ -275,13 +275,10 @@ def serve_pending(loop: ControlLoop) -> None:
     One pass of ``ControlLoop.run`` with nothing left to wait for: the one-thread lockstep rig
     calls it where the drive would wait for the answer to its feedback.
     """
-    bus, handle, poll, clock = loop.bus, loop.handle, loop.poll, loop.clock
+    bus, step = loop.bus, loop.step
     while (msg := bus.recv(0.0)) is not None:
-        handle(msg)
-        if clock() >= loop.deadline_s:
-            poll()
-    if clock() >= loop.deadline_s:
-        poll()
+        step(msg)
+    step(None)
 
 
 def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False, service_thread: bool | None = None) -> RigResult:
@@ -314,8 +311,16 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False, service_t
     service_clock = (lambda: drive.sim_time_s) if cfg.clock == "lockstep" else time.monotonic
     recorder = FrameRecorder(out_dir / FRAME_LOG, protocol)
     controller = RecordingController(sc.make_controller(), sc.control_period_s)
-    loop = ControlLoop(config, service_bus, controller, sc.make_reference(), protocol=protocol, frame_log=recorder,
-                       clock=service_clock, logger=quiet_logger())
+    loop = ControlLoop(
+        config,
+        service_bus,
+        controller,
+        sc.make_reference(),
+        protocol=protocol,
+        frame_log=recorder,
+        clock=service_clock,
+        logger=quiet_logger(),
+    )
     stop = threading.Event()
     service = threading.Thread(target=loop.run, args=(stop,), name="controller-service", daemon=True)
     tick, close_bar = progress_bar(cfg.n_cycles, progress)
@@ -386,12 +391,37 @@ def drive_command(cfg: RigConfig, scenario_path: Path, trace_path: Path, progres
     """The ``robot-hil drive`` command line of ``cfg``'s drive side."""
     d = cfg.drive
     args = [
-        "drive", "--scenario", str(scenario_path), "--interface", cfg.interface, "--channel", str(cfg.channel),
-        "--clock", cfg.clock, "--lockstep-wait-s", repr(cfg.lockstep_wait_s), "--fmu", str(cfg.fmu_path),
-        "--trace", str(trace_path), "--cmd-timeout-s", repr(d.cmd_timeout_s), "--tau-limit-Nm", repr(d.tau_limit_Nm),
-        "--pose-every", str(d.pose_every_n_cycles), "--encoder-cpr", str(d.encoder_cpr),
-        "--speed-noise-std-radps", repr(d.speed_noise_std_radps), "--loss", repr(d.loss_probability),
-        "--delay-periods", str(d.delay_periods), "--seed", str(d.seed),
+        "drive",
+        "--scenario",
+        str(scenario_path),
+        "--interface",
+        cfg.interface,
+        "--channel",
+        str(cfg.channel),
+        "--clock",
+        cfg.clock,
+        "--lockstep-wait-s",
+        repr(cfg.lockstep_wait_s),
+        "--fmu",
+        str(cfg.fmu_path),
+        "--trace",
+        str(trace_path),
+        "--cmd-timeout-s",
+        repr(d.cmd_timeout_s),
+        "--tau-limit-Nm",
+        repr(d.tau_limit_Nm),
+        "--pose-every",
+        str(d.pose_every_n_cycles),
+        "--encoder-cpr",
+        str(d.encoder_cpr),
+        "--speed-noise-std-radps",
+        repr(d.speed_noise_std_radps),
+        "--loss",
+        repr(d.loss_probability),
+        "--delay-periods",
+        str(d.delay_periods),
+        "--seed",
+        str(d.seed),
     ]
     if not progress:
         args.append("--no-progress")
@@ -442,7 +472,9 @@ class ProcessRig:
         self._service_log = open(self.out_dir / "service.log", "wb")
         self.service = subprocess.Popen(
             python_command("controller_service.cli", "run", "--config", str(self.service_path)),
-            stdout=self._service_log, stderr=subprocess.STDOUT, preexec_fn=one_core(self.cfg),
+            stdout=self._service_log,
+            stderr=subprocess.STDOUT,
+            preexec_fn=one_core(self.cfg),
         )
         try:
             self.drive = subprocess.Popen(
@@ -501,7 +533,12 @@ def run_processes(cfg: RigConfig, out_dir: Path, progress: bool = False) -> RigR
     config = ServiceConfig.from_toml(rig.service_path)
     replayed, loop, mismatch = replay_controller(can.LogReader(str(out_dir / FRAME_LOG)), config, cfg.scenario)
     return RigResult(
-        cfg, DriveTrace.load(rig.trace_path), replayed, rig.recorder.by_type, loop.rejected(), transitions(loop),
+        cfg,
+        DriveTrace.load(rig.trace_path),
+        replayed,
+        rig.recorder.by_type,
+        loop.rejected(),
+        transitions(loop),
         wall,
         extra={"replay_max_torque_mismatch_Nm": mismatch, "service_exit_code": service_rc},
     )
@@ -512,8 +549,8 @@ def replay_controller(
 ) -> tuple[Trace, ControlLoop, float]:
     """Feed the logged frames the service received to a second ControlLoop with the same config.
 
-    The loop's clock is the frames' timestamps, and its timers run before and after each frame as
-    in ``ControlLoop.run``. Returns the controller's trace, the replay loop (its counters) and the
+    The loop's clock is the frames' timestamps; ``ControlLoop.step`` runs its timers when due before
+    and after each frame, as in ``ControlLoop.run``. Returns the controller's trace, the replay loop (its counters) and the
     largest difference [N.m] between a torque frame of the replay and the logged torque frame in
     the same position (0 when the replay is the service's own computation).
     """
@@ -542,9 +579,8 @@ def replay_controller(
                 torques(msg, logged_rx, logged)
                 continue
             now[0] = msg.timestamp
-            loop.poll()
-            loop.handle(msg)
-            loop.poll()
+            loop.step(None)
+            loop.step(msg)
             while (sent := tap.recv(0.0)) is not None:
                 torques(sent, replayed_rx, replayed)
     finally:

@@ -305,7 +305,7 @@ class FierroLewisConfig:
             _positive(name, getattr(self, name))
         _finite("d_m", self.d_m)
         inertia = self.I_kgm2 - self.m_kg * self.d_m**2
-        _check("I_kgm2", self.I_kgm2, inertia > 0.0, f"> m d^2 = {self.m_kg * self.d_m ** 2}")
+        _check("I_kgm2", self.I_kgm2, inertia > 0.0, f"> m d^2 = {self.m_kg * self.d_m**2}")
         _tau_max(self.tau_max_Nm)
 
     @classmethod

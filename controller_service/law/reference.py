@@ -34,9 +34,7 @@ class Reference(Protocol):
     def sample(self, t_s: float) -> ReferenceSample: ...
 
 
-def _sample_from_axle(
-    xc: float, yc: float, theta: float, v: float, w: float, dv: float, dw: float, d: float
-) -> ReferenceSample:
+def _sample_from_axle(xc: float, yc: float, theta: float, v: float, w: float, dv: float, dw: float, d: float) -> ReferenceSample:
     """The sample of M_r = C_r + d (cos th, sin th), whose velocity is (2)."""
     c, s = math.cos(theta), math.sin(theta)
     return ReferenceSample(xc + d * c, yc + d * s, theta, v, w, dv, dw, v * c - d * w * s, v * s + d * w * c)
@@ -61,8 +59,12 @@ class ConstantInputReference:
 
     def __post_init__(self) -> None:
         _check_finite(
-            v_r_mps=self.v_r_mps, w_r_radps=self.w_r_radps, d_m=self.d_m,
-            x0_m=self.x0_m, y0_m=self.y0_m, theta0_rad=self.theta0_rad,
+            v_r_mps=self.v_r_mps,
+            w_r_radps=self.w_r_radps,
+            d_m=self.d_m,
+            x0_m=self.x0_m,
+            y0_m=self.y0_m,
+            theta0_rad=self.theta0_rad,
         )
 
     def sample(self, t_s: float) -> ReferenceSample:

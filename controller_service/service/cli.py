@@ -53,9 +53,7 @@ def _with_overrides(config: ServiceConfig, args: argparse.Namespace) -> ServiceC
     """The config with the command-line overrides applied (and validated like the file)."""
     bus = {k: getattr(args, k) for k in ("interface", "channel", "bitrate") if getattr(args, k) is not None}
     logs = {
-        k: v
-        for k, v in (("format", args.log_format), ("level", args.log_level), ("frame_log", args.frame_log))
-        if v is not None
+        k: v for k, v in (("format", args.log_format), ("level", args.log_level), ("frame_log", args.frame_log)) if v is not None
     }
     try:
         return dataclasses.replace(

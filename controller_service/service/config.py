@@ -119,7 +119,11 @@ class BusConfig(_Section):
 
     def can_kwargs(self) -> dict[str, Any]:
         """The keys that are set, as ``can.Bus`` keyword arguments."""
-        return {k: v for k, v in (("interface", self.interface), ("channel", self.channel), ("bitrate", self.bitrate)) if v is not None}
+        return {
+            k: v
+            for k, v in (("interface", self.interface), ("channel", self.channel), ("bitrate", self.bitrate))
+            if v is not None
+        }
 
 
 @dataclass(frozen=True)

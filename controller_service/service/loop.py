@@ -160,6 +160,21 @@ class ControlLoop:
     def reason(self) -> StopReason:
         return self.state_machine.reason
 
+    # ---------------------------------------------------------------------- step
+
+    def step(self, msg: can.Message | None) -> None:
+        """One turn of the loop: handle ``msg`` (None: nothing was received), then run the timers
+        if their deadline (``deadline_s``) has passed.
+
+        Every driver of the loop goes through here: ``run`` (a blocking receive with a timeout of
+        the time left until ``deadline_s``), the one-thread lockstep rig (every frame queued, then
+        ``step(None)``) and the replay of a frame log (the clock set to each frame's timestamp).
+        """
+        if msg is not None:
+            self.handle(msg)
+        if self.clock() >= self.deadline_s:
+            self.poll()
+
     # ----------------------------------------------------------------- frames in
 
     def handle(self, msg: can.Message) -> None:
@@ -195,15 +210,20 @@ class ControlLoop:
         T = self.period_s
         elapsed_s = (1 + lost) * T
         self.lost_frames += lost
-        if self._check_period and self._last_stamp is not None:
-            if abs(stamp - self._last_stamp - elapsed_s) > self._period_tolerance_s:
-                self.period_violations += 1
+        if (
+            self._check_period
+            and self._last_stamp is not None
+            and abs(stamp - self._last_stamp - elapsed_s) > self._period_tolerance_s
+        ):
+            self.period_violations += 1
         self._last_stamp = stamp
         timeout_s = self._feedback_timeout_s
         if self._encoder_seen and now - self._last_encoder_s > timeout_s:
             # Odometry cannot bridge a feedback gap: a pose from before it must not come back as current.
             self.estimator.on_feedback_gap(keep_pending=now - self._last_pose_s <= timeout_s)
-            log_event(self.log, "feedback_gap", logging.WARNING, gap_s=now - self._last_encoder_s, pose_source=self.estimator.source)
+            log_event(
+                self.log, "feedback_gap", logging.WARNING, gap_s=now - self._last_encoder_s, pose_source=self.estimator.source
+            )
         self._encoder_seen = True
         self._last_encoder_s = now
         clock_running, self._clock_running = self._clock_running, False
@@ -321,9 +341,14 @@ class ControlLoop:
     def _on_transition(self, transition: Transition) -> None:
         level = logging.WARNING if transition.new is ControllerState.SAFE_STOP else logging.INFO
         log_event(
-            self.log, "state", level,
-            old=transition.old.name, new=transition.new.name, reason=transition.reason.name,
-            detail=transition.detail, k=self.k,
+            self.log,
+            "state",
+            level,
+            old=transition.old.name,
+            new=transition.new.name,
+            reason=transition.reason.name,
+            detail=transition.detail,
+            k=self.k,
         )
         self._send_heartbeat(transition.t_s)
 
@@ -389,10 +414,10 @@ class ControlLoop:
         Each receive waits at most until the next timer deadline (and at most MAX_WAIT_S, so a
         stop request is seen promptly); the timers run when their deadline has passed.
         """
-        bus, handle, poll, clock = self.bus, self.handle, self.poll, self.clock
+        bus, step, clock = self.bus, self.step, self.clock
         log_event(self.log, "started", state=self.state.name, channel=str(bus.channel_info), period_s=self.period_s)
         try:
-            poll()
+            self.poll()
             while not stop_event.is_set():
                 wait_s = min(MAX_WAIT_S, max(0.0, self.deadline_s - clock()))
                 try:
@@ -401,10 +426,7 @@ class ControlLoop:
                     self._on_rx_failure(error)
                     stop_event.wait(wait_s)  # a receive failing at once (interface gone) must not spin
                     msg = None
-                if msg is not None:
-                    handle(msg)
-                if clock() >= self.deadline_s:
-                    poll()
+                step(msg)
         finally:
             self.shutdown()
 

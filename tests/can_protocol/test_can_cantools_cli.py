@@ -32,7 +32,11 @@ def test_cantools_cli_decodes_a_python_can_log(tmp_path: Path) -> None:
     with log.open() as stdin:
         result = subprocess.run(
             [sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)],
-            stdin=stdin, capture_output=True, text=True, check=True, timeout=120,
+            stdin=stdin,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=120,
         )
     lines = result.stdout.splitlines()
     torque = [_signals(line) for line in lines if "TorqueCommand(" in line]

@@ -181,8 +181,11 @@ def test_torque_command_refuses_non_finite_and_non_numbers(bad: object, position
 
 @pytest.mark.parametrize(
     ("message_name", "signal", "enum_type"),
-    [("DriveStatus", "state", DriveState), ("ControllerHeartbeat", "state", ControllerState),
-     ("ControllerHeartbeat", "reason", StopReason)],
+    [
+        ("DriveStatus", "state", DriveState),
+        ("ControllerHeartbeat", "state", ControllerState),
+        ("ControllerHeartbeat", "reason", StopReason),
+    ],
 )
 def test_enumerations_equal_the_dbc_value_tables(message_name: str, signal: str, enum_type: type) -> None:
     choices = DB.get_message_by_name(message_name).get_signal_by_name(signal).choices
@@ -272,14 +275,20 @@ def test_checked_decode_is_the_crc_check_then_the_decode(codec: MessageCodec, da
     [
         (' SG_ counter : 8|4@1+ (1,0) [0|14] "" A\n SG_ x : 16|8@1+ (0.5,0) [0|100] "" A\n', "crc"),
         (' SG_ crc : 0|8@1+ (1,0) [0|255] "" A\n SG_ x : 16|8@1+ (0.5,0) [0|100] "" A\n', "counter"),
-        (' SG_ crc : 0|8@1+ (1,0) [0|255] "" A\n SG_ counter : 12|4@1+ (1,0) [0|14] "" A\n'
-         ' SG_ x : 16|8@1+ (0.5,0) [0|100] "" A\n', "counter"),
-        (' SG_ crc : 0|8@1+ (1,0) [0|255] "" A\n SG_ counter : 8|4@1+ (1,0) [0|14] "" A\n'
-         ' SG_ y : 16|8@1+ (0.5,0) [0|100] "" A\n', "differ from the fields"),
+        (
+            ' SG_ crc : 0|8@1+ (1,0) [0|255] "" A\n SG_ counter : 12|4@1+ (1,0) [0|14] "" A\n'
+            ' SG_ x : 16|8@1+ (0.5,0) [0|100] "" A\n',
+            "counter",
+        ),
+        (
+            ' SG_ crc : 0|8@1+ (1,0) [0|255] "" A\n SG_ counter : 8|4@1+ (1,0) [0|14] "" A\n'
+            ' SG_ y : 16|8@1+ (0.5,0) [0|100] "" A\n',
+            "differ from the fields",
+        ),
     ],
 )
 def test_codec_refuses_a_dbc_without_the_variant_1a_layout(signal_lines: str, match: str) -> None:
-    text = BIG_ENDIAN_DBC.split(" SG_")[0] + signal_lines + BIG_ENDIAN_DBC[BIG_ENDIAN_DBC.index("BA_DEF_"):]
+    text = BIG_ENDIAN_DBC.split(" SG_")[0] + signal_lines + BIG_ENDIAN_DBC[BIG_ENDIAN_DBC.index("BA_DEF_") :]
     message = cantools.database.load_string(text, database_format="dbc").get_message_by_name("Mixed")
     with pytest.raises(ValueError, match=match):
         MessageCodec(message, ("x",))

@@ -48,8 +48,11 @@ def _frame(frame_id: int, data: bytes, dlc: int | None = None) -> can.Message:
 
 def test_default_ids_are_the_dbc_ids(proto: CanProtocol) -> None:
     assert {t.__name__: proto.frame_id(t) for t in MESSAGE_TYPES} == {
-        "TorqueCommand": 0x100, "EncoderFeedback": 0x101, "PoseMeasurement": 0x102,
-        "DriveStatus": 0x108, "ControllerHeartbeat": 0x109,
+        "TorqueCommand": 0x100,
+        "EncoderFeedback": 0x101,
+        "PoseMeasurement": 0x102,
+        "DriveStatus": 0x108,
+        "ControllerHeartbeat": 0x109,
     }
 
 
@@ -86,7 +89,11 @@ def test_shifted_database_decodes_shifted_frames() -> None:
 def test_round_trip_through_sender_and_receiver(proto: CanProtocol, message_type: type) -> None:
     frame = proto.sender().encode(SAMPLES[message_type], timestamp=12.5)
     assert (frame.arbitration_id, frame.is_extended_id, frame.dlc, frame.timestamp) == (
-        proto.frame_id(message_type), False, 8, 12.5)
+        proto.frame_id(message_type),
+        False,
+        8,
+        12.5,
+    )
     decoded = proto.receiver().decode(frame)
     assert decoded == Decoded(quantize(SAMPLES[message_type]), E2EStatus.INITIAL, message_type)
 
@@ -241,9 +248,7 @@ def test_100000_random_frames_never_raise(proto: CanProtocol) -> None:
     for _ in range(100_000):
         frame_id = rng.choice(ours) if rng.random() < 0.7 else rng.randrange(0x0F0, 0x120)
         dlc = rng.randrange(0, 9)
-        frame = can.Message(
-            arbitration_id=frame_id, is_extended_id=rng.random() < 0.05, dlc=dlc, data=rng.randbytes(dlc)
-        )
+        frame = can.Message(arbitration_id=frame_id, is_extended_id=rng.random() < 0.05, dlc=dlc, data=rng.randbytes(dlc))
         decoded = rx.decode(frame)
         if decoded is not None:
             known += 1
@@ -285,8 +290,14 @@ def test_quantize_refuses_what_the_sender_refuses() -> None:
         quantize(TorqueCommand(math.nan, 0.0))
 
 
-@pytest.mark.parametrize(("prev", "wrapped", "expected"), [
-    (0.0, 0.1, 0.1), (3.1, -3.1, 2 * math.pi - 3.1), (-3.1, 3.1, 3.1 - 2 * math.pi), (20.0, 1.2, 1.2 + 6 * math.pi),
-])
+@pytest.mark.parametrize(
+    ("prev", "wrapped", "expected"),
+    [
+        (0.0, 0.1, 0.1),
+        (3.1, -3.1, 2 * math.pi - 3.1),
+        (-3.1, 3.1, 3.1 - 2 * math.pi),
+        (20.0, 1.2, 1.2 + 6 * math.pi),
+    ],
+)
 def test_unwrap_angle(prev: float, wrapped: float, expected: float) -> None:
     assert unwrap_angle(prev, wrapped) == pytest.approx(expected)

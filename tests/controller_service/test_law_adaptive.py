@@ -8,7 +8,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from fmu_plant.model import PlantParams, PlantState
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -25,9 +24,10 @@ from controller_service.law import (
     make_reference,
 )
 from controller_service.law.adaptive import d_hat_rate, kinematic_law
-from controller_service.metrics import tracking_metrics
-from controller_service.scenario import Scenario, scenario_preset
-from controller_service.simulation import Trace, simulate
+from fmu_plant.model import PlantParams, PlantState
+from robot_sim.metrics import tracking_metrics
+from robot_sim.scenario import Scenario, scenario_preset
+from robot_sim.simulation import Trace, simulate
 
 # ---------------------------------------------------------------------------------------------
 # (23) along the ideal kinematic closed loop: (2) driven by V = V_c of (21), d_hat by (29), eta = 0.
@@ -117,7 +117,7 @@ def test_derived_29_gives_25_and_the_printed_one_does_not() -> None:
     e3 = -e2 * (d_hat - z1r)  # S = e1 Z2r - e2 Z1r + e2 d_hat + e3 = 0 with e1 = 0
     rate_derived, _, kin = _lyapunov_rate_25("derived", (0.0, e2, e3), d, d_hat, gains)
     rate_printed, _, _ = _lyapunov_rate_25("printed", (0.0, e2, e3), d, d_hat, gains)
-    assert kin.S == pytest.approx(0.0, abs=1e-12)
+    assert pytest.approx(0.0, abs=1e-12) == kin.S
     assert rate_derived == pytest.approx(0.0, abs=1e-12)
     assert rate_printed == pytest.approx((d_hat - d) * gains.k2 * d_hat * e2 * (e2 - 1.0), rel=1e-9)
     assert rate_printed > 0.0

@@ -19,7 +19,7 @@ from controller_service.law import (
     make_controller,
 )
 from controller_service.law.params import cholesky3
-from controller_service.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
+from robot_sim.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
 
 
 @pytest.mark.parametrize(

@@ -31,13 +31,30 @@ HERE = Path(__file__).resolve().parent
 SCENARIOS: dict[str, dict[str, float]] = {
     "defaults": {},
     "friction-disturbance-noise": {
-        "viscous": 0.05, "coulomb": 0.2, "coulomb_smoothing": 0.05, "dist_force": 0.3, "dist_moment": -0.1,
-        "dist_amplitude_force": 1.0, "dist_amplitude_moment": 0.2, "dist_frequency": 1.5, "dist_noise_std": 0.5,
-        "dist_seed": 42, "v0": 0.5, "omega0": 0.2,
+        "viscous": 0.05,
+        "coulomb": 0.2,
+        "coulomb_smoothing": 0.05,
+        "dist_force": 0.3,
+        "dist_moment": -0.1,
+        "dist_amplitude_force": 1.0,
+        "dist_amplitude_moment": 0.2,
+        "dist_frequency": 1.5,
+        "dist_noise_std": 0.5,
+        "dist_seed": 42,
+        "v0": 0.5,
+        "omega0": 0.2,
     },
     "paper-initial-state-saturated": {
-        "x0": 0.1, "y0": -0.1, "theta0": 0.1, "v0": 10.0, "omega0": 10.0, "tau_max": 0.8, "m": 25.0, "d": 0.2,
-        "phi_right0": 1.0, "phi_left0": -1.0,
+        "x0": 0.1,
+        "y0": -0.1,
+        "theta0": 0.1,
+        "v0": 10.0,
+        "omega0": 10.0,
+        "tau_max": 0.8,
+        "m": 25.0,
+        "d": 0.2,
+        "phi_right0": 1.0,
+        "phi_left0": -1.0,
     },
 }
 
@@ -52,10 +69,10 @@ def model_for(start: dict[str, float]) -> RobotModel:
 class Plant:
     """One FMU2Slave instance, initialized with the given start values."""
 
-    def __init__(self, unzipped: Path, md: ModelDescription, name: str, start: dict[str, float],
-                 logging: bool = False) -> None:
-        self.fmu: FMU2Slave | None = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipped),
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    def __init__(self, unzipped: Path, md: ModelDescription, name: str, start: dict[str, float], logging: bool = False) -> None:
+        self.fmu: FMU2Slave | None = FMU2Slave(
+            guid=md.guid, unzipDirectory=str(unzipped), modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name
+        )
         self.fmu.instantiate(loggingOn=logging)
         self.initialize(start)
 
@@ -145,10 +162,20 @@ def test_simulate_fmu_with_input_signals_matches_model(fmu_path: Path) -> None:
     start = SCENARIOS["friction-disturbance-noise"]
     sig_t = np.linspace(0.0, 3.0, 301)
     sig = np.array([torques(t) for t in sig_t])
-    signals = np.array(list(zip(sig_t, sig[:, 0], sig[:, 1])),
-                       dtype=[("time", np.float64), ("tau_right", np.float64), ("tau_left", np.float64)])
-    result = simulate_fmu(str(fmu_path), start_time=0.0, stop_time=3.0, step_size=1e-3, output_interval=1e-3,
-                          input=signals, output=list(OUTPUT_NAMES), start_values=start, fmi_type="CoSimulation")
+    signals = np.array(
+        list(zip(sig_t, sig[:, 0], sig[:, 1])), dtype=[("time", np.float64), ("tau_right", np.float64), ("tau_left", np.float64)]
+    )
+    result = simulate_fmu(
+        str(fmu_path),
+        start_time=0.0,
+        stop_time=3.0,
+        step_size=1e-3,
+        output_interval=1e-3,
+        input=signals,
+        output=list(OUTPUT_NAMES),
+        start_values=start,
+        fmi_type="CoSimulation",
+    )
     times = result["time"]
     assert len(times) == 3001
     model = model_for(start)
@@ -245,7 +272,15 @@ def test_state_round_trip_restores_every_state(plant_factory, serialize: bool) -
         lambda s: {k: v for k, v in s.items() if k != "t_s"},
         lambda s: [1, 2, 3],
     ],
-    ids=["values-not-a-list", "values-short", "state-long", "state-not-iterable", "time-not-a-number", "key-missing", "not-a-dict"],
+    ids=[
+        "values-not-a-list",
+        "values-short",
+        "state-long",
+        "state-not-iterable",
+        "time-not-a-number",
+        "key-missing",
+        "not-a-dict",
+    ],
 )
 def test_corrupt_serialized_state_is_reported_and_ignored(plant_factory, capsys, corrupt) -> None:
     plant = plant_factory(SCENARIOS["friction-disturbance-noise"], logging=True)
@@ -296,8 +331,9 @@ def test_huge_step_size_discards_the_step_and_keeps_the_instance(plant_factory, 
 
 
 @pytest.mark.parametrize(("name", "value", "field"), [("m", -1.0, "m_kg"), ("I", 1.0, "I_kgm2"), ("r", 0.0, "r_m")])
-def test_invalid_parameter_is_reported_and_every_step_rejected(plant_factory, capsys, name: str, value: float,
-                                                               field: str) -> None:
+def test_invalid_parameter_is_reported_and_every_step_rejected(
+    plant_factory, capsys, name: str, value: float, field: str
+) -> None:
     plant = plant_factory({name: value}, logging=True)
     with pytest.raises(FMICallException) as info:
         plant.step(0.0, 1e-3, 1.0, 1.0)
@@ -306,8 +342,19 @@ def test_invalid_parameter_is_reported_and_every_step_rejected(plant_factory, ca
 
 
 def c_host_run(host: Path, binary: Path, guid: str, resources: Path, steps: int) -> subprocess.CompletedProcess:
-    args = [str(host), str(binary), guid, resources.as_uri(), str(steps), "0.001", "1.5", "0.5",
-            str(VR["tau_right"]), str(VR["tau_left"]), *map(str, OUT_VRS)]
+    args = [
+        str(host),
+        str(binary),
+        guid,
+        resources.as_uri(),
+        str(steps),
+        "0.001",
+        "1.5",
+        "0.5",
+        str(VR["tau_right"]),
+        str(VR["tau_left"]),
+        *map(str, OUT_VRS),
+    ]
     # A clean environment: no LD_PRELOAD, no LD_LIBRARY_PATH, no PYTHONPATH, no venv.
     return subprocess.run(args, env={}, capture_output=True, text=True, timeout=120)
 
@@ -329,7 +376,7 @@ def test_c_host_loads_and_steps_the_fmu_without_ld_preload(c_host: Path, unzippe
     model = RobotModel(PlantParams())
     for _ in range(1000):
         model.do_step(1e-3, 1.5, 0.5)
-    assert [float(x) for x in lines[2:2 + len(OUTPUT_NAMES)]] == pytest.approx(model.output_values(), abs=TOL)
+    assert [float(x) for x in lines[2 : 2 + len(OUTPUT_NAMES)]] == pytest.approx(model.output_values(), abs=TOL)
 
 
 def test_c_host_rejects_the_unpatched_pythonfmu_binary(c_host: Path, unzipped: Path, md: ModelDescription) -> None:
@@ -346,4 +393,3 @@ def test_cli_build_writes_a_valid_fmu(tmp_path: Path) -> None:
     assert main(["build", "-o", str(tmp_path / "out")]) == 0
     built = tmp_path / "out" / "RobotPlant.fmu"
     assert validate_fmu(str(built)) == []
-

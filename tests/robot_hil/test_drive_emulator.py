@@ -24,11 +24,11 @@ from can_protocol import (
     PoseMeasurement,
     TorqueCommand,
 )
-from controller_service.scenario import SMALL_ROBOT
 from fmu_plant.model import PlantState, RobotModel
 from robot_hil.clocks import Clock, LockstepClock, RealtimeClock
 from robot_hil.drive_emulator import DriveConfig, DriveEmulator, DriveTrace
 from robot_hil.fmu import FmuPlant
+from robot_sim.scenario import SMALL_ROBOT
 
 T = 0.01
 """Control period of these tests [s]."""
@@ -268,9 +268,18 @@ def test_realtime_clock_applies_each_answer_one_period_later(drive_against) -> N
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("control_period_s", 0.0), ("cmd_timeout_s", -1.0), ("tau_limit_Nm", 0.0), ("pose_every_n_cycles", 0),
-     ("encoder_cpr", 2), ("speed_noise_std_radps", -0.1), ("loss_probability", 1.0), ("delay_periods", -1),
-     ("seed", -1), ("status_period_s", math.nan)],
+    [
+        ("control_period_s", 0.0),
+        ("cmd_timeout_s", -1.0),
+        ("tau_limit_Nm", 0.0),
+        ("pose_every_n_cycles", 0),
+        ("encoder_cpr", 2),
+        ("speed_noise_std_radps", -0.1),
+        ("loss_probability", 1.0),
+        ("delay_periods", -1),
+        ("seed", -1),
+        ("status_period_s", math.nan),
+    ],
 )
 def test_drive_config_rejects_bad_values(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field):

@@ -15,10 +15,7 @@ import numpy as np
 import pytest
 
 from can_protocol import CanProtocol
-from controller_service.metrics import posture_error_norm, tracking_metrics
-from controller_service.scenario import scenario_preset
 from controller_service.service.config import ServiceConfig
-from controller_service.simulation import simulate
 from robot_hil.rig import (
     FRAME_LOG,
     RigConfig,
@@ -28,6 +25,9 @@ from robot_hil.rig import (
     service_config_dict,
     to_toml,
 )
+from robot_sim.metrics import posture_error_norm, tracking_metrics
+from robot_sim.scenario import scenario_preset
+from robot_sim.simulation import simulate
 
 SCENARIO = replace(scenario_preset("slow-circle"), duration_s=12.0, control_period_s=0.01)
 
@@ -127,8 +127,21 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_cli_run_writes_log_metrics_and_plot(fmu_path: Path, tmp_path: Path) -> None:
-    done = run_cli("run", "--preset", "slow-circle", "--duration-s", "2", "--control-rate-hz", "100",
-                   "--fmu", str(fmu_path), "--out", str(tmp_path), "--encoder-cpr", "4096")
+    done = run_cli(
+        "run",
+        "--preset",
+        "slow-circle",
+        "--duration-s",
+        "2",
+        "--control-rate-hz",
+        "100",
+        "--fmu",
+        str(fmu_path),
+        "--out",
+        str(tmp_path),
+        "--encoder-cpr",
+        "4096",
+    )
     assert done.returncode == 0, done.stderr
     assert "real-time factor" in done.stdout and "IAE" in done.stdout
     metrics = json.loads((tmp_path / "metrics.json").read_text())

@@ -13,9 +13,6 @@ import can
 import pytest
 
 from can_protocol import CanProtocol, EncoderFeedback, TorqueCommand
-from controller_service.metrics import posture_error_norm, tracking_metrics
-from controller_service.scenario import scenario_preset
-from controller_service.simulation import simulate
 from robot_hil.rig import (
     FRAME_LOG,
     RigConfig,
@@ -23,6 +20,9 @@ from robot_hil.rig import (
     default_drive_config,
     run_processes,
 )
+from robot_sim.metrics import posture_error_norm, tracking_metrics
+from robot_sim.scenario import scenario_preset
+from robot_sim.simulation import simulate
 
 SCENARIO = replace(scenario_preset("slow-circle"), duration_s=6.0, control_period_s=0.01)
 
@@ -30,8 +30,14 @@ SCENARIO = replace(scenario_preset("slow-circle"), duration_s=6.0, control_perio
 def socketcan_rig(fmu_path: Path, channel: str, **drive: object) -> RigConfig:
     """Lockstep over SocketCAN with generous wall-time margins (a slow VM must not trip a timeout)."""
     return RigConfig(
-        SCENARIO, fmu_path, default_drive_config(SCENARIO, **drive), clock="lockstep", lockstep_wait_s=5.0,
-        interface="socketcan", channel=channel, feedback_timeout_s=3.0,
+        SCENARIO,
+        fmu_path,
+        default_drive_config(SCENARIO, **drive),
+        clock="lockstep",
+        lockstep_wait_s=5.0,
+        interface="socketcan",
+        channel=channel,
+        feedback_timeout_s=3.0,
     )
 
 

@@ -23,9 +23,9 @@ from can_protocol import (
     StopReason,
     TorqueCommand,
 )
-from controller_service.scenario import scenario_preset
 from robot_hil.drive_emulator import DriveTrace
 from robot_hil.rig import ProcessRig, RigConfig, default_drive_config, stop_process
+from robot_sim.scenario import scenario_preset
 
 # Long enough that the drive is still running when the test acts; the test ends it.
 SCENARIO = replace(scenario_preset("slow-circle"), duration_s=600.0, control_period_s=0.01)
@@ -37,8 +37,14 @@ STEP_TIMEOUT_S = 120.0
 
 def fault_rig(fmu_path: Path, channel: str, lockstep_wait_s: float) -> RigConfig:
     return RigConfig(
-        SCENARIO, fmu_path, default_drive_config(SCENARIO), clock="lockstep", lockstep_wait_s=lockstep_wait_s,
-        interface="socketcan", channel=channel, feedback_timeout_s=1.0,
+        SCENARIO,
+        fmu_path,
+        default_drive_config(SCENARIO),
+        clock="lockstep",
+        lockstep_wait_s=lockstep_wait_s,
+        interface="socketcan",
+        channel=channel,
+        feedback_timeout_s=1.0,
     )
 
 
@@ -99,7 +105,10 @@ def test_stopping_the_drive_puts_the_service_into_safe_stop(fmu_path: Path, vcan
         assert rig.service.poll() is None  # still running: the zero torque is the SAFE_STOP's, not a shutdown's
         assert stop_process(rig.service) == 0
     receiver = CanProtocol().receiver()
-    torques = [d.value for f in can.LogReader(str(tmp_path / "frames.log"))
-               if (d := receiver.decode(f)) is not None and isinstance(d.value, TorqueCommand)]
+    torques = [
+        d.value
+        for f in can.LogReader(str(tmp_path / "frames.log"))
+        if (d := receiver.decode(f)) is not None and isinstance(d.value, TorqueCommand)
+    ]
     assert torques[-1] == TorqueCommand(0.0, 0.0)
     assert any(t != TorqueCommand(0.0, 0.0) for t in torques)

@@ -104,7 +104,9 @@ def test_own_frames_come_back_only_when_asked_and_is_rx_is_always_false(
     sender.send(_std(0x0BB, b"\x02"))
     assert [(m.arbitration_id, m.is_rx) for m in (_recv(other), _recv(other))] == [(0x0AA, False), (0x0BB, False)]
     # `other` has both frames, so the kernel is done delivering them to `sender` as well
-    assert [(m.arbitration_id, m.is_rx) for m in _drain(sender)] == ([(0x0AA, False), (0x0BB, False)] if receive_own_messages else [])
+    assert [(m.arbitration_id, m.is_rx) for m in _drain(sender)] == (
+        [(0x0AA, False), (0x0BB, False)] if receive_own_messages else []
+    )
 
 
 FILTER_PROBES = [_std(0x123), _std(0x124), _std(0x223), _ext(0x123), _ext(0x10000123)]
@@ -142,7 +144,12 @@ def test_receive_filters_deliver_only_the_configured_ids(
 
 
 ERROR_FRAMES = [
-    can.Message(arbitration_id=CAN_ERR_CRTL, is_error_frame=True, is_extended_id=False, data=bytes([0, CAN_ERR_CRTL_TX_PASSIVE, 0, 0, 0, 0, 0, 0])),
+    can.Message(
+        arbitration_id=CAN_ERR_CRTL,
+        is_error_frame=True,
+        is_extended_id=False,
+        data=bytes([0, CAN_ERR_CRTL_TX_PASSIVE, 0, 0, 0, 0, 0, 0]),
+    ),
     can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, is_extended_id=False, data=bytes(8)),
 ]
 
@@ -152,7 +159,9 @@ ERROR_FRAMES = [
     [
         pytest.param({}, True, id="default"),
         pytest.param({"ignore_rx_error_frames": True}, False, id="ignore_rx_error_frames"),
-        pytest.param({"can_filters": [{"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False}]}, True, id="can_filters-do-not-stop-them"),
+        pytest.param(
+            {"can_filters": [{"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False}]}, True, id="can_filters-do-not-stop-them"
+        ),
     ],
 )
 def test_error_frames_reach_receivers_unless_ignored(

@@ -49,9 +49,9 @@ def test_signal_commands_zero_torque_and_exits_0(signum: signal.Signals) -> None
 @pytest.mark.parametrize(
     ("toml", "extra", "key"),
     [
-        ('[control]\nperiod_s = -1.0\n', [], "control.period_s"),
-        ('[safety]\nfeedback_timeout = 0.1\n', [], "safety.feedback_timeout"),
-        ('[controller.gains]\nk2 = 0.0\n', [], "controller.gains.k2"),
+        ("[control]\nperiod_s = -1.0\n", [], "control.period_s"),
+        ("[safety]\nfeedback_timeout = 0.1\n", [], "safety.feedback_timeout"),
+        ("[controller.gains]\nk2 = 0.0\n", [], "controller.gains.k2"),
         ("", ["--frame-log", "frames.pcap"], "logging.frame_log"),
         ("", ["-b", "0"], "bus.bitrate"),
     ],
@@ -69,6 +69,8 @@ def test_config_error_exits_2_before_touching_the_bus(tmp_path: Path, toml: str,
 def test_bus_that_cannot_open_exits_1(tmp_path: Path) -> None:
     config = tmp_path / "service.toml"
     config.write_text('[bus]\ninterface = "no-such-interface"\nchannel = "x"\n')
-    done = subprocess.run([SCRIPT, "run", "--config", str(config), "--log-format", "json"], capture_output=True, text=True, timeout=30)
+    done = subprocess.run(
+        [SCRIPT, "run", "--config", str(config), "--log-format", "json"], capture_output=True, text=True, timeout=30
+    )
     assert done.returncode == 1
     assert [e["event"] for e in events(done.stderr)] == ["bus_open_failed"]

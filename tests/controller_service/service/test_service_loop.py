@@ -44,6 +44,7 @@ from controller_service.service.loop import ControlLoop
 from controller_service.service.odometry import Pose, integrate_unicycle, mass_center
 from controller_service.service.states import ControllerState
 
+
 class FakeClock:
     """A monotonic clock the test advances by hand."""
 
@@ -129,7 +130,9 @@ class Twin:
     def __init__(self, config: ServiceConfig) -> None:
         self.controller = make_controller(config.controller_kind, config.controller)
         c = config.control
-        self.reference = make_reference(c.reference, c.reference_d_m, (c.reference_x0_m, c.reference_y0_m, c.reference_theta0_rad))
+        self.reference = make_reference(
+            c.reference, c.reference_d_m, (c.reference_x0_m, c.reference_y0_m, c.reference_theta0_rad)
+        )
         self.geometry = config.geometry
         self.k = 0
 
@@ -221,7 +224,10 @@ def test_stale_feedback_stops_with_zero_torque(rig, clock: FakeClock, stale: str
     else:
         assert len(answers) == 60 and all(a == TorqueCommand(0.0, 0.0) for a in answers[4:])
     assert loop.k == 5 + (4 if stale == "encoder-only" else 0)  # 4 sets bridged by odometry ran the law
-    assert ControllerHeartbeat(ControllerState.SAFE_STOP, reason) in [*drive.received(), *heartbeats_after_poll(loop, drive, clock)]
+    assert ControllerHeartbeat(ControllerState.SAFE_STOP, reason) in [
+        *drive.received(),
+        *heartbeats_after_poll(loop, drive, clock),
+    ]
 
 
 def heartbeats_after_poll(loop: ControlLoop, drive: FakeDrive, clock: FakeClock) -> list[Any]:
@@ -279,7 +285,9 @@ class Recording:
         self.controller.reset()
 
 
-def recording_rig(buses: tuple[can.BusABC, can.BusABC], clock: FakeClock, config: ServiceConfig) -> tuple[ControlLoop, FakeDrive, Recording]:
+def recording_rig(
+    buses: tuple[can.BusABC, can.BusABC], clock: FakeClock, config: ServiceConfig
+) -> tuple[ControlLoop, FakeDrive, Recording]:
     recording = Recording(config)
     loop = ControlLoop(config, buses[0], recording, recording, clock=clock)
     return loop, FakeDrive(buses[1]), recording
@@ -303,7 +311,11 @@ def lose(drive: FakeDrive, n: int) -> None:
     ids=["lost-1-and-2", "lost-before-first", "gap-beyond-max-delta"],
 )
 def test_lost_encoder_frames_advance_the_reference_clock_and_the_adaptation_step(
-    buses, clock: FakeClock, lost_before: tuple[int, ...], t_periods: tuple[int, ...], dt_periods: tuple[int, ...],
+    buses,
+    clock: FakeClock,
+    lost_before: tuple[int, ...],
+    t_periods: tuple[int, ...],
+    dt_periods: tuple[int, ...],
     violations: int,
 ) -> None:
     config = make_config(control={"check_period": True, "period_tolerance": 0.1}, protocol={"max_delta_counter": 3})
@@ -330,9 +342,7 @@ def test_lost_encoder_frames_advance_the_reference_clock_and_the_adaptation_step
     assert loop.status()["lost_frames"] == sum(dt_periods) - len(dt_periods)  # every counted loss was credited here
 
 
-def test_reference_clock_pauses_in_safe_stop_whatever_was_lost_and_runs_again_after_recovery(
-    buses, clock: FakeClock
-) -> None:
+def test_reference_clock_pauses_in_safe_stop_whatever_was_lost_and_runs_again_after_recovery(buses, clock: FakeClock) -> None:
     config = make_config()
     loop, drive, recording = recording_rig(buses, clock, config)
     for k in range(3):
@@ -361,8 +371,10 @@ def test_odometry_propagates_over_the_lost_periods(buses, clock: FakeClock) -> N
     feed(loop, clock, drive.frames(None, *script(0)[1:]))
     lose(drive, 2)
     feed(loop, clock, drive.frames(None, *script(1)[1:]))
-    (v0, w0), (v1, w1) = ((0.5 * g.r_m * (e.w_right_radps + e.w_left_radps),
-                           0.5 * g.r_m * (e.w_right_radps - e.w_left_radps) / g.R_m) for e in speeds)
+    (v0, w0), (v1, w1) = (
+        (0.5 * g.r_m * (e.w_right_radps + e.w_left_radps), 0.5 * g.r_m * (e.w_right_radps - e.w_left_radps) / g.R_m)
+        for e in speeds
+    )
     axle = integrate_unicycle(Pose(-0.2, 0.05, 0.0), 0.5 * (v0 + v1), 0.5 * (w0 + w1), 3 * T)
     m = mass_center(axle, recording.outputs[0].d_hat)  # M placed with the d_hat of the update before
     meas = recording.calls[1][2]
@@ -382,7 +394,7 @@ def test_rejected_frames_are_counted_by_reason_then_stop(rig, clock: FakeClock) 
     loop, drive = rig()
     twin = Twin(loop.config)
     run_sets(loop, drive, clock, twin, range(2))
-    pose, w_r, w_l = script(2)
+    _pose, w_r, w_l = script(2)
     good = drive.sender.encode(EncoderFeedback(w_r, w_l))
     for _ in range(5):
         drive.sender.encode(EncoderFeedback(w_r, w_l))  # lost on the way: the counter jumps by 6
@@ -576,7 +588,7 @@ def test_odometry_source_runs_without_pose_frames(rig, clock: FakeClock) -> None
     g = config.geometry
     axle = Pose(-0.2, 0.05, 0.0)
     d_hat = config.d_hat0_m
-    for k in range(2):  # zero wheel speeds: C stays put, M = C + d_hat e(theta) moves with d_hat
+    for _k in range(2):  # zero wheel speeds: C stays put, M = C + d_hat e(theta) moves with d_hat
         feed(loop, clock, drive.frames(None, 0.0, 0.0))
         m = mass_center(axle, d_hat)
         expected, out = twin.update(Measurement.from_wheel_speeds(*m, 0.0, 0.0, g.r_m, g.R_m))
@@ -703,7 +715,6 @@ def test_run_in_lockstep_then_stop_commands_zero_torque(buses: tuple[can.BusABC,
     assert after[-1] == ControllerHeartbeat(ControllerState.SAFE_STOP, StopReason.OPERATOR)
 
 
-
 class FailingHeartbeatBus(can.BusABC):
     """A bus on which every ControllerHeartbeat send fails (ENOBUFS); other frames go out."""
 
@@ -806,7 +817,7 @@ def test_a_failing_receive_is_a_counted_bus_error_not_the_end_of_the_loop(fail: 
     def run() -> None:
         try:
             loop.run(stop)
-        except BaseException as error:  # noqa: BLE001 - the test reports it
+        except BaseException as error:
             errors.append(error)
 
     thread = threading.Thread(target=run)

@@ -40,7 +40,11 @@ def test_frames_source_uses_the_frame_then_propagates_the_mass_center() -> None:
     # M moves by (2): x' = v cos - d w sin, y' = v sin + d w cos (fine Euler on M itself).
     x, y, th, h = 0.0, 0.0, 0.0, 0.01 / 20000
     for _ in range(20000):
-        x, y, th = x + h * (math.cos(th) - 0.2 * 0.5 * math.sin(th)), y + h * (math.sin(th) + 0.2 * 0.5 * math.cos(th)), th + h * 0.5
+        x, y, th = (
+            x + h * (math.cos(th) - 0.2 * 0.5 * math.sin(th)),
+            y + h * (math.sin(th) + 0.2 * 0.5 * math.cos(th)),
+            th + h * 0.5,
+        )
     assert propagated == pytest.approx(Pose(x, y, th), abs=1e-8)
 
 

@@ -60,6 +60,7 @@ def test_repeated_fault_is_not_a_new_transition_but_a_new_reason_is() -> None:
 @pytest.mark.parametrize("start", [ControllerState.INIT, ControllerState.SAFE_STOP])
 def test_a_fault_from_the_transition_callback_wins_over_the_transition_to_running(start: ControllerState) -> None:
     """The loop's callback sends a heartbeat; if that send fails into a fault, the set is not a RUNNING one."""
+
     def fail_on_running(transition: Transition) -> None:
         if transition.new is ControllerState.RUNNING:
             sm.fault(StopReason.BUS_ERROR, transition.t_s, "heartbeat send failed")

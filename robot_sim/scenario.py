@@ -11,8 +11,6 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
-from fmu_plant.model import PlantParams, PlantState
-
 from controller_service.law import (
     AdaptiveConfig,
     ControllerConfig,
@@ -25,6 +23,7 @@ from controller_service.law import (
     make_reference,
 )
 from controller_service.law.reference import ConstantInputReference, FigureEightReference
+from fmu_plant.model import PlantParams, PlantState
 
 Pose = tuple[float, float, float]
 
@@ -38,9 +37,7 @@ def default_controller_config(kind: str, plant: PlantParams) -> ControllerConfig
         return law
     if kind == "known-offset":
         return KnownOffsetConfig(law=law, d_m=plant.d_m)
-    return replace(
-        controller_config(kind), geometry=geometry, m_kg=plant.m_kg, I_kgm2=plant.I_kgm2, d_m=plant.d_m
-    )
+    return replace(controller_config(kind), geometry=geometry, m_kg=plant.m_kg, I_kgm2=plant.I_kgm2, d_m=plant.d_m)
 
 
 @dataclass(frozen=True)
@@ -155,12 +152,20 @@ SCENARIO_PRESETS: dict[str, Scenario] = {
     # The paper's Section 4 under the default reading (docs/paper-reproduction.md).
     "paper-circle": Scenario(),
     "slow-circle": Scenario(
-        name="slow-circle", plant=SMALL_ROBOT, initial_state=_SMALL_START, reference="slow-circle",
-        controller_config=_SMALL_LAW, duration_s=60.0,
+        name="slow-circle",
+        plant=SMALL_ROBOT,
+        initial_state=_SMALL_START,
+        reference="slow-circle",
+        controller_config=_SMALL_LAW,
+        duration_s=60.0,
     ),
     "figure-eight": Scenario(
-        name="figure-eight", plant=SMALL_ROBOT, initial_state=_SMALL_START, reference="figure-eight",
-        controller_config=_SMALL_LAW, duration_s=60.0,
+        name="figure-eight",
+        plant=SMALL_ROBOT,
+        initial_state=_SMALL_START,
+        reference="figure-eight",
+        controller_config=_SMALL_LAW,
+        duration_s=60.0,
     ),
 }
 """Closed loops with the proposed controller; ``scenario_preset`` swaps in a baseline."""

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from controller_service.law import ControlOutput, Measurement, ReferenceSample
-from controller_service.metrics import settling_time_s, tracking_metrics
-from controller_service.scenario import scenario_preset
-from controller_service.simulation import Trace, simulate
 from fmu_plant.model import RobotModel
+from robot_sim.metrics import settling_time_s, tracking_metrics
+from robot_sim.scenario import scenario_preset
+from robot_sim.simulation import Trace, simulate
 
 
 def test_simulate_rows_are_the_control_instants() -> None:
@@ -20,7 +20,12 @@ def test_simulate_rows_are_the_control_instants() -> None:
     assert len(trace.t_s) == 51
     assert trace.t_s[-1] == pytest.approx(0.5)
     state = scenario.initial_state
-    assert (trace.x_m[0], trace.y_m[0], trace.theta_rad[0], trace.v_mps[0]) == (state.x_m, state.y_m, state.theta_rad, state.v_mps)
+    assert (trace.x_m[0], trace.y_m[0], trace.theta_rad[0], trace.v_mps[0]) == (
+        state.x_m,
+        state.y_m,
+        state.theta_rad,
+        state.v_mps,
+    )
     ref = scenario.make_reference().sample(0.5)
     assert (trace.x_r_m[-1], trace.y_r_m[-1], trace.theta_r_rad[-1]) == (ref.x_m, ref.y_m, ref.theta_rad)
     assert trace.phi_hat.shape == (51, 3)

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from itertools import chain
 
 import numpy as np
-from fmu_plant.model import RobotModel
 
 from controller_service.law import ControlOutput, Measurement, ReferenceSample
-from controller_service.scenario import Scenario
+from fmu_plant.model import RobotModel
+from robot_sim.scenario import Scenario
 
 
 def _table(rows: Sequence[Sequence[float]], width: int) -> np.ndarray:
@@ -73,8 +73,7 @@ class Trace:
         n = len(t_s)
         if not len(measurements) == len(references) == len(outputs) == n:
             raise ValueError(
-                f"lengths differ: t_s {n}, measurements {len(measurements)}, "
-                f"references {len(references)}, outputs {len(outputs)}"
+                f"lengths differ: t_s {n}, measurements {len(measurements)}, references {len(references)}, outputs {len(outputs)}"
             )
         meas = _table(measurements, len(Measurement._fields))
         ref = _table(references, len(ReferenceSample._fields))

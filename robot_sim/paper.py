@@ -1,4 +1,4 @@
-"""``controller-service paper --out DIR``: reproduce the simulation of the paper's Section 4.
+"""``robot-sim paper --out DIR``: reproduce the simulation of the paper's Section 4.
 
 Runs the proposed controller and the controller of the paper's reference [18] (d known) on the
 plant model of ``fmu_plant`` (in process, zero-order hold at ``--period-s``), writes PNG figures
@@ -26,13 +26,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from fmu_plant.model import PlantParams, PlantState
 
 from controller_service.law import AdaptiveConfig, AdaptiveGains, KnownOffsetConfig, RobotGeometry
 from controller_service.law.params import IDENTITY3, DHatLaw
-from controller_service.metrics import PAPER_THRESHOLD, posture_error_norm, tracking_metrics, velocity_error_norm
-from controller_service.scenario import Scenario
-from controller_service.simulation import Trace, simulate
+from fmu_plant.model import PlantParams, PlantState
+from robot_sim.metrics import PAPER_THRESHOLD, posture_error_norm, tracking_metrics, velocity_error_norm
+from robot_sim.plots import plot_trajectory
+from robot_sim.scenario import Scenario
+from robot_sim.simulation import Trace, simulate
 
 PAPER_PLANT = PlantParams(m_kg=20.0, I_kgm2=5.0, d_m=0.25, R_m=0.75, r_m=0.15)
 PAPER_POSTURE0 = (0.1, -0.1, 0.1)
@@ -79,7 +80,9 @@ class Reading:
 DEFAULT_READING = Reading()
 
 
-def reference_pose0(start: ReferenceStart, plant: PlantParams, v_r: float = 10.0, w_r: float = 10.0) -> tuple[float, float, float]:
+def reference_pose0(
+    start: ReferenceStart, plant: PlantParams, v_r: float = 10.0, w_r: float = 10.0
+) -> tuple[float, float, float]:
     """The reference's initial pose of M_r for a reading of the reference start."""
     x, y, th = PAPER_POSTURE0
     if start == "origin":
@@ -190,7 +193,8 @@ def _metric_cells(m: dict[str, Any]) -> tuple[str, str]:
 def readings_table(rows: Sequence[dict[str, Any]], duration_s: float) -> str:
     """Markdown table of the sweep (settling times below 0.01 of both controllers)."""
     lines = [
-        "| phi_hat(0) | Gamma | reference start | d_hat(0) [m] | (29) | posture < 0.01: proposed | [18] | velocity < 0.01: proposed | [18] | final d_hat [m] | peak torque proposed [N m] |",
+        "| phi_hat(0) | Gamma | reference start | d_hat(0) [m] | (29) | posture < 0.01: proposed | [18] "
+        "| velocity < 0.01: proposed | [18] | final d_hat [m] | peak torque proposed [N m] |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
@@ -204,29 +208,10 @@ def readings_table(rows: Sequence[dict[str, Any]], duration_s: float) -> str:
             f"{pa} | {pk} | {va} | {vk} | {row['adaptive']['final_d_hat_m']:.4f} | {peak:.3g} |"
         )
     lines.append("")
-    lines.append(f'Paper: posture 5 s (proposed) vs 10 s ([18]); velocity 5 s vs 12 s. "never" = still >= 0.01 at {duration_s:g} s.')
+    lines.append(
+        f'Paper: posture 5 s (proposed) vs 10 s ([18]); velocity 5 s vs 12 s. "never" = still >= 0.01 at {duration_s:g} s.'
+    )
     return "\n".join(lines) + "\n"
-
-
-def plot_trajectory(ax: Any, trace: Trace, robot: str = "robot (M)") -> None:
-    """Figure 2's panel on the matplotlib axes ``ax``: the path of ``trace`` over its first two
-    laps and its last lap, against the first two laps of the reference.
-
-    100 s of the paper's circle are about 160 laps, which drawn whole would be a solid band. A
-    lap is 2 pi / |w_r| of the reference's initial angular velocity (the whole run if that is 0).
-    """
-    lap = 2.0 * math.pi / abs(float(trace.w_r_radps[0])) if trace.w_r_radps[0] else float(trace.t_s[-1])
-    first = trace.t_s <= 2.0 * lap
-    last = trace.t_s >= trace.t_s[-1] - lap
-    ax.plot(trace.x_m[first], trace.y_m[first], lw=0.9, label=f"{robot}, first {2 * lap:.2g} s")
-    ax.plot(trace.x_m[last], trace.y_m[last], lw=2.5, alpha=0.6, label=f"{robot}, last {lap:.2g} s")
-    ax.plot(trace.x_r_m[first], trace.y_r_m[first], "k--", lw=1.0, label="reference (M_r)")
-    ax.plot(trace.x_m[0], trace.y_m[0], "o", ms=4, label="robot start")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
 
 
 def _plot_figures(out: Path, runs: dict[str, tuple[Scenario, Trace]], reading: Reading) -> list[Path]:
@@ -279,14 +264,19 @@ def _plot_figures(out: Path, runs: dict[str, tuple[Scenario, Trace]], reading: R
     save(fig, "fig4_d_hat.png", "Fig. 4: the estimate of d")
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    series(ax, proposed, [(proposed.tau_right_Nm, "tau1 (right) [N m]"), (proposed.tau_left_Nm, "tau2 (left) [N m]")], "torque [N m]")
+    series(
+        ax, proposed, [(proposed.tau_right_Nm, "tau1 (right) [N m]"), (proposed.tau_left_Nm, "tau2 (left) [N m]")], "torque [N m]"
+    )
     save(fig, "fig6_torques.png", "Fig. 6: wheel torques, proposed")
 
     fig, ax = plt.subplots(figsize=(7, 4))
     series(ax, proposed, [(proposed.phi_hat[:, i], f"phi{i + 1}_hat") for i in range(3)], "estimate")
     save(fig, "fig7_phi_hat.png", "Fig. 7: estimated parameters phi1, phi2, phi3")
 
-    for number, norm, what in ((10, posture_error_norm, "posture error ||(e1, e2, e3)||"), (11, velocity_error_norm, "velocity error ||eta||")):
+    for number, norm, what in (
+        (10, posture_error_norm, "posture error ||(e1, e2, e3)||"),
+        (11, velocity_error_norm, "velocity error ||eta||"),
+    ):
         fig, ax = plt.subplots(figsize=(7, 4))
         for trace, kind in ((proposed, "adaptive"), (ref18, "known-offset")):
             ax.semilogy(trace.t_s[::step], np.maximum(norm(trace)[::step], 1e-12), lw=0.9, label=LABELS[kind])
@@ -295,7 +285,11 @@ def _plot_figures(out: Path, runs: dict[str, tuple[Scenario, Trace]], reading: R
         ax.set_ylabel(what)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-        save(fig, f"fig{number}_{'posture' if number == 10 else 'velocity'}_comparison.png", f"Fig. {number}: {what}, proposed vs ref. [18]")
+        save(
+            fig,
+            f"fig{number}_{'posture' if number == 10 else 'velocity'}_comparison.png",
+            f"Fig. {number}: {what}, proposed vs ref. [18]",
+        )
     return written
 
 
@@ -369,21 +363,41 @@ def _positive_float(text: str) -> float:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Register ``paper`` on the ``controller-service`` command line."""
-    p = subparsers.add_parser("paper", help="reproduce the paper's Section 4 (figures + metrics.json)", description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    """Register ``paper`` on the ``robot-sim`` command line."""
+    p = subparsers.add_parser(
+        "paper",
+        help="reproduce the paper's Section 4 (figures + metrics.json)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--out", required=True, help="output directory (created)")
     p.add_argument("--duration-s", type=_positive_float, default=100.0, help="simulated time [s] (paper's figures: 100)")
     p.add_argument("--period-s", type=_positive_float, default=1e-3, help="control period, zero-order hold [s]")
-    p.add_argument("--phi-hat0", choices=["printed", "true", "zero"], default=DEFAULT_READING.phi_hat0,
-                   help="phi_hat(0): the printed (0.8, 1.5, 0.3), the true (m, I, m d^2), or zero")
-    p.add_argument("--gamma", choices=["identity", "printed"], default=DEFAULT_READING.gamma,
-                   help="Gamma: identity, or diag of the printed (0.8, 1.5, 0.3)")
-    p.add_argument("--reference-start", choices=["origin", "robot", "error-coordinates", "centered"],
-                   default=DEFAULT_READING.reference_start, help="reference's initial pose (see Reading)")
+    p.add_argument(
+        "--phi-hat0",
+        choices=["printed", "true", "zero"],
+        default=DEFAULT_READING.phi_hat0,
+        help="phi_hat(0): the printed (0.8, 1.5, 0.3), the true (m, I, m d^2), or zero",
+    )
+    p.add_argument(
+        "--gamma",
+        choices=["identity", "printed"],
+        default=DEFAULT_READING.gamma,
+        help="Gamma: identity, or diag of the printed (0.8, 1.5, 0.3)",
+    )
+    p.add_argument(
+        "--reference-start",
+        choices=["origin", "robot", "error-coordinates", "centered"],
+        default=DEFAULT_READING.reference_start,
+        help="reference's initial pose (see Reading)",
+    )
     p.add_argument("--d-hat0", type=_finite_float, default=DEFAULT_READING.d_hat0_m, help="d_hat(0) [m]")
-    p.add_argument("--d-hat-law", choices=["derived", "printed"], default=DEFAULT_READING.d_hat_law,
-                   help="(29) as derived (notes item 1) or as printed")
+    p.add_argument(
+        "--d-hat-law",
+        choices=["derived", "printed"],
+        default=DEFAULT_READING.d_hat_law,
+        help="(29) as derived (notes item 1) or as printed",
+    )
     p.add_argument("--no-sweep", action="store_true", help="skip the sweep over the readings")
     p.set_defaults(func=_run)
     return p

@@ -1,4 +1,4 @@
-"""``controller-service paper`` writes its figures and metrics (a short run)."""
+"""``robot-sim paper`` writes its figures and metrics (a short run)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from controller_service import paper
-from controller_service.cli import main
 from controller_service.law import Measurement
+from robot_sim import paper
+from robot_sim.cli import main
 
 FIGURES = {
     "fig2_trajectory.png",
@@ -28,9 +28,11 @@ FIGURES = {
 
 def test_paper_cli_writes_figures_and_metrics(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "paper"
-    code = main(["paper", "--out", str(out), "--duration-s", "1.0", "--period-s", "0.005", "--gamma", "printed", "--phi-hat0", "true"])
+    code = main(
+        ["paper", "--out", str(out), "--duration-s", "1.0", "--period-s", "0.005", "--gamma", "printed", "--phi-hat0", "true"]
+    )
     assert code == 0
-    assert FIGURES <= {p.name for p in out.iterdir()}
+    assert {p.name for p in out.iterdir()} >= FIGURES
     assert all((out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for name in FIGURES)
     report = json.loads((out / "metrics.json").read_text())
     assumptions = report["assumptions"]
@@ -60,7 +62,9 @@ def test_reference_start_readings() -> None:
     for t in (0.0, 0.3, 1.7):
         s = centered.sample(t)
         # C_r = M_r - d (cos, sin) stays on the unit circle around the origin.
-        assert math.hypot(s.x_m - plant.d_m * math.cos(s.theta_rad), s.y_m - plant.d_m * math.sin(s.theta_rad)) == pytest.approx(1.0)
+        assert math.hypot(s.x_m - plant.d_m * math.cos(s.theta_rad), s.y_m - plant.d_m * math.sin(s.theta_rad)) == pytest.approx(
+            1.0
+        )
 
 
 def _measurement(scenario) -> Measurement:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from controller_service.simulation import Trace
+from robot_sim.simulation import Trace
 
 PAPER_THRESHOLD = 0.01
 
