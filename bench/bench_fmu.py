@@ -58,7 +58,7 @@ def run() -> list[Row]:
             fmu.setReal(in_vrs, list(TAU))
             fmu.doStep(currentCommunicationPoint=clock[0], communicationStepSize=DT_S)
             clock[0] += DT_S
-            return fmu.getReal(out_vrs)
+            return list(fmu.getReal(out_vrs))
 
         # Interleaved rounds, so load from other processes hits both sides alike.
         samples = [

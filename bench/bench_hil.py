@@ -26,17 +26,10 @@ from pathlib import Path
 
 from bench.__main__ import HEADER
 from bench.common import Row
+from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DriveTrace
-from robot_hil.rig import (
-    RigConfig,
-    default_drive_config,
-    drive_command,
-    one_core,
-    python_command,
-    run_processes,
-    stop_process,
-    write_run_files,
-)
+from robot_hil.drive_options import default_drive_config
+from robot_hil.processes import drive_command, one_core, python_command, run_processes, stop_process, write_run_files
 from robot_sim.scenario import scenario_preset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -120,10 +113,10 @@ def _loop_alone_per_cycle_s(cfg: RigConfig, out: Path) -> float:
         python_command("controller_service.cli", "run", "--config", str(service_path)),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        preexec_fn=one_core(cfg),
+        preexec_fn=one_core(),
     )
     try:
-        subprocess.run(drive_command(cfg, scenario_path, trace_path), check=True, preexec_fn=one_core(cfg))
+        subprocess.run(drive_command(cfg, scenario_path, trace_path), check=True, preexec_fn=one_core())
     finally:
         stop_process(service)
     trace = DriveTrace.load(trace_path)
@@ -146,11 +139,11 @@ def run_vcan(channel: str = "vcan0") -> list[Row]:
         feedback_timeout_s=3.0,
     )
     with tempfile.TemporaryDirectory() as tmp:
-        result = run_processes(cfg, Path(tmp) / "logged")
+        result = run_processes(cfg, Path(tmp) / "logged", same_core=True)
         alone_ms = _loop_alone_per_cycle_s(cfg, Path(tmp) / "alone") * 1e3
     logged_ms = result.drive.wall_s / len(result.drive.rows) * 1e3
     echo_ms = statistics.median(echo_round_trips_s(channel, n=VCAN_CYCLES, mode="thread")) * 1e3
-    # The echo's two threads on one core too, as the lockstep HIL's two processes (rig.one_core).
+    # The echo's two threads on one core too, as the lockstep HIL's two processes (processes.one_core).
     affinity = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {min(affinity)})
     try:

@@ -8,6 +8,7 @@ process, and the bench checks they produce the same torques before timing them.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -56,7 +57,7 @@ class NumpyAdaptiveLaw:
         dS = de[0] * Zr[1] + e[0] * dZr[1] + de[1] * (self.d_hat - Zr[0]) - e[1] * dZr[0] + e[1] * d_hat_dot + de[2]
         dV_c = np.array([ref.dv_mps2 - self.k1 * de[0], ref.dw_radps2 - self.k2 * dS])
         Y = np.array([[dV_c[0], 0.0, 0.0], [0.0, dV_c[1], -dV_c[1]]])
-        tau = self.B_bar_inv @ (Y @ self.phi_hat - np.array([e[0], S]) - self.K @ eta)
+        tau: np.ndarray = self.B_bar_inv @ (Y @ self.phi_hat - np.array([e[0], S]) - self.K @ eta)
         self.phi_hat = self.phi_hat - dt_s * (self.gamma @ (Y.T @ eta))
         self.d_hat += dt_s * d_hat_dot
         return tau
@@ -84,8 +85,8 @@ def run() -> list[Row]:
         if not np.allclose([out.tau_right_Nm, out.tau_left_Nm], tau, rtol=1e-9, atol=1e-12):
             raise AssertionError(f"numpy and pure-Python laws disagree: {tau} vs {out[:2]}")
 
-    def cycler(update):
-        it = iter(())
+    def cycler(update: Callable[[ReferenceSample, Measurement, float], object]) -> Callable[[], None]:
+        it: Iterator[tuple[ReferenceSample, Measurement]] = iter(())
 
         def call() -> None:
             nonlocal it

@@ -11,25 +11,26 @@ Exit codes: 0 done; 2 bad arguments or parameters (the message names the field);
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import json
+import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import can
 
 from robot_hil.clocks import make_clock
-from robot_hil.drive_emulator import DriveConfig, DriveEmulator
-from robot_hil.rig import (
-    CONTROLLER_WAIT_S,
-    RigConfig,
-    default_drive_config,
-    progress_bar,
-    run_rig,
-)
+from robot_hil.config import RigConfig
+from robot_hil.drive_emulator import DriveEmulator
+from robot_hil.drive_options import add_drive_options, drive_config_from_args
+from robot_hil.in_process import CONTROLLER_WAIT_S
+from robot_hil.progress import progress_bar
+from robot_hil.rig import run_rig
 from robot_sim.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
@@ -49,14 +50,7 @@ def _assignment(text: str) -> tuple[str, Any]:
 
 def _add_drive_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("drive emulator and faults")
-    g.add_argument("--cmd-timeout-s", type=float, help="command watchdog [s] (default: 2 control periods)")
-    g.add_argument("--tau-limit-Nm", type=float, default=float("inf"), help="drive torque limit per wheel [N.m]")
-    g.add_argument("--pose-every", type=int, default=1, help="a pose frame every N cycles (default 1)")
-    g.add_argument("--encoder-cpr", type=int, default=0, help="encoder counts per wheel revolution (0 = exact speeds)")
-    g.add_argument("--speed-noise-std-radps", type=float, default=0.0, help="Gaussian noise on the wheel speeds [rad/s]")
-    g.add_argument("--loss", type=float, default=0.0, help="probability that a frame to or from the drive is lost")
-    g.add_argument("--delay-periods", type=int, default=0, help="transport delay of the drive's frames [periods]")
-    g.add_argument("--seed", type=int, default=0, help="seed of noise and loss")
+    add_drive_options(g)
     g.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     g.add_argument(
         "--lockstep-wait-s", type=float, default=1.0, help="lockstep: wall time to wait for the answer to a feedback frame [s]"
@@ -65,19 +59,27 @@ def _add_drive_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
 
 
-def _drive_config(args: argparse.Namespace, scenario: Scenario) -> DriveConfig:
-    overrides = {
-        "tau_limit_Nm": args.tau_limit_Nm,
-        "pose_every_n_cycles": args.pose_every,
-        "encoder_cpr": args.encoder_cpr,
-        "speed_noise_std_radps": args.speed_noise_std_radps,
-        "loss_probability": args.loss,
-        "delay_periods": args.delay_periods,
-        "seed": args.seed,
-    }
-    if args.cmd_timeout_s is not None:
-        overrides["cmd_timeout_s"] = args.cmd_timeout_s
-    return default_drive_config(scenario, **overrides)
+@contextlib.contextmanager
+def tuned_process(cfg: RigConfig) -> Iterator[None]:
+    """What the ``robot-hil run`` process sets for a run, and restores after it.
+
+    * No cyclic garbage collection: the rig makes no reference cycles, and a full collection
+      re-scans everything the run keeps alive.
+    * In one process with the service in a thread of its own (real time), both threads on one
+      core (the thread inherits it): under the GIL they alternate anyway, and a same-core hand-off
+      avoids a cross-core wake-up per frame.
+    """
+    collecting = gc.isenabled()
+    affinity = os.sched_getaffinity(0)
+    gc.disable()
+    try:
+        if cfg.in_process and cfg.clock != "lockstep":
+            os.sched_setaffinity(0, {min(affinity)})
+        yield
+    finally:
+        os.sched_setaffinity(0, affinity)
+        if collecting:
+            gc.enable()
 
 
 def _set_path(doc: dict[str, Any], dotted: str, value: Any, what: str) -> None:
@@ -85,9 +87,10 @@ def _set_path(doc: dict[str, Any], dotted: str, value: Any, what: str) -> None:
     *parents, leaf = dotted.split(".")
     node = doc
     for part in parents:
-        node = node.get(part)
-        if not isinstance(node, dict):
+        child = node.get(part)
+        if not isinstance(child, dict):
             raise ValueError(f"{what} {dotted!r}: {part!r} is not a table")
+        node = child
     if leaf not in node:
         raise ValueError(f"{what} {dotted!r} is unknown; known here: {sorted(node)}")
     node[leaf] = value
@@ -122,7 +125,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = RigConfig(
         scenario=scenario,
         fmu_path=args.fmu,
-        drive=_drive_config(args, scenario),
+        drive=drive_config_from_args(args, scenario),
         clock=args.clock,
         lockstep_wait_s=args.lockstep_wait_s,
         interface=interface,
@@ -131,7 +134,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not cfg.fmu_path.is_file():
         raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
     args.out.mkdir(parents=True, exist_ok=True)
-    result = run_rig(cfg, args.out, progress=args.progress and cfg.n_cycles >= 5000)
+    with tuned_process(cfg):
+        result = run_rig(cfg, args.out, progress=args.progress and cfg.n_cycles >= 5000, same_core=cfg.clock == "lockstep")
     metrics = write_outputs(result, args.out, plots=args.plots)
     print(summary(metrics, args.out, plots=args.plots))
     return EXIT_OK
@@ -140,7 +144,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_drive(args: argparse.Namespace) -> int:
     """The drive emulator alone on a real bus, until the scenario ends or SIGTERM/SIGINT; then write --trace."""
     scenario = Scenario.from_dict(json.loads(args.scenario.read_text()))
-    drive_cfg = _drive_config(args, scenario)
+    drive_cfg = drive_config_from_args(args, scenario)
     clock = make_clock(args.clock, args.lockstep_wait_s)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())

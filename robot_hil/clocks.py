@@ -33,7 +33,8 @@ returning early at the first valid torque command when ``until_command``."""
 class Clock(Protocol):
     """Where the drive listens in a cycle, and what time its watchdog sees."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def start(self) -> None: ...
 

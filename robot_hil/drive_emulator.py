@@ -40,6 +40,7 @@ from can_protocol import (
     DriveState,
     DriveStatus,
     EncoderFeedback,
+    Message,
     PoseMeasurement,
     TorqueCommand,
 )
@@ -205,7 +206,7 @@ class DriveEmulator:
         p = self.config.loss_probability
         return p > 0.0 and self._rng_loss.random() < p
 
-    def _transmit(self, kind: str, value: object, k: int) -> bool:
+    def _transmit(self, kind: str, value: Message, k: int) -> bool:
         """Encode and send one frame (after the transport delay); True when it is on the bus now."""
         msg = self._sender.encode(value)
         if self._lose():

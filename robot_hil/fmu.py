@@ -94,7 +94,7 @@ class FmuPlant:
         reals: dict[str, float] = {}
         integers: dict[str, int] = {}
         for var in VARIABLES:
-            if var.causality != "parameter":
+            if var.causality != "parameter" or var.field is None:
                 continue
             source = initial if var.field in PlantState.__dataclass_fields__ else params
             value = getattr(source, var.field)
@@ -127,7 +127,7 @@ class FmuPlant:
         if self._fmu is not None:
             self._fmu.terminate()
             self._fmu.freeInstance()
-            self._fmu = None  # type: ignore[assignment]
+            self._fmu = None
             shutil.rmtree(self._unzip, ignore_errors=True)
 
     def __enter__(self) -> FmuPlant:

@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 
 from can_protocol import DriveFault
-from robot_hil.rig import FRAME_LOG, RigResult
+from robot_hil.frame_log import FRAME_LOG
+from robot_hil.result import RigResult
 from robot_sim.metrics import (
     posture_error_norm,
     tracking_metrics,

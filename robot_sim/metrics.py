@@ -28,12 +28,14 @@ def settling_time_s(t_s: np.ndarray, norm: np.ndarray, threshold: float) -> floa
 
 def posture_error_norm(trace: Trace) -> np.ndarray:
     """||(e1, e2, e3)|| per row."""
-    return np.sqrt(trace.e1**2 + trace.e2**2 + trace.e3**2)
+    norm: np.ndarray = np.sqrt(trace.e1**2 + trace.e2**2 + trace.e3**2)
+    return norm
 
 
 def velocity_error_norm(trace: Trace) -> np.ndarray:
     """||(eta1, eta2)|| per row."""
-    return np.hypot(trace.eta1, trace.eta2)
+    norm: np.ndarray = np.hypot(trace.eta1, trace.eta2)
+    return norm
 
 
 def tracking_metrics(trace: Trace, threshold: float = PAPER_THRESHOLD) -> dict[str, Any]:

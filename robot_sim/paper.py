@@ -28,7 +28,7 @@ from typing import Any, Literal
 import numpy as np
 
 from controller_service.law import AdaptiveConfig, AdaptiveGains, KnownOffsetConfig, RobotGeometry
-from controller_service.law.params import IDENTITY3, DHatLaw
+from controller_service.law.params import IDENTITY3, DHatLaw, Matrix3
 from fmu_plant.model import PlantParams, PlantState
 from robot_sim.metrics import PAPER_THRESHOLD, posture_error_norm, tracking_metrics, velocity_error_norm
 from robot_sim.plots import plot_trajectory
@@ -100,11 +100,16 @@ def reference_pose0(
     return (plant.d_m, -v_r / w_r, 0.0)
 
 
+def diagonal(d: tuple[float, float, float]) -> Matrix3:
+    """The 3x3 matrix diag(d)."""
+    return ((d[0], 0.0, 0.0), (0.0, d[1], 0.0), (0.0, 0.0, d[2]))
+
+
 def reading_law(reading: Reading, plant: PlantParams) -> AdaptiveConfig:
     """The proposed law's config under ``reading`` (the paper's gains, geometry of the plant)."""
     phi_true = (plant.m_kg, plant.I_kgm2, plant.m_kg * plant.d_m**2)
     phi_hat0 = {"printed": PRINTED_PHI, "true": phi_true, "zero": (0.0, 0.0, 0.0)}[reading.phi_hat0]
-    gamma = IDENTITY3 if reading.gamma == "identity" else PRINTED_PHI
+    gamma = IDENTITY3 if reading.gamma == "identity" else diagonal(PRINTED_PHI)
     return AdaptiveConfig(
         geometry=RobotGeometry(r_m=plant.r_m, R_m=plant.R_m),
         gains=AdaptiveGains(k1=2.0, k2=0.5, k3=2.0, k4=0.5, a=1.0, gamma=gamma),
@@ -162,6 +167,8 @@ def assumptions(reading: Reading, scenario: Scenario) -> dict[str, Any]:
     """Every value the paper leaves open, as used (enough to rerun this reading)."""
     law = scenario.resolved_controller_config()
     law = law.law if isinstance(law, KnownOffsetConfig) else law
+    if not isinstance(law, AdaptiveConfig):
+        raise ValueError(f"controller = {scenario.controller!r} is out of range (allowed: {', '.join(CONTROLLERS)})")
     return {
         "reading": asdict(reading),
         "phi_hat0": list(law.phi_hat0),
@@ -226,7 +233,7 @@ def _plot_figures(out: Path, runs: dict[str, tuple[Scenario, Trace]], reading: R
     written: list[Path] = []
     subtitle = reading.label()
 
-    def save(fig, name: str, title: str) -> None:
+    def save(fig: Any, name: str, title: str) -> None:
         fig.suptitle(title, fontsize=10)
         fig.text(0.5, 0.005, subtitle, ha="center", fontsize=7, color="0.4")
         fig.tight_layout(rect=(0, 0.03, 1, 1))
@@ -235,7 +242,7 @@ def _plot_figures(out: Path, runs: dict[str, tuple[Scenario, Trace]], reading: R
         plt.close(fig)
         written.append(path)
 
-    def series(ax, trace: Trace, columns: Sequence[tuple[np.ndarray, str]], ylabel: str) -> None:
+    def series(ax: Any, trace: Trace, columns: Sequence[tuple[np.ndarray, str]], ylabel: str) -> None:
         t = trace.t_s[::step]
         for values, label in columns:
             ax.plot(t, values[::step], label=label, lw=0.9)
@@ -362,7 +369,7 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Register ``paper`` on the ``robot-sim`` command line."""
     p = subparsers.add_parser(
         "paper",

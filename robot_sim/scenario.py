@@ -37,7 +37,10 @@ def default_controller_config(kind: str, plant: PlantParams) -> ControllerConfig
         return law
     if kind == "known-offset":
         return KnownOffsetConfig(law=law, d_m=plant.d_m)
-    return replace(controller_config(kind), geometry=geometry, m_kg=plant.m_kg, I_kgm2=plant.I_kgm2, d_m=plant.d_m)
+    baseline = controller_config(kind)
+    if not isinstance(baseline, FierroLewisConfig):
+        raise ValueError(f"controller = {kind!r} is out of range (allowed: 'adaptive', 'known-offset', 'fierro-lewis')")
+    return replace(baseline, geometry=geometry, m_kg=plant.m_kg, I_kgm2=plant.I_kgm2, d_m=plant.d_m)
 
 
 @dataclass(frozen=True)

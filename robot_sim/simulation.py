@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import chain
+from typing import cast
 
 import numpy as np
 
@@ -78,7 +79,8 @@ class Trace:
         meas = _table(measurements, len(Measurement._fields))
         ref = _table(references, len(ReferenceSample._fields))
         phi_at = ControlOutput._fields.index("phi_hat")
-        flat = _table([o[:phi_at] + o[phi_at + 1 :] for o in outputs], len(ControlOutput._fields) - 1)
+        scalars = [cast(tuple[float, ...], o[:phi_at] + o[phi_at + 1 :]) for o in outputs]  # all but phi_hat
+        flat = _table(scalars, len(ControlOutput._fields) - 1)
         scalar_names = ControlOutput._fields[:phi_at] + ControlOutput._fields[phi_at + 1 :]
         out = {name: flat[:, i] for i, name in enumerate(scalar_names)}
         out["phi_hat"] = _table([o.phi_hat for o in outputs], 3)

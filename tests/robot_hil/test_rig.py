@@ -16,15 +16,11 @@ import pytest
 
 from can_protocol import CanProtocol
 from controller_service.service.config import ServiceConfig
-from robot_hil.rig import (
-    FRAME_LOG,
-    RigConfig,
-    default_drive_config,
-    replay_controller,
-    run_virtual,
-    service_config_dict,
-    to_toml,
-)
+from robot_hil.config import RigConfig, service_config_dict, service_toml
+from robot_hil.drive_options import default_drive_config
+from robot_hil.frame_log import FRAME_LOG
+from robot_hil.in_process import run_in_process
+from robot_hil.replay import replay_controller
 from robot_sim.metrics import posture_error_norm, tracking_metrics
 from robot_sim.scenario import scenario_preset
 from robot_sim.simulation import simulate
@@ -39,7 +35,7 @@ def rig(fmu_path: Path, **drive: object) -> RigConfig:
 @pytest.fixture(scope="module")
 def clean_run(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory):
     out = tmp_path_factory.mktemp("hil")
-    return run_virtual(rig(fmu_path), out), out
+    return run_in_process(rig(fmu_path), out), out
 
 
 def test_closed_loop_converges_like_the_simulation(clean_run) -> None:
@@ -56,7 +52,7 @@ def test_closed_loop_converges_like_the_simulation(clean_run) -> None:
 
 
 def test_lockstep_is_deterministic(clean_run, fmu_path: Path, tmp_path: Path) -> None:
-    again = run_virtual(rig(fmu_path), tmp_path)
+    again = run_in_process(rig(fmu_path), tmp_path)
     first = clean_run[0]
     latency = first.drive.rows.shape[1] - 1  # wall time: the one column that may differ
     np.testing.assert_array_equal(first.drive.rows[:, :latency], again.drive.rows[:, :latency])
@@ -66,8 +62,8 @@ def test_lockstep_is_deterministic(clean_run, fmu_path: Path, tmp_path: Path) ->
 @pytest.mark.parametrize("drive", [{}, {"loss_probability": 0.05, "seed": 1}], ids=["clean", "5% loss"])
 def test_one_thread_lockstep_equals_the_service_in_its_own_thread(fmu_path: Path, tmp_path: Path, drive: dict) -> None:
     cfg = rig(fmu_path, **drive)
-    inline = run_virtual(cfg, tmp_path / "inline")
-    threaded = run_virtual(cfg, tmp_path / "threaded", service_thread=True)
+    inline = run_in_process(cfg, tmp_path / "inline")
+    threaded = run_in_process(cfg, tmp_path / "threaded", service_thread=True)
     latency = inline.drive.rows.shape[1] - 1  # wall time: the one column that may differ
     np.testing.assert_array_equal(inline.drive.rows[:, :latency], threaded.drive.rows[:, :latency])
     np.testing.assert_array_equal(inline.controller.d_hat, threaded.controller.d_hat)
@@ -97,7 +93,7 @@ def test_frame_log_has_every_frame_and_replays_to_the_same_controller(clean_run)
 
 
 def test_five_percent_frame_loss_still_converges(fmu_path: Path, tmp_path: Path) -> None:
-    result = run_virtual(rig(fmu_path, loss_probability=0.05, seed=1), tmp_path)
+    result = run_in_process(rig(fmu_path, loss_probability=0.05, seed=1), tmp_path)
     lost = result.drive.frames_lost
     assert lost["EncoderFeedback"] > 0 and lost["PoseMeasurement"] > 0 and lost["TorqueCommand"] > 0
     e = posture_error_norm(result.controller)
@@ -115,7 +111,7 @@ def test_five_percent_frame_loss_still_converges(fmu_path: Path, tmp_path: Path)
 def test_generated_service_config_is_valid_toml(fmu_path: Path, clock: str) -> None:
     cfg = replace(rig(fmu_path), clock=clock, interface="socketcan", channel="vcan0")
     doc = service_config_dict(cfg)
-    assert tomllib.loads(to_toml(doc)) == doc
+    assert tomllib.loads(service_toml(cfg)) == doc
     config = ServiceConfig.from_dict(doc)
     assert config.control.period_s == SCENARIO.control_period_s
     assert config.control.check_period is (clock == "realtime")

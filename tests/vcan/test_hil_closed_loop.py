@@ -13,13 +13,11 @@ import can
 import pytest
 
 from can_protocol import CanProtocol, EncoderFeedback, TorqueCommand
-from robot_hil.rig import (
-    FRAME_LOG,
-    RigConfig,
-    RigResult,
-    default_drive_config,
-    run_processes,
-)
+from robot_hil.config import RigConfig
+from robot_hil.drive_options import default_drive_config
+from robot_hil.frame_log import FRAME_LOG
+from robot_hil.processes import run_processes
+from robot_hil.result import RigResult
 from robot_sim.metrics import posture_error_norm, tracking_metrics
 from robot_sim.scenario import scenario_preset
 from robot_sim.simulation import simulate

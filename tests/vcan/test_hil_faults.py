@@ -23,8 +23,10 @@ from can_protocol import (
     StopReason,
     TorqueCommand,
 )
+from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DriveTrace
-from robot_hil.rig import ProcessRig, RigConfig, default_drive_config, stop_process
+from robot_hil.drive_options import default_drive_config
+from robot_hil.processes import ProcessRig, stop_process
 from robot_sim.scenario import scenario_preset
 
 # Long enough that the drive is still running when the test acts; the test ends it.

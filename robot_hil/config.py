@@ -1,0 +1,94 @@
+"""One HIL run's configuration, and the controller service configuration generated from it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from robot_hil.clocks import Clock, make_clock
+from robot_hil.drive_emulator import DriveConfig
+from robot_sim.scenario import Scenario
+
+IN_PROCESS_INTERFACES = ("virtual",)
+"""python-can interfaces on which both sides run in this process (any other: one OS process each)."""
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """One HIL run: scenario, drive behaviour, clock, bus and the FMU."""
+
+    scenario: Scenario
+    fmu_path: Path
+    drive: DriveConfig
+    clock: str = "lockstep"
+    """"lockstep" or "realtime" (robot_hil.clocks)."""
+    lockstep_wait_s: float = 1.0
+    """Lockstep: wall time [s] the drive waits for the answer to a feedback frame."""
+    interface: str = "virtual"
+    """python-can interface; "virtual" runs both sides in this process."""
+    channel: str | None = None
+    """python-can channel (e.g. "vcan0"); None in process (a private channel is made)."""
+    feedback_timeout_s: float | None = None
+    """The service's stale-feedback timeout [s]; None: 5 s in lockstep, else max(5 T, 0.05 s).
+    In lockstep in one process the service's timers run on the drive's simulated time; as
+    separate processes they run on the wall clock, where a lockstep cycle may take any time (a
+    loaded machine, a VM), hence the long default."""
+
+    def __post_init__(self) -> None:
+        if self.clock not in ("lockstep", "realtime"):
+            raise ValueError(f"clock = {self.clock!r} is out of range (allowed: 'lockstep', 'realtime')")
+        if self.drive.control_period_s != self.scenario.control_period_s:
+            raise ValueError(
+                f"drive.control_period_s = {self.drive.control_period_s!r} differs from the scenario's "
+                f"control_period_s = {self.scenario.control_period_s!r}"
+            )
+        if not self.in_process and not self.channel:
+            raise ValueError(f"channel = {self.channel!r}: a channel is needed for interface {self.interface!r}")
+
+    @property
+    def in_process(self) -> bool:
+        """Both sides in this process (an in-process bus), else one OS process each."""
+        return self.interface in IN_PROCESS_INTERFACES
+
+    @property
+    def n_cycles(self) -> int:
+        return round(self.scenario.duration_s / self.scenario.control_period_s)
+
+    def make_clock(self) -> Clock:
+        return make_clock(self.clock, self.lockstep_wait_s)
+
+
+def service_config_dict(cfg: RigConfig) -> dict[str, Any]:
+    """The service configuration (TOML document as a dict) that runs ``cfg.scenario``'s controller."""
+    sc = cfg.scenario
+    T = sc.control_period_s
+    x0, y0, th0 = sc.reference_pose0 if sc.reference_pose0 is not None else (0.0, 0.0, 0.0)
+    timeout = cfg.feedback_timeout_s
+    if timeout is None:
+        timeout = 5.0 if cfg.clock == "lockstep" else max(5.0 * T, 0.05)
+    doc: dict[str, Any] = {
+        "controller": {"kind": sc.controller, **sc.resolved_controller_config().to_dict()},
+        "control": {
+            "period_s": T,
+            "check_period": cfg.clock == "realtime",
+            "reference": sc.reference,
+            "reference_d_m": sc.plant.d_m if sc.reference_d_m is None else sc.reference_d_m,
+            "reference_x0_m": x0,
+            "reference_y0_m": y0,
+            "reference_theta0_rad": th0,
+        },
+        "pose": {"source": "frames", "max_propagation_s": max(0.1, 5.0 * cfg.drive.pose_every_n_cycles * T)},
+        "safety": {"feedback_timeout_s": max(timeout, T)},
+        "logging": {"level": "warning", "status_interval_s": 0.0},
+    }
+    if not cfg.in_process:
+        doc["bus"] = {"interface": cfg.interface, "channel": cfg.channel}
+    return doc
+
+
+def service_toml(cfg: RigConfig) -> str:
+    """``service_config_dict(cfg)`` as a TOML document (``controller-service run --config``)."""
+    return tomli_w.dumps(service_config_dict(cfg))

@@ -1,0 +1,98 @@
+"""The drive emulator's options, declared once: ``robot-hil`` flags and the two-process argv derive from here.
+
+Every ``DriveConfig`` field but the control period (which comes from the scenario) is a flag
+``--<field-with-dashes>`` of ``robot-hil run`` and ``robot-hil drive``, typed from the field's
+annotation. ``drive_argv`` writes a ``DriveConfig`` back as those flags, so the multi-process
+rig hands its drive process every field, and ``drive_config_from_args`` reads them: a field
+added to ``DriveConfig`` without a declaration here fails ``check_declared`` (and the tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import typing
+from dataclasses import dataclass
+from typing import Any
+
+from robot_hil.drive_emulator import DriveConfig
+from robot_sim.scenario import Scenario
+
+FROM_SCENARIO = frozenset({"control_period_s"})
+"""DriveConfig fields that the scenario sets, never a flag."""
+CMD_TIMEOUT_PERIODS = 2.0
+"""The default command watchdog, in control periods: zero torque from the third period without a command."""
+
+
+@dataclass(frozen=True)
+class DriveOption:
+    """One DriveConfig field as a command-line option."""
+
+    field: str
+    help: str
+    aliases: tuple[str, ...] = ()
+    """Older, shorter spellings still accepted."""
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.field.replace("_", "-")
+
+    @property
+    def type(self) -> type[Any]:
+        kind = typing.get_type_hints(DriveConfig)[self.field]
+        if kind not in (int, float):
+            raise TypeError(f"DriveConfig.{self.field}: type {kind!r} has no command-line form (allowed: int, float)")
+        return typing.cast(type[Any], kind)
+
+
+DRIVE_OPTIONS: tuple[DriveOption, ...] = (
+    DriveOption("cmd_timeout_s", f"command watchdog [s] (default: {CMD_TIMEOUT_PERIODS:g} control periods)"),
+    DriveOption("tau_limit_Nm", "drive torque limit per wheel [N.m] (default inf: off)"),
+    DriveOption("pose_every_n_cycles", "a pose frame every N cycles (default 1)", aliases=("--pose-every",)),
+    DriveOption("status_period_s", "a drive status frame at this period [s], and on every change (default 0.1)"),
+    DriveOption("encoder_cpr", "encoder counts per wheel revolution (default 0: exact speeds)"),
+    DriveOption("speed_noise_std_radps", "Gaussian noise on the measured wheel speeds [rad/s] (default 0)"),
+    DriveOption("loss_probability", "probability that a frame to or from the drive is lost (default 0)", aliases=("--loss",)),
+    DriveOption("delay_periods", "transport delay of the drive's frames [periods] (default 0)"),
+    DriveOption("seed", "seed of noise and loss (default 0)"),
+)
+
+
+def check_declared() -> None:
+    """Raise TypeError unless every DriveConfig field is a declared option or set by the scenario."""
+    fields = {f.name for f in dataclasses.fields(DriveConfig)}
+    declared = {o.field for o in DRIVE_OPTIONS}
+    missing, unknown = fields - declared - FROM_SCENARIO, declared - fields
+    if missing or unknown:
+        raise TypeError(f"robot_hil.drive_options: undeclared DriveConfig fields {sorted(missing)}, unknown {sorted(unknown)}")
+
+
+def default_drive_config(scenario: Scenario, **overrides: Any) -> DriveConfig:
+    """Drive settings for ``scenario``: its control period, a watchdog of CMD_TIMEOUT_PERIODS periods,
+    DriveConfig's defaults otherwise, then ``overrides`` (DriveConfig fields)."""
+    T = scenario.control_period_s
+    return DriveConfig(**{"control_period_s": T, "cmd_timeout_s": CMD_TIMEOUT_PERIODS * T, **overrides})
+
+
+def add_drive_options(group: argparse._ArgumentGroup | argparse.ArgumentParser) -> None:
+    """One flag per DRIVE_OPTIONS entry; unset flags (None) leave the field to ``default_drive_config``."""
+    for option in DRIVE_OPTIONS:
+        group.add_argument(option.flag, *option.aliases, dest=option.field, type=option.type, help=option.help)
+
+
+def drive_config_from_args(args: argparse.Namespace, scenario: Scenario) -> DriveConfig:
+    """The DriveConfig of the parsed flags (``add_drive_options``) for ``scenario``."""
+    given = {o.field: getattr(args, o.field) for o in DRIVE_OPTIONS if getattr(args, o.field) is not None}
+    return default_drive_config(scenario, **given)
+
+
+def drive_argv(drive: DriveConfig) -> list[str]:
+    """Every declared field of ``drive`` as flags (repr of floats round-trips exactly)."""
+    argv: list[str] = []
+    for option in DRIVE_OPTIONS:
+        value = getattr(drive, option.field)
+        argv += [option.flag, repr(value) if isinstance(value, float) else str(value)]
+    return argv
+
+
+check_declared()

@@ -1,0 +1,67 @@
+"""The controller's view of a run: every law update, stamped with the reference time the loop used.
+
+The controller's internal signals (errors, eta, d_hat, phi_hat) never go on the bus. The rig
+wraps the loop's law and reference (``recording``): the reference remembers the instant of the
+sample it gave last, and the law's wrapper records each update with that instant. That is the
+loop's own reference clock (k T, with the periods of lost encoder frames credited, see
+``controller_service.service.loop``), not a count of updates: under frame loss the n-th update
+is not at n T.
+"""
+
+from __future__ import annotations
+
+import math
+
+from controller_service.law.reference import Reference
+from controller_service.law.types import ControlOutput, Measurement, ReferenceSample, TrackingController
+from robot_sim.simulation import Trace
+
+
+class RecordingReference:
+    """A Reference that remembers the last sample it gave and its instant ``t_s`` [s]."""
+
+    def __init__(self, inner: Reference) -> None:
+        self.inner = inner
+        self.t_s = math.nan
+        self.last: ReferenceSample | None = None
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        self.last = self.inner.sample(t_s)
+        self.t_s = t_s
+        return self.last
+
+
+class RecordingController:
+    """A TrackingController that records every update of the one it wraps at its reference instant."""
+
+    def __init__(self, inner: TrackingController, reference: RecordingReference) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.reference = reference
+        self.times: list[float] = []
+        self.references: list[ReferenceSample] = []
+        self.measurements: list[Measurement] = []
+        self.outputs: list[ControlOutput] = []
+
+    def update(self, ref: ReferenceSample, meas: Measurement, dt_s: float) -> ControlOutput:
+        if ref is not self.reference.last:
+            raise ValueError("update with a reference sample that the recorded reference did not give last")
+        out = self.inner.update(ref, meas, dt_s)
+        self.times.append(self.reference.t_s)
+        self.references.append(ref)
+        self.measurements.append(meas)
+        self.outputs.append(out)
+        return out
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def trace(self) -> Trace:
+        """The controller's view, one row per law update at the reference time it used."""
+        return Trace.from_samples(self.name, self.times, self.measurements, self.references, self.outputs)
+
+
+def recording(controller: TrackingController, reference: Reference) -> tuple[RecordingController, RecordingReference]:
+    """The law and the reference to hand a ControlLoop so that its updates are recorded."""
+    ref = RecordingReference(reference)
+    return RecordingController(controller, ref), ref
