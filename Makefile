@@ -25,7 +25,7 @@ $(FMU): $(FMU_INPUTS) | $(VENV)/.installed
 fmu: $(FMU)
 
 demo: fmu
-	$(VENV)/bin/robot-hil run --preset paper-circle --bus virtual --clock lockstep --fmu $(FMU) --out $(OUT)/demo
+	$(VENV)/bin/robot-hil run --preset paper-circle --bus inprocess --clock lockstep --fmu $(FMU) --out $(OUT)/demo
 
 # Linters and layer contracts, then the host suite, then the vcan suite (natively where vcan0 exists,
 # else in a virtme-ng VM).

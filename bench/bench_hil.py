@@ -108,7 +108,7 @@ def run() -> list[Row]:
 def _loop_alone_per_cycle_s(cfg: RigConfig, out: Path) -> float:
     """Drive loop wall time per cycle of the two processes with nothing else on the bus (no rig listener)."""
     scenario_path, service_path = write_run_files(cfg, out)
-    trace_path = out / "drive.npz"
+    trace_path = out / "drive.npy"
     service = subprocess.Popen(
         python_command("controller_service.cli", "run", "--config", str(service_path)),
         stdout=subprocess.DEVNULL,

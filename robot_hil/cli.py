@@ -25,13 +25,14 @@ from typing import Any
 import can
 
 from robot_hil.clocks import make_clock
-from robot_hil.config import RigConfig
-from robot_hil.drive_emulator import DriveEmulator
+from robot_hil.config import IN_PROCESS_INTERFACES, RigConfig
+from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator
 from robot_hil.drive_options import add_drive_options, drive_config_from_args
 from robot_hil.in_process import CONTROLLER_WAIT_S
 from robot_hil.progress import progress_bar
 from robot_hil.rig import run_rig
 from robot_sim.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
+from robot_sim.table import NpyRowWriter
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 DEFAULT_FMU = Path("build/RobotPlant.fmu")
@@ -119,8 +120,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from robot_hil.report import summary, write_outputs
 
     interface = args.interface or args.bus
-    if args.bus != "virtual" and args.interface is None:
-        raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: 'virtual'; else give --interface)")
+    if args.bus not in IN_PROCESS_INTERFACES and args.interface is None:
+        allowed = ", ".join(repr(i) for i in IN_PROCESS_INTERFACES)
+        raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: {allowed}; else give --interface)")
     scenario = scenario_from_args(args)
     cfg = RigConfig(
         scenario=scenario,
@@ -155,7 +157,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
         drive = DriveEmulator(args.fmu, scenario.plant, scenario.initial_state, bus, clock, drive_cfg)
         drive.wait_for_controller(args.wait_for_controller_s)
         try:
-            trace = drive.run(n_cycles, stop=stop, on_cycle=tick)
+            trace = drive.run(n_cycles, stop=stop, on_cycle=tick, rows=NpyRowWriter(args.trace, TRACE_COLUMNS))
         finally:
             close_bar()
     trace.save(args.trace)
@@ -190,7 +192,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="controller parameter by dotted path, e.g. gains.k1=3 or d_hat0_m=0.2, repeatable",
     )
     b = run.add_argument_group("bus")
-    b.add_argument("--bus", default="virtual", help="'virtual': both sides in this process (default)")
+    b.add_argument(
+        "--bus",
+        default="inprocess",
+        help="both sides in this process on this bus: 'inprocess' (default, no copies) or python-can's 'virtual'",
+    )
     b.add_argument("-i", "--interface", help="python-can interface (e.g. socketcan): each side its own process")
     b.add_argument("-c", "--channel", help="python-can channel (e.g. vcan0)")
     _add_drive_options(run)
@@ -202,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--scenario", type=Path, required=True, help="scenario JSON (Scenario.to_dict)")
     drive.add_argument("-i", "--interface", required=True, help="python-can interface (e.g. socketcan)")
     drive.add_argument("-c", "--channel", required=True, help="python-can channel (e.g. vcan0)")
-    drive.add_argument("--trace", type=Path, required=True, help="write the drive trace here (.npz)")
+    drive.add_argument("--trace", type=Path, required=True, help="write the drive trace here (.npy, and its counters to .json)")
     drive.add_argument(
         "--wait-for-controller-s",
         type=float,

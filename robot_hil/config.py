@@ -12,8 +12,9 @@ from robot_hil.clocks import Clock, make_clock
 from robot_hil.drive_emulator import DriveConfig
 from robot_sim.scenario import Scenario
 
-IN_PROCESS_INTERFACES = ("virtual",)
-"""python-can interfaces on which both sides run in this process (any other: one OS process each)."""
+IN_PROCESS_INTERFACES = ("inprocess", "virtual")
+"""python-can interfaces on which both sides run in this process (any other: one OS process each):
+``inprocess`` (robot_hil.inprocess_bus, the default) and python-can's ``virtual``."""
 
 
 @dataclass(frozen=True)
@@ -27,8 +28,8 @@ class RigConfig:
     """"lockstep" or "realtime" (robot_hil.clocks)."""
     lockstep_wait_s: float = 1.0
     """Lockstep: wall time [s] the drive waits for the answer to a feedback frame."""
-    interface: str = "virtual"
-    """python-can interface; "virtual" runs both sides in this process."""
+    interface: str = "inprocess"
+    """python-can interface; an IN_PROCESS_INTERFACES one runs both sides in this process."""
     channel: str | None = None
     """python-can channel (e.g. "vcan0"); None in process (a private channel is made)."""
     feedback_timeout_s: float | None = None

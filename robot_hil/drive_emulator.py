@@ -20,6 +20,7 @@ transport delay of ``delay_periods`` control periods on every frame it sends.
 
 from __future__ import annotations
 
+import json
 import math
 import random
 import threading
@@ -47,6 +48,7 @@ from can_protocol import (
 from fmu_plant.model import PlantParams, PlantState
 from robot_hil.clocks import Clock
 from robot_hil.fmu import FmuPlant, PlantOutputs
+from robot_sim.table import MemoryRowWriter, NpyRowWriter, NpyTable, RowTable, RowWriter, chunks
 
 TRACE_COLUMNS: tuple[str, ...] = (
     "t_s",
@@ -122,9 +124,10 @@ class DriveConfig:
 
 @dataclass(frozen=True)
 class DriveTrace:
-    """What the drives saw and did, one row per cycle (columns: TRACE_COLUMNS)."""
+    """What the drives saw and did, one row per cycle (columns: TRACE_COLUMNS) in ``table``
+    (in memory, or the .npy file the run streamed its rows to)."""
 
-    rows: np.ndarray
+    table: RowTable
     frames_sent: Counter[str]
     frames_lost: Counter[str]
     frames_received: Counter[str]
@@ -132,39 +135,41 @@ class DriveTrace:
     wall_s: float
     overruns: int
 
+    def __len__(self) -> int:
+        """Cycles run."""
+        return len(self.table)
+
+    @property
+    def rows(self) -> np.ndarray:
+        """Every row, in memory (short runs and tests; long runs read ``table`` in chunks)."""
+        return self.table.read(0, len(self.table))
+
     def column(self, name: str) -> np.ndarray:
         return self.rows[:, TRACE_COLUMNS.index(name)]
 
     def save(self, path: Path) -> None:
-        """Write the trace as .npz (rows, columns and counters), for a parent process to read."""
-        np.savez(
-            path,
-            rows=self.rows,
-            columns=np.array(TRACE_COLUMNS),
-            counters=np.array(
-                [repr({k: dict(getattr(self, k)) for k in ("frames_sent", "frames_lost", "frames_received", "rejected")})]
-            ),
-            wall_s=self.wall_s,
-            overruns=self.overruns,
-        )
+        """Write the rows to ``path`` (.npy; unless they are streamed there already) and the counters
+        next to it (``path`` with suffix .json), for a parent process to read (``load``)."""
+        if not (isinstance(self.table, NpyTable) and self.table.path.resolve() == Path(path).resolve()):
+            writer = NpyRowWriter(path, TRACE_COLUMNS)
+            for _, rows in chunks(self.table):
+                writer.append_rows(rows)
+            writer.close()
+        counters = {k: dict(getattr(self, k)) for k in ("frames_sent", "frames_lost", "frames_received", "rejected")}
+        Path(path).with_suffix(".json").write_text(json.dumps({**counters, "wall_s": self.wall_s, "overruns": self.overruns}))
 
     @classmethod
     def load(cls, path: Path) -> DriveTrace:
-        import ast
-
-        with np.load(path) as z:
-            if tuple(z["columns"]) != TRACE_COLUMNS:
-                raise ValueError(f"{path}: columns {tuple(z['columns'])} differ from {TRACE_COLUMNS}")
-            counters = ast.literal_eval(str(z["counters"][0]))
-            return cls(
-                rows=z["rows"],
-                frames_sent=Counter(counters["frames_sent"]),
-                frames_lost=Counter(counters["frames_lost"]),
-                frames_received=Counter(counters["frames_received"]),
-                rejected=Counter(counters["rejected"]),
-                wall_s=float(z["wall_s"]),
-                overruns=int(z["overruns"]),
-            )
+        meta = json.loads(Path(path).with_suffix(".json").read_text())
+        return cls(
+            table=NpyTable(path, TRACE_COLUMNS),
+            frames_sent=Counter(meta["frames_sent"]),
+            frames_lost=Counter(meta["frames_lost"]),
+            frames_received=Counter(meta["frames_received"]),
+            rejected=Counter(meta["rejected"]),
+            wall_s=float(meta["wall_s"]),
+            overruns=int(meta["overruns"]),
+        )
 
 
 class DriveEmulator:
@@ -328,14 +333,20 @@ class DriveEmulator:
         n_cycles: int,
         stop: threading.Event | None = None,
         on_cycle: Callable[[int], None] | None = None,
+        rows: RowWriter | None = None,
     ) -> DriveTrace:
-        """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace."""
+        """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace.
+
+        ``rows``: where the trace rows go (e.g. ``NpyRowWriter``, streamed to disk); default in memory."""
         cfg = self.config
         T = cfg.control_period_s
         status_every = max(1, round(cfg.status_period_s / T))
         clock = self.clock
         listen = self._listen
-        rows: list[tuple[float, ...]] = []
+        if rows is None:
+            rows = MemoryRowWriter(TRACE_COLUMNS)
+        elif rows.columns != TRACE_COLUMNS:
+            raise ValueError(f"rows columns {rows.columns} differ from the drive trace's {TRACE_COLUMNS}")
         status: tuple[int, int] | None = None
         clock.start()
         wall0 = time.perf_counter()
@@ -375,7 +386,7 @@ class DriveEmulator:
             wall = time.perf_counter() - wall0
             self._plant.close()
         return DriveTrace(
-            rows=np.array(rows, dtype=float).reshape(-1, len(TRACE_COLUMNS)),
+            table=rows.close(),
             frames_sent=self._sent,
             frames_lost=self._lost,
             frames_received=self._received,

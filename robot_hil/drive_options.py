@@ -22,6 +22,8 @@ FROM_SCENARIO = frozenset({"control_period_s"})
 """DriveConfig fields that the scenario sets, never a flag."""
 CMD_TIMEOUT_PERIODS = 2.0
 """The default command watchdog, in control periods: zero torque from the third period without a command."""
+POSE_RATE_HZ = 100.0
+"""The default pose frame rate: the protocol's design (docs/can-protocol.md), odometry in between."""
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,11 @@ class DriveOption:
 DRIVE_OPTIONS: tuple[DriveOption, ...] = (
     DriveOption("cmd_timeout_s", f"command watchdog [s] (default: {CMD_TIMEOUT_PERIODS:g} control periods)"),
     DriveOption("tau_limit_Nm", "drive torque limit per wheel [N.m] (default inf: off)"),
-    DriveOption("pose_every_n_cycles", "a pose frame every N cycles (default 1)", aliases=("--pose-every",)),
+    DriveOption(
+        "pose_every_n_cycles",
+        f"a pose frame every N cycles (default: {POSE_RATE_HZ:g} Hz, N = round(1 / ({POSE_RATE_HZ:g} Hz T)); 1: every cycle)",
+        aliases=("--pose-every",),
+    ),
     DriveOption("status_period_s", "a drive status frame at this period [s], and on every change (default 0.1)"),
     DriveOption("encoder_cpr", "encoder counts per wheel revolution (default 0: exact speeds)"),
     DriveOption("speed_noise_std_radps", "Gaussian noise on the measured wheel speeds [rad/s] (default 0)"),
@@ -69,9 +75,15 @@ def check_declared() -> None:
 
 def default_drive_config(scenario: Scenario, **overrides: Any) -> DriveConfig:
     """Drive settings for ``scenario``: its control period, a watchdog of CMD_TIMEOUT_PERIODS periods,
-    DriveConfig's defaults otherwise, then ``overrides`` (DriveConfig fields)."""
+    a pose frame at POSE_RATE_HZ (every cycle at that rate or slower), DriveConfig's defaults
+    otherwise, then ``overrides`` (DriveConfig fields)."""
     T = scenario.control_period_s
-    return DriveConfig(**{"control_period_s": T, "cmd_timeout_s": CMD_TIMEOUT_PERIODS * T, **overrides})
+    defaults = {
+        "control_period_s": T,
+        "cmd_timeout_s": CMD_TIMEOUT_PERIODS * T,
+        "pose_every_n_cycles": max(1, round(1.0 / (POSE_RATE_HZ * T))),
+    }
+    return DriveConfig(**{**defaults, **overrides})
 
 
 def add_drive_options(group: argparse._ArgumentGroup | argparse.ArgumentParser) -> None:

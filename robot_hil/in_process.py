@@ -28,11 +28,13 @@ from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 from robot_hil.clocks import LockstepClock
 from robot_hil.config import RigConfig, service_config_dict
-from robot_hil.drive_emulator import DriveEmulator
+from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator
 from robot_hil.frame_log import FRAME_LOG, FrameRecorder
 from robot_hil.progress import progress_bar
 from robot_hil.recorder import recording
-from robot_hil.result import RigResult, transitions
+from robot_hil.result import CONTROLLER_TRACE, DRIVE_TRACE, RigResult, transitions
+from robot_sim.simulation import TRACE_COLUMNS as CONTROLLER_COLUMNS
+from robot_sim.table import NpyRowWriter
 
 CONTROLLER_WAIT_S = 30.0
 """How long the drive waits for the controller's first heartbeat (wall time; the VM is slow to start)."""
@@ -79,6 +81,8 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
     The service sees every frame the drive sends, so its frame log (``ControlLoop(frame_log=)``,
     frames received and sent) is the log of every frame on this two-party bus; a third bus to
     listen would add one copy of every frame to the bus's fan-out.
+
+    Both traces stream to ``out_dir`` (``DRIVE_TRACE``, ``CONTROLLER_TRACE``) as the run goes.
     """
     if service_thread is None:
         service_thread = cfg.clock != "lockstep"
@@ -95,8 +99,10 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
     # Lockstep: the service's timers (feedback timeout, heartbeat) run on simulated time, so that a
     # stall of this machine cannot change the run; real time: the wall clock, as on a robot.
     service_clock = (lambda: drive.sim_time_s) if cfg.clock == "lockstep" else time.monotonic
-    frames = FrameRecorder(out_dir / FRAME_LOG, protocol)
-    controller, reference = recording(sc.make_controller(), sc.make_reference())
+    frames = FrameRecorder(out_dir / FRAME_LOG, protocol, channel=cfg.interface)
+    controller, reference = recording(
+        sc.make_controller(), sc.make_reference(), NpyRowWriter(out_dir / CONTROLLER_TRACE, CONTROLLER_COLUMNS)
+    )
     loop = ControlLoop(
         config,
         service_bus,
@@ -117,7 +123,7 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
         else:
             loop.poll()  # its first heartbeat
         drive.wait_for_controller(CONTROLLER_WAIT_S)
-        trace = drive.run(cfg.n_cycles, on_cycle=tick)
+        trace = drive.run(cfg.n_cycles, on_cycle=tick, rows=NpyRowWriter(out_dir / DRIVE_TRACE, TRACE_COLUMNS))
         if not service_thread:
             serve_pending(loop)  # the last cycle's status frame
             loop.shutdown()

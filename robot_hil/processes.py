@@ -28,7 +28,9 @@ from robot_hil.drive_emulator import DriveTrace
 from robot_hil.drive_options import drive_argv
 from robot_hil.frame_log import FRAME_LOG, FrameRecorder
 from robot_hil.replay import replay_controller
-from robot_hil.result import RigResult, transitions
+from robot_hil.result import CONTROLLER_TRACE, DRIVE_TRACE, RigResult, transitions
+from robot_sim.simulation import TRACE_COLUMNS as CONTROLLER_COLUMNS
+from robot_sim.table import NpyRowWriter
 
 SERVICE_LOG = "service.log"
 
@@ -118,7 +120,7 @@ class ProcessRig:
         self.cfg = cfg
         self.out_dir = out_dir
         self.scenario_path, self.service_path = write_run_files(cfg, out_dir)
-        self.trace_path = out_dir / "drive.npz"
+        self.trace_path = out_dir / DRIVE_TRACE
         self.progress = progress
         self._preexec = one_core() if same_core else None
         self.service: subprocess.Popen[bytes]
@@ -126,7 +128,7 @@ class ProcessRig:
 
     def __enter__(self) -> ProcessRig:
         self.listener = open_listener(self.cfg.interface, str(self.cfg.channel))
-        self.recorder = FrameRecorder(self.out_dir / FRAME_LOG, CanProtocol())
+        self.recorder = FrameRecorder(self.out_dir / FRAME_LOG, CanProtocol(), channel=str(self.cfg.channel))
         self._service_log = open(self.out_dir / SERVICE_LOG, "wb")
         self.service = subprocess.Popen(
             python_command("controller_service.cli", "run", "--config", str(self.service_path)),
@@ -189,7 +191,12 @@ def run_processes(cfg: RigConfig, out_dir: Path, progress: bool = False, same_co
     if service_rc != 0:
         raise RuntimeError(f"controller-service exited with {service_rc} (see {out_dir / SERVICE_LOG})")
     config = ServiceConfig.from_toml(rig.service_path)
-    replayed, loop, mismatch = replay_controller(can.LogReader(str(out_dir / FRAME_LOG)), config, cfg.scenario)
+    replayed, loop, mismatch = replay_controller(
+        can.LogReader(str(out_dir / FRAME_LOG)),
+        config,
+        cfg.scenario,
+        NpyRowWriter(out_dir / CONTROLLER_TRACE, CONTROLLER_COLUMNS),
+    )
     return RigResult(
         cfg,
         DriveTrace.load(rig.trace_path),

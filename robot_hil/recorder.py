@@ -6,6 +6,9 @@ sample it gave last, and the law's wrapper records each update with that instant
 loop's own reference clock (k T, with the periods of lost encoder frames credited, see
 ``controller_service.service.loop``), not a count of updates: under frame loss the n-th update
 is not at n T.
+
+Each update is one ``TRACE_COLUMNS`` row, appended to a ``RowWriter``: in memory, or streamed to
+an .npy file (``NpyRowWriter``: a bounded buffer, so a run's memory does not grow with its length).
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ import math
 
 from controller_service.law.reference import Reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample, TrackingController
-from robot_sim.simulation import Trace
+from robot_sim.simulation import TRACE_COLUMNS, TraceTable, trace_row
+from robot_sim.table import MemoryRowWriter, RowWriter
 
 
 class RecordingReference:
@@ -34,34 +38,32 @@ class RecordingReference:
 class RecordingController:
     """A TrackingController that records every update of the one it wraps at its reference instant."""
 
-    def __init__(self, inner: TrackingController, reference: RecordingReference) -> None:
+    def __init__(self, inner: TrackingController, reference: RecordingReference, rows: RowWriter | None = None) -> None:
         self.inner = inner
         self.name = inner.name
         self.reference = reference
-        self.times: list[float] = []
-        self.references: list[ReferenceSample] = []
-        self.measurements: list[Measurement] = []
-        self.outputs: list[ControlOutput] = []
+        self.rows = MemoryRowWriter(TRACE_COLUMNS) if rows is None else rows
+        if self.rows.columns != TRACE_COLUMNS:
+            raise ValueError(f"rows columns {self.rows.columns} differ from TRACE_COLUMNS")
 
     def update(self, ref: ReferenceSample, meas: Measurement, dt_s: float) -> ControlOutput:
         if ref is not self.reference.last:
             raise ValueError("update with a reference sample that the recorded reference did not give last")
         out = self.inner.update(ref, meas, dt_s)
-        self.times.append(self.reference.t_s)
-        self.references.append(ref)
-        self.measurements.append(meas)
-        self.outputs.append(out)
+        self.rows.append(trace_row(self.reference.t_s, meas, ref, out))
         return out
 
     def reset(self) -> None:
         self.inner.reset()
 
-    def trace(self) -> Trace:
-        """The controller's view, one row per law update at the reference time it used."""
-        return Trace.from_samples(self.name, self.times, self.measurements, self.references, self.outputs)
+    def trace(self) -> TraceTable:
+        """The controller's view, one row per law update at the reference time it used (closes the rows)."""
+        return TraceTable(self.name, self.rows.close())
 
 
-def recording(controller: TrackingController, reference: Reference) -> tuple[RecordingController, RecordingReference]:
-    """The law and the reference to hand a ControlLoop so that its updates are recorded."""
+def recording(
+    controller: TrackingController, reference: Reference, rows: RowWriter | None = None
+) -> tuple[RecordingController, RecordingReference]:
+    """The law and the reference to hand a ControlLoop so that its updates are recorded (into ``rows``)."""
     ref = RecordingReference(reference)
-    return RecordingController(controller, ref), ref
+    return RecordingController(controller, ref, rows), ref

@@ -17,19 +17,20 @@ from controller_service.service.loop import ControlLoop
 from robot_hil.in_process import private_channel, service_logger
 from robot_hil.recorder import recording
 from robot_sim.scenario import Scenario
-from robot_sim.simulation import Trace
+from robot_sim.simulation import TraceTable
+from robot_sim.table import RowWriter
 
 
 def replay_controller(
-    frames: Iterable[can.Message], config: ServiceConfig, scenario: Scenario
-) -> tuple[Trace, ControlLoop, float]:
+    frames: Iterable[can.Message], config: ServiceConfig, scenario: Scenario, rows: RowWriter | None = None
+) -> tuple[TraceTable, ControlLoop, float]:
     """Feed the logged frames the service received to a second ControlLoop with the same config.
 
     The loop's clock is the frames' timestamps; ``ControlLoop.step`` runs its timers when due
     before and after each frame, as in ``ControlLoop.run``. Returns the controller's trace, the
     replay loop (its counters) and the largest difference [N.m] between a torque frame of the
     replay and the logged torque frame in the same position (0 when the replay is the service's
-    own computation).
+    own computation). ``rows``: where the trace's rows go (default: in memory).
     """
     protocol = CanProtocol() if config.protocol.base_id is None else CanProtocol(base_id=config.protocol.base_id)
     own_ids = {protocol.frame_id(TorqueCommand), protocol.frame_id(ControllerHeartbeat)}
@@ -42,11 +43,11 @@ def replay_controller(
         if decoded is not None and isinstance(decoded.value, TorqueCommand):
             into.append(decoded.value)
 
-    controller, reference = recording(scenario.make_controller(), scenario.make_reference())
+    controller, reference = recording(scenario.make_controller(), scenario.make_reference(), rows)
     now = [0.0]
     channel = private_channel("robot-hil-replay")
-    sink = can.Bus(interface="virtual", channel=channel)
-    tap = can.Bus(interface="virtual", channel=channel)
+    sink = can.Bus(interface="inprocess", channel=channel)
+    tap = can.Bus(interface="inprocess", channel=channel)
     try:
         loop = ControlLoop(config, sink, controller, reference, protocol=protocol, clock=lambda: now[0], logger=service_logger())
         for msg in frames:

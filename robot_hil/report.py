@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 
 from can_protocol import DriveFault
+from robot_hil.bus_load import bus_load_report
+from robot_hil.drive_emulator import TRACE_COLUMNS, DriveTrace
 from robot_hil.frame_log import FRAME_LOG
 from robot_hil.result import RigResult
 from robot_sim.metrics import (
@@ -18,13 +20,47 @@ from robot_sim.metrics import (
     velocity_error_norm,
 )
 from robot_sim.plots import plot_trajectory
+from robot_sim.simulation import Trace, TraceTable
+from robot_sim.table import chunks, decimated, search_sorted
 
 METRICS_FILE = "metrics.json"
 PLOT_FILE = "hil.png"
 
 
-def _percentile_us(values: np.ndarray, q: float) -> float | None:
-    return float(np.percentile(values, q) * 1e6) if values.size else None
+PLOT_POINTS = 50_000
+"""At most this many points per curve (longer runs are drawn at a stride)."""
+_LATENCY_BINS_PER_DECADE = 200
+"""Loop-latency histogram resolution: 200 log bins per decade, quantiles to about 1.2 %."""
+
+
+def drive_counts(drive: DriveTrace) -> dict[str, Any]:
+    """Watchdog and torque-limit cycles, and the loop latency p50/p99 [us] of the answered cycles,
+    from the drive's rows read in pieces (latency quantiles from a log histogram, to about 1 %)."""
+    flags_at, latency_at = TRACE_COLUMNS.index("fault_flags"), TRACE_COLUMNS.index("latency_s")
+    watchdog = limited = answered = 0
+    edges = np.logspace(-8, 2, 10 * _LATENCY_BINS_PER_DECADE + 1)  # 10 ns .. 100 s
+    counts = np.zeros(edges.size + 1, dtype=np.int64)
+    for _, rows in chunks(drive.table):
+        flags = rows[:, flags_at].astype(int)
+        watchdog += int(np.count_nonzero(flags & DriveFault.CMD_TIMEOUT))
+        limited += int(np.count_nonzero(flags & DriveFault.TORQUE_LIMITED))
+        latency = rows[:, latency_at]
+        latency = latency[np.isfinite(latency)]
+        answered += latency.size
+        counts += np.bincount(np.searchsorted(edges, latency), minlength=counts.size)
+
+    def quantile_us(q: float) -> float | None:
+        if answered == 0:
+            return None
+        k = int(np.searchsorted(np.cumsum(counts), math.ceil(q * answered)))
+        k = min(max(k, 1), edges.size - 1)
+        return float(math.sqrt(edges[k - 1] * edges[k]) * 1e6)  # the bin's geometric center
+
+    return {
+        "watchdog_cycles": watchdog,
+        "torque_limited_cycles": limited,
+        "loop_latency_us": {"p50": quantile_us(0.50), "p99": quantile_us(0.99), "answered_cycles": answered},
+    }
 
 
 def rig_metrics(result: RigResult) -> dict[str, Any]:
@@ -33,36 +69,37 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
     ``loop_latency_us`` is the wall time from an encoder frame sent by the drive to the torque
     frame that answers it (bus, service and law), over the cycles that got an answer.
     ``real_time_factor`` is simulated time over the wall time of the drive's cycles (the closed
-    loop; ``wall_s`` is the whole run with start-up).
+    loop; ``wall_s`` is the whole run with start-up). ``bus_load`` is the CAN bus load of the
+    frames on the bus (``robot_hil.bus_load``). Every value is computed from the streamed traces
+    in pieces: the memory does not grow with the run's length.
     """
     cfg = result.config
     sc = cfg.scenario
     drive = result.drive
-    flags = drive.column("fault_flags").astype(int)
-    latency = drive.column("latency_s")
-    answered = latency[np.isfinite(latency)]
-    simulated_s = len(drive.rows) * sc.control_period_s
+    counts = drive_counts(drive)
+    simulated_s = len(drive) * sc.control_period_s
     return {
         "scenario": sc.name,
         "controller": sc.controller,
         "clock": cfg.clock,
         "bus": {"interface": cfg.interface, "channel": cfg.channel},
         "control_period_s": sc.control_period_s,
-        "cycles": len(drive.rows),
+        "cycles": len(drive),
         "simulated_s": simulated_s,
         "wall_s": result.wall_s,
         "loop_wall_s": drive.wall_s,
         "real_time_factor": simulated_s / drive.wall_s if drive.wall_s > 0 else math.inf,
         "tracking": tracking_metrics(result.controller),
-        "law_updates": len(result.controller.t_s),
+        "law_updates": len(result.controller),
         "frames_by_type": dict(sorted(result.frames_by_type.items())),
+        "bus_load": bus_load_report(cfg, result.frames_by_type, simulated_s),
         "rejected": {"by_drive": dict(drive.rejected), "by_service": dict(result.service_rejected)},
         "service_transitions": result.service_transitions,
         "drive": {
             "frames_sent": dict(drive.frames_sent),
             "frames_lost": dict(drive.frames_lost),  # fault injection, or a failed send
-            "watchdog_cycles": int(np.count_nonzero(flags & DriveFault.CMD_TIMEOUT)),
-            "torque_limited_cycles": int(np.count_nonzero(flags & DriveFault.TORQUE_LIMITED)),
+            "watchdog_cycles": counts["watchdog_cycles"],
+            "torque_limited_cycles": counts["torque_limited_cycles"],
             "realtime_overruns": drive.overruns,
             "fault_injection": {
                 "loss_probability": cfg.drive.loss_probability,
@@ -72,13 +109,21 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
                 "seed": cfg.drive.seed,
             },
         },
-        "loop_latency_us": {
-            "p50": _percentile_us(answered, 50),
-            "p99": _percentile_us(answered, 99),
-            "answered_cycles": int(answered.size),
-        },
+        "loop_latency_us": counts["loop_latency_us"],
         **result.extra,
     }
+
+
+def _excerpt(ctrl: TraceTable) -> Trace:
+    """The rows ``plot_trajectory`` draws (first two laps and the last lap), at most PLOT_POINTS each."""
+    table, n = ctrl.table, len(ctrl)
+    first, last = ctrl.read(0, 1), ctrl.read(n - 1, n)
+    w_r0, t0, t_end = float(first.w_r_radps[0]), float(first.t_s[0]), float(last.t_s[0])
+    lap = 2.0 * math.pi / abs(w_r0) if w_r0 else t_end - t0
+    head = search_sorted(table, "t_s", t0 + 2.0 * lap + 1e-9)
+    tail = max(head, search_sorted(table, "t_s", t_end - lap - 1e-9))
+    rows = np.concatenate([decimated(table, PLOT_POINTS, start=0, stop=head), decimated(table, PLOT_POINTS, start=tail)])
+    return Trace.from_rows(ctrl.controller, rows)
 
 
 def plot(result: RigResult, path: Path) -> Path:
@@ -89,10 +134,10 @@ def plot(result: RigResult, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    drive, ctrl = result.drive, result.controller
-    t = drive.column("t_s")
+    ctrl = Trace.from_rows(result.controller.controller, decimated(result.controller.table, PLOT_POINTS))
+    t, tau_r, tau_l = decimated(result.drive.table, PLOT_POINTS, ("t_s", "tau_right_Nm", "tau_left_Nm")).T
     fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
-    plot_trajectory(ax[0, 0], ctrl, robot="robot (M) as measured")
+    plot_trajectory(ax[0, 0], _excerpt(result.controller), robot="robot (M) as measured")
     ax[0, 0].set_title("Trajectory (as the paper's Fig. 2)")
     a = ax[0, 1]
     tiny = 1e-9  # keeps exact zeros on the log axis
@@ -103,8 +148,8 @@ def plot(result: RigResult, path: Path) -> Path:
     a.set(xlabel="t [s] (controller's reference time)", ylabel="error norm", title="Tracking errors")
     a.legend(loc="upper right")
     a = ax[1, 0]
-    a.plot(t, drive.column("tau_right_Nm"), lw=1, label=r"$\tau_R$")
-    a.plot(t, drive.column("tau_left_Nm"), lw=1, label=r"$\tau_L$")
+    a.plot(t, tau_r, lw=1, label=r"$\tau_R$")
+    a.plot(t, tau_l, lw=1, label=r"$\tau_L$")
     a.set(xlabel="t [s]", ylabel="torque [N m]", title="Torques applied by the drives")
     a.legend(loc="upper right")
     a = ax[1, 1]
@@ -141,6 +186,15 @@ def _fmt(value: float | None, unit: str = "", digits: int = 4) -> str:
     return "not reached" if value is None else f"{value:.{digits}g}{unit}"
 
 
+def _bus_load_line(bus_load: dict[str, dict[str, float]]) -> str:
+    parts = [
+        f"{int(bps) / 1e6:g} Mbit/s {v['configured_worst_case']:.1%} worst case at the configured rates, "
+        f"{v['frames_worst_case']:.1%} worst case ({v['frames_no_stuffing']:.1%} unstuffed) from the frames on the bus"
+        for bps, v in bus_load.items()
+    ]
+    return "  bus load: " + "; ".join(parts)
+
+
 def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
     """A few lines for the terminal."""
     tr = metrics["tracking"]
@@ -165,6 +219,7 @@ def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
             + ", ".join(f"{k} {v}" for k, v in metrics["frames_by_type"].items())
             + "; rejected: "
             + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "none"),
+            _bus_load_line(metrics["bus_load"]),
             f"  loop latency (encoder frame -> torque frame): p50 {_fmt(lat['p50'], ' us', 3)}, "
             f"p99 {_fmt(lat['p99'], ' us', 3)}; "
             f"watchdog cycles {metrics['drive']['watchdog_cycles']}",

@@ -9,16 +9,22 @@ from typing import Any
 from controller_service.service.loop import ControlLoop
 from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DriveTrace
-from robot_sim.simulation import Trace
+from robot_sim.simulation import TraceTable
+
+DRIVE_TRACE = "drive.npy"
+"""The drive's rows (robot_hil.drive_emulator.TRACE_COLUMNS) in a run's output directory."""
+CONTROLLER_TRACE = "controller.npy"
+"""The controller's rows (robot_sim.simulation.TRACE_COLUMNS), one per law update."""
 
 
 @dataclass(frozen=True)
 class RigResult:
-    """What a run produced: the drive's trace, the controller's trace and the counters."""
+    """What a run produced: the drive's trace, the controller's trace (both streamed to the output
+    directory as they were recorded) and the counters."""
 
     config: RigConfig
     drive: DriveTrace
-    controller: Trace
+    controller: TraceTable
     frames_by_type: Counter[str]
     service_rejected: dict[str, int]
     service_transitions: list[dict[str, str]]

@@ -2,7 +2,7 @@
 
 Two arrangements, one result (``RigResult``), chosen by the python-can interface:
 
-* an in-process interface (``virtual``): one process (``robot_hil.in_process``);
+* an in-process interface (``inprocess``, python-can's ``virtual``): one process (``robot_hil.in_process``);
 * any other (``socketcan`` on ``vcan0``): each side its own OS process, sharing nothing but CAN
   frames (``robot_hil.processes``).
 

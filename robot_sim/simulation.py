@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from itertools import chain
 from typing import cast
 
 import numpy as np
@@ -19,11 +18,28 @@ import numpy as np
 from controller_service.law import ControlOutput, Measurement, ReferenceSample
 from fmu_plant.model import RobotModel
 from robot_sim.scenario import Scenario
+from robot_sim.table import ArrayTable, MemoryRowWriter, RowTable, RowWriter
+
+TRACE_COLUMNS: tuple[str, ...] = (
+    "t_s",
+    *Measurement._fields,
+    *("x_r_m", "y_r_m", "theta_r_rad", "v_r_mps", "w_r_radps"),
+    *ControlOutput._fields[: ControlOutput._fields.index("phi_hat")],
+    "phi_hat_1",
+    "phi_hat_2",
+    "phi_hat_3",
+    *ControlOutput._fields[ControlOutput._fields.index("phi_hat") + 1 :],
+)
+"""One row of a trace: t, the measurement (pose of M, v, w), the reference's pose and inputs
+(the first five ReferenceSample fields), the law's outputs with phi_hat as three columns."""
+_PHI_AT = ControlOutput._fields.index("phi_hat")
+_N_REF = 5
 
 
-def _table(rows: Sequence[Sequence[float]], width: int) -> np.ndarray:
-    """Rows of floats as an (n, width) array (fromiter: several times faster than np.array on tuples)."""
-    return np.fromiter(chain.from_iterable(rows), dtype=float, count=len(rows) * width).reshape(len(rows), width)
+def trace_row(t_s: float, meas: Measurement, ref: ReferenceSample, out: ControlOutput) -> tuple[float, ...]:
+    """The TRACE_COLUMNS row of one law update at time ``t_s``."""
+    before, after = cast(tuple[float, ...], out[:_PHI_AT]), cast(tuple[float, ...], out[_PHI_AT + 1 :])
+    return (t_s, *meas, *ref[:_N_REF], *before, *out.phi_hat, *after)
 
 
 @dataclass(frozen=True)
@@ -62,6 +78,15 @@ class Trace:
     dw_c: np.ndarray
 
     @classmethod
+    def from_rows(cls, controller: str, rows: np.ndarray) -> Trace:
+        """The trace whose arrays are the columns of ``rows`` (TRACE_COLUMNS; views, no copy)."""
+        if rows.ndim != 2 or rows.shape[1] != len(TRACE_COLUMNS):
+            raise ValueError(f"rows of shape {rows.shape}: expected (n, {len(TRACE_COLUMNS)}) (TRACE_COLUMNS)")
+        phi = TRACE_COLUMNS.index("phi_hat_1")
+        columns = {name: rows[:, i] for i, name in enumerate(TRACE_COLUMNS) if not name.startswith("phi_hat_")}
+        return cls(controller=controller, phi_hat=rows[:, phi : phi + 3], **columns)
+
+    @classmethod
     def from_samples(
         cls,
         controller: str,
@@ -76,29 +101,47 @@ class Trace:
             raise ValueError(
                 f"lengths differ: t_s {n}, measurements {len(measurements)}, references {len(references)}, outputs {len(outputs)}"
             )
-        meas = _table(measurements, len(Measurement._fields))
-        ref = _table(references, len(ReferenceSample._fields))
-        phi_at = ControlOutput._fields.index("phi_hat")
-        scalars = [cast(tuple[float, ...], o[:phi_at] + o[phi_at + 1 :]) for o in outputs]  # all but phi_hat
-        flat = _table(scalars, len(ControlOutput._fields) - 1)
-        scalar_names = ControlOutput._fields[:phi_at] + ControlOutput._fields[phi_at + 1 :]
-        out = {name: flat[:, i] for i, name in enumerate(scalar_names)}
-        out["phi_hat"] = _table([o.phi_hat for o in outputs], 3)
-        return cls(
-            controller=controller,
-            t_s=np.asarray(t_s, dtype=float),
-            x_m=meas[:, 0],
-            y_m=meas[:, 1],
-            theta_rad=meas[:, 2],
-            v_mps=meas[:, 3],
-            w_radps=meas[:, 4],
-            x_r_m=ref[:, 0],
-            y_r_m=ref[:, 1],
-            theta_r_rad=ref[:, 2],
-            v_r_mps=ref[:, 3],
-            w_r_radps=ref[:, 4],
-            **out,
-        )
+        rows = MemoryRowWriter(TRACE_COLUMNS)
+        for t, m, r, o in zip(t_s, measurements, references, outputs):
+            rows.append(trace_row(t, m, r, o))
+        return cls.from_rows(controller, rows.close().rows)
+
+    def rows(self) -> np.ndarray:
+        """The (n, len(TRACE_COLUMNS)) table of this trace (a copy)."""
+        parts = [getattr(self, name)[:, None] for name in TRACE_COLUMNS if not name.startswith("phi_hat_")]
+        phi = TRACE_COLUMNS.index("phi_hat_1")
+        return np.hstack([*parts[:phi], self.phi_hat, *parts[phi:]])
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+@dataclass(frozen=True)
+class TraceTable:
+    """A trace kept as a RowTable of TRACE_COLUMNS rows (in memory or on disk), read in pieces."""
+
+    controller: str
+    table: RowTable
+
+    def __post_init__(self) -> None:
+        if tuple(self.table.columns) != TRACE_COLUMNS:
+            raise ValueError(f"table columns {self.table.columns} differ from TRACE_COLUMNS")
+
+    def __len__(self) -> int:
+        return len(self.table)
+
+    def read(self, start: int, stop: int) -> Trace:
+        """Rows [start, stop) as a Trace."""
+        return Trace.from_rows(self.controller, self.table.read(start, stop))
+
+    def load(self) -> Trace:
+        """The whole trace in memory (for short runs and tests)."""
+        return self.read(0, len(self.table))
+
+    @classmethod
+    def of(cls, trace: Trace) -> TraceTable:
+        """An in-memory trace as a table."""
+        return cls(trace.controller, ArrayTable(TRACE_COLUMNS, trace.rows()))
 
 
 def simulate(
@@ -116,15 +159,22 @@ def simulate(
     The last row's torque is computed but not applied. Raises ValueError if the plant or the law
     reports a non-finite value.
     """
+    return simulate_rows(scenario, MemoryRowWriter(TRACE_COLUMNS), measure=measure, actuate=actuate).load()
+
+
+def simulate_rows(
+    scenario: Scenario,
+    rows: RowWriter,
+    *,
+    measure: Callable[[Measurement], Measurement] | None = None,
+    actuate: Callable[[float, float], tuple[float, float]] | None = None,
+) -> TraceTable:
+    """``simulate`` with its rows appended to ``rows`` (e.g. streamed to disk); returns their table."""
     dt = scenario.control_period_s
     steps = round(scenario.duration_s / dt)
     plant = RobotModel(scenario.plant, scenario.initial_state)
     reference = scenario.make_reference()
     controller = scenario.make_controller()
-    times: list[float] = []
-    measurements: list[Measurement] = []
-    references: list[ReferenceSample] = []
-    outputs: list[ControlOutput] = []
     state = plant.state
     for k in range(steps + 1):
         t = k * dt
@@ -133,13 +183,10 @@ def simulate(
             meas = measure(meas)
         ref = reference.sample(t)
         out = controller.update(ref, meas, dt)
-        times.append(t)
-        measurements.append(meas)
-        references.append(ref)
-        outputs.append(out)
+        rows.append(trace_row(t, meas, ref, out))
         if k < steps:
             tau_right, tau_left = out.tau_right_Nm, out.tau_left_Nm
             if actuate is not None:
                 tau_right, tau_left = actuate(tau_right, tau_left)
             state = plant.do_step(dt, tau_right, tau_left)
-    return Trace.from_samples(controller.name, times, measurements, references, outputs)
+    return TraceTable(controller.name, rows.close())

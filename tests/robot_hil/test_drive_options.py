@@ -62,3 +62,9 @@ def test_short_spellings_still_work(flag: str, field: str) -> None:
     args = build_parser().parse_args(["run", flag, "0" if field == "loss_probability" else "3"])
     drive = drive_config_from_args(args, SCENARIO)
     assert getattr(drive, field) == (0.0 if field == "loss_probability" else 3)
+
+
+@pytest.mark.parametrize(("rate_hz", "every"), [(1000.0, 10), (100.0, 1), (50.0, 1), (400.0, 4)])
+def test_the_default_pose_rate_is_the_protocols_100_hz(rate_hz: float, every: int) -> None:
+    scenario = replace(SCENARIO, control_period_s=1.0 / rate_hz)
+    assert default_drive_config(scenario).pose_every_n_cycles == every

@@ -21,7 +21,7 @@ SCENARIO = replace(scenario_preset("slow-circle"), duration_s=12.0, control_peri
 def test_each_update_is_stamped_with_the_reference_instant_it_used(fmu_path: Path, tmp_path: Path) -> None:
     cfg = RigConfig(SCENARIO, fmu_path, default_drive_config(SCENARIO, loss_probability=0.05, seed=1))
     result = run_in_process(cfg, tmp_path)
-    trace = result.controller
+    trace = result.controller.load()
     assert result.drive.frames_lost["EncoderFeedback"] > 0
     # The recorded reference sample is the reference at the recorded time.
     reference = SCENARIO.make_reference()
@@ -38,6 +38,6 @@ def test_an_update_with_a_sample_the_reference_did_not_give_is_refused() -> None
     meas = Measurement(0.0, 0.0, 0.0, 0.0, 0.0)
     ref = reference.sample(0.5)
     controller.update(ref, meas, 0.01)
-    assert controller.times == [0.5]
     with pytest.raises(ValueError, match="reference"):
         controller.update(SCENARIO.make_reference().sample(0.5), meas, 0.01)
+    assert controller.trace().load().t_s.tolist() == [0.5]

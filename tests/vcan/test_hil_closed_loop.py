@@ -47,9 +47,9 @@ def clean_run(fmu_path: Path, vcan_channel: str, tmp_path_factory: pytest.TempPa
 
 def test_closed_loop_converges(clean_run) -> None:
     result, _ = clean_run
-    e = posture_error_norm(result.controller)
+    e = posture_error_norm(result.controller.load())
     assert len(result.drive.rows) == round(SCENARIO.duration_s / SCENARIO.control_period_s)
-    assert len(result.controller.t_s) == len(result.drive.rows)  # one law update per cycle
+    assert len(result.controller) == len(result.drive.rows)  # one law update per cycle
     assert e[-1] < 0.35 * e[0]
     assert result.drive.frames_received["TorqueCommand"] == result.drive.frames_sent["EncoderFeedback"]
 
@@ -90,7 +90,7 @@ def test_every_frame_is_in_the_log(clean_run) -> None:
 def test_five_percent_frame_loss_still_converges(fmu_path: Path, vcan_channel: str, tmp_path: Path) -> None:
     result = run_processes(socketcan_rig(fmu_path, vcan_channel, loss_probability=0.05, seed=1), tmp_path)
     assert sum(result.drive.frames_lost.values()) > 0
-    e = posture_error_norm(result.controller)
+    e = posture_error_norm(result.controller.load())
     assert e[-1] < 0.5 * e[0]
     during = [t for t in result.service_transitions if t["reason"] != "OPERATOR"]
     assert during[-1]["new"] == "RUNNING"

@@ -1,4 +1,4 @@
-"""The HIL rig on python-can's virtual bus: the controller service's loop against the drive emulator (FMU)."""
+"""The HIL rig in one process: the controller service's loop against the drive emulator (FMU) on an in-process bus."""
 
 from __future__ import annotations
 
@@ -7,8 +7,10 @@ import subprocess
 import sys
 import tomllib
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, ClassVar
 
 import can
 import numpy as np
@@ -16,14 +18,18 @@ import pytest
 
 from can_protocol import CanProtocol
 from controller_service.service.config import ServiceConfig
+from robot_hil import in_process
 from robot_hil.config import RigConfig, service_config_dict, service_toml
+from robot_hil.drive_emulator import TRACE_COLUMNS as DRIVE_COLUMNS
 from robot_hil.drive_options import default_drive_config
 from robot_hil.frame_log import FRAME_LOG
 from robot_hil.in_process import run_in_process
 from robot_hil.replay import replay_controller
+from robot_hil.result import CONTROLLER_TRACE, DRIVE_TRACE
 from robot_sim.metrics import posture_error_norm, tracking_metrics
 from robot_sim.scenario import scenario_preset
-from robot_sim.simulation import simulate
+from robot_sim.simulation import TRACE_COLUMNS, simulate
+from robot_sim.table import NpyRowWriter
 
 SCENARIO = replace(scenario_preset("slow-circle"), duration_s=12.0, control_period_s=0.01)
 
@@ -42,12 +48,12 @@ def test_closed_loop_converges_like_the_simulation(clean_run) -> None:
     result, _ = clean_run
     hil = tracking_metrics(result.controller)
     sim = tracking_metrics(simulate(SCENARIO))
-    e = posture_error_norm(result.controller)
+    e = posture_error_norm(result.controller.load())
     assert e[-1] < 0.15 * e[0]
     # Same law, same plant (the FMU), zero-order hold in lockstep: only the protocol's quantization differs.
     assert hil["iae_posture"] == pytest.approx(sim["iae_posture"], rel=0.01)
     assert hil["final_posture_error"] == pytest.approx(sim["final_posture_error"], rel=0.05, abs=1e-3)
-    assert len(result.controller.t_s) == len(result.drive.rows) == round(SCENARIO.duration_s / SCENARIO.control_period_s)
+    assert len(result.controller) == len(result.drive.rows) == round(SCENARIO.duration_s / SCENARIO.control_period_s)
     assert [t["new"] for t in result.service_transitions] == ["RUNNING", "SAFE_STOP"]
 
 
@@ -56,7 +62,7 @@ def test_lockstep_is_deterministic(clean_run, fmu_path: Path, tmp_path: Path) ->
     first = clean_run[0]
     latency = first.drive.rows.shape[1] - 1  # wall time: the one column that may differ
     np.testing.assert_array_equal(first.drive.rows[:, :latency], again.drive.rows[:, :latency])
-    np.testing.assert_array_equal(first.controller.d_hat, again.controller.d_hat)
+    np.testing.assert_array_equal(first.controller.load().d_hat, again.controller.load().d_hat)
 
 
 @pytest.mark.parametrize("drive", [{}, {"loss_probability": 0.05, "seed": 1}], ids=["clean", "5% loss"])
@@ -66,10 +72,60 @@ def test_one_thread_lockstep_equals_the_service_in_its_own_thread(fmu_path: Path
     threaded = run_in_process(cfg, tmp_path / "threaded", service_thread=True)
     latency = inline.drive.rows.shape[1] - 1  # wall time: the one column that may differ
     np.testing.assert_array_equal(inline.drive.rows[:, :latency], threaded.drive.rows[:, :latency])
-    np.testing.assert_array_equal(inline.controller.d_hat, threaded.controller.d_hat)
+    np.testing.assert_array_equal(inline.controller.load().d_hat, threaded.controller.load().d_hat)
     assert tracking_metrics(inline.controller)["iae_posture"] == tracking_metrics(threaded.controller)["iae_posture"]
     assert inline.frames_by_type == threaded.frames_by_type
     assert inline.service_transitions == threaded.service_transitions
+
+
+@pytest.mark.parametrize("drive", [{}, {"loss_probability": 0.05, "seed": 2, "encoder_cpr": 4096}], ids=["clean", "loss"])
+def test_the_inprocess_bus_gives_the_results_of_python_cans_virtual_bus(fmu_path: Path, tmp_path: Path, drive: dict) -> None:
+    cfg = rig(fmu_path, **drive)
+    ours = run_in_process(cfg, tmp_path / "inprocess")
+    theirs = run_in_process(replace(cfg, interface="virtual"), tmp_path / "virtual")
+    latency = ours.drive.rows.shape[1] - 1  # wall time: the one column that may differ
+    np.testing.assert_array_equal(ours.drive.rows[:, :latency], theirs.drive.rows[:, :latency])
+    np.testing.assert_array_equal(ours.controller.load().rows(), theirs.controller.load().rows())
+    assert tracking_metrics(ours.controller) == tracking_metrics(theirs.controller)
+    assert ours.frames_by_type == theirs.frames_by_type
+    assert ours.service_transitions == theirs.service_transitions
+    assert ours.service_rejected == theirs.service_rejected
+
+
+def test_the_streamed_traces_are_the_files_in_the_output_directory(clean_run) -> None:
+    result, out = clean_run
+    np.testing.assert_array_equal(np.load(out / DRIVE_TRACE), result.drive.rows)
+    np.testing.assert_array_equal(np.load(out / CONTROLLER_TRACE), result.controller.load().rows())
+
+
+class CountingWriter(NpyRowWriter):
+    """An NpyRowWriter that remembers the most rows it ever held in memory."""
+
+    made: ClassVar[list[CountingWriter]] = []
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.most = 0
+        CountingWriter.made.append(self)
+
+    def append(self, row: Sequence[float]) -> None:
+        super().append(row)
+        self.most = max(self.most, self.buffered_rows)
+
+
+@pytest.mark.slow
+def test_a_long_run_keeps_a_bounded_number_of_rows_in_memory(fmu_path: Path, tmp_path: Path, monkeypatch) -> None:
+    """10,000 cycles: the recorder and the drive never hold more than one buffer of rows (4,096) in
+    memory; every row is in the files. (Before, the recorder kept every update: 2 KB per cycle.)"""
+    monkeypatch.setattr(in_process, "NpyRowWriter", CountingWriter)
+    scenario = replace(SCENARIO, duration_s=100.0)
+    result = run_in_process(RigConfig(scenario, fmu_path, default_drive_config(scenario)), tmp_path)
+    cycles = round(scenario.duration_s / scenario.control_period_s)
+    assert len(result.drive) == len(result.controller) == cycles
+    controller, drive = CountingWriter.made
+    assert (controller.columns, drive.columns) == (TRACE_COLUMNS, DRIVE_COLUMNS)
+    assert 0 < controller.most <= 4096 and 0 < drive.most <= 4096
+    assert np.load(tmp_path / CONTROLLER_TRACE).shape[0] == np.load(tmp_path / DRIVE_TRACE).shape[0] == cycles
 
 
 def test_frame_log_has_every_frame_and_replays_to_the_same_controller(clean_run) -> None:
@@ -87,8 +143,8 @@ def test_frame_log_has_every_frame_and_replays_to_the_same_controller(clean_run)
     config = ServiceConfig.from_dict(service_config_dict(result.config))
     replayed, loop, mismatch = replay_controller(frames, config, SCENARIO)
     assert mismatch == 0.0
-    np.testing.assert_array_equal(replayed.d_hat, result.controller.d_hat)
-    np.testing.assert_array_equal(replayed.e1, result.controller.e1)
+    np.testing.assert_array_equal(replayed.load().d_hat, result.controller.load().d_hat)
+    np.testing.assert_array_equal(replayed.load().e1, result.controller.load().e1)
     assert loop.rejected() == result.service_rejected
 
 
@@ -96,7 +152,7 @@ def test_five_percent_frame_loss_still_converges(fmu_path: Path, tmp_path: Path)
     result = run_in_process(rig(fmu_path, loss_probability=0.05, seed=1), tmp_path)
     lost = result.drive.frames_lost
     assert lost["EncoderFeedback"] > 0 and lost["PoseMeasurement"] > 0 and lost["TorqueCommand"] > 0
-    e = posture_error_norm(result.controller)
+    e = posture_error_norm(result.controller.load())
     assert e[-1] < 0.25 * e[0]
     clean = tracking_metrics(simulate(SCENARIO))
     assert tracking_metrics(result.controller)["iae_posture"] < 1.5 * clean["iae_posture"]
