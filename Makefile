@@ -8,7 +8,7 @@ FMU := build/RobotPlant.fmu
 # What the FMU is built from: a change to any of these (and only these) rebuilds it.
 FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*)
 
-.PHONY: setup fmu demo test test-host test-vcan lint bench bench-vcan paper clean
+.PHONY: setup fmu demo test test-host test-vcan lint bench bench-long bench-vcan paper clean
 
 $(VENV)/.installed: pyproject.toml tools/ensure-system-deps.sh
 	@tools/ensure-system-deps.sh "$(PYTHON)"
@@ -45,6 +45,10 @@ test-vcan: fmu
 
 bench: fmu
 	$(PY) -m bench
+
+# Max RSS of a 1,000 s and a 10,000 s lockstep HIL run (flat memory; about 20 minutes).
+bench-long: fmu
+	$(PY) -m bench.bench_hil --long
 
 # The HIL's per-cycle cost over vcan against a bare python-can echo, where vcan0 is (natively or in the VM).
 bench-vcan: fmu

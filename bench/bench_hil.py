@@ -1,9 +1,12 @@
-"""HIL rig: closed-loop real-time factor on the virtual bus, and per-cycle cost over vcan against a bare echo.
+"""HIL rig: `make demo`'s real-time factor, memory over long runs, the per-cycle split, and the vcan per-cycle cost.
 
-* ``run()`` (``make bench``, host): the whole ``robot-hil run`` process, timed from outside, for the
-  paper's circle at 1 kHz in lockstep on the virtual bus (drive emulator and service loop taking
-  turns in one thread, frame log on, no plot). Real-time factor = simulated time / wall time of
-  the process, start-up included. Target: at least 10x.
+* ``run()`` (``make bench``, host): ``make demo``'s ``robot-hil run`` (paper circle, 100 s at 1 kHz,
+  lockstep, in-process bus, plots), timed from outside, median of 5, interleaved with the same
+  command on python-can's ``virtual`` bus (ratios from the same bench run). Targets: >= 12x real
+  time for the whole process, >= 14x for the drive loop. Then the start-up (imports), the
+  per-cycle split (``bench.cycle_split``) and the max RSS of a 100 s and a 1,000 s run.
+* ``run_long()`` (``make bench-long``): max RSS of a 1,000 s and a 10,000 s run. Targets: both
+  under 150 MB, within 10 % of each other.
 * ``run_vcan()`` (``make bench-vcan``, in the vcan VM or wherever vcan0 exists): the same loop with
   each side its own process on vcan0; per-cycle cost = the drive's loop wall time / cycles, once
   as ``robot-hil run`` does it (a third process logs every frame) and once the two processes
@@ -16,16 +19,20 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from bench.__main__ import HEADER
 from bench.common import Row
+from bench.cycle_split import cycle_split_rows
 from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DriveTrace
 from robot_hil.drive_options import default_drive_config
@@ -34,75 +41,186 @@ from robot_sim.scenario import scenario_preset
 
 REPO = Path(__file__).resolve().parents[1]
 FMU = REPO / "build" / "RobotPlant.fmu"
-RTF_TARGET = 10.0
+WHOLE_RTF_TARGET = 12.0
+LOOP_RTF_TARGET = 14.0
+RSS_TARGET_MB = 150.0
+RSS_GROWTH_TARGET = 0.10
 VCAN_RATIO_TARGET = 2.0
-SIM_S = 20.0
+DEMO_S = 100.0
 REPEATS = 5
+RSS_DURATIONS_S = (100.0, 1000.0)
+LONG_RSS_DURATIONS_S = (1000.0, 10_000.0)
 VCAN_CYCLES = 1000
 
 
-def _rtf_once(out: Path) -> tuple[float, float, float]:
-    """(whole-process RTF, in-loop RTF from metrics.json, process wall time outside the loop [s])
-    of one paper-circle run at 1 kHz."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "robot_hil.cli",
-        "run",
-        "--preset",
-        "paper-circle",
-        "--duration-s",
-        str(SIM_S),
-        "--bus",
-        "virtual",
-        "--clock",
-        "lockstep",
-        "--fmu",
-        str(FMU),
-        "--out",
-        str(out),
-        "--no-plots",
-        "--no-progress",
-    ]
+def demo_command(out: Path, bus: str = "inprocess", duration_s: float = DEMO_S, plots: bool = True) -> list[str]:
+    """``make demo``'s ``robot-hil run`` (paper circle at 1 kHz, lockstep), on ``bus``, for ``duration_s``."""
+    cmd = [sys.executable, "-m", "robot_hil.cli", "run", "--preset", "paper-circle", "--duration-s", repr(duration_s)]
+    cmd += ["--bus", bus, "--clock", "lockstep", "--fmu", str(FMU), "--out", str(out), "--no-progress"]
+    return cmd + ([] if plots else ["--no-plots"])
+
+
+@dataclass(frozen=True)
+class Run:
+    """One ``robot-hil run`` process, measured from outside."""
+
+    wall_s: float
+    max_rss_kb: int
+    metrics: dict[str, Any]
+
+    @property
+    def simulated_s(self) -> float:
+        return float(self.metrics["simulated_s"])
+
+    @property
+    def whole_rtf(self) -> float:
+        return self.simulated_s / self.wall_s
+
+    @property
+    def loop_rtf(self) -> float:
+        return float(self.metrics["real_time_factor"])
+
+    @property
+    def outside_loop_s(self) -> float:
+        return self.wall_s - float(self.metrics["loop_wall_s"])
+
+    @property
+    def per_cycle_us(self) -> float:
+        return float(self.metrics["loop_wall_s"]) / int(self.metrics["cycles"]) * 1e6
+
+
+def run_process(cmd: list[str], out: Path) -> Run:
+    """Run ``cmd`` (a ``robot-hil run`` writing into ``out``); its wall time and its own max RSS."""
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True, cwd=REPO)
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
-    metrics = json.loads((out / "metrics.json").read_text())
-    return SIM_S / wall, float(metrics["real_time_factor"]), wall - float(metrics["loop_wall_s"])
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited with {proc.returncode}: {proc.stderr.read().decode() if proc.stderr else ''}")
+    if proc.stderr:
+        proc.stderr.close()
+    return Run(wall, int(usage.ru_maxrss), json.loads((out / "metrics.json").read_text()))
 
 
-def run() -> list[Row]:
-    with tempfile.TemporaryDirectory() as tmp:
-        samples = [_rtf_once(Path(tmp) / f"run{i}") for i in range(REPEATS)]
-    whole = statistics.median(s[0] for s in samples)
-    loop = statistics.median(s[1] for s in samples)
-    outside = statistics.median(s[2] for s in samples)
+def demo_rows(runs_inprocess: list[Run], runs_virtual: list[Run]) -> list[Row]:
+    med = statistics.median
+    whole, loop = med(r.whole_rtf for r in runs_inprocess), med(r.loop_rtf for r in runs_inprocess)
+    v_whole, v_loop = med(r.whole_rtf for r in runs_virtual), med(r.loop_rtf for r in runs_virtual)
+    what = f"`make demo` ({DEMO_S:g} s paper circle, 1 kHz, lockstep, plots), median of {len(runs_inprocess)}"
     return [
         Row(
-            "HIL lockstep RTF, virtual bus, 1 kHz (whole `robot-hil run` process)",
+            "HIL `make demo` RTF, whole process, inprocess bus",
             whole,
-            "x real time",
-            f">= {RTF_TARGET:g}x",
-            whole >= RTF_TARGET,
-            f"paper-circle {SIM_S:g} s, median of {REPEATS}, start-up included",
+            "x",
+            f">= {WHOLE_RTF_TARGET:g}",
+            whole >= WHOLE_RTF_TARGET,
+            what,
         ),
         Row(
-            "HIL lockstep RTF, same runs, drive loop only",
+            "HIL `make demo` RTF, drive loop only, inprocess bus",
             loop,
-            "x real time",
+            "x",
+            f">= {LOOP_RTF_TARGET:g}",
+            loop >= LOOP_RTF_TARGET,
+            "same runs",
+        ),
+        Row(
+            "HIL `make demo` RTF, whole process, virtual bus",
+            v_whole,
+            "x",
             "",
             None,
-            "from metrics.json: cycles / loop wall time",
+            "same command with --bus virtual, interleaved",
+        ),
+        Row("HIL `make demo` RTF, drive loop only, virtual bus", v_loop, "x", "", None, "same runs"),
+        Row(
+            "HIL inprocess over virtual bus, whole process",
+            whole / v_whole,
+            "x",
+            "",
+            None,
+            "ratio of the medians, same bench run",
         ),
         Row(
-            "HIL process wall time outside the drive loop, same runs",
-            outside,
+            "HIL process wall time outside the drive loop",
+            med(r.outside_loop_s for r in runs_inprocess),
             "s",
             "",
             None,
-            "interpreter, imports, FMU set-up, trace and metrics.json",
+            "interpreter, imports, FMU set-up, metrics.json and the plot",
         ),
+        Row("HIL `make demo` max RSS", med(r.max_rss_kb for r in runs_inprocess) / 1024, "MB", "", None, "whole process"),
     ]
+
+
+def import_rows() -> list[Row]:
+    """Start-up: the interpreter alone, and with ``import robot_hil.cli`` (median of REPEATS, same run)."""
+
+    def once(code: str) -> float:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+        return time.perf_counter() - t0
+
+    bare = statistics.median(once("pass") for _ in range(REPEATS))
+    cli = statistics.median(once("import robot_hil.cli") for _ in range(REPEATS))
+    return [
+        Row("HIL start-up: `import robot_hil.cli` beyond the bare interpreter", cli - bare, "s", "", None, f"median of {REPEATS}")
+    ]
+
+
+def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
+    """Max RSS of one lockstep demo run per duration; the last over the first, for flat memory."""
+    rss: dict[float, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for d in durations_s:
+            out = Path(tmp) / f"rss{d:g}"
+            rss[d] = run_process(demo_command(out, duration_s=d, plots=plots), out).max_rss_kb / 1024
+            shutil.rmtree(out)
+    rows = [
+        Row(
+            f"HIL max RSS, {d:g} s lockstep run",
+            mb,
+            "MB",
+            f"< {RSS_TARGET_MB:g}",
+            mb < RSS_TARGET_MB,
+            "paper circle 1 kHz, plots",
+        )
+        for d, mb in rss.items()
+    ]
+    first, last = durations_s[0], durations_s[-1]
+    growth = rss[last] / rss[first] - 1.0
+    rows.append(
+        Row(
+            f"HIL max RSS growth, {last:g} s over {first:g} s",
+            100 * growth,
+            "%",
+            f"< {100 * RSS_GROWTH_TARGET:g} %",
+            growth < RSS_GROWTH_TARGET,
+            "same bench run",
+        )
+    )
+    return rows
+
+
+def run() -> list[Row]:
+    runs: dict[str, list[Run]] = {"inprocess": [], "virtual": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(REPEATS):
+            for bus in runs:  # interleaved: both buses share the machine's state
+                out = Path(tmp) / f"{bus}{i}"
+                runs[bus].append(run_process(demo_command(out, bus), out))
+    rows = demo_rows(runs["inprocess"], runs["virtual"])
+    rows += import_rows()
+    median_run = sorted(runs["inprocess"], key=lambda r: r.per_cycle_us)[len(runs["inprocess"]) // 2]
+    rows += cycle_split_rows(median_run)
+    rows += rss_rows(RSS_DURATIONS_S)
+    return rows
+
+
+def run_long() -> list[Row]:
+    """``make bench-long``: max RSS of a 1,000 s and a 10,000 s lockstep run."""
+    return rss_rows(LONG_RSS_DURATIONS_S)
 
 
 def _loop_alone_per_cycle_s(cfg: RigConfig, out: Path) -> float:
@@ -151,7 +269,7 @@ def run_vcan(channel: str = "vcan0") -> list[Row]:
     finally:
         os.sched_setaffinity(0, affinity)
     ratio = alone_ms / echo_one_core_ms
-    what = f"{VCAN_CYCLES} cycles of paper-circle at 1 kHz, pose every cycle, both on one core; drive loop wall / cycles"
+    what = f"{VCAN_CYCLES} cycles of paper-circle at 1 kHz, pose at 100 Hz, both on one core; drive loop wall / cycles"
     return [
         Row("HIL per cycle over vcan, 2 processes + the rig's frame log", logged_ms, "ms", "", None, what),
         Row("HIL per cycle over vcan, 2 processes alone", alone_ms, "ms", "", None, what),
@@ -178,9 +296,19 @@ def run_vcan(channel: str = "vcan0") -> list[Row]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--vcan", action="store_true", help="the vcan part (needs vcan0: run it via tools/vcan-exec.sh)")
+    parser.add_argument("--long", action="store_true", help="max RSS of a 1,000 s and a 10,000 s run (`make bench-long`)")
+    parser.add_argument("--split", action="store_true", help="only the per-cycle split (after one 100 s demo run)")
     parser.add_argument("--channel", default="vcan0")
     args = parser.parse_args(argv)
-    rows = run_vcan(args.channel) if args.vcan else run()
+    if args.vcan:
+        rows = run_vcan(args.channel)
+    elif args.long:
+        rows = run_long()
+    elif args.split:
+        with tempfile.TemporaryDirectory() as tmp:
+            rows = cycle_split_rows(run_process(demo_command(Path(tmp)), Path(tmp)))
+    else:
+        rows = run()
     for cells in (HEADER, ["---"] * len(HEADER), *(r.cells() for r in rows)):
         print("| " + " | ".join(cells) + " |")
     return 0

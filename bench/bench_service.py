@@ -1,5 +1,9 @@
 """Service latency: feedback set sent -> its torque frame back, on python-can's virtual bus.
 
+Target: the service's added latency per feedback set (its round trip minus the bare echo's, same
+run, same bus) is at most 0.25 (p50) and 1.0 (p99) of one 8-byte frame's worst-case wire time at
+1 Mbit/s (135 us): what the service costs, against the physical limit of the bus.
+
 Two responders answer the same scripted drive in the same process and run: a bare python-can
 echo (receive the pose and encoder frames, send a pre-built torque frame) and the controller
 service's ``ControlLoop.run`` (decode + E2E check, odometry, one law update, encode, send).
@@ -21,15 +25,19 @@ from collections.abc import Callable
 
 import can
 
-from bench.common import Row, percentile
+from bench.common import NullBus, Row, percentile
 from can_protocol import CanProtocol, EncoderFeedback, PoseMeasurement, TorqueCommand
 from controller_service.law import make_controller, make_reference
 from controller_service.law.types import Measurement
 from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 from controller_service.service.odometry import Pose, PoseEstimator
+from robot_hil.bus_load import frame_bits
 
-TARGET_RATIO = 2.0
+FRAME_US = frame_bits(8) / 1.0  # bits at 1 Mbit/s = microseconds: 135 us
+"""One 8-byte frame's worst-case wire time at 1 Mbit/s [us]: the physical floor of a CAN round trip's hop."""
+ADDED_P50_TARGET = 0.25
+ADDED_P99_TARGET = 1.0
 CYCLES = 2000
 ROUNDS = 3
 WARMUP = 200
@@ -80,19 +88,6 @@ def _round(responder: Callable[[can.BusABC, threading.Event], None]) -> list[flo
         drive.shutdown()
 
 
-class _NullBus(can.BusABC):
-    """Sends go nowhere: the one-thread split measures the service's own work, no bus hop."""
-
-    def __init__(self) -> None:
-        super().__init__(channel="null")
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        pass
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        return None, False
-
-
 def _feedback_frames(n: int) -> list[tuple[can.Message, can.Message]]:
     sender = CanProtocol().sender()
     frames = []
@@ -108,7 +103,7 @@ def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, flo
     n = CYCLES
 
     def handle() -> float:
-        with _NullBus() as bus:
+        with NullBus() as bus:
             loop = ControlLoop.from_config(config, bus, logger=logger)
             frames = _feedback_frames(n)
             t0 = time.perf_counter()
@@ -185,8 +180,24 @@ def run() -> list[Row]:
         Row("service: echo round trip p99", echo99, "us"),
         Row("service: round trip p50", svc50, "us", note=note),
         Row("service: round trip p99", svc99, "us"),
-        Row("service: p50 over echo p50", svc50 / echo50, "x", f"<= {TARGET_RATIO}", svc50 / echo50 <= TARGET_RATIO),
-        Row("service: p99 over echo p99", svc99 / echo99, "x", f"<= {TARGET_RATIO}", svc99 / echo99 <= TARGET_RATIO),
+        Row("service: p50 over echo p50", svc50 / echo50, "x", note="same run, same bus"),
+        Row("service: p99 over echo p99", svc99 / echo99, "x", note="same run, same bus"),
+        Row(
+            "service: added latency p50 / one 8-byte frame at 1 Mbit/s",
+            (svc50 - echo50) / FRAME_US,
+            "",
+            f"<= {ADDED_P50_TARGET:g}",
+            (svc50 - echo50) / FRAME_US <= ADDED_P50_TARGET,
+            f"(round trip p50 - echo p50) = {svc50 - echo50:.1f} us over {FRAME_US:g} us (worst-case wire time)",
+        ),
+        Row(
+            "service: added latency p99 / one 8-byte frame at 1 Mbit/s",
+            (svc99 - echo99) / FRAME_US,
+            "",
+            f"<= {ADDED_P99_TARGET:g}",
+            (svc99 - echo99) / FRAME_US <= ADDED_P99_TARGET,
+            f"(round trip p99 - echo p99) = {svc99 - echo99:.1f} us over {FRAME_US:g} us",
+        ),
         Row("service: loop time p50", percentile(loop_times, 50) * 1e6, "us", note="encoder frame in -> torque frame sent"),
         Row("service: loop time p99", percentile(loop_times, 99) * 1e6, "us"),
         Row("service: handle() per feedback set, one thread", handle_us, "us", note="pose + encoder frame, no bus"),

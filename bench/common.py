@@ -7,9 +7,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import can
+
 from controller_service.service.stats import percentile
 
-__all__ = ["Row", "median_per_call_s", "percentile"]
+__all__ = ["NullBus", "Row", "median_per_call_s", "percentile"]
 
 
 @dataclass(frozen=True)
@@ -37,3 +39,16 @@ def median_per_call_s(fn: Callable[[], object], calls: int, repeats: int = 7) ->
             fn()
         samples.append((time.perf_counter() - t0) / calls)
     return statistics.median(samples)
+
+
+class NullBus(can.BusABC):
+    """Sends go nowhere, nothing is received: for measuring a party's own work without a bus hop."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="null")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False

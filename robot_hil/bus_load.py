@@ -9,6 +9,7 @@ Network (CAN) schedulability analysis", Real-Time Systems 35, 2007, eq. 3).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any
 
@@ -48,10 +49,17 @@ def configured_rates_hz(cfg: RigConfig) -> dict[str, float]:
     }
 
 
-def load(frames_per_s: Mapping[str, float], bitrate_bps: float, worst_case_stuffing: bool = True) -> float:
-    """Bus load (0..1, can exceed 1: the bus cannot carry it) of these protocol frames per second."""
+@functools.cache
+def _lengths() -> dict[str, int]:
+    """Data bytes of each message type (the DBC)."""
     protocol = CanProtocol()
-    lengths = {t.__name__: protocol.codec(t).length for t in protocol.message_types}
+    return {t.__name__: protocol.codec(t).length for t in protocol.message_types}
+
+
+def load(frames_per_s: Mapping[str, float], bitrate_bps: float, worst_case_stuffing: bool = True) -> float:
+    """Bus load (0..1, can exceed 1: the bus cannot carry it) of these protocol frames per second
+    (other names, e.g. error frames, are not counted)."""
+    lengths = _lengths()
     bits = sum(rate * frame_bits(lengths[name], worst_case_stuffing) for name, rate in frames_per_s.items() if name in lengths)
     return bits / bitrate_bps
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import NamedTuple
 
+import fmpy
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2Warning
@@ -63,7 +64,9 @@ class FmuPlant:
             raise ValueError(f"{fmu_path} has no co-simulation interface")
         self._vr = {v.name: v for v in md.modelVariables}
         self._unzip = Path(tempfile.mkdtemp(prefix="robot-plant-"))
-        extract(str(fmu_path), str(self._unzip))
+        # What the FMU needs to run here: its model description, resources and this platform's binary.
+        binaries = f"binaries/{fmpy.platform}/"
+        extract(str(fmu_path), str(self._unzip), include=lambda name: not name.startswith("binaries/") or name.startswith(binaries))
         self._fmu = FMU2Slave(
             guid=md.guid,
             unzipDirectory=str(self._unzip),
