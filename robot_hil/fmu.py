@@ -66,7 +66,9 @@ class FmuPlant:
         self._unzip = Path(tempfile.mkdtemp(prefix="robot-plant-"))
         # What the FMU needs to run here: its model description, resources and this platform's binary.
         binaries = f"binaries/{fmpy.platform}/"
-        extract(str(fmu_path), str(self._unzip), include=lambda name: not name.startswith("binaries/") or name.startswith(binaries))
+        extract(
+            str(fmu_path), str(self._unzip), include=lambda name: not name.startswith("binaries/") or name.startswith(binaries)
+        )
         self._fmu = FMU2Slave(
             guid=md.guid,
             unzipDirectory=str(self._unzip),

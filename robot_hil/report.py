@@ -27,7 +27,7 @@ METRICS_FILE = "metrics.json"
 PLOT_FILE = "hil.png"
 
 
-PLOT_POINTS = 50_000
+PLOT_POINTS = 20_000
 """At most this many points per curve (longer runs are drawn at a stride)."""
 _LATENCY_BINS_PER_DECADE = 200
 """Loop-latency histogram resolution: 200 log bins per decade, quantiles to about 1.2 %."""
