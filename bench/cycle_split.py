@@ -12,6 +12,7 @@ replacements, in the same run.
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import statistics
@@ -41,6 +42,7 @@ from robot_hil.drive_options import default_drive_config
 from robot_hil.fmu import FmuPlant
 from robot_hil.frame_log import FrameRecorder
 from robot_hil.in_process import private_channel
+from robot_hil.inprocess_bus import FrozenMessage
 from robot_sim.scenario import scenario_preset
 from robot_sim.simulation import TRACE_COLUMNS, trace_row
 from robot_sim.table import NpyRowWriter
@@ -61,15 +63,21 @@ class Measured(Protocol):
     def metrics(self) -> dict[str, Any]: ...
 
 
-def _median_us(fn: Callable[[int], object], calls: int = CALLS) -> float:
-    """Median over REPEATS of the time per call [us] of ``fn(i)`` for i in range(calls)."""
-    samples = []
+def _medians_us(*fns: Callable[[int], object], calls: int = CALLS) -> list[float]:
+    """Median over REPEATS of the time per call [us] of each ``fn(i)`` for i in range(calls); the
+    functions take turns in every repeat, so that they share the machine's state."""
+    samples: list[list[float]] = [[] for _ in fns]
     for _ in range(REPEATS):
-        t0 = time.perf_counter()
-        for i in range(calls):
-            fn(i)
-        samples.append((time.perf_counter() - t0) / calls * 1e6)
-    return statistics.median(samples)
+        for fn, into in zip(fns, samples):
+            t0 = time.perf_counter()
+            for i in range(calls):
+                fn(i)
+            into.append((time.perf_counter() - t0) / calls * 1e6)
+    return [statistics.median(x) for x in samples]
+
+
+def _median_us(fn: Callable[[int], object], calls: int = CALLS) -> float:
+    return _medians_us(fn, calls=calls)[0]
 
 
 def _values() -> dict[type, object]:
@@ -82,18 +90,37 @@ def _values() -> dict[type, object]:
     }
 
 
-def bus_us(interface: str, frames_per_cycle: float) -> float:
-    """One cycle's bus work: every frame sent and received once, plus the two empty polls of a turn."""
-    channel = private_channel("bench-bus")
-    a, b = can.Bus(interface=interface, channel=channel), can.Bus(interface=interface, channel=channel)
+def bus_us(frames_per_cycle: float) -> tuple[float, float]:
+    """One cycle's bus work on ``inprocess`` and on ``virtual``: every frame sent and received once,
+    plus the two empty polls that end a lockstep turn."""
     msg = CanProtocol().sender().encode(EncoderFeedback(1.0, 2.0))
+    pairs = []
+    for interface in ("inprocess", "virtual"):
+        channel = private_channel("bench-bus")
+        pairs.append((can.Bus(interface=interface, channel=channel), can.Bus(interface=interface, channel=channel)))
+
+    def frame(pair: tuple[can.BusABC, can.BusABC]) -> Callable[[int], None]:
+        def send_recv(i: int) -> None:
+            pair[0].send(msg)
+            pair[1].recv(0.0)
+
+        return send_recv
+
     try:
-        per_frame = _median_us(lambda i: (a.send(msg), b.recv(0.0)))
-        per_poll = _median_us(lambda i: b.recv(0.0))
+        ours, theirs = _medians_us(frame(pairs[0]), frame(pairs[1]))
+        ours_poll, theirs_poll = _medians_us(lambda i: pairs[0][1].recv(0.0), lambda i: pairs[1][1].recv(0.0))
     finally:
-        a.shutdown()
-        b.shutdown()
-    return per_frame * frames_per_cycle + 2 * per_poll
+        for a, b in pairs:
+            a.shutdown()
+            b.shutdown()
+    return ours * frames_per_cycle + 2 * ours_poll, theirs * frames_per_cycle + 2 * theirs_poll
+
+
+def copy_us() -> tuple[float, float]:
+    """A received frame's copy: the in-process bus's FrozenMessage, python-can virtual's deepcopy."""
+    msg = CanProtocol().sender().encode(EncoderFeedback(1.0, 2.0))
+    ours, theirs = _medians_us(lambda i: FrozenMessage.of(msg, 0.0, "bench"), lambda i: copy.deepcopy(msg))
+    return ours, theirs
 
 
 def protocol_us(per_cycle: dict[type, float]) -> float:
@@ -136,21 +163,18 @@ def law_us() -> float:
     return _median_us(update)
 
 
-def log_us(frames_per_cycle: float, python_can: bool = False) -> float:
-    """One cycle's frame log: our candump writer (with the count by type), or python-can's can.Logger."""
+def log_us(frames_per_cycle: float) -> tuple[float, float]:
+    """One cycle's frame log: the rig's (candump writer and the count by type), and python-can's can.Logger."""
     msg = CanProtocol().sender().encode(TorqueCommand(0.05, -0.07), timestamp=time.time())
     with tempfile.TemporaryDirectory() as tmp:
-        if python_can:
-            logger = can.Logger(str(Path(tmp) / "frames.log"))
-            try:
-                return frames_per_cycle * _median_us(lambda i: logger(msg))
-            finally:
-                logger.stop()
-        recorder = FrameRecorder(Path(tmp) / "frames.log", CanProtocol())
+        ours = FrameRecorder(Path(tmp) / "ours.log", CanProtocol())
+        theirs = can.Logger(str(Path(tmp) / "theirs.log"))
         try:
-            return frames_per_cycle * _median_us(lambda i: recorder(msg))
+            a, b = _medians_us(lambda i: ours(msg), lambda i: theirs(msg))
         finally:
-            recorder.stop()
+            ours.stop()
+            theirs.stop()
+    return a * frames_per_cycle, b * frames_per_cycle
 
 
 def recorder_us() -> float:
@@ -218,12 +242,15 @@ def cycle_split_rows(run: Measured) -> list[Row]:
     frames_per_cycle = sum(per_cycle.values())
     # The service decodes pose + encoder and encodes the torque; the drive the reverse, and its status.
     protocol = protocol_us(per_cycle)
+    bus, virtual = bus_us(frames_per_cycle)
+    log, python_can_log = log_us(frames_per_cycle)
+    frozen, deep = copy_us()
     parts = {
-        "bus (inprocess)": bus_us("inprocess", frames_per_cycle),
+        "bus (inprocess)": bus,
         "protocol (E2E encode + decode)": protocol,
         "FMU (set, step, get)": fmu_us(),
         "law (reference + update)": law_us(),
-        "frame log": log_us(frames_per_cycle),
+        "frame log": log,
         "recorder (controller + drive rows)": recorder_us(),
     }
     service_protocol = protocol_us({EncoderFeedback: 1.0, PoseMeasurement: per_cycle.get(PoseMeasurement, 0.0)})
@@ -236,11 +263,26 @@ def cycle_split_rows(run: Measured) -> list[Row]:
     note = f"{frames_per_cycle:.2f} frames per cycle; each part alone, median of {REPEATS}"
     rows = [Row("HIL cycle, measured (drive loop wall / cycles)", measured, "us", "", None, "the median demo run")]
     rows += [Row(f"HIL cycle: {name}", us, "us", "", None, note if i == 0 else "") for i, (name, us) in enumerate(parts.items())]
-    virtual = bus_us("virtual", frames_per_cycle)
-    rows.append(
-        Row("HIL cycle: bus (python-can virtual), for comparison", virtual, "us", "", None, "deepcopy per frame per receiver")
-    )
-    python_can_log = log_us(frames_per_cycle, python_can=True)
-    rows.append(Row("HIL cycle: frame log with python-can's can.Logger, for comparison", python_can_log, "us"))
-    rows.append(Row("HIL frame log: candump writer / can.Logger", parts["frame log"] / python_can_log, "x", "", None, "same run"))
+    rows += [
+        Row(
+            "HIL cycle: bus (python-can virtual), for comparison",
+            virtual,
+            "us",
+            "",
+            None,
+            "same traffic, taking turns with inprocess",
+        ),
+        Row("HIL bus: inprocess / virtual per cycle", bus / virtual, "x", "", None, "same run"),
+        Row(
+            "HIL bus: a received frame's copy, FrozenMessage.of",
+            frozen,
+            "us",
+            "",
+            None,
+            "slot copy, read-only, shared by receivers",
+        ),
+        Row("HIL bus: a received frame's copy, copy.deepcopy (virtual)", deep, "us", "", None, "one per receiver"),
+        Row("HIL cycle: frame log with python-can's can.Logger, for comparison", python_can_log, "us", "", None, "taking turns"),
+        Row("HIL frame log: candump writer / can.Logger", log / python_can_log, "x", "", None, "same run"),
+    ]
     return rows

@@ -26,7 +26,17 @@ from typing import Any, NoReturn, cast
 import can
 from can.exceptions import CanOperationError
 
-_channels: dict[Hashable, list[InProcessBus]] = {}
+class _Channel:
+    """The buses of one channel: a tuple replaced (under ``_channels_lock``) when one joins or leaves,
+    so that ``send`` iterates a snapshot without a lock."""
+
+    __slots__ = ("buses",)
+
+    def __init__(self) -> None:
+        self.buses: tuple[InProcessBus, ...] = ()
+
+
+_channels: dict[Hashable, _Channel] = {}
 _channels_lock = threading.Lock()
 
 _SLOTS = (
@@ -117,8 +127,8 @@ class InProcessBus(can.BusABC):
         self._waiting = False
         self._open = True
         with _channels_lock:
-            self._peers = _channels.setdefault(channel, [])
-            self._peers.append(self)
+            self._channel = _channels.setdefault(channel, _Channel())
+            self._channel.buses += (self,)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Queue one frozen copy of ``msg`` for every other bus of the channel (and this one, with
@@ -127,7 +137,7 @@ class InProcessBus(can.BusABC):
             raise CanOperationError("Cannot operate on a closed bus")
         now = time.time()
         frozen = FrozenMessage.of(msg, now, self.channel_id)
-        for peer in self._peers:
+        for peer in self._channel.buses:
             if peer is self:
                 if self.receive_own_messages:
                     peer._put(FrozenMessage.of(msg, now, self.channel_id, is_rx=False))
@@ -185,9 +195,9 @@ class InProcessBus(can.BusABC):
         if self._open:
             self._open = False
             with _channels_lock:
-                self._peers.remove(self)
-                if not self._peers:
-                    _channels.pop(self.channel_id, None)
+                self._channel.buses = tuple(b for b in self._channel.buses if b is not self)
+                if not self._channel.buses and _channels.get(self.channel_id) is self._channel:
+                    del _channels[self.channel_id]
             with self._ready:
                 self._ready.notify_all()
         super().shutdown()
