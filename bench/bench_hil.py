@@ -175,7 +175,9 @@ def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
     with tempfile.TemporaryDirectory() as tmp:
         for d in durations_s:
             out = Path(tmp) / f"rss{d:g}"
-            rss[d] = run_process(demo_command(out, duration_s=d, plots=plots), out).max_rss_kb / 1024
+            run = run_process(demo_command(out, duration_s=d, plots=plots), out)
+            rss[d] = run.max_rss_kb / 1024
+            print(f"  {d:g} s run: max RSS {rss[d]:.1f} MB, {run.whole_rtf:.1f}x real time", file=sys.stderr, flush=True)
             shutil.rmtree(out)
     rows = [
         Row(
