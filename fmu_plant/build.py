@@ -1,29 +1,36 @@
-"""Build RobotPlant.fmu: pythonfmu packaging, then the modelDescription and binary brought up to standard.
+"""Build RobotPlant.fmu: pythonfmu packaging, then the project's own binary and a modelDescription up to standard.
 
 pythonfmu 0.7 writes variables without units, bounds or types and a ModelStructure without
-InitialUnknowns; its linux64 binary does not declare libpython as a needed library, so a C host
-cannot load it without LD_PRELOAD. :func:`build_fmu` fixes both:
+InitialUnknowns, and its linux64 binary needs a shared CPython on the importing machine and has
+defects that crash or mislead the host. :func:`build_fmu` keeps pythonfmu's packaging (slave
+script, ``resources/``, the win64 binary) and replaces the rest:
 
+* ``binaries/linux64/RobotPlant.so`` is :mod:`fmu_plant.embedded`'s generic FMI 2.0 binary with
+  CPython embedded statically; ``resources/`` gets the standard-library zip it runs on and its
+  ``fmi2python.cfg`` (see :func:`add_runtime`, which does this for any pythonfmu FMU);
 * modelDescription.xml gets UnitDefinitions, TypeDefinitions, a unit, declared type and bounds
   on every physical variable, and a complete ModelStructure (Outputs and InitialUnknowns with
   their dependencies), all derived from :data:`fmu_plant.interface.VARIABLES`;
-* ``binaries/linux64/RobotPlant.so`` gets ``libpython3.X.so.1.0`` (X = the building Python's
-  minor version) as DT_NEEDED, with patchelf.
+* the GUID is derived from the content (so the same sources give the same FMU, byte for byte),
+  and every zip entry gets a fixed date and mode 0644 (0755 for binaries).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
-import sysconfig
 import tempfile
+import uuid
 import zipfile
 from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
+from fmu_plant.embedded import CONFIG_NAME, EmbeddedPython, compile_binary, config_text, content_digest, \
+    stdlib_modules, stdlib_zip, zip_entry
 from fmu_plant.interface import QUANTITY_UNITS, VARIABLES, VR
 
 MODEL_IDENTIFIER = "RobotPlant"
@@ -33,7 +40,8 @@ SHIPPED_MODULES = ("__init__.py", "model.py", "interface.py")
 """The fmu_plant modules the slave imports (standard library only), shipped in resources/fmu_plant/."""
 
 LINUX_BINARY = f"binaries/linux64/{MODEL_IDENTIFIER}.so"
-LIBPYTHON = f"libpython{sys.version_info.major}.{sys.version_info.minor}.so.1.0"
+GUID_NAMESPACE = uuid.UUID("6f1d6c1e-3c55-4d0b-9a51-0c6e2b1d7f42")
+"""Namespace of the content-derived GUIDs (uuid5 of the content's SHA-256)."""
 
 # SI base-unit exponents of each unit (FMI 2.0 BaseUnit attributes).
 _BASE_UNITS: dict[str, dict[str, int]] = {
@@ -71,38 +79,64 @@ def build_fmu(out_dir: Path) -> Path:
              "--handle-state", "--serialize-state", str(stage / "fmu_plant")],
             check=True, cwd=tmp_dir, capture_output=True, text=True,
         )
-        binary = tmp_dir / "RobotPlant.so"
         with zipfile.ZipFile(raw) as src:
-            binary.write_bytes(src.read(LINUX_BINARY))
-            _add_needed_libpython(binary)
-            description = improve_model_description(src.read("modelDescription.xml"))
-            partial = target.with_suffix(".fmu.part")
-            with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
-                for info in src.infolist():
-                    if info.filename == "modelDescription.xml":
-                        dst.writestr(info.filename, description)
-                    elif info.filename == LINUX_BINARY:
-                        dst.write(binary, info.filename)
-                    else:
-                        dst.writestr(info.filename, src.read(info))
+            entries = {info.filename: src.read(info) for info in src.infolist() if not info.is_dir()}
+        entries["modelDescription.xml"] = improve_model_description(entries["modelDescription.xml"])
+        entries = add_runtime(entries, MODEL_IDENTIFIER, tmp_dir)
+        partial = target.with_suffix(".fmu.part")
+        write_fmu(partial, entries)
     os.replace(partial, target)
     return target
 
 
-def _patchelf() -> str:
-    search = os.pathsep.join([sysconfig.get_path("scripts"), os.environ.get("PATH", "")])
-    exe = shutil.which("patchelf", path=search)
-    if exe is None:
-        raise RuntimeError("patchelf not found: pip install patchelf (a dependency of this project)")
-    return exe
+def add_runtime(entries: dict[str, bytes], class_name: str, work_dir: Path) -> dict[str, bytes]:
+    """Make a pythonfmu FMU (its entries, name -> bytes) need no Python on the importing machine.
+
+    ``class_name`` is the Fmi2Slave subclass in the module named by ``resources/slavemodule.txt``;
+    ``work_dir`` an empty scratch directory. Adds the embedded-CPython linux64 binary,
+    the standard-library zip and ``resources/fmi2python.cfg``, and gives the modelDescription a
+    GUID derived from all of it.
+    """
+    python = EmbeddedPython.find()
+    model_identifier = re.search(rb'modelIdentifier="([^"]+)"', entries["modelDescription.xml"])
+    if model_identifier is None:
+        raise RuntimeError("modelDescription.xml has no CoSimulation modelIdentifier")
+    binary = f"binaries/linux64/{model_identifier.group(1).decode()}.so"
+    module = entries["resources/slavemodule.txt"].decode().strip()
+    entries = dict(entries)
+    entries[binary] = compile_binary(python, work_dir / "fmi2_python_slave.so").read_bytes()
+    resources = work_dir / "resources"
+    for name, data in entries.items():
+        if name.startswith("resources/") and name.endswith(".py"):
+            (work_dir / name).parent.mkdir(parents=True, exist_ok=True)
+            (work_dir / name).write_bytes(data)
+    entries[f"resources/{python.zip_name}"] = stdlib_zip(python, stdlib_modules(python, resources, module))
+    description = _standalone_description(entries["modelDescription.xml"])
+    digest = content_digest(entries | {"modelDescription.xml": _with_guid(description, "")})
+    guid = str(uuid.uuid5(GUID_NAMESPACE, digest))
+    entries["modelDescription.xml"] = _with_guid(description, guid)
+    entries[f"resources/{CONFIG_NAME}"] = config_text(module, class_name, guid, python).encode()
+    return entries
 
 
-def _add_needed_libpython(binary: Path) -> None:
-    """Declare libpython3.X.so.1.0 as DT_NEEDED so C hosts resolve the Python C API themselves."""
-    exe = _patchelf()
-    needed = subprocess.run([exe, "--print-needed", str(binary)], check=True, capture_output=True, text=True)
-    if LIBPYTHON not in needed.stdout.split():
-        subprocess.run([exe, "--add-needed", LIBPYTHON, str(binary)], check=True)
+def write_fmu(path: Path, entries: dict[str, bytes]) -> None:
+    """The FMU archive: entries in name order, fixed dates, sane modes (reproducible bytes)."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as dst:
+        for name in sorted(entries):
+            dst.writestr(*zip_entry(name, entries[name]))
+
+
+def _standalone_description(xml: bytes) -> bytes:
+    """The binary needs no execution tool, and the file carries no build time (reproducible)."""
+    xml = re.sub(rb'\s+generationDateAndTime="[^"]*"', b"", xml)
+    return xml.replace(b'needsExecutionTool="true"', b'needsExecutionTool="false"')
+
+
+def _with_guid(xml: bytes, guid: str) -> bytes:
+    out, n = re.subn(rb'\bguid="[^"]*"', f'guid="{guid}"'.encode(), xml, count=1)
+    if n != 1:
+        raise RuntimeError("modelDescription.xml has no guid attribute")
+    return out
 
 
 def _fmt(value: float) -> str:

@@ -7,6 +7,7 @@ structure to modelDescription.xml.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 from fmu_plant.model import OUTPUT_NAMES, PlantParams, PlantState
@@ -45,6 +46,7 @@ class FmuVariable:
     max: float | None = None
     is_integer: bool = False
     depends_on: tuple[str, ...] = ()
+    fmu_start: float | None = None
 
     @property
     def unit(self) -> str | None:
@@ -52,7 +54,9 @@ class FmuVariable:
 
     @property
     def start(self) -> float | int:
-        """Start value: 0 for inputs and outputs, else the default of the model field."""
+        """Start value: 0 for inputs and outputs, else ``fmu_start`` or the default of the model field."""
+        if self.fmu_start is not None:
+            return self.fmu_start
         if self.field is None:
             return 0.0
         defaults = PlantState() if self.field in PlantState.__dataclass_fields__ else PlantParams()
@@ -68,6 +72,10 @@ def _output(name: str, quantity: str, description: str, *depends_on: str) -> Fmu
 
 
 _POSITIVE = {"min": 0.0}
+_STRICTLY_POSITIVE = {"min": sys.float_info.min}
+"""min of a quantity that must be > 0: the smallest positive double (XSD min is inclusive)."""
+NO_TORQUE_LIMIT_NM = sys.float_info.max
+"""tau_max's start value: no saturation (finite, because importers reject an INF start)."""
 
 VARIABLES: tuple[FmuVariable, ...] = (
     FmuVariable("tau_right", "input", "Torque", "Drive torque on the right wheel, tau_1 of (16)"),
@@ -83,17 +91,17 @@ VARIABLES: tuple[FmuVariable, ...] = (
     _output("w_left", "AngularVelocity", "Left wheel speed (v - R omega) / r", "R", "r", "v0", "omega0"),
     _output("phi_right", "Angle", "Right wheel angle (not wrapped)", "phi_right0"),
     _output("phi_left", "Angle", "Left wheel angle (not wrapped)", "phi_left0"),
-    _param("m", "m_kg", "Mass", "Mass m of the robot (> 0)", **_POSITIVE),
+    _param("m", "m_kg", "Mass", "Mass m of the robot (> 0)", **_STRICTLY_POSITIVE),
     _param("I", "I_kgm2", "MomentOfInertia", "Moment of inertia I about the vertical through M (I - m d^2 > 0)",
-           **_POSITIVE),
+           **_STRICTLY_POSITIVE),
     _param("d", "d_m", "Length", "Distance d from the axle center C forward to the mass center M"),
-    _param("R", "R_m", "Length", "Distance R from C to each wheel center (> 0)", **_POSITIVE),
-    _param("r", "r_m", "Length", "Wheel radius r (> 0)", **_POSITIVE),
+    _param("R", "R_m", "Length", "Distance R from C to each wheel center (> 0)", **_STRICTLY_POSITIVE),
+    _param("r", "r_m", "Length", "Wheel radius r (> 0)", **_STRICTLY_POSITIVE),
     _param("viscous", "viscous_Nms", "RotationalDampingConstant", "Viscous friction per wheel", **_POSITIVE),
     _param("coulomb", "coulomb_Nm", "Torque", "Coulomb friction per wheel, coulomb * tanh(w_wheel / coulomb_smoothing)",
            **_POSITIVE),
     _param("coulomb_smoothing", "coulomb_smoothing_radps", "AngularVelocity",
-           "Wheel speed scale of the smooth Coulomb friction (> 0)", **_POSITIVE),
+           "Wheel speed scale of the smooth Coulomb friction (> 0)", **_STRICTLY_POSITIVE),
     _param("dist_force", "dist_force_N", "Force", "Constant disturbance on the force channel of (16), opposing +v"),
     _param("dist_moment", "dist_moment_Nm", "Torque", "Constant disturbance on the moment channel of (16), opposing +omega"),
     _param("dist_amplitude_force", "dist_amplitude_N", "Force", "Amplitude of the sinusoidal force disturbance",
@@ -105,8 +113,10 @@ VARIABLES: tuple[FmuVariable, ...] = (
            "Std. deviation of the bounded uniform noise on each channel, in N (force) and N.m (moment); 0 = off",
            **_POSITIVE),
     _param("dist_seed", "dist_seed", None, "Seed of the disturbance noise", min=0, max=2**31 - 1, is_integer=True),
-    _param("tau_max", "tau_max_Nm", "Torque", "Torque saturation per wheel (INF = off; > 0)", **_POSITIVE),
-    _param("max_step", "max_step_s", "Time", "Upper bound of the internal RK4 step (> 0)", **_POSITIVE),
+    _param("tau_max", "tau_max_Nm", "Torque",
+           "Torque saturation per wheel (> 0; the start value, the largest double, means no limit)",
+           fmu_start=NO_TORQUE_LIMIT_NM, **_STRICTLY_POSITIVE),
+    _param("max_step", "max_step_s", "Time", "Upper bound of the internal RK4 step (> 0)", **_STRICTLY_POSITIVE),
     _param("x0", "x_m", "Length", "Initial x of the mass center M"),
     _param("y0", "y_m", "Length", "Initial y of the mass center M"),
     _param("theta0", "theta_rad", "Angle", "Initial heading angle"),

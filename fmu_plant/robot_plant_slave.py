@@ -3,10 +3,12 @@
 Shipped as the FMU's script; only the standard library, pythonfmu (embedded by its builder)
 and the ``fmu_plant`` model modules (shipped in resources/) are imported.
 
-Robustness: pythonfmu turns a Python exception into fmi2Fatal *and frees the Python instance*,
-so nothing here may raise. Bad input (a non-finite torque, a step that would diverge, invalid
-parameters) is logged and ``do_step`` returns False, which pythonfmu reports as fmi2Discard
-with the state unchanged.
+Robustness: bad input in a step (a non-finite torque, a step that would diverge, invalid
+parameters) is logged and ``do_step`` returns False: fmi2Discard with the state unchanged. A
+call that cannot be done at all (a non-finite parameter value, a state that is not one of this
+FMU's) raises ValueError before anything changes; the project's linux64 binary
+(:mod:`fmu_plant.embedded`) reports that as fmi2Error and the instance stays usable. (pythonfmu's
+win64 binary turns any exception into fmi2Fatal.)
 
 Speed: every variable's current value lives in one list indexed by value reference, so the
 getters and setters are list look-ups (pythonfmu's defaults go through a lambda per variable).
@@ -15,6 +17,7 @@ getters and setters are list look-ups (pythonfmu's defaults go through a lambda 
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -111,6 +114,9 @@ class RobotPlant(Fmi2Slave):
             store[_VR_TAU_RIGHT], store[_VR_TAU_LEFT] = values
             return
         for vr, value in zip(vrs, values):
+            if vr in _PARAMETERS and not math.isfinite(value):
+                raise ValueError(f"{VARIABLES[vr].name} = {value!r} is not a finite number")
+        for vr, value in zip(vrs, values):
             if vr in _INPUTS or (vr in _PARAMETERS and not self._initialized):
                 store[vr] = value
             else:
@@ -130,34 +136,28 @@ class RobotPlant(Fmi2Slave):
             "initialized": self._initialized,
         }
 
-    def _set_fmu_state(self, state: dict[str, Any] | None) -> None:
-        # A malformed state (e.g. from a corrupt serialized blob) is reported and ignored: an
-        # exception here would be fmi2Fatal for the host.
-        try:
-            if not (isinstance(state, dict) and set(state) == set(_STATE_KEYS)):
-                raise TypeError("wrong keys")
-            values = list(state["values"])
-            if len(values) != len(VARIABLES) or not all(isinstance(v, (int, float)) for v in values):
-                raise ValueError(f"values must be {len(VARIABLES)} numbers")
-            plant_state = PlantState(*(float(v) for v in state["state"]))
-            t_s = float(state["t_s"])
-        except (TypeError, ValueError) as error:
-            self.log(f"fmi2SetFMUstate: not a RobotPlant state ({error}); ignored", Fmi2Status.error)
-            return
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        # Validated completely before anything is adopted: a bad state raises ValueError, which
+        # the binary reports as fmi2Error with this instance unchanged.
+        values, t_s, model, initialized = _validated_state(state)
         self._values = values
-        self._initialized = bool(state["initialized"])
-        self._build_model(t_s, plant_state)
+        self._initialized = initialized
+        self._model = model
+        self._error = None
+        self._publish()
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
-        return json.dumps(state).encode("utf-8")
+        return json.dumps(state, allow_nan=False).encode("utf-8")
 
     @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> dict[str, Any] | None:
+    def _fmu_state_from_bytes(state: bytes) -> dict[str, Any]:
         try:
-            return json.loads(state.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
-            return None  # reported by _set_fmu_state: an exception here would be fatal
+            decoded = json.loads(state.decode("utf-8"), parse_constant=_reject_constant)
+        except (UnicodeDecodeError, ValueError, RecursionError) as error:
+            raise ValueError(f"not a RobotPlant state: not the JSON this FMU writes ({error})") from None
+        _validated_state(decoded)
+        return decoded
 
     # ---- helpers -------------------------------------------------------------------------------
 
@@ -178,3 +178,39 @@ class RobotPlant(Fmi2Slave):
 
     def _publish(self) -> None:
         self._values[_OUT_FIRST:_OUT_END] = self._model.output_values()
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number this FMU writes")
+
+
+def _validated_state(state: object) -> tuple[list[float | int], float, RobotModel, bool]:
+    """(values, t_s, model, initialized) of a state from ``_get_fmu_state``; ValueError naming what is wrong.
+
+    Every variable must be a finite real (an integer where the variable is one; no bools, no
+    strings), the model state finite, and the parameters valid for the model.
+    """
+    if not (isinstance(state, dict) and set(state) == set(_STATE_KEYS)):
+        raise ValueError(f"not a RobotPlant state: keys must be {sorted(_STATE_KEYS)}")
+    values, t_s, plant, initialized = (state[k] for k in _STATE_KEYS)
+    if not (isinstance(values, list) and len(values) == len(VARIABLES)):
+        raise ValueError(f"not a RobotPlant state: 'values' must be a list of {len(VARIABLES)} numbers")
+    for var, value in zip(VARIABLES, values):
+        kinds = (int,) if var.is_integer else (int, float)
+        if isinstance(value, bool) or not isinstance(value, kinds) or not math.isfinite(value):
+            raise ValueError(f"not a RobotPlant state: {var.name} = {value!r} is not a finite "
+                             f"{'integer' if var.is_integer else 'number'}")
+    if isinstance(t_s, bool) or not isinstance(t_s, (int, float)) or not math.isfinite(t_s):
+        raise ValueError(f"not a RobotPlant state: t_s = {t_s!r} is not a finite number")
+    n_state = len(PlantState.__dataclass_fields__)
+    if not (isinstance(plant, list) and len(plant) == n_state
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in plant)):
+        raise ValueError(f"not a RobotPlant state: 'state' must be a list of {n_state} numbers")
+    if not isinstance(initialized, bool):
+        raise ValueError(f"not a RobotPlant state: initialized = {initialized!r} is not a bool")
+    try:
+        params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS})
+        model = RobotModel(params, PlantState(*(float(v) for v in plant)), float(t_s))
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"not a RobotPlant state: {error}") from None
+    return list(values), float(t_s), model, initialized
