@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
-$(FMU): setup $(wildcard fmu_plant/*.py)
+$(FMU): setup $(wildcard fmu_plant/*.py fmu_plant/native/*.c fmu_plant/native/fmi2/*.h)
 	$(VENV)/bin/fmu-plant build -o build
 
 fmu: $(FMU)

@@ -14,7 +14,7 @@ def fmu_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The FMU built by `make fmu` (build/RobotPlant.fmu), or a fresh build when it is missing or
     older than any source in fmu_plant/ (so a bare `pytest` never tests a stale FMU)."""
     built = REPO / "build" / "RobotPlant.fmu"
-    sources = (REPO / "fmu_plant").glob("*.py")
+    sources = [p for p in (REPO / "fmu_plant").rglob("*") if p.suffix in (".py", ".c", ".h")]
     if built.exists() and all(src.stat().st_mtime <= built.stat().st_mtime for src in sources):
         return built
     from fmu_plant.build import build_fmu
