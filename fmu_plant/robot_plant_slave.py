@@ -5,8 +5,8 @@ and the ``fmu_plant`` model modules (shipped in resources/) are imported.
 
 Robustness: bad input in a step (a non-finite torque, a step that would diverge, invalid
 parameters) is logged and ``do_step`` returns False: fmi2Discard with the state unchanged. A
-call that cannot be done at all (a non-finite parameter value, a state that is not one of this
-FMU's) raises ValueError before anything changes; the project's linux64 binary
+call that cannot be done at all (restoring a state that is not one of this FMU's) raises
+ValueError before anything changes; the project's linux64 binary
 (:mod:`fmu_plant.embedded`) reports that as fmi2Error and the instance stays usable. (pythonfmu's
 win64 binary turns any exception into fmi2Fatal.)
 
@@ -114,9 +114,6 @@ class RobotPlant(Fmi2Slave):
             store[_VR_TAU_RIGHT], store[_VR_TAU_LEFT] = values
             return
         for vr, value in zip(vrs, values):
-            if vr in _PARAMETERS and not math.isfinite(value):
-                raise ValueError(f"{VARIABLES[vr].name} = {value!r} is not a finite number")
-        for vr, value in zip(vrs, values):
             if vr in _INPUTS or (vr in _PARAMETERS and not self._initialized):
                 store[vr] = value
             else:
@@ -148,12 +145,12 @@ class RobotPlant(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
-        return json.dumps(state, allow_nan=False).encode("utf-8")
+        return json.dumps(state).encode("utf-8")
 
     @staticmethod
     def _fmu_state_from_bytes(state: bytes) -> dict[str, Any]:
         try:
-            decoded = json.loads(state.decode("utf-8"), parse_constant=_reject_constant)
+            decoded = json.loads(state.decode("utf-8"))
         except (UnicodeDecodeError, ValueError, RecursionError) as error:
             raise ValueError(f"not a RobotPlant state: not the JSON this FMU writes ({error})") from None
         _validated_state(decoded)
@@ -180,15 +177,12 @@ class RobotPlant(Fmi2Slave):
         self._values[_OUT_FIRST:_OUT_END] = self._model.output_values()
 
 
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a number this FMU writes")
-
-
 def _validated_state(state: object) -> tuple[list[float | int], float, RobotModel, bool]:
     """(values, t_s, model, initialized) of a state from ``_get_fmu_state``; ValueError naming what is wrong.
 
-    Every variable must be a finite real (an integer where the variable is one; no bools, no
-    strings), the model state finite, and the parameters valid for the model.
+    Every variable must be a real number (an integer where the variable is one; no bools, no
+    strings), the inputs, outputs and model state finite, and the parameters valid for the model
+    (which allows tau_max = inf, and nothing else non-finite).
     """
     if not (isinstance(state, dict) and set(state) == set(_STATE_KEYS)):
         raise ValueError(f"not a RobotPlant state: keys must be {sorted(_STATE_KEYS)}")
@@ -197,9 +191,11 @@ def _validated_state(state: object) -> tuple[list[float | int], float, RobotMode
         raise ValueError(f"not a RobotPlant state: 'values' must be a list of {len(VARIABLES)} numbers")
     for var, value in zip(VARIABLES, values):
         kinds = (int,) if var.is_integer else (int, float)
-        if isinstance(value, bool) or not isinstance(value, kinds) or not math.isfinite(value):
-            raise ValueError(f"not a RobotPlant state: {var.name} = {value!r} is not a finite "
-                             f"{'integer' if var.is_integer else 'number'}")
+        if isinstance(value, bool) or not isinstance(value, kinds):
+            raise ValueError(f"not a RobotPlant state: {var.name} = {value!r} is not "
+                             f"{'an integer' if var.is_integer else 'a number'}")
+        if var.causality != "parameter" and not math.isfinite(value):
+            raise ValueError(f"not a RobotPlant state: {var.name} = {value!r} is not finite")
     if isinstance(t_s, bool) or not isinstance(t_s, (int, float)) or not math.isfinite(t_s):
         raise ValueError(f"not a RobotPlant state: t_s = {t_s!r} is not a finite number")
     n_state = len(PlantState.__dataclass_fields__)

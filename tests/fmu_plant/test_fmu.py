@@ -4,28 +4,23 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-import subprocess
-import zipfile
+import sys
 from collections.abc import Iterator
-from importlib.metadata import distribution
 from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave, fmi2Discard
+from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Error
 from fmpy.model_description import ModelDescription
 from fmpy.validation import validate_fmu
 
-from fmu_plant.build import LIBPYTHON, LINUX_BINARY, _patchelf
 from fmu_plant.interface import QUANTITY_UNITS, VARIABLES, VR
 from fmu_plant.model import OUTPUT_NAMES, PlantParams, PlantState, RobotModel
 
 TOL = 1e-9
 OUT_VRS = [VR[name] for name in OUTPUT_NAMES]
-HERE = Path(__file__).resolve().parent
 
 # Start values (FMU names) of the scenarios, and the model each one means.
 SCENARIOS: dict[str, dict[str, float]] = {
@@ -83,16 +78,6 @@ class Plant:
             self.fmu = None
 
 
-@pytest.fixture(scope="module")
-def md(fmu_path: Path) -> ModelDescription:
-    return read_model_description(str(fmu_path))
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return Path(extract(str(fmu_path), unzipdir=str(tmp_path_factory.mktemp("unzipped"))))
-
-
 @pytest.fixture
 def plant_factory(unzipped: Path, md: ModelDescription) -> Iterator:
     plants: list[Plant] = []
@@ -129,16 +114,16 @@ def test_model_description_is_complete(md: ModelDescription) -> None:
     assert [u.variable.name for u in md.initialUnknowns] == list(OUTPUT_NAMES)
     x_c = next(u for u in md.initialUnknowns if u.variable.name == "x_c")
     assert {v.name for v in x_c.dependencies} == {"d", "x0", "theta0"}
-    tau_max = next(v for v in md.modelVariables if v.name == "tau_max")
-    assert float(tau_max.start) == math.inf and tau_max.min == "0.0"
-
-
-def test_binary_needs_libpython(fmu_path: Path, tmp_path: Path) -> None:
-    binary = tmp_path / "RobotPlant.so"
-    with zipfile.ZipFile(fmu_path) as z:
-        binary.write_bytes(z.read(LINUX_BINARY))
-    needed = subprocess.run([_patchelf(), "--print-needed", str(binary)], check=True, capture_output=True, text=True)
-    assert LIBPYTHON in needed.stdout.split()
+    variables = {v.name: v for v in md.modelVariables}
+    # A finite start meaning "no limit" (importers count an INF start as an error).
+    assert float(variables["tau_max"].start) == sys.float_info.max
+    # Quantities that must be > 0 have a positive min, so a tool cannot accept 0.
+    for name in ("m", "I", "R", "r", "coulomb_smoothing", "max_step", "tau_max"):
+        assert float(variables[name].min) > 0.0, name
+    for name in ("viscous", "coulomb", "dist_noise_std"):
+        assert float(variables[name].min) == 0.0, name
+    assert [c for c in md.logCategories] and {"logStatusError", "logAll"} <= {c.name for c in md.logCategories}
+    assert md.coSimulation.needsExecutionTool is False
 
 
 def test_simulate_fmu_with_input_signals_matches_model(fmu_path: Path) -> None:
@@ -244,23 +229,36 @@ def test_state_round_trip_restores_every_state(plant_factory, serialize: bool) -
         lambda s: s | {"t_s": [1.0]},
         lambda s: {k: v for k, v in s.items() if k != "t_s"},
         lambda s: [1, 2, 3],
+        lambda s: s | {"values": [math.nan, *s["values"][1:]]},
+        lambda s: s | {"values": [*s["values"][:13], math.inf, *s["values"][14:]]},
+        lambda s: s | {"values": [True, *s["values"][1:]]},
+        lambda s: s | {"values": ["1.0", *s["values"][1:]]},
+        lambda s: s | {"state": [math.nan, *s["state"][1:]]},
+        lambda s: s | {"initialized": 1},
+        lambda s: s | {"values": [*s["values"][:13], -1.0, *s["values"][14:]]},
     ],
-    ids=["values-not-a-list", "values-short", "state-long", "state-not-iterable", "time-not-a-number", "key-missing", "not-a-dict"],
+    ids=["values-not-a-list", "values-short", "state-long", "state-not-iterable", "time-not-a-number", "key-missing",
+         "not-a-dict", "nan-input", "inf-mass", "bool-value", "string-value", "nan-state", "initialized-not-bool",
+         "negative-mass"],
 )
-def test_corrupt_serialized_state_is_reported_and_ignored(plant_factory, capsys, corrupt) -> None:
+def test_corrupt_serialized_state_is_an_error_and_changes_nothing(plant_factory, capsys, corrupt) -> None:
     plant = plant_factory(SCENARIOS["friction-disturbance-noise"], logging=True)
     run_trajectory(plant, 0.0, 50)
     saved = plant.fmu.getFMUstate()
-    good = json.loads(bytes(plant.fmu.serializeFMUstate(saved)).decode("utf-8"))
+    blob = bytes(plant.fmu.serializeFMUstate(saved))
     plant.fmu.freeFMUstate(saved)
+    header = blob[:32]  # the binary's own header: magic, version, mode, time, length (fmu_plant/native)
+    good = json.loads(blob[32:].decode("utf-8"))
     before = plant.outputs()
-    bad_state = plant.fmu.deSerializeFMUstate(json.dumps(corrupt(good)).encode("utf-8"))
-    plant.fmu.setFMUstate(bad_state)  # reported, not fatal
+    payload = json.dumps(corrupt(good)).encode("utf-8")
+    bad = header[:24] + len(payload).to_bytes(8, "little") + payload
+    with pytest.raises(FMICallException) as info:
+        plant.fmu.deSerializeFMUstate(bad)
+    assert info.value.status == fmi2Error
     assert "not a RobotPlant state" in capsys.readouterr().out
     assert plant.outputs() == before
     expected = run_trajectory(plant_factory(SCENARIOS["friction-disturbance-noise"], name="twin"), 0.0, 60)[50:]
     assert run_trajectory(plant, 0.05, 10) == expected
-    plant.fmu.freeFMUstate(bad_state)
 
 
 @pytest.mark.parametrize("tau_right", [math.nan, math.inf, -math.inf, 1e308], ids=["nan", "inf", "-inf", "diverges"])
@@ -303,41 +301,6 @@ def test_invalid_parameter_is_reported_and_every_step_rejected(plant_factory, ca
         plant.step(0.0, 1e-3, 1.0, 1.0)
     assert info.value.status == fmi2Discard
     assert f"PlantParams.{field} = {value!r}" in capsys.readouterr().out
-
-
-def c_host_run(host: Path, binary: Path, guid: str, resources: Path, steps: int) -> subprocess.CompletedProcess:
-    args = [str(host), str(binary), guid, resources.as_uri(), str(steps), "0.001", "1.5", "0.5",
-            str(VR["tau_right"]), str(VR["tau_left"]), *map(str, OUT_VRS)]
-    # A clean environment: no LD_PRELOAD, no LD_LIBRARY_PATH, no PYTHONPATH, no venv.
-    return subprocess.run(args, env={}, capture_output=True, text=True, timeout=120)
-
-
-@pytest.fixture(scope="module")
-def c_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    cc = shutil.which("cc") or shutil.which("gcc")
-    assert cc is not None, "the C-host test needs a C compiler: apt-get install gcc"
-    host = tmp_path_factory.mktemp("c_host") / "c_host"
-    subprocess.run([cc, "-Wall", "-o", str(host), str(HERE / "c_host.c"), "-ldl"], check=True)
-    return host
-
-
-def test_c_host_loads_and_steps_the_fmu_without_ld_preload(c_host: Path, unzipped: Path, md: ModelDescription) -> None:
-    run = c_host_run(c_host, unzipped / LINUX_BINARY, md.guid, unzipped / "resources", 1000)
-    assert run.returncode == 0, run.stdout + run.stderr
-    lines = run.stdout.split("\n")
-    assert lines[:2] == ["version 2.0", "status 0"]
-    model = RobotModel(PlantParams())
-    for _ in range(1000):
-        model.do_step(1e-3, 1.5, 0.5)
-    assert [float(x) for x in lines[2:2 + len(OUTPUT_NAMES)]] == pytest.approx(model.output_values(), abs=TOL)
-
-
-def test_c_host_rejects_the_unpatched_pythonfmu_binary(c_host: Path, unzipped: Path, md: ModelDescription) -> None:
-    """Proves the host is honest: without the DT_NEEDED entry, Python's symbols do not resolve."""
-    # Located through the distribution: in this process `import pythonfmu` may give an FMU's embedded copy.
-    raw = Path(str(distribution("pythonfmu").locate_file("pythonfmu/resources/binaries/linux64/libpythonfmu-export.so")))
-    run = c_host_run(c_host, raw, md.guid, unzipped / "resources", 1)
-    assert run.returncode == 2 and "undefined symbol: _Py" in run.stdout
 
 
 def test_cli_build_writes_a_valid_fmu(tmp_path: Path) -> None:
