@@ -19,8 +19,8 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import io
+import json
 import modulefinder
-import py_compile
 import re
 import shutil
 import subprocess
@@ -133,18 +133,29 @@ def _entry(name: str, mode: int = 0o644) -> zipfile.ZipInfo:
     return info
 
 
+_COMPILE = """
+import json, py_compile, sys
+for src, dst, name in json.load(sys.stdin):
+    py_compile.compile(src, cfile=dst, dfile=name, doraise=True,
+                       invalidation_mode=py_compile.PycInvalidationMode.UNCHECKED_HASH)
+"""
+"""Run in a fresh interpreter: marshal's output depends on the compiling process's state."""
+
+
 def stdlib_zip(python: EmbeddedPython, files: dict[str, Path]) -> bytes:
     """The zip on the embedded interpreter's sys.path: sources and unchecked-hash bytecode."""
     compile_pyc = importlib.util.MAGIC_NUMBER == _magic_of(python)
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z, tempfile.TemporaryDirectory(prefix="fmu_pyc_") as tmp:
+        pycs = {name: Path(tmp) / f"{i}.pyc" for i, name in enumerate(files)}
+        if compile_pyc:
+            jobs = [(str(files[name]), str(pyc), name) for name, pyc in pycs.items()]
+            subprocess.run([sys.executable, "-I", "-c", _COMPILE], input=json.dumps(jobs), text=True, check=True,
+                           env={"PYTHONHASHSEED": "0"})
         for name, path in files.items():
             z.writestr(_entry(name), path.read_bytes())
             if compile_pyc:
-                pyc = Path(tmp) / "x.pyc"
-                py_compile.compile(str(path), cfile=str(pyc), dfile=name, doraise=True,
-                                   invalidation_mode=py_compile.PycInvalidationMode.UNCHECKED_HASH)
-                z.writestr(_entry(name[:-3] + ".pyc"), pyc.read_bytes())
+                z.writestr(_entry(name[:-3] + ".pyc"), pycs[name].read_bytes())
     return buf.getvalue()
 
 

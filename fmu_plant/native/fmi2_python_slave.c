@@ -26,9 +26,28 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/random.h>
 #include <sys/stat.h>
+#include <time.h>
 
 #include "fmi2/fmi2Functions.h"
+
+/* libexpat.a (Debian 12, linked in for pyexpat) seeds its hash salt with arc4random_buf, which
+ * glibc has only since 2.36. This hidden definition binds that reference inside the binary, so
+ * the binary needs no glibc newer than 2.35 (Ubuntu 22.04). */
+void arc4random_buf(void *buf, size_t n) {
+    unsigned char *p = buf;
+    while (n > 0) {
+        ssize_t got = getrandom(p, n, 0);
+        if (got < 0 && errno == EINTR) continue;
+        if (got <= 0) { /* no getrandom (kernel < 3.17): a salt from the clock is still a salt */
+            for (size_t i = 0; i < n; i++) p[i] = (unsigned char)(clock() ^ (uintptr_t)p ^ (i * 131u));
+            return;
+        }
+        p += got;
+        n -= (size_t)got;
+    }
+}
 
 /* ---- FMI 2.0 co-simulation states (FMI 2.0.2, section 4.2.4) ------------------------------ */
 
