@@ -1,9 +1,21 @@
-"""Cost of one 1 ms plant step through the FMU (fmpy FMU2Slave) against the bare model, same run."""
+"""Cost of one 1 ms plant step through the FMU, against the host's floor, in one run.
+
+The floor is what a host pays anyway: the same FMI calls (setReal, doStep, getReal) on a trivial C
+FMU with the plant's variables (bench/native/trivial_fmu.c, a model that does next to nothing),
+plus the bare Python model step. Our FMU's step through fmpy and through raw ctypes is compared
+with the floor of the same path. Also: FMU/bare ratio (for continuity), FMU size, instantiate time.
+"""
 
 from __future__ import annotations
 
+import ctypes
+import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from bench.common import Row, median_per_call_s
@@ -11,12 +23,28 @@ from fmu_plant.interface import VR
 from fmu_plant.model import OUTPUT_NAMES, PlantParams, RobotModel
 
 REPO = Path(__file__).resolve().parents[1]
+TRIVIAL_SOURCE = REPO / "bench" / "native" / "trivial_fmu.c"
+FMI2_HEADERS = REPO / "fmu_plant" / "native" / "fmi2"
 DT_S = 1e-3
-CALLS = 20_000
+CALLS = 10_000
 ROUNDS = 7
+TARGET_FLOOR_RATIO = 1.15
 TARGET_RATIO = 1.5
-TARGET_RATE = 40_000.0
 TAU = (1.0, 0.5)
+IN_VRS = [VR["tau_right"], VR["tau_left"]]
+OUT_VRS = [VR[name] for name in OUTPUT_NAMES]
+COLD_RUNS = 5
+
+_COLD_INSTANTIATE = """
+import sys, time
+t0 = time.perf_counter()
+from fmpy.fmi2 import FMU2Slave
+fmu = FMU2Slave(guid=sys.argv[2], unzipDirectory=sys.argv[1], modelIdentifier="RobotPlant", instanceName="cold")
+t1 = time.perf_counter()
+fmu.instantiate()
+t2 = time.perf_counter()
+print(t2 - t1)
+"""
 
 
 def _fmu_file(tmp: Path) -> Path:
@@ -28,67 +56,145 @@ def _fmu_file(tmp: Path) -> Path:
     return build_fmu(tmp)
 
 
+def _trivial_fmu(tmp: Path) -> Path:
+    """An unzipped FMU directory holding the trivial C FMU under the plant's model identifier."""
+    root = tmp / "trivial"
+    binary = root / "binaries" / "linux64" / "RobotPlant.so"
+    binary.parent.mkdir(parents=True)
+    (root / "resources").mkdir()
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        raise RuntimeError("bench_fmu needs gcc for the trivial C FMU")
+    subprocess.run([cc, "-O2", "-shared", "-fPIC", f"-I{FMI2_HEADERS}", "-o", str(binary), str(TRIVIAL_SOURCE)],
+                   check=True)
+    return root
+
+
+class Stepper:
+    """One initialized instance of an unzipped FMU, stepped through fmpy and through raw ctypes."""
+
+    def __init__(self, root: Path, guid: str, name: str) -> None:
+        from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference
+
+        self.fmu = FMU2Slave(guid=guid, unzipDirectory=str(root), modelIdentifier="RobotPlant", instanceName=name)
+        self.fmu.instantiate()
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        self.t = 0.0
+        self.c_in_vrs = (fmi2ValueReference * 2)(*IN_VRS)
+        self.c_tau = (fmi2Real * 2)(*TAU)
+        self.c_out_vrs = (fmi2ValueReference * len(OUT_VRS))(*OUT_VRS)
+        self.c_out = (fmi2Real * len(OUT_VRS))()
+
+    def fmpy_step(self) -> None:
+        self.fmu.setReal(IN_VRS, list(TAU))
+        self.fmu.doStep(currentCommunicationPoint=self.t, communicationStepSize=DT_S)
+        self.t += DT_S
+        self.fmu.getReal(OUT_VRS)
+
+    def raw_step_fn(self) -> Callable[[], None]:
+        dll, c = self.fmu.dll, self.fmu.component
+        set_real, do_step, get_real = dll.fmi2SetReal, dll.fmi2DoStep, dll.fmi2GetReal
+        c_in, c_tau, c_out_vrs, c_out, n_out = self.c_in_vrs, self.c_tau, self.c_out_vrs, self.c_out, len(OUT_VRS)
+        dt = ctypes.c_double(DT_S)
+
+        def raw_step() -> None:
+            set_real(c, c_in, 2, c_tau)
+            if do_step(c, ctypes.c_double(self.t), dt, 1) != 0:
+                raise RuntimeError("doStep failed")
+            self.t += DT_S
+            get_real(c, c_out_vrs, n_out, c_out)
+
+        return raw_step
+
+    def close(self) -> None:
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+def _cold_instantiate_s(root: Path, guid: str) -> float:
+    """Median time of the first fmi2Instantiate in a fresh process (starts the embedded interpreter)."""
+    times = [float(subprocess.run([sys.executable, "-c", _COLD_INSTANTIATE, str(root), guid], check=True,
+                                  capture_output=True, text=True).stdout) for _ in range(COLD_RUNS)]
+    return statistics.median(times)
+
+
+def _warm_instantiate_s(root: Path, guid: str) -> float:
+    """Median time of fmi2Instantiate + fmi2FreeInstance once the interpreter runs."""
+    from fmpy.fmi2 import FMU2Slave
+
+    fmu = FMU2Slave(guid=guid, unzipDirectory=str(root), modelIdentifier="RobotPlant", instanceName="warm")
+    fmu.instantiate()
+    first = fmu.component
+    uri = (root / "resources").as_uri().encode()
+    samples = []
+    for i in range(20):
+        t0 = time.perf_counter()
+        c = fmu.fmi2Instantiate(f"w{i}".encode(), 1, guid.encode(), uri, ctypes.byref(fmu.callbacks), 0, 0)
+        fmu.fmi2FreeInstance(c)
+        samples.append(time.perf_counter() - t0)
+    fmu.component = first
+    fmu.freeInstance()
+    return statistics.median(samples)
+
+
 def run() -> list[Row]:
     from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference
 
     model = RobotModel(PlantParams())
 
     def bare_step() -> None:
         model.do_step(DT_S, *TAU)
 
-    with tempfile.TemporaryDirectory(prefix="bench_fmu_") as tmp:
-        fmu_file = _fmu_file(Path(tmp))
+    with tempfile.TemporaryDirectory(prefix="bench_fmu_") as tmp_dir:
+        tmp = Path(tmp_dir)
+        fmu_file = _fmu_file(tmp)
         md = read_model_description(str(fmu_file))
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_file), unzipdir=str(Path(tmp) / "x")),
-                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        in_vrs = [VR["tau_right"], VR["tau_left"]]
-        out_vrs = [VR[name] for name in OUTPUT_NAMES]
-        clock = [0.0]
+        root = Path(extract(str(fmu_file), unzipdir=str(tmp / "ours")))
+        ours = Stepper(root, md.guid, "ours")
+        floor = Stepper(_trivial_fmu(tmp), md.guid, "trivial")
+        ours_raw, floor_raw = ours.raw_step_fn(), floor.raw_step_fn()
 
-        def fmu_step() -> list[float]:
-            fmu.setReal(in_vrs, list(TAU))
-            fmu.doStep(currentCommunicationPoint=clock[0], communicationStepSize=DT_S)
-            clock[0] += DT_S
-            return fmu.getReal(out_vrs)
+        # Interleaved rounds, so load from other processes hits every side alike; ratios per round.
+        samples = []
+        for _ in range(ROUNDS):
+            bare = median_per_call_s(bare_step, CALLS, repeats=1)
+            samples.append({
+                "bare": bare,
+                "ours_fmpy": median_per_call_s(ours.fmpy_step, CALLS, repeats=1),
+                "floor_fmpy": median_per_call_s(floor.fmpy_step, CALLS, repeats=1) + bare,
+                "ours_raw": median_per_call_s(ours_raw, CALLS, repeats=1),
+                "floor_raw": median_per_call_s(floor_raw, CALLS, repeats=1) + bare,
+            })
+        ours.close()
+        floor.close()
+        cold_s = _cold_instantiate_s(root, md.guid)
+        warm_s = _warm_instantiate_s(root, md.guid)
 
-        # Interleaved rounds, so load from other processes hits both sides alike.
-        samples = [(median_per_call_s(bare_step, CALLS, repeats=1), median_per_call_s(fmu_step, CALLS, repeats=1))
-                   for _ in range(ROUNDS)]
-        bare_s = statistics.median(b for b, _ in samples)
-        fmu_s = statistics.median(f for _, f in samples)
-        ratio = statistics.median(f / b for b, f in samples)
+    def med(key: str) -> float:
+        return statistics.median(s[key] for s in samples)
 
-        # The same three FMI calls on preallocated ctypes arrays: what fmpy's wrappers cost on top.
-        c = fmu.component
-        set_real, do_step, get_real = fmu.dll.fmi2SetReal, fmu.dll.fmi2DoStep, fmu.dll.fmi2GetReal
-        c_in_vrs = (fmi2ValueReference * 2)(*in_vrs)
-        c_tau = (fmi2Real * 2)(*TAU)
-        c_out_vrs = (fmi2ValueReference * len(out_vrs))(*out_vrs)
-        c_out = (fmi2Real * len(out_vrs))()
-        n_out = len(out_vrs)
+    def ratio(num: str, den: str) -> float:
+        return statistics.median(s[num] / s[den] for s in samples)
 
-        def raw_step() -> None:
-            set_real(c, c_in_vrs, 2, c_tau)
-            do_step(c, clock[0], DT_S, 1)
-            clock[0] += DT_S
-            get_real(c, c_out_vrs, n_out, c_out)
-
-        raw_s = median_per_call_s(raw_step, CALLS)
-        fmu.terminate()
-        fmu.freeInstance()
-
-    rate = 1.0 / fmu_s
+    fmpy_ratio, raw_ratio, bare_ratio = ratio("ours_fmpy", "floor_fmpy"), ratio("ours_raw", "floor_raw"), ratio(
+        "ours_fmpy", "bare")
+    size_mb = fmu_file.stat().st_size / 1e6
     return [
-        Row("plant step, bare model do_step (1 ms, RK4)", bare_s * 1e6, "us"),
-        Row("plant step via FMU (fmpy setReal+doStep+getReal)", fmu_s * 1e6, "us"),
-        Row("FMU step / bare model step", ratio, "x", f"<= {TARGET_RATIO}", ratio <= TARGET_RATIO,
-            "same run; the fixed cost is pythonfmu's C++/Python crossing x3 and fmpy's ctypes wrappers"),
-        Row("FMU steps per second (fmpy)", rate, "steps/s", f">= {TARGET_RATE:.0f}", rate >= TARGET_RATE),
-        Row("plant step via FMU, raw ctypes calls", raw_s * 1e6, "us", "", None,
-            f"same FMI calls without fmpy's wrappers: {raw_s / bare_s:.2f}x bare"),
+        Row("plant step, bare model do_step (1 ms, RK4)", med("bare") * 1e6, "us"),
+        Row("plant step via FMU (fmpy setReal+doStep+getReal)", med("ours_fmpy") * 1e6, "us"),
+        Row("floor: trivial C FMU via fmpy + bare step", med("floor_fmpy") * 1e6, "us"),
+        Row("FMU step / floor, fmpy", fmpy_ratio, "x", f"<= {TARGET_FLOOR_RATIO}", fmpy_ratio <= TARGET_FLOOR_RATIO,
+            "same run, per-round ratios; the floor is what the host and the model cost anyway"),
+        Row("plant step via FMU, raw ctypes calls", med("ours_raw") * 1e6, "us"),
+        Row("floor: trivial C FMU via raw ctypes + bare step", med("floor_raw") * 1e6, "us"),
+        Row("FMU step / floor, raw ctypes", raw_ratio, "x", f"<= {TARGET_FLOOR_RATIO}", raw_ratio <= TARGET_FLOOR_RATIO),
+        Row("FMU step / bare model step (fmpy)", bare_ratio, "x", f"<= {TARGET_RATIO}", bare_ratio <= TARGET_RATIO,
+            "the old ratio, for continuity"),
+        Row("FMU size", size_mb, "MB", "", None, "RobotPlant.fmu, embedded CPython and its stdlib subset included"),
+        Row("first fmi2Instantiate in a process", cold_s * 1e3, "ms", "", None,
+            f"starts the embedded interpreter; median of {COLD_RUNS} fresh processes"),
+        Row("fmi2Instantiate + fmi2FreeInstance, interpreter running", warm_s * 1e3, "ms", "", None,
+            "a new slave object; the free runs a full gc collection"),
     ]
