@@ -69,7 +69,8 @@ def test_a_wrong_import_breaks_its_contract(tmp_path: Path, module: str, bad_imp
     root = _tree_copy(tmp_path)
     path = root / module
     source = path.read_text()
-    path.write_text(source.replace("from __future__ import annotations\n", f"from __future__ import annotations\n\n{bad_import}\n", 1))
+    future = "from __future__ import annotations\n"
+    path.write_text(source.replace(future, f"{future}\n{bad_import}\n", 1))
     result = _lint_imports(root)
     assert result.returncode != 0, result.stdout
     broken = [line for line in result.stdout.splitlines() if line.endswith("BROKEN")]
