@@ -6,7 +6,7 @@ matching the paper's Figures 2-11 and ``metrics.json`` (every assumption, per-co
 and, unless ``--no-sweep``, the same metrics for each reading of what the paper leaves open),
 plus ``readings.md`` (that sweep as a markdown table).
 
-The paper leaves open (notes, item 6): what "phi1 = 0.8, phi2 = 1.5, phi3 = 0.3" are (the initial
+The paper leaves open (docs/paper-notes.md, item 6): what "phi1 = 0.8, phi2 = 1.5, phi3 = 0.3" are (the initial
 estimates phi_hat(0), or the diagonal of Gamma, then with some other phi_hat(0)); Gamma otherwise;
 the reference's initial pose; d_hat(0) (Figure 4 suggests 0.2); friction, disturbance and the
 bound N (Figure 6's torques decay to zero: none). Each is an option here; the defaults are the
@@ -396,7 +396,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--d-hat-law",
         choices=["derived", "printed"],
         default=DEFAULT_READING.d_hat_law,
-        help="(29) as derived (notes item 1) or as printed",
+        help="(29) as derived (docs/paper-notes.md, item 1) or as printed",
     )
     p.add_argument("--no-sweep", action="store_true", help="skip the sweep over the readings")
     p.set_defaults(func=_run)

@@ -3,7 +3,7 @@
 Hot path: ``update`` is pure Python on floats (no numpy, no allocation beyond the returned
 NamedTuple), a few microseconds per call.
 
-Readings of the paper made here (see the notes, items 1 and 4):
+Readings of the paper made here (docs/paper-notes.md, items 1 and 4):
 
 * (29) as derived: ``d_hat' = -(1/a) e2 (k2 S - eta2)`` with ``S = e1 Z2r - e2 Z1r + e2 d_hat + e3``;
   the printed third term ``k2 e2 d_hat`` is available as ``d_hat_law="printed"`` for comparison only.
@@ -91,7 +91,7 @@ def kinematic_law(
 def d_hat_rate(kin: KinematicTerms, d_hat: float, eta2: float, k2: float, a: float, law: DHatLaw) -> float:
     """The d_hat adaptation (29): derived ``-(1/a) e2 (k2 S - eta2)``, or the printed variant.
 
-    With eta2 = 0 the derived law is (22) corrected as in the notes (item 1).
+    With eta2 = 0 the derived law is (22) corrected as in docs/paper-notes.md, item 1.
     """
     e2 = kin.e2
     if law == "derived":

@@ -224,7 +224,7 @@ class AdaptiveConfig:
 
     ``d_hat0_m`` and ``phi_hat0`` are the initial estimates d_hat(0) [m] and
     phi_hat(0) = (m, I, m d^2) estimates [kg, kg m^2, kg m^2]. ``d_hat_law`` selects (29) as derived
-    ("derived", see the notes, item 1) or as printed ("printed", third term k2 e2 d_hat; the
+    ("derived", see docs/paper-notes.md, item 1) or as printed ("printed", third term k2 e2 d_hat; the
     Lyapunov argument does not hold for it). ``tau_max_Nm`` saturates each wheel torque (inf = off).
     """
 
