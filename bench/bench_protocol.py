@@ -181,7 +181,7 @@ def _quantization_rows() -> list[Row]:
             pose = quantize(PoseMeasurement(meas.x_m, meas.y_m, meas.theta_rad))
             wheels = quantize(EncoderFeedback((meas.v_mps + R_m * meas.w_radps) / r_m, (meas.v_mps - R_m * meas.w_radps) / r_m))
             return Measurement.from_wheel_speeds(
-                pose.x_m, pose.y_m, pose.theta_rad, wheels.w_right_radps, wheels.w_left_radps, r_m, R_m
+                pose.x_m, pose.y_m, pose.theta_rad, wheels.wheel_speed_right_radps, wheels.wheel_speed_left_radps, r_m, R_m
             )
 
         return measure

@@ -13,6 +13,7 @@ Typical use::
 See docs/can-protocol.md for the frame layouts, rates, timeouts and the E2E rules.
 """
 
+from can_protocol.angles import unwrap_angle, wrap_angle
 from can_protocol.codec import MessageCodec, SignalLayout
 from can_protocol.e2e import E2EStatus, crc8_sae_j1850, next_counter, p01_crc
 from can_protocol.errors import ProtocolError
@@ -38,8 +39,6 @@ from can_protocol.protocol import (
     FrameSender,
     load_database,
     quantize,
-    unwrap_angle,
-    wrap_angle,
 )
 
 __all__ = [

@@ -12,8 +12,8 @@ Conversion rules (the same arithmetic as cantools, so the bytes are identical):
 
 - physical signals (scale != 1 or offset != 0): ``raw = round((value - offset) / scale)`` after
   saturating ``value`` to the DBC [minimum, maximum]; non-finite values are refused. Signals
-  with the DBC attribute ``AngleWrap = 1`` are first wrapped into [-pi, pi) (an angle is
-  periodic, not out of range). Decoding: ``raw * scale + offset``.
+  with the DBC attribute ``AngleWrap = 1`` are first wrapped into (-pi, pi]
+  (``can_protocol.angles.wrap_angle``; an angle is periodic, not out of range). Decoding: ``raw * scale + offset``.
 - discrete signals (scale 1, offset 0: states, flags): the value must be an ``int`` inside the
   DBC [minimum, maximum]; anything else is refused (saturating a state would forge another one).
 """
@@ -21,15 +21,16 @@ Conversion rules (the same arithmetic as cantools, so the bytes are identical):
 from __future__ import annotations
 
 import functools
-import math
 import numbers
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from cantools.database.can import Message as DbcMessage
 from cantools.database.can import Signal as DbcSignal
 
+from can_protocol.angles import wrap_angle
 from can_protocol.e2e import p01_check_constant, p01_seed, p01_word_format, p01_word_tables
 from can_protocol.errors import ProtocolError
 
@@ -37,7 +38,6 @@ CRC_SIGNAL = "crc"
 COUNTER_SIGNAL = "counter"
 DATA_ID_ATTRIBUTE = "E2E_DataID"
 ANGLE_WRAP_ATTRIBUTE = "AngleWrap"
-_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,7 +109,7 @@ def _raw_range(length: int, is_signed: bool) -> tuple[int, int]:
     return 0, (1 << length) - 1
 
 
-def _attribute(attributes: dict, name: str, default: int) -> int:
+def _attribute(attributes: dict[str, Any], name: str, default: int) -> int:
     attribute = attributes.get(name)
     return default if attribute is None else attribute.value
 
@@ -166,16 +166,16 @@ class MessageCodec:
         self.encode: Callable[[Sequence[float | int], int], bytes] = namespace["encode"]
         """encode(values, counter) -> payload: ``values`` in ``fields`` order, CRC filled in.
         Raises :class:`ProtocolError` for a non-finite physical value or an invalid discrete one."""
-        self.decode_values: Callable[[bytes], tuple[float | int, ...]] = namespace["decode_values"]
+        self.decode_values: Callable[[bytes | bytearray], tuple[float | int, ...]] = namespace["decode_values"]
         """decode_values(payload) -> values in ``fields`` order (payload of the DBC length; no E2E check)."""
-        self.decode_checked: Callable[[bytes], tuple[float | int, ...] | None] = namespace["decode_checked"]
+        self.decode_checked: Callable[[bytes | bytearray], tuple[float | int, ...] | None] = namespace["decode_checked"]
         """decode_checked(payload) -> values in ``fields`` order when byte 0 is the E2E P01 CRC of
         ``payload`` (of the DBC length), else None; the counter is not checked here."""
-        self.crc_ok: Callable[[bytes], bool] = namespace["crc_ok"]
+        self.crc_ok: Callable[[bytes | bytearray], bool] = namespace["crc_ok"]
         """crc_ok(payload) -> True when byte 0 is the E2E P01 CRC of ``payload`` (of the DBC length)."""
 
 
-def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayout]) -> tuple[str, dict]:
+def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayout]) -> tuple[str, dict[str, Any]]:
     """Source of ``encode``/``decode_values``/``decode_checked``/``crc_ok`` and the namespace it runs in.
 
     The frame is handled as its little-endian 16-bit words (``struct``): the words the E2E check
@@ -196,14 +196,13 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
     # extension is then free; its check-table index is negative, and Python's negative index
     # into the 2**width-entry table is the same entry as the unsigned word's.
     top_signed = any(lo.is_signed and not lo.big_endian and lo.shift + lo.length == 8 * length for lo in layouts)
-    namespace: dict = {
+    namespace: dict[str, Any] = {
         "_K": p01_check_constant(data_id, length),
         "_pack": struct.Struct(layout).pack,
         "_unsigned_words": struct.Struct(layout).unpack,
         "_words": struct.Struct(layout[:-1] + layout[-1].lower() if top_signed else layout).unpack,
         **{f"_W{j}": table for j, table in enumerate(tables)},
-        "_PI": math.pi,
-        "_TWO_PI": _TWO_PI,
+        "_wrap_angle": wrap_angle,
         "_real": functools.partial(_as_real, name),
         "_refusal": functools.partial(_refusal, name),
     }
@@ -235,7 +234,7 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
             if lo.wraps_angle:  # wrapping turns +-inf into NaN: refuse before, naming the value sent
                 enc += [
                     f"    if {v} - {v} != 0.0: raise _refusal(_name{i}, {v}, 'is not finite')",
-                    f"    {v} = ({v} + _PI) % _TWO_PI - _PI",
+                    f"    {v} = _wrap_angle({v})",
                 ]
             enc.append(f"    if not _lo{i} <= {v} <= _hi{i}: {v} = _saturate{i}({v})")  # NaN/inf raise there
             enc.append(

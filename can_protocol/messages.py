@@ -25,15 +25,15 @@ class TorqueCommand:
 class EncoderFeedback:
     """Wheel angular velocities [rad/s], drives -> controller (v = r (wR + wL)/2, w = r (wR - wL)/(2R))."""
 
-    w_right_radps: float
-    w_left_radps: float
+    wheel_speed_right_radps: float
+    wheel_speed_left_radps: float
 
 
 @dataclass(frozen=True, slots=True)
 class PoseMeasurement:
     """Pose q = (x, y, theta) of the mass center M [m, m, rad], localization -> controller.
 
-    theta goes on the bus wrapped to [-pi, pi); use :func:`can_protocol.unwrap_angle` on receipt.
+    theta goes on the bus wrapped to (-pi, pi]; use :func:`can_protocol.unwrap_angle` on receipt.
     """
 
     x_m: float

@@ -5,16 +5,16 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
-import math
 import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar, cast
 
 import can
 import cantools
 
+from can_protocol.angles import unwrap_angle
 from can_protocol.codec import MessageCodec
 from can_protocol.e2e import ACCEPTED_STATUSES, E2EStatus, P01Checker, next_counter
 from can_protocol.errors import ProtocolError
@@ -32,21 +32,9 @@ T = TypeVar("T")
 def load_database() -> cantools.database.can.Database:
     """The shipped DBC (``can_protocol/robot.dbc``), parsed by cantools (strict)."""
     text = resources.files("can_protocol").joinpath("robot.dbc").read_text(encoding="utf-8")
-    return cantools.database.load_string(text, database_format="dbc", strict=True)
-
-
-def wrap_angle(theta_rad: float) -> float:
-    """theta wrapped into [-pi, pi), as the pose frame carries it."""
-    return (theta_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def unwrap_angle(theta_prev_rad: float, theta_wrapped_rad: float) -> float:
-    """The angle equal to ``theta_wrapped_rad`` modulo 2 pi that is nearest to ``theta_prev_rad``.
-
-    The paper's heading error e3 = theta_r - theta needs a continuous theta; feeding each received
-    pose through this keeps it continuous as long as theta turns less than pi between two poses.
-    """
-    return theta_prev_rad + wrap_angle(theta_wrapped_rad - theta_prev_rad)
+    db = cantools.database.load_string(text, database_format="dbc", strict=True)
+    assert isinstance(db, cantools.database.can.Database)  # database_format="dbc"
+    return db
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,15 +125,15 @@ class CanProtocol:
         if codec is None:
             raise ProtocolError(f"{message_type.__name__} is not a message of this protocol")
         values = codec.decode_values(codec.encode(_values_getter(codec.fields)(msg), 0))
-        out = message_type(*values)
+        out: Any = message_type(*values)
         theta = getattr(msg, "theta_rad", None)
         if theta is not None:
             out = dataclasses.replace(out, theta_rad=unwrap_angle(theta, out.theta_rad))
-        return out
+        return cast(T, out)
 
 
 @functools.cache
-def _values_getter(fields: tuple[str, ...]) -> Callable[[object], tuple]:
+def _values_getter(fields: tuple[str, ...]) -> Callable[[object], tuple[Any, ...]]:
     """A function returning the ``fields`` of a message as a tuple (``attrgetter``, C speed)."""
     if len(fields) == 1:
         name = fields[0]
@@ -202,7 +190,7 @@ class FrameReceiver:
         self._routes = {}
         for t in protocol.message_types:
             codec = protocol.codec(t)
-            rejections = {s: Decoded(None, s, t) for s in E2EStatus if not s.accepted}  # immutable: shared
+            rejections: dict[E2EStatus, Decoded[Any]] = {s: Decoded(None, s, t) for s in E2EStatus if not s.accepted}  # shared
             self._routes[protocol.frame_id(t)] = (
                 t,
                 codec.decode_checked,
@@ -217,7 +205,7 @@ class FrameReceiver:
         for checker in self._checkers.values():
             checker.reset()
 
-    def decode(self, m: can.Message) -> Decoded | None:
+    def decode(self, m: can.Message) -> Decoded[Any] | None:
         if m.is_extended_id or m.is_remote_frame or m.is_error_frame:
             return None
         route = self._routes.get(m.arbitration_id)
@@ -234,6 +222,7 @@ class FrameReceiver:
         type_counts[status] += 1
         if status not in ACCEPTED_STATUSES:
             return rejections[status]
+        assert values is not None  # accepted: the CRC was right
         return Decoded(message_type(*values), status, message_type, checker.lost_data)
 
 

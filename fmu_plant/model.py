@@ -12,7 +12,7 @@ Model (SI units throughout; right wheel first):
       theta' = w
 
   v is the forward speed of C and w the yaw rate, so the wheel speeds are
-  w_right = (v + R w) / r and w_left = (v - R w) / r, and C = M - d (cos theta, sin theta).
+  wheel_speed_right = (v + R w) / r and wheel_speed_left = (v - R w) / r, and C = M - d (cos theta, sin theta).
 
 * reduced dynamics (16) ``M_bar V' + C_bar V = B_bar tau - F_bar - tau_d_bar`` with
   ``M_bar = diag(m, I - m d^2)``, ``C_bar = 0`` and ``B_bar = (1/r) [[1, 1], [R, -R]]``
@@ -46,8 +46,8 @@ OUTPUT_NAMES: tuple[str, ...] = (
     "omega",
     "x_c",
     "y_c",
-    "w_right",
-    "w_left",
+    "wheel_speed_right",
+    "wheel_speed_left",
     "phi_right",
     "phi_left",
 )
@@ -62,16 +62,24 @@ MAX_SUBSTEPS = 1_000_000
 so a host asking for a huge step size gets an error at once instead of a hang."""
 
 
+def _refuse(field: str, value: object, allowed: str) -> ValueError:
+    """The project's one message format (``controller_service.law.validation``, not importable
+    here: this module ships inside the FMU): ``<field> = <value> is out of range: allowed <allowed>``."""
+    return ValueError(f"{field} = {value!r} is out of range: allowed {allowed}")
+
+
 def _check_real(owner: str, name: str, value: object, lower: float, lower_open: bool, allow_inf: bool) -> None:
     """Raise ValueError unless ``value`` is a real number in the allowed range."""
-    parts = [f"{'>' if lower_open else '>='} {lower:g}"] if lower > -math.inf else []
-    parts.append("inf allowed" if allow_inf else "finite")
-    allowed = "allowed: " + ", ".join(parts)
+    bound = f" {'>' if lower_open else '>='} {lower:g}" if lower > -math.inf else ""
+    allowed = f"a finite number{bound}" + (" (inf = off)" if allow_inf else "")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{owner}.{name} = {value!r} is not a real number ({allowed})")
-    v = float(value)
-    if math.isnan(v) or (math.isinf(v) and not allow_inf) or v < lower or (lower_open and v == lower):
-        raise ValueError(f"{owner}.{name} = {value!r} is out of range ({allowed})")
+        raise _refuse(f"{owner}.{name}", value, allowed)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise _refuse(f"{owner}.{name}", value, allowed) from None
+    if math.isnan(v) or (math.isinf(v) and not (allow_inf and v > 0)) or v < lower or (lower_open and v == lower):
+        raise _refuse(f"{owner}.{name}", value, allowed)
 
 
 @dataclass(frozen=True)
@@ -143,12 +151,13 @@ class PlantParams:
             _check_real(owner, name, getattr(self, name), lower, lower_open, allow_inf)
         seed = self.dist_seed
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= _SEED_MAX:
-            raise ValueError(f"{owner}.dist_seed = {seed!r} is out of range (allowed: integer in [0, {_SEED_MAX}])")
+            raise _refuse(f"{owner}.dist_seed", seed, f"an integer in [0, {_SEED_MAX}]")
         md2 = self.m_kg * self.d_m * self.d_m
         if not self.I_kgm2 > md2:
-            raise ValueError(
-                f"{owner}.I_kgm2 = {self.I_kgm2!r} is out of range (allowed: > m_kg * d_m^2 = {md2:g},"
-                " so that M_bar = diag(m, I - m d^2) of (16) is positive definite)"
+            raise _refuse(
+                f"{owner}.I_kgm2",
+                self.I_kgm2,
+                f"> m_kg * d_m^2 = {md2:g}, so that M_bar = diag(m, I - m d^2) of (16) is positive definite",
             )
 
     @property
@@ -217,7 +226,7 @@ class RobotModel:
 
     def __init__(self, params: PlantParams, state: PlantState = PlantState(), t_s: float = 0.0) -> None:
         if not isinstance(params, PlantParams):
-            raise ValueError(f"params = {params!r} is not a PlantParams")
+            raise _refuse("params", params, "a PlantParams")
         self._p = params
         self.state = state
         self.t_s = t_s
@@ -239,7 +248,7 @@ class RobotModel:
     @state.setter
     def state(self, state: PlantState) -> None:
         if not isinstance(state, PlantState):
-            raise ValueError(f"state = {state!r} is not a PlantState")
+            raise _refuse("state", state, "a PlantState")
         _check_state(state)
         self._state = state
 
@@ -262,7 +271,7 @@ class RobotModel:
         if not (math.isfinite(tau_right_Nm) and math.isfinite(tau_left_Nm)):
             raise ValueError(f"torques ({tau_right_Nm!r}, {tau_left_Nm!r}) N.m must be finite")
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
-            raise ValueError(f"dt_s = {dt_s!r} is out of range (allowed: > 0, finite)")
+            raise _refuse("dt_s", dt_s, "a finite number > 0")
         p = self._p
         tau_max = p.tau_max_Nm
         tau_r = min(max(float(tau_right_Nm), -tau_max), tau_max)
@@ -299,10 +308,10 @@ class RobotModel:
             av = base_v
             aw = base_w
             if friction:
-                wr = (v + R * w) * inv_r
-                wl = (v - R * w) * inv_r
-                fr = visc * wr + coul * tanh(wr * inv_eps)
-                fl = visc * wl + coul * tanh(wl * inv_eps)
+                wheel_r = (v + R * w) * inv_r
+                wheel_l = (v - R * w) * inv_r
+                fr = visc * wheel_r + coul * tanh(wheel_r * inv_eps)
+                fl = visc * wheel_l + coul * tanh(wheel_l * inv_eps)
                 av -= (fr + fl) * inv_r * inv_m
                 aw -= R * (fr - fl) * inv_r * inv_ibar
             if wave:
@@ -323,9 +332,7 @@ class RobotModel:
 
         substeps = dt_s / max_step
         if not substeps <= MAX_SUBSTEPS:  # also catches the overflow to inf
-            raise ValueError(
-                f"dt_s = {dt_s!r} is out of range (allowed: <= {MAX_SUBSTEPS} * max_step_s = {MAX_SUBSTEPS * max_step:g} s)"
-            )
+            raise _refuse("dt_s", dt_s, f"<= {MAX_SUBSTEPS} * max_step_s = {MAX_SUBSTEPS * max_step:g} s")
         n = max(1, math.ceil(substeps - 1e-9))
         h = dt_s / n
         hh = 0.5 * h

@@ -50,7 +50,7 @@ def _assignment(text: str) -> tuple[str, Any]:
 def _add_drive_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("drive emulator and faults")
     g.add_argument("--cmd-timeout-s", type=float, help="command watchdog [s] (default: 2 control periods)")
-    g.add_argument("--tau-limit-Nm", type=float, default=float("inf"), help="drive torque limit per wheel [N.m]")
+    g.add_argument("--tau-max-Nm", type=float, default=float("inf"), help="drive torque limit per wheel [N.m]")
     g.add_argument("--pose-every", type=int, default=1, help="a pose frame every N cycles (default 1)")
     g.add_argument("--encoder-cpr", type=int, default=0, help="encoder counts per wheel revolution (0 = exact speeds)")
     g.add_argument("--speed-noise-std-radps", type=float, default=0.0, help="Gaussian noise on the wheel speeds [rad/s]")
@@ -67,7 +67,7 @@ def _add_drive_options(parser: argparse.ArgumentParser) -> None:
 
 def _drive_config(args: argparse.Namespace, scenario: Scenario) -> DriveConfig:
     overrides = {
-        "tau_limit_Nm": args.tau_limit_Nm,
+        "tau_max_Nm": args.tau_max_Nm,
         "pose_every_n_cycles": args.pose_every,
         "encoder_cpr": args.encoder_cpr,
         "speed_noise_std_radps": args.speed_noise_std_radps,

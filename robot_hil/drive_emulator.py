@@ -9,7 +9,7 @@ Each control cycle k the drive emulator
    long it listens being up to the clock (``robot_hil.clocks``);
 3. applies it the way a real drive would: zero torque when no valid command came within
    ``cmd_timeout_s`` (the watchdog; status FAULT with CMD_TIMEOUT), each wheel limited to
-   ``tau_limit_Nm`` (TORQUE_LIMITED);
+   ``tau_max_Nm`` (TORQUE_LIMITED);
 4. steps the FMU from t_k to t_k + T.
 
 Optional measurement and wire effects, all seeded: encoder quantization (``encoder_cpr``
@@ -43,6 +43,7 @@ from can_protocol import (
     PoseMeasurement,
     TorqueCommand,
 )
+from controller_service.law.validation import ValidationError, check, check_real
 from fmu_plant.model import PlantParams, PlantState
 from robot_hil.clocks import Clock
 from robot_hil.fmu import FmuPlant, PlantOutputs
@@ -54,10 +55,10 @@ TRACE_COLUMNS: tuple[str, ...] = (
     "theta_rad",
     "v_mps",
     "w_radps",
-    "w_right_radps",
-    "w_left_radps",
-    "meas_w_right_radps",
-    "meas_w_left_radps",
+    "wheel_speed_right_radps",
+    "wheel_speed_left_radps",
+    "meas_wheel_speed_right_radps",
+    "meas_wheel_speed_left_radps",
     "cmd_tau_right_Nm",
     "cmd_tau_left_Nm",
     "tau_right_Nm",
@@ -71,11 +72,6 @@ command, torque applied over [t_k, t_k + T], status, and the wall time from the 
 sent to its answer received (NaN without an answer in that cycle)."""
 
 
-def _check(owner: str, name: str, value: object, ok: bool, allowed: str) -> None:
-    if isinstance(value, bool) or not ok:
-        raise ValueError(f"{owner}.{name} = {value!r} is out of range (allowed: {allowed})")
-
-
 @dataclass(frozen=True)
 class DriveConfig:
     """How the emulated drives behave (SI units). Validated at construction."""
@@ -84,7 +80,7 @@ class DriveConfig:
     """T: the drive's cycle [s] (> 0)."""
     cmd_timeout_s: float
     """Watchdog: with no valid command for longer than this [s], the drive commands zero torque (> 0)."""
-    tau_limit_Nm: float = math.inf
+    tau_max_Nm: float = math.inf
     """Torque limit per wheel [N.m] (> 0, inf = off)."""
     pose_every_n_cycles: int = 1
     """A pose frame every n cycles (>= 1; 1 = every cycle, the HIL default)."""
@@ -102,21 +98,18 @@ class DriveConfig:
     """Seed of the noise and of the frame loss (>= 0)."""
 
     def __post_init__(self) -> None:
-        owner = type(self).__name__
-        for name in ("control_period_s", "cmd_timeout_s", "status_period_s"):
-            v = getattr(self, name)
-            _check(owner, name, v, isinstance(v, (int, float)) and math.isfinite(v) and v > 0, "> 0, finite")
-        v = self.tau_limit_Nm
-        _check(owner, "tau_limit_Nm", v, isinstance(v, (int, float)) and v > 0, "> 0 or inf")
-        for name, lower in (("pose_every_n_cycles", 1), ("delay_periods", 0), ("seed", 0)):
-            v = getattr(self, name)
-            _check(owner, name, v, isinstance(v, int) and v >= lower, f"integer >= {lower}")
-        v = self.encoder_cpr
-        _check(owner, "encoder_cpr", v, isinstance(v, int) and (v == 0 or v >= 4), "0 (off) or integer >= 4")
-        v = self.speed_noise_std_radps
-        _check(owner, "speed_noise_std_radps", v, isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, ">= 0")
-        v = self.loss_probability
-        _check(owner, "loss_probability", v, isinstance(v, (int, float)) and 0.0 <= v < 1.0, "[0, 1)")
+        try:
+            for name in ("control_period_s", "cmd_timeout_s", "status_period_s"):
+                check_real(name, getattr(self, name), 0.0, lo_open=True)
+            check_real("tau_max_Nm", self.tau_max_Nm, 0.0, lo_open=True, allow_inf=True)
+            for name, lower in (("pose_every_n_cycles", 1), ("delay_periods", 0), ("seed", 0)):
+                check_real(name, getattr(self, name), lower, integer=True)
+            cpr = self.encoder_cpr
+            check("encoder_cpr", cpr, type(cpr) is int and (cpr == 0 or cpr >= 4), "0 (off) or an integer >= 4")
+            check_real("speed_noise_std_radps", self.speed_noise_std_radps, 0.0)
+            check_real("loss_probability", self.loss_probability, 0.0, 1.0, hi_open=True)
+        except ValidationError as error:
+            raise error.within(type(self).__name__) from None
 
 
 @dataclass(frozen=True)
@@ -270,21 +263,24 @@ class DriveEmulator:
     # -- the drive ------------------------------------------------------------------------
     def _measure(self, out: PlantOutputs) -> tuple[float, float]:
         """Wheel speeds as the encoders report them [rad/s]."""
-        w_r, w_l = out.w_right_radps, out.w_left_radps
+        wheel_r, wheel_l = out.wheel_speed_right_radps, out.wheel_speed_left_radps
         if self._rad_per_count:
             q = self._rad_per_count
             T = self.config.control_period_s
             counts = (math.floor(out.phi_right_rad / q), math.floor(out.phi_left_rad / q))
             if self._counts_prev is None:  # a previous period at the present speed
-                self._counts_prev = (math.floor((out.phi_right_rad - w_r * T) / q), math.floor((out.phi_left_rad - w_l * T) / q))
-            w_r = (counts[0] - self._counts_prev[0]) * q / T
-            w_l = (counts[1] - self._counts_prev[1]) * q / T
+                self._counts_prev = (
+                    math.floor((out.phi_right_rad - wheel_r * T) / q),
+                    math.floor((out.phi_left_rad - wheel_l * T) / q),
+                )
+            wheel_r = (counts[0] - self._counts_prev[0]) * q / T
+            wheel_l = (counts[1] - self._counts_prev[1]) * q / T
             self._counts_prev = counts
         std = self.config.speed_noise_std_radps
         if std > 0.0:
-            w_r += self._rng_noise.gauss(0.0, std)
-            w_l += self._rng_noise.gauss(0.0, std)
-        return w_r, w_l
+            wheel_r += self._rng_noise.gauss(0.0, std)
+            wheel_l += self._rng_noise.gauss(0.0, std)
+        return wheel_r, wheel_l
 
     def _applied_torque(self, now_s: float) -> tuple[float, float, int, int]:
         """Watchdog and torque limits: (tau_right, tau_left, state, fault_flags) for this step."""
@@ -295,7 +291,7 @@ class DriveEmulator:
         # The tolerance keeps k*T - j*T == timeout (lockstep time) from tripping on rounding.
         if now_s - self._t_cmd_s > self.config.cmd_timeout_s + 1e-9:
             return 0.0, 0.0, DriveState.FAULT, flags | DriveFault.CMD_TIMEOUT
-        lim = self.config.tau_limit_Nm
+        lim = self.config.tau_max_Nm
         tau_r = min(max(self._cmd.tau_right_Nm, -lim), lim)
         tau_l = min(max(self._cmd.tau_left_Nm, -lim), lim)
         if tau_r != self._cmd.tau_right_Nm or tau_l != self._cmd.tau_left_Nm:
@@ -344,13 +340,13 @@ class DriveEmulator:
                     break
                 self._k = k
                 out = self._plant.outputs()
-                w_r, w_l = self._measure(out)
+                wheel_r, wheel_l = self._measure(out)
                 released = self._release_delayed(k)
                 if k % cfg.pose_every_n_cycles == 0:
                     self._transmit("PoseMeasurement", PoseMeasurement(out.x_m, out.y_m, out.theta_rad), k)
                 self._t_answer = None
                 t_sent = time.perf_counter()
-                sent = self._transmit("EncoderFeedback", EncoderFeedback(w_r, w_l), k)
+                sent = self._transmit("EncoderFeedback", EncoderFeedback(wheel_r, wheel_l), k)
                 clock.before_step(listen, k, T, sent or "EncoderFeedback" in released)
                 tau_r, tau_l, state, flags = self._applied_torque(clock.now_s(k, T))
                 failed = False
@@ -365,7 +361,9 @@ class DriveEmulator:
                 clock.after_step(listen, k, T)
                 latency = math.nan if self._t_answer is None else self._t_answer - t_sent
                 cmd = self._cmd
-                rows.append((k * T, *out[:7], w_r, w_l, cmd.tau_right_Nm, cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency))
+                rows.append(
+                    (k * T, *out[:7], wheel_r, wheel_l, cmd.tau_right_Nm, cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency)
+                )
                 if failed:
                     break
                 if on_cycle is not None:

@@ -32,13 +32,13 @@ class PlantOutputs(NamedTuple):
     theta_rad: float
     v_mps: float
     w_radps: float
-    w_right_radps: float
-    w_left_radps: float
+    wheel_speed_right_radps: float
+    wheel_speed_left_radps: float
     phi_right_rad: float
     phi_left_rad: float
 
 
-_OUTPUT_NAMES = ("x", "y", "theta", "v", "omega", "w_right", "w_left", "phi_right", "phi_left")
+_OUTPUT_NAMES = ("x", "y", "theta", "v", "omega", "wheel_speed_right", "wheel_speed_left", "phi_right", "phi_left")
 
 
 def _check(function: str, status: int) -> None:

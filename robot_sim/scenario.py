@@ -1,7 +1,8 @@
 """A closed-loop scenario: plant, initial state, reference, controller, control period, duration.
 
 Shared by the simulation, the paper reproduction, the service and the HIL rig. ``to_dict`` /
-``from_dict`` round-trip through TOML/JSON (unknown keys and bad values raise ``ValueError``).
+``from_dict`` round-trip through TOML/JSON (unknown keys and bad values raise
+``controller_service.law.validation.ValidationError`` naming the key's path).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from controller_service.law import (
     make_reference,
 )
 from controller_service.law.reference import ConstantInputReference, FigureEightReference
+from controller_service.law.validation import ValidationError, check_keys, check_real, check_table, check_vector
 from fmu_plant.model import PlantParams, PlantState
 
 Pose = tuple[float, float, float]
@@ -64,16 +66,11 @@ class Scenario:
 
     def __post_init__(self) -> None:
         for name in ("control_period_s", "duration_s"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r} is out of range: allowed finite > 0")
+            object.__setattr__(self, name, check_real(name, getattr(self, name), 0.0, lo_open=True))
         if self.reference_pose0 is not None:
-            pose = tuple(float(x) for x in self.reference_pose0)
-            if len(pose) != 3 or not all(math.isfinite(x) for x in pose):
-                raise ValueError(f"reference_pose0 = {self.reference_pose0!r} is out of range: allowed 3 finite numbers")
-            object.__setattr__(self, "reference_pose0", pose)
-        if self.reference_d_m is not None and not math.isfinite(self.reference_d_m):
-            raise ValueError(f"reference_d_m = {self.reference_d_m!r} is out of range: allowed finite or None")
+            object.__setattr__(self, "reference_pose0", check_vector("reference_pose0", self.reference_pose0, 3))
+        if self.reference_d_m is not None:
+            object.__setattr__(self, "reference_d_m", check_real("reference_d_m", self.reference_d_m))
         # Resolves and validates the kind and its config (raises ValueError naming the kind).
         object.__setattr__(self, "controller_config", self.resolved_controller_config())
         self.make_reference()
@@ -115,20 +112,17 @@ class Scenario:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Scenario:
         """Inverse of ``to_dict``; missing keys take the defaults, unknown keys raise ValueError."""
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"Scenario: unknown key(s) {unknown}; allowed {sorted(names)}")
+        check_keys(check_table("Scenario", data), [f.name for f in fields(cls)])
         kwargs = dict(data)
         for key, sub in (("plant", PlantParams), ("initial_state", PlantState)):
             if key in kwargs:
-                allowed = {f.name for f in fields(sub)}
-                bad = sorted(set(kwargs[key]) - allowed)
-                if bad:
-                    raise ValueError(f"Scenario.{key}: unknown key(s) {bad}; allowed {sorted(allowed)}")
+                check_keys(check_table(key, kwargs[key]), [f.name for f in fields(sub)], prefix=key)
                 kwargs[key] = sub(**kwargs[key])
         if isinstance(kwargs.get("controller_config"), Mapping):
-            kwargs["controller_config"] = controller_config(kwargs.get("controller", "adaptive"), kwargs["controller_config"])
+            try:
+                kwargs["controller_config"] = controller_config(kwargs.get("controller", "adaptive"), kwargs["controller_config"])
+            except ValidationError as error:
+                raise error.within("controller_config") from None
         if kwargs.get("reference_pose0") is not None:
             kwargs["reference_pose0"] = tuple(kwargs["reference_pose0"])
         return cls(**kwargs)
@@ -180,7 +174,7 @@ def scenario_preset(name: str, controller: str = "adaptive") -> Scenario:
     try:
         base = SCENARIO_PRESETS[name]
     except KeyError:
-        raise ValueError(f"scenario = {name!r} is out of range: allowed {sorted(SCENARIO_PRESETS)}") from None
+        raise ValidationError("scenario", name, "one of " + ", ".join(sorted(SCENARIO_PRESETS))) from None
     if base.plant == SMALL_ROBOT:
         controller_config(controller)  # validates the kind
         config = _SMALL_ROBOT_CONFIGS[controller]

@@ -27,6 +27,7 @@ from controller_service.law.params import (
 )
 from controller_service.law.reference import REFERENCE_PRESETS, Reference, make_reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample, TrackingController
+from controller_service.law.validation import ValidationError, check, check_choice
 
 CONFIG_TYPES: dict[str, type[AdaptiveConfig] | type[KnownOffsetConfig] | type[FierroLewisConfig]] = {
     "adaptive": AdaptiveConfig,
@@ -43,16 +44,13 @@ _CONTROLLERS: dict[str, Callable[[Any], TrackingController]] = {
 
 def controller_config(kind: str, config: ControllerConfig | Mapping[str, Any] | None = None) -> ControllerConfig:
     """The config object for ``kind``: ``config`` itself, parsed from a mapping (TOML/JSON), or the defaults."""
-    try:
-        cls = CONFIG_TYPES[kind]
-    except KeyError:
-        raise ValueError(f"controller kind = {kind!r} is out of range: allowed {sorted(CONFIG_TYPES)}") from None
+    check_choice("kind", kind, sorted(CONFIG_TYPES))
+    cls = CONFIG_TYPES[kind]
     if config is None:
         return cls()
     if isinstance(config, Mapping):
         return cls.from_dict(config)
-    if not isinstance(config, cls):
-        raise ValueError(f"controller config for kind {kind!r} must be a {cls.__name__}, got {type(config).__name__}")
+    check("config", config, isinstance(config, cls), f"a {cls.__name__} (kind {kind!r})")
     return config
 
 
@@ -85,6 +83,7 @@ __all__ = [
     "RobotGeometry",
     "RobustTerm",
     "TrackingController",
+    "ValidationError",
     "controller_config",
     "make_controller",
     "make_reference",

@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 from controller_service.law.params import AdaptiveConfig, DHatLaw, KnownOffsetConfig, Vector3
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample
+from controller_service.law.validation import ValidationError
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -154,7 +155,7 @@ class _CertaintyEquivalenceLaw:
         torque is not finite (e.g. a NaN measurement): a NaN torque never leaves the law.
         """
         if not 0.0 <= dt_s < math.inf:
-            raise ValueError(f"dt_s = {dt_s!r} is out of range: allowed finite >= 0")
+            raise ValidationError("dt_s", dt_s, "a finite number >= 0")
         x, y, th, v, w = meas
         d_hat = self._d_hat
         k1, k2 = self._k1, self._k2

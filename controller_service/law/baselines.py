@@ -14,6 +14,7 @@ import math
 from controller_service.law.adaptive import KnownOffsetController, kinematic_law, wrap_angle
 from controller_service.law.params import FierroLewisConfig
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample
+from controller_service.law.validation import ValidationError
 
 __all__ = ["FierroLewisController", "KnownOffsetController"]
 
@@ -46,7 +47,7 @@ class FierroLewisController:
     def update(self, ref: ReferenceSample, meas: Measurement, dt_s: float) -> ControlOutput:
         """Torque for this instant (``dt_s`` is checked but unused: no adaptation)."""
         if not 0.0 <= dt_s < math.inf:
-            raise ValueError(f"dt_s = {dt_s!r} is out of range: allowed finite >= 0")
+            raise ValidationError("dt_s", dt_s, "a finite number >= 0")
         cfg = self.config
         d = cfg.d_m
         x, y, th, v, w = meas

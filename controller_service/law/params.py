@@ -3,18 +3,29 @@
 Defaults are the paper's Section 4 (R = 0.75 m, r = 0.15 m, k1 = 2, k2 = 0.5, k3 = 2, k4 = 0.5,
 a = 1, d_hat(0) = 0.2 m as Figure 4 suggests, phi_hat(0) = (0.8, 1.5, 0.3) under the reading
 "the printed phi values are the initial estimates", Gamma = identity, no robust term, no saturation,
-no projection). A bad value raises ``ValueError`` naming the field, the value and the allowed range.
+no projection). A bad value raises ``ValidationError`` (a ``ValueError``,
+``controller_service.law.validation``) carrying the field's path, the value and the allowed range.
 
-Each config has ``from_dict`` (unknown keys raise ``ValueError``) and ``to_dict`` so that it
-round-trips through TOML/JSON.
+Each config has ``from_dict`` (unknown keys are refused the same way, by their path) and ``to_dict``
+so that it round-trips through TOML/JSON.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal, TypeVar
+
+from controller_service.law.validation import (
+    ValidationError,
+    check,
+    check_choice,
+    check_keys,
+    check_real,
+    check_table,
+    check_vector,
+)
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 Vector3 = tuple[float, float, float]
@@ -23,29 +34,23 @@ DHatLaw = Literal["derived", "printed"]
 IDENTITY3: Matrix3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
-def _check(name: str, value: float, ok: bool, allowed: str) -> None:
-    if not ok:
-        raise ValueError(f"{name} = {value!r} is out of range: allowed {allowed}")
+def _real(obj: object, name: str, lo: float = -math.inf, *, lo_open: bool = False, allow_inf: bool = False) -> None:
+    """Check the float field ``name`` of the frozen ``obj`` (the one range check) and store it as a float."""
+    object.__setattr__(obj, name, check_real(name, getattr(obj, name), lo, lo_open=lo_open, allow_inf=allow_inf))
 
 
-def _positive(name: str, value: float) -> None:
-    _check(name, value, isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0, "finite > 0")
+def _finite(name: str, value: object) -> float:
+    return float(check_real(name, value))
 
 
-def _non_negative(name: str, value: float) -> None:
-    _check(name, value, isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0, "finite >= 0")
+def _vector3(name: str, value: object) -> Vector3:
+    x0, x1, x2 = check_vector(name, value, 3)
+    return (x0, x1, x2)
 
 
-def _finite(name: str, value: float) -> None:
-    _check(name, value, isinstance(value, (int, float)) and math.isfinite(value), "finite")
-
-
-def _vector3(name: str, value: Sequence[float]) -> Vector3:
-    if len(value) != 3:
-        raise ValueError(f"{name} = {value!r} is out of range: allowed a sequence of 3 finite numbers")
-    for i, x in enumerate(value):
-        _finite(f"{name}[{i}]", x)
-    return (float(value[0]), float(value[1]), float(value[2]))
+def _instance(name: str, value: object, cls: type | tuple[type, ...]) -> None:
+    first = cls[0] if isinstance(cls, tuple) else cls
+    check(name, value, isinstance(value, cls), f"a table of {first.__name__} keys")
 
 
 def cholesky3(a: Matrix3) -> Matrix3 | None:
@@ -67,42 +72,44 @@ def cholesky3(a: Matrix3) -> Matrix3 | None:
     return ((l11, 0.0, 0.0), (l21, l22, 0.0), (l31, l32, math.sqrt(l33_sq)))
 
 
-def _gamma(value: Sequence[float] | Sequence[Sequence[float]]) -> Matrix3:
+def _gamma(value: object) -> Matrix3:
     """Gamma as a symmetric positive definite 3x3 matrix; a 3-vector means its diagonal."""
-    if len(value) == 3 and all(isinstance(x, (int, float)) for x in value):
-        diag = _vector3("gamma", value)  # type: ignore[arg-type]
-        rows: list[list[float]] = [[diag[i] if i == j else 0.0 for j in range(3)] for i in range(3)]
+    shape = "a 3x3 matrix or its 3-diagonal"
+    check("gamma", value, isinstance(value, (list, tuple)) and len(value) == 3, shape)
+    assert isinstance(value, (list, tuple))
+    if all(isinstance(x, (int, float)) for x in value):
+        diag = _vector3("gamma", value)
+        rows = [[diag[i] if i == j else 0.0 for j in range(3)] for i in range(3)]
     else:
-        if len(value) != 3 or any(len(row) != 3 for row in value):  # type: ignore[arg-type]
-            raise ValueError(f"gamma = {value!r} is out of range: allowed a 3x3 matrix or its 3-diagonal")
-        rows = [[float(x) for x in row] for row in value]  # type: ignore[union-attr]
-        for i in range(3):
-            for j in range(3):
-                _finite(f"gamma[{i}][{j}]", rows[i][j])
+        check("gamma", value, all(isinstance(row, (list, tuple)) and len(row) == 3 for row in value), shape)
+        rows = [[_finite(f"gamma[{i}][{j}]", x) for j, x in enumerate(row)] for i, row in enumerate(value)]
     for i in range(3):
         for j in range(i):
             scale = max(1.0, abs(rows[i][j]), abs(rows[j][i]))
-            if abs(rows[i][j] - rows[j][i]) > 1e-12 * scale:
-                raise ValueError(f"gamma = {value!r} is out of range: allowed a symmetric matrix")
-    matrix: Matrix3 = (tuple(rows[0]), tuple(rows[1]), tuple(rows[2]))  # type: ignore[assignment]
-    if cholesky3(matrix) is None:
-        raise ValueError(f"gamma = {value!r} is out of range: allowed a positive definite matrix")
+            check("gamma", value, abs(rows[i][j] - rows[j][i]) <= 1e-12 * scale, "a symmetric matrix")
+    matrix: Matrix3 = (
+        (rows[0][0], rows[0][1], rows[0][2]),
+        (rows[1][0], rows[1][1], rows[1][2]),
+        (rows[2][0], rows[2][1], rows[2][2]),
+    )
+    check("gamma", value, cholesky3(matrix) is not None, "a positive definite matrix")
     return matrix
 
 
 T = TypeVar("T")
 
 
-def _from_dict(cls: type[T], data: Mapping[str, Any], nested: Mapping[str, type] | None = None) -> T:
-    """Build a frozen config from a mapping; unknown keys raise ValueError naming them."""
-    names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown key(s) {unknown}; allowed {sorted(names)}")
-    kwargs = dict(data)
+def _from_dict(cls: type[T], data: object, nested: Mapping[str, type] | None = None) -> T:
+    """Build a frozen config from a table; errors name the field's path within ``data``."""
+    table = check_table(cls.__name__, data)
+    check_keys(table, [f.name for f in fields(cls)])  # type: ignore[arg-type]
+    kwargs = dict(table)
     for key, sub in (nested or {}).items():
-        if key in kwargs and isinstance(kwargs[key], Mapping):
-            kwargs[key] = sub.from_dict(kwargs[key])  # type: ignore[attr-defined]
+        if isinstance(kwargs.get(key), Mapping):
+            try:
+                kwargs[key] = sub.from_dict(kwargs[key])  # type: ignore[attr-defined]
+            except ValidationError as error:
+                raise error.within(key) from None
     return cls(**kwargs)
 
 
@@ -117,7 +124,8 @@ def _to_dict(obj: object) -> dict[str, Any]:
             return {k: plain(v) for k, v in x.items() if v is not None and v != math.inf}
         return x
 
-    return plain(asdict(obj))  # type: ignore[call-overload]
+    out: dict[str, Any] = plain(asdict(obj))  # type: ignore[call-overload]
+    return out
 
 
 @dataclass(frozen=True)
@@ -128,8 +136,8 @@ class RobotGeometry:
     R_m: float = 0.75
 
     def __post_init__(self) -> None:
-        _positive("r_m", self.r_m)
-        _positive("R_m", self.R_m)
+        _real(self, "r_m", 0.0, lo_open=True)
+        _real(self, "R_m", 0.0, lo_open=True)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RobotGeometry:
@@ -154,7 +162,7 @@ class AdaptiveGains:
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "k3", "k4", "a"):
-            _positive(name, getattr(self, name))
+            _real(self, name, 0.0, lo_open=True)
         object.__setattr__(self, "gamma", _gamma(self.gamma))
 
     @classmethod
@@ -178,7 +186,7 @@ class RobustTerm:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            _non_negative(f.name, getattr(self, f.name))
+            _real(self, f.name, 0.0)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RobustTerm:
@@ -199,23 +207,19 @@ class Projection:
     phi_max: Vector3 = (100.0, 50.0, 25.0)
 
     def __post_init__(self) -> None:
-        _finite("d_min_m", self.d_min_m)
-        _finite("d_max_m", self.d_max_m)
-        _check("d_max_m", self.d_max_m, self.d_max_m >= self.d_min_m, f">= d_min_m = {self.d_min_m}")
+        _real(self, "d_min_m")
+        _real(self, "d_max_m")
+        check("d_max_m", self.d_max_m, self.d_max_m >= self.d_min_m, f">= d_min_m = {self.d_min_m}")
         lo = _vector3("phi_min", self.phi_min)
         hi = _vector3("phi_max", self.phi_max)
         for i in range(3):
-            _check(f"phi_max[{i}]", hi[i], hi[i] >= lo[i], f">= phi_min[{i}] = {lo[i]}")
+            check(f"phi_max[{i}]", hi[i], hi[i] >= lo[i], f">= phi_min[{i}] = {lo[i]}")
         object.__setattr__(self, "phi_min", lo)
         object.__setattr__(self, "phi_max", hi)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Projection:
         return _from_dict(cls, data)
-
-
-def _tau_max(value: float) -> None:
-    _check("tau_max_Nm", value, isinstance(value, (int, float)) and value > 0.0 and not math.isnan(value), "> 0 (inf = off)")
 
 
 @dataclass(frozen=True)
@@ -238,16 +242,20 @@ class AdaptiveConfig:
     d_hat_law: DHatLaw = "derived"
 
     def __post_init__(self) -> None:
-        _finite("d_hat0_m", self.d_hat0_m)
+        _instance("geometry", self.geometry, RobotGeometry)
+        _instance("gains", self.gains, AdaptiveGains)
+        _instance("robust", self.robust, RobustTerm)
+        _instance("projection", self.projection, (Projection, type(None)))
+        _real(self, "d_hat0_m")
         object.__setattr__(self, "phi_hat0", _vector3("phi_hat0", self.phi_hat0))
-        _tau_max(self.tau_max_Nm)
-        _check("d_hat_law", self.d_hat_law, self.d_hat_law in ("derived", "printed"), "'derived' or 'printed'")
+        _real(self, "tau_max_Nm", 0.0, lo_open=True, allow_inf=True)
+        check_choice("d_hat_law", self.d_hat_law, ("derived", "printed"))
         if self.projection is not None:
             p = self.projection
-            _check("d_hat0_m", self.d_hat0_m, p.d_min_m <= self.d_hat0_m <= p.d_max_m, f"[{p.d_min_m}, {p.d_max_m}] (projection)")
+            check("d_hat0_m", self.d_hat0_m, p.d_min_m <= self.d_hat0_m <= p.d_max_m, f"[{p.d_min_m}, {p.d_max_m}] (projection)")
             for i in range(3):
                 x = self.phi_hat0[i]
-                _check(f"phi_hat0[{i}]", x, p.phi_min[i] <= x <= p.phi_max[i], f"[{p.phi_min[i]}, {p.phi_max[i]}] (projection)")
+                check(f"phi_hat0[{i}]", x, p.phi_min[i] <= x <= p.phi_max[i], f"[{p.phi_min[i]}, {p.phi_max[i]}] (projection)")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> AdaptiveConfig:
@@ -271,7 +279,8 @@ class KnownOffsetConfig:
     d_m: float = 0.25
 
     def __post_init__(self) -> None:
-        _finite("d_m", self.d_m)
+        _instance("law", self.law, AdaptiveConfig)
+        _real(self, "d_m")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> KnownOffsetConfig:
@@ -301,12 +310,13 @@ class FierroLewisConfig:
     tau_max_Nm: float = math.inf
 
     def __post_init__(self) -> None:
+        _instance("geometry", self.geometry, RobotGeometry)
         for name in ("m_kg", "I_kgm2", "kx", "ky", "kth", "k4_v", "k4_w"):
-            _positive(name, getattr(self, name))
-        _finite("d_m", self.d_m)
+            _real(self, name, 0.0, lo_open=True)
+        _real(self, "d_m")
         inertia = self.I_kgm2 - self.m_kg * self.d_m**2
-        _check("I_kgm2", self.I_kgm2, inertia > 0.0, f"> m d^2 = {self.m_kg * self.d_m**2}")
-        _tau_max(self.tau_max_Nm)
+        check("I_kgm2", self.I_kgm2, inertia > 0.0, f"> m d^2 = {self.m_kg * self.d_m**2}")
+        _real(self, "tau_max_Nm", 0.0, lo_open=True, allow_inf=True)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> FierroLewisConfig:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 from typing import Protocol
 
 from controller_service.law.types import ReferenceSample
+from controller_service.law.validation import check_choice, check_real
 
 
 class Reference(Protocol):
@@ -42,8 +43,7 @@ def _sample_from_axle(xc: float, yc: float, theta: float, v: float, w: float, dv
 
 def _check_finite(**values: float) -> None:
     for name, value in values.items():
-        if not math.isfinite(value):
-            raise ValueError(f"{name} = {value!r} is out of range: allowed finite")
+        check_real(name, value)
 
 
 @dataclass(frozen=True)
@@ -96,9 +96,7 @@ class FigureEightReference:
     def __post_init__(self) -> None:
         _check_finite(d_m=self.d_m, x0_m=self.x0_m, y0_m=self.y0_m, theta0_rad=self.theta0_rad)
         for name in ("half_width_m", "period_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r} is out of range: allowed finite > 0")
+            check_real(name, getattr(self, name), 0.0, lo_open=True)
 
     def sample(self, t_s: float) -> ReferenceSample:
         A = self.half_width_m
@@ -154,11 +152,8 @@ def make_reference(
     preset: str, d_m: float, pose0: tuple[float, float, float] | None = None
 ) -> ConstantInputReference | FigureEightReference:
     """The preset ``preset`` for a reference robot of offset ``d_m``, optionally placed at ``pose0``."""
-    try:
-        factory = REFERENCE_PRESETS[preset]
-    except KeyError:
-        raise ValueError(f"reference = {preset!r} is out of range: allowed {sorted(REFERENCE_PRESETS)}") from None
-    ref = factory(d_m)
+    check_choice("reference", preset, sorted(REFERENCE_PRESETS))
+    ref = REFERENCE_PRESETS[preset](d_m)
     if pose0 is None:
         return ref
     x0, y0, th0 = pose0

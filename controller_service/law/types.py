@@ -25,8 +25,8 @@ class Measurement(NamedTuple):
         x_m: float,
         y_m: float,
         theta_rad: float,
-        w_right_radps: float,
-        w_left_radps: float,
+        wheel_speed_right_radps: float,
+        wheel_speed_left_radps: float,
         r_m: float,
         R_m: float,
     ) -> Measurement:
@@ -35,8 +35,8 @@ class Measurement(NamedTuple):
             x_m,
             y_m,
             theta_rad,
-            0.5 * r_m * (w_right_radps + w_left_radps),
-            0.5 * r_m * (w_right_radps - w_left_radps) / R_m,
+            0.5 * r_m * (wheel_speed_right_radps + wheel_speed_left_radps),
+            0.5 * r_m * (wheel_speed_right_radps - wheel_speed_left_radps) / R_m,
         )
 
 

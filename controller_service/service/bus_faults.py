@@ -139,7 +139,8 @@ class BusHealth:
     def on_rx_failure(self, error: can.CanError, t_s: float) -> None:
         """Account for one failed receive (e.g. ENETDOWN once when the link goes down, ENODEV when
         the interface is gone), counted by errno name: a bus error, never raised."""
-        self.rx_failures[errno.errorcode.get(getattr(error, "error_code", None), type(error).__name__)] += 1
+        code = getattr(error, "error_code", None)
+        self.rx_failures[errno.errorcode.get(code, type(error).__name__) if isinstance(code, int) else type(error).__name__] += 1
         self.errors.add(t_s)
 
     def fault(self, t_s: float) -> str | None:

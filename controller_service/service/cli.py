@@ -16,18 +16,18 @@ import socket
 import sys
 import threading
 from pathlib import Path
-from typing import Any
 
 import can
 
-from controller_service.service.config import ConfigError, ServiceConfig
+from controller_service.law.validation import ValidationError
+from controller_service.service.config import ServiceConfig
 from controller_service.service.logs import configure_logging, log_event
 from controller_service.service.loop import ControlLoop
 
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
 
 
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Register ``run`` on the dispatcher's subparsers."""
     parser = subparsers.add_parser(
         "run",
@@ -61,8 +61,8 @@ def _with_overrides(config: ServiceConfig, args: argparse.Namespace) -> ServiceC
             bus=dataclasses.replace(config.bus, **bus),
             logging=dataclasses.replace(config.logging, **logs),
         )
-    except ConfigError as error:
-        raise error.within("bus" if error.key in bus else "logging") from None
+    except ValidationError as error:
+        raise error.within("bus" if error.field in bus else "logging") from None
 
 
 def _sd_notify(state: str) -> None:
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     """Load and validate the config, open the bus, run the loop until SIGTERM/SIGINT."""
     try:
         config = _with_overrides(ServiceConfig.from_toml(args.config), args)
-    except ConfigError as error:
+    except ValidationError as error:
         print(f"controller-service: config error: {error}", file=sys.stderr)
         return EXIT_CONFIG
     log = configure_logging(config.logging.format, config.logging.level)

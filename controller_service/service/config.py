@@ -1,15 +1,20 @@
 """Service configuration: a TOML file parsed into frozen, validated dataclasses.
 
 Every section and key is documented in ``packaging/service.toml``. Unknown sections and keys
-are errors, and so are wrong types and out-of-range values: ``ConfigError`` names the key
+are errors, and so are wrong types and out-of-range values: ``ValidationError``
+(``controller_service.law.validation``, the one error type of the project) names the key
 (``section.key``), the value and what is allowed. The ``[controller]`` table (minus ``kind``)
-is the law's own config (``controller_service.law.params``), validated by the law.
+is the law's own config (``controller_service.law.params``), validated by the law, whose errors
+carry the key's path within the table (the service prefixes ``controller.``).
+
+The file itself is refused unless it is a regular file of at most ``MAX_CONFIG_BYTES`` of UTF-8
+TOML (a FIFO would block the start, ``/dev/zero`` would be read until memory runs out).
 """
 
 from __future__ import annotations
 
-import math
-import re
+import os
+import stat
 import tomllib
 import types
 import typing
@@ -23,21 +28,21 @@ from can_protocol.e2e import MAX_DELTA_COUNTER_LIMIT
 from controller_service.law import CONFIG_TYPES, controller_config
 from controller_service.law.params import AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
 from controller_service.law.reference import REFERENCE_PRESETS
+from controller_service.law.validation import (
+    ValidationError,
+    check,
+    check_choice,
+    check_keys,
+    check_real,
+    check_table,
+)
 
 FRAME_LOG_SUFFIXES = (".log", ".asc", ".blf")
 LOG_LEVELS = ("debug", "info", "warning", "error")
-
-
-class ConfigError(ValueError):
-    """A bad configuration entry: ``key`` (dotted path), the offending ``value``, what is ``allowed``."""
-
-    def __init__(self, key: str, value: object, allowed: str) -> None:
-        self.key, self.value, self.allowed = key, value, allowed
-        super().__init__(f"config key '{key}' = {value!r} is not allowed: {allowed}")
-
-    def within(self, section: str) -> ConfigError:
-        """The same error with its key prefixed by ``section``."""
-        return ConfigError(f"{section}.{self.key}", self.value, self.allowed)
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest config file read [bytes]; the documented example is about 8 KiB."""
+CONFIG_FILE = "--config"
+"""The field name under which a problem with the config file itself (not one key) is reported."""
 
 
 def _type_ok(value: object, hint: Any) -> bool:
@@ -65,9 +70,7 @@ def _describe(hint: Any) -> str:
 
 
 def _in_range(key: str, value: float, lo: float, hi: float, lo_open: bool = False) -> None:
-    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        raise ConfigError(key, value, f"{'(' if lo_open else '['}{lo}, {hi}]")
+    check_real(key, value, lo, hi, lo_open=lo_open, integer=isinstance(value, int))
 
 
 class _Section:
@@ -79,27 +82,21 @@ class _Section:
         hints = typing.get_type_hints(type(self))
         for f in fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
-            if not _type_ok(value, hints[f.name]):
-                raise ConfigError(f.name, value, _describe(hints[f.name]))
-            if hints[f.name] is float and isinstance(value, int):
-                object.__setattr__(self, f.name, float(value))
+            check(f.name, value, _type_ok(value, hints[f.name]), _describe(hints[f.name]))
+            if hints[f.name] is float:
+                object.__setattr__(self, f.name, check_real(f.name, value, allow_inf=True))  # 10**400: refused
         self._check()
 
     def _check(self) -> None:
-        """Range checks of the section; raise ConfigError naming the field."""
+        """Range checks of the section; raise ValidationError naming the field."""
 
     @classmethod
     def from_table(cls, table: object) -> Any:
         """Build the section from its TOML table; errors are reported as ``NAME.key``."""
-        if not isinstance(table, Mapping):
-            raise ConfigError(cls.NAME, table, "a table")
-        names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-        for key in table:
-            if key not in names:
-                raise ConfigError(f"{cls.NAME}.{key}", table[key], f"unknown key; known keys: {', '.join(names)}")
+        check_keys(check_table(cls.NAME, table), [f.name for f in fields(cls)], prefix=cls.NAME)  # type: ignore[arg-type]
         try:
-            return cls(**table)
-        except ConfigError as error:
+            return cls(**table)  # type: ignore[arg-type]
+        except ValidationError as error:
             raise error.within(cls.NAME) from None
 
 
@@ -136,10 +133,11 @@ class ProtocolConfig(_Section):
 
     def _check(self) -> None:
         if self.base_id is not None:
+            _in_range("base_id", self.base_id, 0, 0x7FF)
             try:
                 CanProtocol(self.base_id)
             except ProtocolError as error:
-                raise ConfigError("base_id", self.base_id, str(error)) from None
+                raise ValidationError("base_id", self.base_id, str(error)) from None
         if self.max_delta_counter is not None:
             _in_range("max_delta_counter", self.max_delta_counter, 1, MAX_DELTA_COUNTER_LIMIT)
 
@@ -185,8 +183,7 @@ class ControlConfig(_Section):
         for name in ("reference_x0_m", "reference_y0_m", "reference_theta0_rad"):
             _in_range(name, getattr(self, name), -1e6, 1e6)
         _in_range("heartbeat_period_s", self.heartbeat_period_s, 0.001, 60.0)
-        if self.reference not in REFERENCE_PRESETS:
-            raise ConfigError("reference", self.reference, "one of " + ", ".join(sorted(REFERENCE_PRESETS)))
+        check_choice("reference", self.reference, sorted(REFERENCE_PRESETS))
 
 
 @dataclass(frozen=True)
@@ -249,43 +246,9 @@ class LoggingConfig(_Section):
     def _check(self) -> None:
         if self.status_interval_s != 0.0:
             _in_range("status_interval_s", self.status_interval_s, 0.01, 86400.0)
-        if self.frame_log is not None and Path(self.frame_log).suffix.lower() not in FRAME_LOG_SUFFIXES:
-            raise ConfigError("frame_log", self.frame_log, "a path ending in " + ", ".join(FRAME_LOG_SUFFIXES))
-
-
-_LAW_UNKNOWN = re.compile(r"unknown key\(s\) \[([^\]]*)\]")
-_LAW_FIELD = re.compile(r"^([A-Za-z_]\w*)((?:\[\d+\])*) = ")
-
-
-def _find_key(table: Mapping[str, Any], name: str, prefix: str) -> str | None:
-    """Dotted path of the first key called ``name`` in a nested table."""
-    for key, value in table.items():
-        if key == name:
-            return f"{prefix}.{key}"
-        if isinstance(value, Mapping):
-            found = _find_key(value, name, f"{prefix}.{key}")
-            if found is not None:
-                return found
-    return None
-
-
-def _law_error(table: Mapping[str, Any], error: Exception) -> ConfigError:
-    """Map the law's ValueError/TypeError to a ConfigError keyed by the offending field's path."""
-    message = str(error)
-    unknown = _LAW_UNKNOWN.search(message)
-    name = unknown.group(1).split(",")[0].strip(" '\"") if unknown else None
-    if name is None and (m := _LAW_FIELD.match(message)):
-        name = m.group(1)
-    path = _find_key(table, name, "controller") if name else None
-    value = _lookup(table, path) if path else table
-    return ConfigError(path or "controller", value, message)
-
-
-def _lookup(table: Mapping[str, Any], path: str) -> Any:
-    value: Any = table
-    for part in path.split(".")[1:]:
-        value = value[part]
-    return value
+        if self.frame_log is not None:
+            ok = "\0" not in self.frame_log and Path(self.frame_log).suffix.lower() in FRAME_LOG_SUFFIXES
+            check("frame_log", self.frame_log, ok, "a path ending in " + ", ".join(FRAME_LOG_SUFFIXES))
 
 
 @dataclass(frozen=True)
@@ -306,15 +269,16 @@ class ServiceConfig:
     }
 
     def __post_init__(self) -> None:
-        if self.controller_kind not in CONFIG_TYPES:
-            raise ConfigError("controller.kind", self.controller_kind, "one of " + ", ".join(CONFIG_TYPES))
+        check_choice("controller.kind", self.controller_kind, CONFIG_TYPES)
         expected = CONFIG_TYPES[self.controller_kind]
-        if not isinstance(self.controller, expected):
-            raise ConfigError("controller", type(self.controller).__name__, f"a {expected.__name__}")
-        if self.safety.feedback_timeout_s < self.control.period_s:
-            raise ConfigError(
-                "safety.feedback_timeout_s", self.safety.feedback_timeout_s, f">= control.period_s = {self.control.period_s}"
-            )
+        check("controller", self.controller, isinstance(self.controller, expected), f"a {expected.__name__}")
+        timeout_s = self.safety.feedback_timeout_s
+        check(
+            "safety.feedback_timeout_s",
+            timeout_s,
+            timeout_s >= self.control.period_s,
+            f">= control.period_s = {self.control.period_s}",
+        )
 
     @property
     def geometry(self) -> RobotGeometry:
@@ -329,33 +293,60 @@ class ServiceConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ServiceConfig:
-        """Build from a parsed TOML document; raises ConfigError naming the first bad key."""
-        known = [*cls.SECTIONS, "controller"]
-        for key in data:
-            if key not in known:
-                raise ConfigError(key, data[key], f"unknown section; known sections: {', '.join(known)}")
+        """Build from a parsed TOML document; raises ValidationError naming the first bad key."""
+        check_keys(check_table(CONFIG_FILE, data), [*cls.SECTIONS, "controller"])
         sections = {name: section.from_table(data[name]) for name, section in cls.SECTIONS.items() if name in data}
-        table = data.get("controller", {})
-        if not isinstance(table, Mapping):
-            raise ConfigError("controller", table, "a table")
-        law_table = {k: v for k, v in table.items() if k != "kind"}
+        table = check_table("controller", data.get("controller", {}))
         kind = table.get("kind", "adaptive")
-        if kind not in CONFIG_TYPES:
-            raise ConfigError("controller.kind", kind, "one of " + ", ".join(CONFIG_TYPES))
+        check_choice("controller.kind", kind, CONFIG_TYPES)
         try:
-            law_config = controller_config(kind, law_table)
-        except (ValueError, TypeError) as error:
-            raise _law_error(law_table, error) from None
+            law_config = controller_config(kind, {k: v for k, v in table.items() if k != "kind"})
+        except ValidationError as error:
+            raise error.within("controller") from None
         return cls(controller_kind=kind, controller=law_config, **sections)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ServiceConfig:
-        """Read and validate a TOML file; an unreadable or malformed file is a ConfigError too."""
+        """Read and validate a TOML file; a file that is not a small regular UTF-8 TOML file is
+        refused as ``--config`` (never blocks on a FIFO nor reads a device without end)."""
+        return cls.from_dict(read_toml(path))
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The parsed TOML document at ``path``; any problem with the file is a ValidationError of ``--config``."""
+    name = str(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+    except (OSError, ValueError) as error:  # ValueError: a NUL in the path
+        raise ValidationError(CONFIG_FILE, name, f"a readable TOML file ({getattr(error, 'strerror', None) or error})") from None
+    with os.fdopen(fd, "rb") as f:
+        mode = os.fstat(fd).st_mode
+        check(CONFIG_FILE, name, stat.S_ISREG(mode), f"a regular file (this is a {_file_kind(mode)})")
         try:
-            with open(path, "rb") as f:
-                data = tomllib.load(f)
+            raw = f.read(MAX_CONFIG_BYTES + 1)
         except OSError as error:
-            raise ConfigError("--config", str(path), f"a readable TOML file ({error.strerror})") from None
-        except tomllib.TOMLDecodeError as error:
-            raise ConfigError("--config", str(path), f"valid TOML ({error})") from None
-        return cls.from_dict(data)
+            raise ValidationError(CONFIG_FILE, name, f"a readable TOML file ({error.strerror})") from None
+    check(CONFIG_FILE, name, len(raw) <= MAX_CONFIG_BYTES, f"a file of at most {MAX_CONFIG_BYTES} bytes")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ValidationError(CONFIG_FILE, name, f"UTF-8 text (byte {raw[error.start]:#04x} at offset {error.start})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ValidationError(CONFIG_FILE, name, f"valid TOML ({error})") from None
+    except RecursionError:
+        raise ValidationError(CONFIG_FILE, name, "valid TOML nested less deeply (arrays or tables)") from None
+
+
+def _file_kind(mode: int) -> str:
+    for test, kind in (
+        (stat.S_ISDIR, "directory"),
+        (stat.S_ISFIFO, "FIFO"),
+        (stat.S_ISCHR, "character device"),
+        (stat.S_ISBLK, "block device"),
+        (stat.S_ISSOCK, "socket"),
+    ):
+        if test(mode):
+            return kind
+    return "special file"

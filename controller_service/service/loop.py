@@ -48,7 +48,7 @@ from typing import Any
 import can
 
 from can_protocol import CanProtocol, ControllerHeartbeat, DriveStatus, EncoderFeedback, PoseMeasurement, TorqueCommand
-from can_protocol.messages import DriveFault, DriveState
+from can_protocol.messages import ControllerState, DriveFault, DriveState, StopReason
 from controller_service.law import make_controller, make_reference
 from controller_service.law.reference import Reference
 from controller_service.law.types import ControlOutput, Measurement, TrackingController
@@ -56,7 +56,7 @@ from controller_service.service.bus_faults import BusHealth, ErrorFrame
 from controller_service.service.config import ServiceConfig
 from controller_service.service.logs import LOGGER_NAME, log_event
 from controller_service.service.odometry import Pose, PoseEstimator
-from controller_service.service.states import ControllerState, StateMachine, StopReason, Transition
+from controller_service.service.states import StateMachine, Transition
 from controller_service.service.stats import LoopTimes, WindowCounter
 
 # Upper bound of one blocking receive, so that a stop request is seen within this time.
@@ -227,9 +227,9 @@ class ControlLoop:
         self._encoder_seen = True
         self._last_encoder_s = now
         clock_running, self._clock_running = self._clock_running, False
-        w_right, w_left = feedback.w_right_radps, feedback.w_left_radps
-        v = 0.5 * self._r_m * (w_right + w_left)
-        w = 0.5 * self._r_m * (w_right - w_left) / self._R_m
+        wheel_speed_right, wheel_speed_left = feedback.wheel_speed_right_radps, feedback.wheel_speed_left_radps
+        v = 0.5 * self._r_m * (wheel_speed_right + wheel_speed_left)
+        w = 0.5 * self._r_m * (wheel_speed_right - wheel_speed_left) / self._R_m
         pose = self.estimator.advance(v, w, elapsed_s, self._d_hat_m)
         if pose is None:
             self.incomplete_sets += 1

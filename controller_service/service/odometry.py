@@ -26,6 +26,8 @@ from __future__ import annotations
 import math
 from typing import Literal, NamedTuple, Protocol
 
+from can_protocol import unwrap_angle
+
 PoseSource = Literal["frames", "odometry"]
 
 # Below this |w dt| the arc integral uses its series expansion (sin(x)/x = 1 - x^2/6 + ...).
@@ -77,7 +79,7 @@ def axle_center(m: Pose, d_m: float) -> Pose:
 class PoseEstimator:
     """Pose of M at each feedback set, from pose frames plus odometry, or odometry alone.
 
-    Pose frames carry theta wrapped to [-pi, pi); the estimator keeps a continuous heading (the
+    Pose frames carry theta wrapped to (-pi, pi]; the estimator keeps a continuous heading (the
     law's e3 = theta - theta_r compares it with an unbounded reference heading) by unwrapping
     each frame next to the propagated heading, the first one next to ``initial_theta_hint_rad``
     (the reference's initial heading). The speeds are integrated with the trapezoidal rule: between two feedback sets the body
@@ -130,7 +132,7 @@ class PoseEstimator:
         if self._pending is not None:
             frame, self._pending = self._pending, None
             near = self._axle.theta_rad if self._axle is not None else self.theta_hint_rad
-            m = Pose(frame.x_m, frame.y_m, near + math.remainder(frame.theta_rad - near, 2.0 * math.pi))
+            m = Pose(frame.x_m, frame.y_m, unwrap_angle(near, frame.theta_rad))
             self._axle = axle_center(m, d_hat_m)
             self._since_frame_s = 0.0
             return m

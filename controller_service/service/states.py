@@ -67,6 +67,10 @@ class StateMachine:
             self._on_transition(transition)
 
     @property
+    def running(self) -> bool:
+        return self.state is ControllerState.RUNNING
+
+    @property
     def can_recover(self) -> bool:
         """True when valid feedback can bring the current SAFE_STOP back to RUNNING."""
         return self.allow_recovery and self.reason not in LATCHING_REASONS
@@ -83,13 +87,13 @@ class StateMachine:
             return False
         if self.state is ControllerState.INIT:
             self._go(ControllerState.RUNNING, StopReason.NONE, t_s)
-            return self.state is ControllerState.RUNNING  # the callback (heartbeat send) may have faulted
+            return self.running  # the callback (heartbeat send) may have faulted
         if not self.can_recover:
             return False
         self._healthy_sets += 1
         if self._healthy_sets >= self.recovery_sets:
             self._go(ControllerState.RUNNING, StopReason.NONE, t_s)
-            return self.state is ControllerState.RUNNING  # the callback (heartbeat send) may have faulted
+            return self.running  # the callback (heartbeat send) may have faulted
         return False
 
     def on_incomplete_set(self) -> None:

@@ -45,7 +45,7 @@ def test_cantools_cli_decodes_a_python_can_log(tmp_path: Path) -> None:
         assert decoded["tau_right_Nm"] == pytest.approx(command.tau_right_Nm, abs=5e-5)
         assert decoded["tau_left_Nm"] == pytest.approx(command.tau_left_Nm, abs=5e-5)
     encoder = [_signals(line) for line in lines if "EncoderFeedback(" in line]
-    assert [e["w_left_radps"] for e in encoder] == pytest.approx([16.6667 - k for k in range(20)], abs=5e-5)
+    assert [e["wheel_speed_left_radps"] for e in encoder] == pytest.approx([16.6667 - k for k in range(20)], abs=5e-5)
     (pose,) = [_signals(line) for line in lines if "PoseMeasurement(" in line]
     assert (pose["x_m"], pose["y_m"]) == pytest.approx((-12.345, 250.5))
     assert pose["theta_rad"] == pytest.approx(7.0 - 2 * math.pi, abs=2e-4)

@@ -25,6 +25,7 @@ from can_protocol import (
     TorqueCommand,
     load_database,
     p01_crc,
+    wrap_angle,
 )
 
 PROTO = CanProtocol()
@@ -38,7 +39,7 @@ def _dbc_message(message_type: type) -> cantools.database.can.Message:
 def _expected_on_wire(signal: cantools.database.can.Signal, value: float | int) -> float | int:
     """What the DBC says a sender puts on the bus for ``value``: wrapped angle, saturated."""
     if signal.dbc.attributes.get("AngleWrap") is not None and signal.dbc.attributes["AngleWrap"].value:
-        value = (value + math.pi) % (2 * math.pi) - math.pi
+        value = wrap_angle(value)
     return min(max(value, signal.minimum), signal.maximum)
 
 

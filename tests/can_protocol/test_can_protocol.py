@@ -82,7 +82,7 @@ def test_shifted_database_decodes_shifted_frames() -> None:
     proto = CanProtocol(0x300)
     frame = proto.sender().encode(SAMPLES[EncoderFeedback])
     decoded = proto.database().decode_message(frame.arbitration_id, bytes(frame.data))
-    assert decoded["w_right_radps"] == pytest.approx(116.6667)
+    assert decoded["wheel_speed_right_radps"] == pytest.approx(116.6667)
 
 
 @pytest.mark.parametrize("message_type", MESSAGE_TYPES, ids=lambda t: t.__name__)

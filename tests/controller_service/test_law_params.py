@@ -82,13 +82,13 @@ def test_config_with_projection_and_saturation_round_trips() -> None:
 
 
 def test_unknown_keys_and_kinds_are_rejected() -> None:
-    with pytest.raises(ValueError, match="unknown key"):
+    with pytest.raises(ValueError, match="known keys"):
         AdaptiveConfig.from_dict({"k1": 2.0})
-    with pytest.raises(ValueError, match="unknown key"):
+    with pytest.raises(ValueError, match="known keys"):
         AdaptiveConfig.from_dict({"gains": {"k5": 1.0}})
-    with pytest.raises(ValueError, match="controller kind"):
+    with pytest.raises(ValueError, match="kind = "):
         make_controller("pid")
-    with pytest.raises(ValueError, match="must be a FierroLewisConfig"):
+    with pytest.raises(ValueError, match="a FierroLewisConfig"):
         make_controller("fierro-lewis", AdaptiveConfig())
 
 
@@ -105,7 +105,7 @@ def test_scenario_validation() -> None:
         Scenario(control_period_s=0.0)
     with pytest.raises(ValueError, match="reference"):
         Scenario(reference="square")
-    with pytest.raises(ValueError, match="unknown key"):
+    with pytest.raises(ValueError, match="known keys"):
         Scenario.from_dict({"plant": {"mass": 3.0}})
-    with pytest.raises(ValueError, match="controller kind"):
+    with pytest.raises(ValueError, match="kind = "):
         Scenario(controller="pid")

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+import can_protocol
 from controller_service.law import REFERENCE_PRESETS, make_reference
 from controller_service.law.adaptive import wrap_angle
 from controller_service.law.reference import ConstantInputReference, FigureEightReference
@@ -80,9 +84,20 @@ def test_bad_reference_values() -> None:
         make_reference("spiral", 0.1)
 
 
-@pytest.mark.parametrize("angle", [0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 7.0, -7.0, 1000.1])
-def test_wrap_angle_lands_in_half_open_interval(angle: float) -> None:
-    wrapped = wrap_angle(angle)
+WRAPS = {"law": wrap_angle, "protocol": can_protocol.wrap_angle}
+
+
+@pytest.mark.parametrize("wrap", WRAPS.values(), ids=WRAPS.keys())
+@pytest.mark.parametrize("angle", [0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 7.0, -7.0, 1000.1, -5e-324])
+def test_wrap_angle_lands_in_half_open_interval(wrap: Callable[[float], float], angle: float) -> None:
+    wrapped = wrap(angle)
     assert -math.pi < wrapped <= math.pi
     assert math.cos(wrapped) == pytest.approx(math.cos(angle), abs=1e-12)
     assert math.sin(wrapped) == pytest.approx(math.sin(angle), abs=1e-12)
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.floats(allow_nan=False, allow_infinity=False))
+def test_law_and_protocol_wrap_angles_mean_the_same(angle: float) -> None:
+    """One meaning of wrap_angle, (-pi, pi]: the law may not import the protocol nor the protocol the law."""
+    assert wrap_angle(angle) == can_protocol.wrap_angle(angle)

@@ -85,14 +85,14 @@ def test_constant_velocity_moves_mass_center_on_circle(v0: float, w0: float, the
 
 @pytest.mark.parametrize("state", [PlantState(), PlantState(1.0, -2.0, 0.7, 3.0, -0.4, 5.0, 6.0)])
 def test_outputs_relate_c_m_and_wheel_speeds(state: PlantState) -> None:
-    """M = C + d (cos theta, sin theta); w_right/left = (v +- R w) / r; names follow OUTPUT_NAMES."""
+    """M = C + d (cos theta, sin theta); wheel_speed_right/left = (v +- R w) / r; names follow OUTPUT_NAMES."""
     p = PlantParams()
     out = RobotModel(p, state).outputs()
     assert tuple(out) == OUTPUT_NAMES
     assert out["x"] == pytest.approx(out["x_c"] + p.d_m * math.cos(state.theta_rad), abs=1e-12)
     assert out["y"] == pytest.approx(out["y_c"] + p.d_m * math.sin(state.theta_rad), abs=1e-12)
-    assert out["w_right"] == pytest.approx((state.v_mps + p.R_m * state.w_radps) / p.r_m, abs=1e-12)
-    assert out["w_left"] == pytest.approx((state.v_mps - p.R_m * state.w_radps) / p.r_m, abs=1e-12)
+    assert out["wheel_speed_right"] == pytest.approx((state.v_mps + p.R_m * state.w_radps) / p.r_m, abs=1e-12)
+    assert out["wheel_speed_left"] == pytest.approx((state.v_mps - p.R_m * state.w_radps) / p.r_m, abs=1e-12)
     assert (out["phi_right"], out["phi_left"]) == (state.phi_right_rad, state.phi_left_rad)
 
 

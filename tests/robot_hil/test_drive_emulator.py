@@ -129,7 +129,9 @@ def test_fmu_plant_matches_the_python_model(fmu_path: Path) -> None:
             model.do_step(T, *tau)
         out = fmu.outputs()
     expected = model.outputs()
-    for name, value in zip(("x", "y", "theta", "v", "omega", "w_right", "w_left", "phi_right", "phi_left"), out):
+    for name, value in zip(
+        ("x", "y", "theta", "v", "omega", "wheel_speed_right", "wheel_speed_left", "phi_right", "phi_left"), out
+    ):
         assert value == pytest.approx(expected[name], rel=1e-12, abs=1e-12), name
 
 
@@ -183,7 +185,7 @@ def test_watchdog_zeroes_torque_within_three_periods_and_recovers(drive_against)
 
 
 def test_torque_limit_clamps_and_reports(drive_against) -> None:
-    trace, ctl = drive_against(constant(1.0, -1.0), 10, tau_limit_Nm=0.05)
+    trace, ctl = drive_against(constant(1.0, -1.0), 10, tau_max_Nm=0.05)
     assert np.all(trace.column("tau_right_Nm") == 0.05) and np.all(trace.column("tau_left_Nm") == -0.05)
     assert np.all(trace.column("cmd_tau_right_Nm") == 1.0)
     assert np.all(trace.column("fault_flags").astype(int) & DriveFault.TORQUE_LIMITED)
@@ -195,11 +197,11 @@ def test_encoder_quantization_reports_count_differences(drive_against) -> None:
     trace, _ = drive_against(constant(0.05, 0.02), 40, encoder_cpr=cpr)
     step = 2 * math.pi / cpr / T  # one count per period [rad/s]
     for side in ("right", "left"):
-        meas = trace.column(f"meas_w_{side}_radps")
+        meas = trace.column(f"meas_wheel_speed_{side}_radps")
         counts = meas / step
         np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
         # The count difference is the mean speed over the last period: within one count of it.
-        true = trace.column(f"w_{side}_radps")
+        true = trace.column(f"wheel_speed_{side}_radps")
         assert np.max(np.abs(meas[1:] - 0.5 * (true[1:] + true[:-1]))) <= step + 1e-9
         assert np.any(meas != true)
 
@@ -271,7 +273,7 @@ def test_realtime_clock_applies_each_answer_one_period_later(drive_against) -> N
     [
         ("control_period_s", 0.0),
         ("cmd_timeout_s", -1.0),
-        ("tau_limit_Nm", 0.0),
+        ("tau_max_Nm", 0.0),
         ("pose_every_n_cycles", 0),
         ("encoder_cpr", 2),
         ("speed_noise_std_radps", -0.1),

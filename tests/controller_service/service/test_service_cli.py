@@ -62,7 +62,7 @@ def test_config_error_exits_2_before_touching_the_bus(tmp_path: Path, toml: str,
     config.write_text('[bus]\ninterface = "socketcan"\nchannel = "can-missing"\n' + toml)
     done = subprocess.run([SCRIPT, "run", "--config", str(config), *extra], capture_output=True, text=True, timeout=30)
     assert done.returncode == 2, done.stderr
-    assert f"'{key}'" in done.stderr
+    assert f"config error: {key} = " in done.stderr
     assert "bus_open_failed" not in done.stderr
 
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from controller_service.law.params import AdaptiveConfig, FierroLewisConfig, KnownOffsetConfig
-from controller_service.service.config import ConfigError, ServiceConfig
+from controller_service.law.validation import ValidationError
+from controller_service.service.config import ServiceConfig
 
 REPO = Path(__file__).resolve().parents[3]
 EXAMPLE = REPO / "packaging" / "service.toml"
@@ -102,17 +103,17 @@ BAD = [
 
 @pytest.mark.parametrize(("data", "key"), BAD, ids=[key for _, key in BAD])
 def test_bad_config_names_the_key(data: dict, key: str) -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ValidationError) as info:
         ServiceConfig.from_dict(data)
-    assert info.value.key == key
-    assert key in str(info.value)
+    assert info.value.field == key
+    assert str(info.value).startswith(f"{key} = ")
 
 
 def test_error_names_value_and_allowed_range() -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ValidationError) as info:
         ServiceConfig.from_dict({"control": {"period_s": 2.0}})
     assert info.value.value == 2.0
-    assert "(0.0, 1.0]" in str(info.value)
+    assert "(0, 1]" in str(info.value)
 
 
 @pytest.mark.parametrize(
@@ -123,5 +124,5 @@ def test_unreadable_or_malformed_file(tmp_path: Path, text: str | None, fragment
     path = tmp_path / "service.toml"
     if text is not None:
         path.write_text(text)
-    with pytest.raises(ConfigError, match=fragment):
+    with pytest.raises(ValidationError, match=fragment):
         ServiceConfig.from_toml(path)

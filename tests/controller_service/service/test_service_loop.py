@@ -89,10 +89,10 @@ def make_config(**sections: dict[str, Any]) -> ServiceConfig:
     return ServiceConfig.from_dict(data)
 
 
-def set_frames(sender: FrameSender, pose: Pose | None, w_right: float, w_left: float) -> list[can.Message]:
+def set_frames(sender: FrameSender, pose: Pose | None, wheel_speed_right: float, wheel_speed_left: float) -> list[can.Message]:
     """One feedback set as the drive sends it: the pose frame (if any) first, then the encoder frame."""
     out = [] if pose is None else [sender.encode(PoseMeasurement(*pose))]
-    return [*out, sender.encode(EncoderFeedback(w_right, w_left))]
+    return [*out, sender.encode(EncoderFeedback(wheel_speed_right, wheel_speed_left))]
 
 
 class FakeDrive:
@@ -104,8 +104,8 @@ class FakeDrive:
         self.sender = protocol.sender()
         self.receiver = protocol.receiver()
 
-    def frames(self, pose: Pose | None, w_right: float, w_left: float) -> list[can.Message]:
-        return set_frames(self.sender, pose, w_right, w_left)
+    def frames(self, pose: Pose | None, wheel_speed_right: float, wheel_speed_left: float) -> list[can.Message]:
+        return set_frames(self.sender, pose, wheel_speed_right, wheel_speed_left)
 
     def received(self) -> list[Any]:
         values = []
@@ -136,11 +136,13 @@ class Twin:
         self.geometry = config.geometry
         self.k = 0
 
-    def measurement(self, pose: Pose, w_right: float, w_left: float) -> Measurement:
+    def measurement(self, pose: Pose, wheel_speed_right: float, wheel_speed_left: float) -> Measurement:
         p = quantize(PoseMeasurement(*pose))
-        e = quantize(EncoderFeedback(w_right, w_left))
+        e = quantize(EncoderFeedback(wheel_speed_right, wheel_speed_left))
         g = self.geometry
-        return Measurement.from_wheel_speeds(p.x_m, p.y_m, p.theta_rad, e.w_right_radps, e.w_left_radps, g.r_m, g.R_m)
+        return Measurement.from_wheel_speeds(
+            p.x_m, p.y_m, p.theta_rad, e.wheel_speed_right_radps, e.wheel_speed_left_radps, g.r_m, g.R_m
+        )
 
     def update(self, meas: Measurement) -> tuple[TorqueCommand, ControlOutput]:
         """The next update of an unbroken clock: reference at k T, adaptation step T."""
@@ -372,7 +374,10 @@ def test_odometry_propagates_over_the_lost_periods(buses, clock: FakeClock) -> N
     lose(drive, 2)
     feed(loop, clock, drive.frames(None, *script(1)[1:]))
     (v0, w0), (v1, w1) = (
-        (0.5 * g.r_m * (e.w_right_radps + e.w_left_radps), 0.5 * g.r_m * (e.w_right_radps - e.w_left_radps) / g.R_m)
+        (
+            0.5 * g.r_m * (e.wheel_speed_right_radps + e.wheel_speed_left_radps),
+            0.5 * g.r_m * (e.wheel_speed_right_radps - e.wheel_speed_left_radps) / g.R_m,
+        )
         for e in speeds
     )
     axle = integrate_unicycle(Pose(-0.2, 0.05, 0.0), 0.5 * (v0 + v1), 0.5 * (w0 + w1), 3 * T)
