@@ -47,7 +47,7 @@ class DriveOption:
 
 DRIVE_OPTIONS: tuple[DriveOption, ...] = (
     DriveOption("cmd_timeout_s", f"command watchdog [s] (default: {CMD_TIMEOUT_PERIODS:g} control periods)"),
-    DriveOption("tau_limit_Nm", "drive torque limit per wheel [N.m] (default inf: off)"),
+    DriveOption("tau_max_Nm", "drive torque limit per wheel [N.m] (default inf: off)"),
     DriveOption("pose_every_n_cycles", "a pose frame every N cycles (default 1)", aliases=("--pose-every",)),
     DriveOption("status_period_s", "a drive status frame at this period [s], and on every change (default 0.1)"),
     DriveOption("encoder_cpr", "encoder counts per wheel revolution (default 0: exact speeds)"),
