@@ -65,8 +65,7 @@ def _trivial_fmu(tmp: Path) -> Path:
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         raise RuntimeError("bench_fmu needs gcc for the trivial C FMU")
-    subprocess.run([cc, "-O2", "-shared", "-fPIC", f"-I{FMI2_HEADERS}", "-o", str(binary), str(TRIVIAL_SOURCE)],
-                   check=True)
+    subprocess.run([cc, "-O2", "-shared", "-fPIC", f"-I{FMI2_HEADERS}", "-o", str(binary), str(TRIVIAL_SOURCE)], check=True)
     return root
 
 
@@ -115,8 +114,14 @@ class Stepper:
 
 def _cold_instantiate_s(root: Path, guid: str) -> float:
     """Median time of the first fmi2Instantiate in a fresh process (starts the embedded interpreter)."""
-    times = [float(subprocess.run([sys.executable, "-c", _COLD_INSTANTIATE, str(root), guid], check=True,
-                                  capture_output=True, text=True).stdout) for _ in range(COLD_RUNS)]
+    times = [
+        float(
+            subprocess.run(
+                [sys.executable, "-c", _COLD_INSTANTIATE, str(root), guid], check=True, capture_output=True, text=True
+            ).stdout
+        )
+        for _ in range(COLD_RUNS)
+    ]
     return statistics.median(times)
 
 
@@ -160,13 +165,15 @@ def run() -> list[Row]:
         samples = []
         for _ in range(ROUNDS):
             bare = median_per_call_s(bare_step, CALLS, repeats=1)
-            samples.append({
-                "bare": bare,
-                "ours_fmpy": median_per_call_s(ours.fmpy_step, CALLS, repeats=1),
-                "floor_fmpy": median_per_call_s(floor.fmpy_step, CALLS, repeats=1) + bare,
-                "ours_raw": median_per_call_s(ours_raw, CALLS, repeats=1),
-                "floor_raw": median_per_call_s(floor_raw, CALLS, repeats=1) + bare,
-            })
+            samples.append(
+                {
+                    "bare": bare,
+                    "ours_fmpy": median_per_call_s(ours.fmpy_step, CALLS, repeats=1),
+                    "floor_fmpy": median_per_call_s(floor.fmpy_step, CALLS, repeats=1) + bare,
+                    "ours_raw": median_per_call_s(ours_raw, CALLS, repeats=1),
+                    "floor_raw": median_per_call_s(floor_raw, CALLS, repeats=1) + bare,
+                }
+            )
         ours.close()
         floor.close()
         cold_s = _cold_instantiate_s(root, md.guid)
@@ -178,23 +185,50 @@ def run() -> list[Row]:
     def ratio(num: str, den: str) -> float:
         return statistics.median(s[num] / s[den] for s in samples)
 
-    fmpy_ratio, raw_ratio, bare_ratio = ratio("ours_fmpy", "floor_fmpy"), ratio("ours_raw", "floor_raw"), ratio(
-        "ours_fmpy", "bare")
+    fmpy_ratio, raw_ratio, bare_ratio = (
+        ratio("ours_fmpy", "floor_fmpy"),
+        ratio("ours_raw", "floor_raw"),
+        ratio("ours_fmpy", "bare"),
+    )
     size_mb = fmu_file.stat().st_size / 1e6
     return [
         Row("plant step, bare model do_step (1 ms, RK4)", med("bare") * 1e6, "us"),
         Row("plant step via FMU (fmpy setReal+doStep+getReal)", med("ours_fmpy") * 1e6, "us"),
         Row("floor: trivial C FMU via fmpy + bare step", med("floor_fmpy") * 1e6, "us"),
-        Row("FMU step / floor, fmpy", fmpy_ratio, "x", f"<= {TARGET_FLOOR_RATIO}", fmpy_ratio <= TARGET_FLOOR_RATIO,
-            "same run, per-round ratios; the floor is what the host and the model cost anyway"),
+        Row(
+            "FMU step / floor, fmpy",
+            fmpy_ratio,
+            "x",
+            f"<= {TARGET_FLOOR_RATIO}",
+            fmpy_ratio <= TARGET_FLOOR_RATIO,
+            "same run, per-round ratios; the floor is what the host and the model cost anyway",
+        ),
         Row("plant step via FMU, raw ctypes calls", med("ours_raw") * 1e6, "us"),
         Row("floor: trivial C FMU via raw ctypes + bare step", med("floor_raw") * 1e6, "us"),
         Row("FMU step / floor, raw ctypes", raw_ratio, "x", f"<= {TARGET_FLOOR_RATIO}", raw_ratio <= TARGET_FLOOR_RATIO),
-        Row("FMU step / bare model step (fmpy)", bare_ratio, "x", f"<= {TARGET_RATIO}", bare_ratio <= TARGET_RATIO,
-            "the old ratio, for continuity"),
+        Row(
+            "FMU step / bare model step (fmpy)",
+            bare_ratio,
+            "x",
+            f"<= {TARGET_RATIO}",
+            bare_ratio <= TARGET_RATIO,
+            "the old ratio, for continuity",
+        ),
         Row("FMU size", size_mb, "MB", "", None, "RobotPlant.fmu, embedded CPython and its stdlib subset included"),
-        Row("first fmi2Instantiate in a process", cold_s * 1e3, "ms", "", None,
-            f"starts the embedded interpreter; median of {COLD_RUNS} fresh processes"),
-        Row("fmi2Instantiate + fmi2FreeInstance, interpreter running", warm_s * 1e3, "ms", "", None,
-            "a new slave object; the free runs a full gc collection"),
+        Row(
+            "first fmi2Instantiate in a process",
+            cold_s * 1e3,
+            "ms",
+            "",
+            None,
+            f"starts the embedded interpreter; median of {COLD_RUNS} fresh processes",
+        ),
+        Row(
+            "fmi2Instantiate + fmi2FreeInstance, interpreter running",
+            warm_s * 1e3,
+            "ms",
+            "",
+            None,
+            "a new slave object; the free runs a full gc collection",
+        ),
     ]

@@ -5,15 +5,15 @@ offset and limits come from cantools' parsed :class:`cantools.database.can.Messa
 is packed and unpacked with :mod:`struct` as little-endian 16-bit words, so a signal is a few
 shifts and masks of small ints (Motorola signals use one big-endian payload integer); the E2E CRC
 is computed, and checked, as the XOR of one table lookup per word (the linearity of the CRC over
-GF(2), :func:`can_protocol.e2e.p01_word_tables`) instead of a byte-by-byte register chain. Tests check every result bit-exact against cantools' strict encode
-and its decode, and the word tables against the specified chaining.
+GF(2), :func:`can_protocol.e2e.p01_word_tables`) instead of a byte-by-byte register chain. Tests check every result
+bit-exact against cantools' strict encode and its decode, and the word tables against the specified chaining.
 
 Conversion rules (the same arithmetic as cantools, so the bytes are identical):
 
 - physical signals (scale != 1 or offset != 0): ``raw = round((value - offset) / scale)`` after
   saturating ``value`` to the DBC [minimum, maximum]; non-finite values are refused. Signals
-  with the DBC attribute ``AngleWrap = 1`` are first wrapped into [-pi, pi) (an angle is
-  periodic, not out of range). Decoding: ``raw * scale + offset``.
+  with the DBC attribute ``AngleWrap = 1`` are first wrapped into (-pi, pi]
+  (``can_protocol.angles.wrap_angle``; an angle is periodic, not out of range). Decoding: ``raw * scale + offset``.
 - discrete signals (scale 1, offset 0: states, flags): the value must be an ``int`` inside the
   DBC [minimum, maximum]; anything else is refused (saturating a state would forge another one).
 """
@@ -21,15 +21,16 @@ Conversion rules (the same arithmetic as cantools, so the bytes are identical):
 from __future__ import annotations
 
 import functools
-import math
 import numbers
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from cantools.database.can import Message as DbcMessage
 from cantools.database.can import Signal as DbcSignal
 
+from can_protocol.angles import wrap_angle
 from can_protocol.e2e import p01_check_constant, p01_seed, p01_word_format, p01_word_tables
 from can_protocol.errors import ProtocolError
 
@@ -37,7 +38,6 @@ CRC_SIGNAL = "crc"
 COUNTER_SIGNAL = "counter"
 DATA_ID_ATTRIBUTE = "E2E_DataID"
 ANGLE_WRAP_ATTRIBUTE = "AngleWrap"
-_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,7 +109,7 @@ def _raw_range(length: int, is_signed: bool) -> tuple[int, int]:
     return 0, (1 << length) - 1
 
 
-def _attribute(attributes: dict, name: str, default: int) -> int:
+def _attribute(attributes: dict[str, Any], name: str, default: int) -> int:
     attribute = attributes.get(name)
     return default if attribute is None else attribute.value
 
@@ -123,8 +123,21 @@ class MessageCodec:
     dispatch at run time); their text is kept in ``source`` for inspection.
     """
 
-    __slots__ = ("name", "frame_id", "length", "data_id", "cycle_time_s", "fields", "layouts", "source",
-                 "_seed", "encode", "decode_values", "decode_checked", "crc_ok")
+    __slots__ = (
+        "_seed",
+        "crc_ok",
+        "cycle_time_s",
+        "data_id",
+        "decode_checked",
+        "decode_values",
+        "encode",
+        "fields",
+        "frame_id",
+        "layouts",
+        "length",
+        "name",
+        "source",
+    )
 
     def __init__(self, message: DbcMessage, fields: Sequence[str]) -> None:
         self.name: str = message.name
@@ -144,27 +157,25 @@ class MessageCodec:
         _require_e2e_signal(message.name, signals, COUNTER_SIGNAL, start=8, length=4)
         payload = set(signals) - {CRC_SIGNAL, COUNTER_SIGNAL}
         if payload != set(fields) or len(fields) != len(payload):
-            raise ValueError(
-                f"message {message.name!r}: DBC signals {sorted(payload)} differ from the fields {list(fields)}"
-            )
+            raise ValueError(f"message {message.name!r}: DBC signals {sorted(payload)} differ from the fields {list(fields)}")
         self.fields: tuple[str, ...] = tuple(fields)
         self.layouts: tuple[SignalLayout, ...] = tuple(SignalLayout.from_dbc(signals[f], message.length) for f in fields)
         self._seed = p01_seed(self.data_id)
         self.source, namespace = _generate(self.name, self.length, self.data_id, self.layouts)
-        exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)  # noqa: S102 - our own text
+        exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)
         self.encode: Callable[[Sequence[float | int], int], bytes] = namespace["encode"]
         """encode(values, counter) -> payload: ``values`` in ``fields`` order, CRC filled in.
         Raises :class:`ProtocolError` for a non-finite physical value or an invalid discrete one."""
-        self.decode_values: Callable[[bytes], tuple[float | int, ...]] = namespace["decode_values"]
+        self.decode_values: Callable[[bytes | bytearray], tuple[float | int, ...]] = namespace["decode_values"]
         """decode_values(payload) -> values in ``fields`` order (payload of the DBC length; no E2E check)."""
-        self.decode_checked: Callable[[bytes], tuple[float | int, ...] | None] = namespace["decode_checked"]
+        self.decode_checked: Callable[[bytes | bytearray], tuple[float | int, ...] | None] = namespace["decode_checked"]
         """decode_checked(payload) -> values in ``fields`` order when byte 0 is the E2E P01 CRC of
         ``payload`` (of the DBC length), else None; the counter is not checked here."""
-        self.crc_ok: Callable[[bytes], bool] = namespace["crc_ok"]
+        self.crc_ok: Callable[[bytes | bytearray], bool] = namespace["crc_ok"]
         """crc_ok(payload) -> True when byte 0 is the E2E P01 CRC of ``payload`` (of the DBC length)."""
 
 
-def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayout]) -> tuple[str, dict]:
+def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayout]) -> tuple[str, dict[str, Any]]:
     """Source of ``encode``/``decode_values``/``decode_checked``/``crc_ok`` and the namespace it runs in.
 
     The frame is handled as its little-endian 16-bit words (``struct``): the words the E2E check
@@ -185,13 +196,15 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
     # extension is then free; its check-table index is negative, and Python's negative index
     # into the 2**width-entry table is the same entry as the unsigned word's.
     top_signed = any(lo.is_signed and not lo.big_endian and lo.shift + lo.length == 8 * length for lo in layouts)
-    namespace: dict = {
+    namespace: dict[str, Any] = {
         "_K": p01_check_constant(data_id, length),
-        "_pack": struct.Struct(layout).pack, "_unsigned_words": struct.Struct(layout).unpack,
+        "_pack": struct.Struct(layout).pack,
+        "_unsigned_words": struct.Struct(layout).unpack,
         "_words": struct.Struct(layout[:-1] + layout[-1].lower() if top_signed else layout).unpack,
         **{f"_W{j}": table for j, table in enumerate(tables)},
-        "_PI": math.pi, "_TWO_PI": _TWO_PI,
-        "_real": functools.partial(_as_real, name), "_refusal": functools.partial(_refusal, name),
+        "_wrap_angle": wrap_angle,
+        "_real": functools.partial(_as_real, name),
+        "_refusal": functools.partial(_refusal, name),
     }
     crc = " ^ ".join(f"_W{j}[{u}]" for j, u in enumerate(words))
     unpack = f"    {', '.join(words)}, = _words(data)"
@@ -203,21 +216,30 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
     outs = []
     for i, lo in enumerate(layouts):
         v = f"v{i}"
-        namespace.update({
-            f"_name{i}": lo.name, f"_lo{i}": lo.minimum, f"_hi{i}": lo.maximum, f"_scale{i}": lo.scale,
-            f"_offset{i}": lo.offset, f"_rawlo{i}": lo.raw_min, f"_rawhi{i}": lo.raw_max,
-            f"_saturate{i}": functools.partial(_saturate, name, lo.name, lo.minimum, lo.maximum),
-        })
+        namespace.update(
+            {
+                f"_name{i}": lo.name,
+                f"_lo{i}": lo.minimum,
+                f"_hi{i}": lo.maximum,
+                f"_scale{i}": lo.scale,
+                f"_offset{i}": lo.offset,
+                f"_rawlo{i}": lo.raw_min,
+                f"_rawhi{i}": lo.raw_max,
+                f"_saturate{i}": functools.partial(_saturate, name, lo.name, lo.minimum, lo.maximum),
+            }
+        )
         zero_offset = lo.offset == 0 and lo.scale > 0
         if lo.physical:
             enc.append(f"    if type({v}) is not float: {v} = _real(_name{i}, {v})")
             if lo.wraps_angle:  # wrapping turns +-inf into NaN: refuse before, naming the value sent
                 enc += [
                     f"    if {v} - {v} != 0.0: raise _refusal(_name{i}, {v}, 'is not finite')",
-                    f"    {v} = ({v} + _PI) % _TWO_PI - _PI",
+                    f"    {v} = _wrap_angle({v})",
                 ]
             enc.append(f"    if not _lo{i} <= {v} <= _hi{i}: {v} = _saturate{i}({v})")  # NaN/inf raise there
-            enc.append(f"    r{i} = round({v} / _scale{i})" if zero_offset else f"    r{i} = round(({v} - _offset{i}) / _scale{i})")
+            enc.append(
+                f"    r{i} = round({v} / _scale{i})" if zero_offset else f"    r{i} = round(({v} - _offset{i}) / _scale{i})"
+            )
             if not _rounds_inside_raw_range(lo):
                 enc += [f"    if r{i} < _rawlo{i}: r{i} = _rawlo{i}", f"    elif r{i} > _rawhi{i}: r{i} = _rawhi{i}"]
         else:
@@ -257,7 +279,7 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
     else:
         enc += [f"    {u} = {' | '.join(p) or '0'}" for u, p in zip(words, pieces)]
     enc.append(f"    return _pack(u0 | (_K ^ {crc}), {', '.join(words[1:])})")
-    values = ([f"    big = int.from_bytes(data, 'big')"] if motorola else []) + [f"    return ({', '.join(outs)},)"]
+    values = (["    big = int.from_bytes(data, 'big')"] if motorola else []) + [f"    return ({', '.join(outs)},)"]
     dec = ["def decode_values(data):", unpack, *values]
     checked = ["def decode_checked(data):", unpack, f"    if {crc} != _K:", "        return None", *values]
     check = ["def crc_ok(data):", unpack, f"    return {crc} == _K"]

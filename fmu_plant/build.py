@@ -29,8 +29,16 @@ from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
-from fmu_plant.embedded import CONFIG_NAME, EmbeddedPython, compile_binary, config_text, content_digest, \
-    stdlib_modules, stdlib_zip, zip_entry
+from fmu_plant.embedded import (
+    CONFIG_NAME,
+    EmbeddedPython,
+    compile_binary,
+    config_text,
+    content_digest,
+    stdlib_modules,
+    stdlib_zip,
+    zip_entry,
+)
 from fmu_plant.interface import QUANTITY_UNITS, VARIABLES, VR
 
 MODEL_IDENTIFIER = "RobotPlant"
@@ -75,9 +83,23 @@ def build_fmu(out_dir: Path) -> Path:
         # A separate process: pythonfmu's builder imports the script and edits sys.path, and a
         # process that has loaded a pythonfmu FMU may have the FMU's (binary-less) pythonfmu copy imported.
         subprocess.run(
-            [sys.executable, "-m", "pythonfmu", "build", "-f", str(stage / SLAVE_SCRIPT.name), "-d", str(raw),
-             "--handle-state", "--serialize-state", str(stage / "fmu_plant")],
-            check=True, cwd=tmp_dir, capture_output=True, text=True,
+            [
+                sys.executable,
+                "-m",
+                "pythonfmu",
+                "build",
+                "-f",
+                str(stage / SLAVE_SCRIPT.name),
+                "-d",
+                str(raw),
+                "--handle-state",
+                "--serialize-state",
+                str(stage / "fmu_plant"),
+            ],
+            check=True,
+            cwd=tmp_dir,
+            capture_output=True,
+            text=True,
         )
         with zipfile.ZipFile(raw) as src:
             entries = {info.filename: src.read(info) for info in src.infolist() if not info.is_dir()}
@@ -164,8 +186,10 @@ def improve_model_description(xml: bytes) -> bytes:
     if found != expected:
         raise RuntimeError(f"pythonfmu's variables {found} do not match fmu_plant.interface {expected}")
 
-    children = list(root)
-    insert_at = children.index(root.find("CoSimulation")) + 1
+    cosim = root.find("CoSimulation")
+    if cosim is None:
+        raise RuntimeError("pythonfmu's modelDescription.xml has no CoSimulation element")
+    insert_at = list(root).index(cosim) + 1
     root.insert(insert_at, _unit_definitions())
     root.insert(insert_at + 1, _type_definitions())
 
@@ -175,7 +199,7 @@ def improve_model_description(xml: bytes) -> bytes:
             sv.set("initial", "calculated")
         if var.quantity is not None:
             typed.set("declaredType", var.quantity)
-            typed.set("unit", var.unit)
+            typed.set("unit", QUANTITY_UNITS[var.quantity])
         if var.min is not None:
             typed.set("min", _fmt(var.min) if not var.is_integer else str(int(var.min)))
         if var.max is not None:
@@ -194,7 +218,8 @@ def improve_model_description(xml: bytes) -> bytes:
         ET.SubElement(outputs, "Unknown", index=str(i + 1), dependencies="")
         deps = " ".join(str(j + 1) for j in sorted(VR[name] for name in var.depends_on))
         ET.SubElement(initial, "Unknown", index=str(i + 1), dependencies=deps)
-    root.remove(old)
+    if old is not None:
+        root.remove(old)
     root.append(structure)
     return parseString(ET.tostring(root, "UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
 

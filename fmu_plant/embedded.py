@@ -40,9 +40,29 @@ ALWAYS_IMPORTED = ("encodings", "traceback", "uuid")
 """Imported by the interpreter itself (codecs are looked up by name) and by the binary."""
 
 NOT_SHIPPED = (
-    "asyncio", "concurrent", "ctypes", "curses", "dbm", "multiprocessing", "sqlite3", "tkinter",
-    "distutils", "doctest", "ensurepip", "idlelib", "lib2to3", "pdb", "pydoc", "pydoc_data", "test",
-    "turtle", "turtledemo", "unittest", "venv", "webbrowser", "xmlrpc",
+    "asyncio",
+    "concurrent",
+    "ctypes",
+    "curses",
+    "dbm",
+    "multiprocessing",
+    "sqlite3",
+    "tkinter",
+    "distutils",
+    "doctest",
+    "ensurepip",
+    "idlelib",
+    "lib2to3",
+    "pdb",
+    "pydoc",
+    "pydoc_data",
+    "test",
+    "turtle",
+    "turtledemo",
+    "unittest",
+    "venv",
+    "webbrowser",
+    "xmlrpc",
 )
 """Never shipped, nor their imports followed: they need C extensions or an executable that the
 embedded interpreter does not have, or are development tools (found by following pythonfmu's
@@ -89,11 +109,30 @@ def compile_binary(python: EmbeddedPython, out: Path) -> Path:
     if cc is None:
         raise RuntimeError("building the FMU's binary needs gcc: apt-get install gcc")
     cmd = [
-        cc, "-std=gnu11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
-        "-Wno-format-truncation", "-s", f"-ffile-prefix-map={NATIVE_DIR}=.",
-        f"-I{NATIVE_DIR}", f"-I{python.include_dir}", "-o", str(out), str(SOURCE), str(python.static_lib),
-        "-Wl,--exclude-libs,ALL", "-Wl,-z,nodelete", "-Wl,-z,defs", "-Wl,--as-needed",
-        "-l:libexpat.a", "-l:libz.a", "-lm",
+        cc,
+        "-std=gnu11",
+        "-O2",
+        "-fPIC",
+        "-shared",
+        "-fvisibility=hidden",
+        "-Wall",
+        "-Wextra",
+        "-Wno-format-truncation",
+        "-s",
+        f"-ffile-prefix-map={NATIVE_DIR}=.",
+        f"-I{NATIVE_DIR}",
+        f"-I{python.include_dir}",
+        "-o",
+        str(out),
+        str(SOURCE),
+        str(python.static_lib),
+        "-Wl,--exclude-libs,ALL",
+        "-Wl,-z,nodelete",
+        "-Wl,-z,defs",
+        "-Wl,--as-needed",
+        "-l:libexpat.a",
+        "-l:libz.a",
+        "-lm",
     ]
     run = subprocess.run(cmd, capture_output=True, text=True)
     if run.returncode != 0:
@@ -114,10 +153,11 @@ def stdlib_modules(python: EmbeddedPython, resources: Path, module: str) -> dict
         finder.import_hook(name)
     files: dict[str, Path] = {}
     root = python.stdlib_dir
-    for module in finder.modules.values():
-        if module.__file__ is None:
+    for found in finder.modules.values():
+        file: str | None = getattr(found, "__file__", None)  # modulefinder.Module; None for built-ins
+        if file is None:
             continue
-        path = Path(module.__file__)
+        path = Path(file)
         if path.suffix == ".py" and path.is_relative_to(root) and path.parent.name != "site-packages":
             files[path.relative_to(root).as_posix()] = path
     for path in (root / "encodings").glob("*.py"):  # codecs are looked up by name at run time
@@ -144,14 +184,15 @@ for src, dst, name in json.load(sys.stdin):
 
 def stdlib_zip(python: EmbeddedPython, files: dict[str, Path]) -> bytes:
     """The zip on the embedded interpreter's sys.path: sources and unchecked-hash bytecode."""
-    compile_pyc = importlib.util.MAGIC_NUMBER == _magic_of(python)
+    compile_pyc = _magic_of(python) == importlib.util.MAGIC_NUMBER
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z, tempfile.TemporaryDirectory(prefix="fmu_pyc_") as tmp:
         pycs = {name: Path(tmp) / f"{i}.pyc" for i, name in enumerate(files)}
         if compile_pyc:
             jobs = [(str(files[name]), str(pyc), name) for name, pyc in pycs.items()]
-            subprocess.run([sys.executable, "-I", "-c", _COMPILE], input=json.dumps(jobs), text=True, check=True,
-                           env={"PYTHONHASHSEED": "0"})
+            subprocess.run(
+                [sys.executable, "-I", "-c", _COMPILE], input=json.dumps(jobs), text=True, check=True, env={"PYTHONHASHSEED": "0"}
+            )
         for name, path in files.items():
             z.writestr(_entry(name), path.read_bytes())
             if compile_pyc:

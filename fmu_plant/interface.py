@@ -60,7 +60,8 @@ class FmuVariable:
         if self.field is None:
             return 0.0
         defaults = PlantState() if self.field in PlantState.__dataclass_fields__ else PlantParams()
-        return getattr(defaults, self.field)
+        value: float | int = getattr(defaults, self.field)
+        return value
 
 
 def _param(name: str, field: str, quantity: str | None, description: str, **kw: object) -> FmuVariable:
@@ -87,35 +88,49 @@ VARIABLES: tuple[FmuVariable, ...] = (
     _output("omega", "AngularVelocity", "Yaw rate omega", "omega0"),
     _output("x_c", "Length", "x of the axle center C = M - d (cos theta, sin theta)", "d", "x0", "theta0"),
     _output("y_c", "Length", "y of the axle center C = M - d (cos theta, sin theta)", "d", "y0", "theta0"),
-    _output("w_right", "AngularVelocity", "Right wheel speed (v + R omega) / r", "R", "r", "v0", "omega0"),
-    _output("w_left", "AngularVelocity", "Left wheel speed (v - R omega) / r", "R", "r", "v0", "omega0"),
+    _output("wheel_speed_right", "AngularVelocity", "Right wheel speed (v + R omega) / r", "R", "r", "v0", "omega0"),
+    _output("wheel_speed_left", "AngularVelocity", "Left wheel speed (v - R omega) / r", "R", "r", "v0", "omega0"),
     _output("phi_right", "Angle", "Right wheel angle (not wrapped)", "phi_right0"),
     _output("phi_left", "Angle", "Left wheel angle (not wrapped)", "phi_left0"),
     _param("m", "m_kg", "Mass", "Mass m of the robot (> 0)", **_STRICTLY_POSITIVE),
-    _param("I", "I_kgm2", "MomentOfInertia", "Moment of inertia I about the vertical through M (I - m d^2 > 0)",
-           **_STRICTLY_POSITIVE),
+    _param(
+        "I", "I_kgm2", "MomentOfInertia", "Moment of inertia I about the vertical through M (I - m d^2 > 0)", **_STRICTLY_POSITIVE
+    ),
     _param("d", "d_m", "Length", "Distance d from the axle center C forward to the mass center M"),
     _param("R", "R_m", "Length", "Distance R from C to each wheel center (> 0)", **_STRICTLY_POSITIVE),
     _param("r", "r_m", "Length", "Wheel radius r (> 0)", **_STRICTLY_POSITIVE),
     _param("viscous", "viscous_Nms", "RotationalDampingConstant", "Viscous friction per wheel", **_POSITIVE),
-    _param("coulomb", "coulomb_Nm", "Torque", "Coulomb friction per wheel, coulomb * tanh(w_wheel / coulomb_smoothing)",
-           **_POSITIVE),
-    _param("coulomb_smoothing", "coulomb_smoothing_radps", "AngularVelocity",
-           "Wheel speed scale of the smooth Coulomb friction (> 0)", **_STRICTLY_POSITIVE),
+    _param(
+        "coulomb", "coulomb_Nm", "Torque", "Coulomb friction per wheel, coulomb * tanh(w_wheel / coulomb_smoothing)", **_POSITIVE
+    ),
+    _param(
+        "coulomb_smoothing",
+        "coulomb_smoothing_radps",
+        "AngularVelocity",
+        "Wheel speed scale of the smooth Coulomb friction (> 0)",
+        **_STRICTLY_POSITIVE,
+    ),
     _param("dist_force", "dist_force_N", "Force", "Constant disturbance on the force channel of (16), opposing +v"),
     _param("dist_moment", "dist_moment_Nm", "Torque", "Constant disturbance on the moment channel of (16), opposing +omega"),
-    _param("dist_amplitude_force", "dist_amplitude_N", "Force", "Amplitude of the sinusoidal force disturbance",
-           **_POSITIVE),
-    _param("dist_amplitude_moment", "dist_amplitude_Nm", "Torque", "Amplitude of the sinusoidal moment disturbance",
-           **_POSITIVE),
+    _param("dist_amplitude_force", "dist_amplitude_N", "Force", "Amplitude of the sinusoidal force disturbance", **_POSITIVE),
+    _param("dist_amplitude_moment", "dist_amplitude_Nm", "Torque", "Amplitude of the sinusoidal moment disturbance", **_POSITIVE),
     _param("dist_frequency", "dist_frequency_hz", "Frequency", "Frequency of the sinusoidal disturbances", **_POSITIVE),
-    _param("dist_noise_std", "dist_noise_std", None,
-           "Std. deviation of the bounded uniform noise on each channel, in N (force) and N.m (moment); 0 = off",
-           **_POSITIVE),
+    _param(
+        "dist_noise_std",
+        "dist_noise_std",
+        None,
+        "Std. deviation of the bounded uniform noise on each channel, in N (force) and N.m (moment); 0 = off",
+        **_POSITIVE,
+    ),
     _param("dist_seed", "dist_seed", None, "Seed of the disturbance noise", min=0, max=2**31 - 1, is_integer=True),
-    _param("tau_max", "tau_max_Nm", "Torque",
-           "Torque saturation per wheel (> 0; the start value, the largest double, means no limit)",
-           fmu_start=NO_TORQUE_LIMIT_NM, **_STRICTLY_POSITIVE),
+    _param(
+        "tau_max",
+        "tau_max_Nm",
+        "Torque",
+        "Torque saturation per wheel (> 0; the start value, the largest double, means no limit)",
+        fmu_start=NO_TORQUE_LIMIT_NM,
+        **_STRICTLY_POSITIVE,
+    ),
     _param("max_step", "max_step_s", "Time", "Upper bound of the internal RK4 step (> 0)", **_STRICTLY_POSITIVE),
     _param("x0", "x_m", "Length", "Initial x of the mass center M"),
     _param("y0", "y_m", "Length", "Initial y of the mass center M"),
@@ -138,4 +153,4 @@ STATE_FIELDS: tuple[tuple[int, str], ...] = tuple(
     (i, v.field) for i, v in enumerate(VARIABLES) if v.field in PlantState.__dataclass_fields__
 )
 
-assert OUTPUT_VRS == tuple(range(OUTPUT_VRS[0], OUTPUT_VRS[0] + len(OUTPUT_NAMES))), "outputs must be contiguous"
+assert tuple(range(OUTPUT_VRS[0], OUTPUT_VRS[0] + len(OUTPUT_NAMES))) == OUTPUT_VRS, "outputs must be contiguous"

@@ -27,8 +27,7 @@ from fmu_plant.interface import INPUT_VRS, OUTPUT_VRS, PARAM_FIELDS, STATE_FIELD
 from fmu_plant.model import PlantParams, PlantState, RobotModel
 
 _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output, "parameter": Fmi2Causality.parameter}
-_VARIABILITY = {"input": Fmi2Variability.continuous, "output": Fmi2Variability.continuous,
-                "parameter": Fmi2Variability.fixed}
+_VARIABILITY = {"input": Fmi2Variability.continuous, "output": Fmi2Variability.continuous, "parameter": Fmi2Variability.fixed}
 _INPUTS = frozenset(INPUT_VRS)
 _PARAMETERS = frozenset(i for i, v in enumerate(VARIABLES) if v.causality == "parameter")
 _OUT_FIRST = OUTPUT_VRS[0]
@@ -39,7 +38,7 @@ _OUTPUT_LIST = list(OUTPUT_VRS)
 _STATE_KEYS = ("values", "t_s", "state", "initialized")
 
 
-class RobotPlant(Fmi2Slave):
+class RobotPlant(Fmi2Slave):  # type: ignore[misc]  # pythonfmu has no type information
     """Two-wheeled robot of Hu & Wang (2011): kinematics (2) of the mass center, dynamics (16)."""
 
     author = "robot-adaptive-tracking"
@@ -136,7 +135,7 @@ class RobotPlant(Fmi2Slave):
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
         # Validated completely before anything is adopted: a bad state raises ValueError, which
         # the binary reports as fmi2Error with this instance unchanged.
-        values, t_s, model, initialized = _validated_state(state)
+        values, model, initialized = _validated_state(state)
         self._values = values
         self._initialized = initialized
         self._model = model
@@ -150,7 +149,7 @@ class RobotPlant(Fmi2Slave):
     @staticmethod
     def _fmu_state_from_bytes(state: bytes) -> dict[str, Any]:
         try:
-            decoded = json.loads(state.decode("utf-8"))
+            decoded: dict[str, Any] = json.loads(state.decode("utf-8"))
         except (UnicodeDecodeError, ValueError, RecursionError) as error:
             raise ValueError(f"not a RobotPlant state: not the JSON this FMU writes ({error})") from None
         _validated_state(decoded)
@@ -162,7 +161,8 @@ class RobotPlant(Fmi2Slave):
         """(Re)build the model from the parameter values; the initial state unless ``state`` is given."""
         values = self._values
         try:
-            params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS})
+            fields: dict[str, Any] = {field: values[vr] for vr, field in PARAM_FIELDS}
+            params = PlantParams(**fields)
             if state is None:
                 state = PlantState(**{field: values[vr] for vr, field in STATE_FIELDS})
             self._model = RobotModel(params, state, t_s)
@@ -177,8 +177,8 @@ class RobotPlant(Fmi2Slave):
         self._values[_OUT_FIRST:_OUT_END] = self._model.output_values()
 
 
-def _validated_state(state: object) -> tuple[list[float | int], float, RobotModel, bool]:
-    """(values, t_s, model, initialized) of a state from ``_get_fmu_state``; ValueError naming what is wrong.
+def _validated_state(state: object) -> tuple[list[float | int], RobotModel, bool]:
+    """(values, model, initialized) of a state from ``_get_fmu_state``; ValueError naming what is wrong.
 
     Every variable must be a real number (an integer where the variable is one; no bools, no
     strings), the inputs, outputs and model state finite, and the parameters valid for the model
@@ -192,15 +192,19 @@ def _validated_state(state: object) -> tuple[list[float | int], float, RobotMode
     for var, value in zip(VARIABLES, values):
         kinds = (int,) if var.is_integer else (int, float)
         if isinstance(value, bool) or not isinstance(value, kinds):
-            raise ValueError(f"not a RobotPlant state: {var.name} = {value!r} is not "
-                             f"{'an integer' if var.is_integer else 'a number'}")
+            raise ValueError(
+                f"not a RobotPlant state: {var.name} = {value!r} is not {'an integer' if var.is_integer else 'a number'}"
+            )
         if var.causality != "parameter" and not math.isfinite(value):
             raise ValueError(f"not a RobotPlant state: {var.name} = {value!r} is not finite")
     if isinstance(t_s, bool) or not isinstance(t_s, (int, float)) or not math.isfinite(t_s):
         raise ValueError(f"not a RobotPlant state: t_s = {t_s!r} is not a finite number")
     n_state = len(PlantState.__dataclass_fields__)
-    if not (isinstance(plant, list) and len(plant) == n_state
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in plant)):
+    if not (
+        isinstance(plant, list)
+        and len(plant) == n_state
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in plant)
+    ):
         raise ValueError(f"not a RobotPlant state: 'state' must be a list of {n_state} numbers")
     if not isinstance(initialized, bool):
         raise ValueError(f"not a RobotPlant state: initialized = {initialized!r} is not a bool")
@@ -209,4 +213,4 @@ def _validated_state(state: object) -> tuple[list[float | int], float, RobotMode
         model = RobotModel(params, PlantState(*(float(v) for v in plant)), float(t_s))
     except (TypeError, ValueError) as error:
         raise ValueError(f"not a RobotPlant state: {error}") from None
-    return list(values), float(t_s), model, initialized
+    return list(values), model, initialized

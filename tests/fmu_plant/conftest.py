@@ -30,6 +30,21 @@ def c_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
     cc = shutil.which("cc") or shutil.which("gcc")
     assert cc is not None, "the C-host tests need a C compiler: apt-get install gcc"
     host = tmp_path_factory.mktemp("c_host") / "c_host"
-    subprocess.run([cc, "-Wall", "-Wextra", "-Werror", "-O1", f"-I{FMI2_HEADERS}", "-o", str(host),
-                    str(HERE / "c_host.c"), "-ldl", "-lpthread", "-lm"], check=True)
+    subprocess.run(
+        [
+            cc,
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-O1",
+            f"-I{FMI2_HEADERS}",
+            "-o",
+            str(host),
+            str(HERE / "c_host.c"),
+            "-ldl",
+            "-lpthread",
+            "-lm",
+        ],
+        check=True,
+    )
     return host

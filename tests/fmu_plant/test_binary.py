@@ -24,7 +24,7 @@ from fmpy.model_description import ModelDescription
 from fmu_plant.build import GUID_NAMESPACE, LINUX_BINARY
 from fmu_plant.embedded import content_digest
 from fmu_plant.interface import VR
-from fmu_plant.model import OUTPUT_NAMES, PlantParams, RobotModel
+from fmu_plant.model import PlantParams, RobotModel
 
 OLD_BINARY = Path(str(distribution("pythonfmu").locate_file("pythonfmu/resources/binaries/linux64/libpythonfmu-export.so")))
 """pythonfmu's binary, located through the distribution (an FMU's embedded pythonfmu copy has none)."""
@@ -40,12 +40,29 @@ def model_outputs(steps: int, tau_right: float, tau_left: float, dt_s: float = 1
     return list(model.output_values())
 
 
-def run_check(host: Path, root: Path, guid: str, check: str, *args: str, uri: str | None = None,
-              env: dict[str, str] | None = None, wrapper: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+def run_check(
+    host: Path,
+    root: Path,
+    guid: str,
+    check: str,
+    *args: str,
+    uri: str | None = None,
+    env: dict[str, str] | None = None,
+    wrapper: tuple[str, ...] = (),
+) -> subprocess.CompletedProcess:
     """Run one c_host check on the FMU extracted at ``root``; a clean environment unless ``env``."""
-    cmd = [*wrapper, str(host), str(root / LINUX_BINARY), guid, (root / "resources").as_uri() if uri is None else uri, check, *args]
-    return subprocess.run(cmd, env={"C_HOST_QUIET": "1"} if env is None else env, capture_output=True, text=True,
-                          timeout=CHECK_TIMEOUT_S)
+    cmd = [
+        *wrapper,
+        str(host),
+        str(root / LINUX_BINARY),
+        guid,
+        (root / "resources").as_uri() if uri is None else uri,
+        check,
+        *args,
+    ]
+    return subprocess.run(
+        cmd, env={"C_HOST_QUIET": "1"} if env is None else env, capture_output=True, text=True, timeout=CHECK_TIMEOUT_S
+    )
 
 
 def passed(run: subprocess.CompletedProcess) -> bool:
@@ -66,8 +83,7 @@ def old_fmu(unzipped: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def run_old(host: Path, old_fmu: Path, guid: str, check: str, *args: str, **kw: object) -> subprocess.CompletedProcess:
-    return run_check(host, old_fmu, guid, check, *args,
-                     env={"C_HOST_QUIET": "1", "LD_PRELOAD": str(SHARED_LIBPYTHON)}, **kw)  # type: ignore[arg-type]
+    return run_check(host, old_fmu, guid, check, *args, env={"C_HOST_QUIET": "1", "LD_PRELOAD": str(SHARED_LIBPYTHON)}, **kw)  # type: ignore[arg-type]
 
 
 # ---- the defects, one check each ---------------------------------------------------------------
@@ -91,8 +107,7 @@ def test_defect_check_passes(c_host: Path, unzipped: Path, md: ModelDescription,
 
 
 @pytest.mark.parametrize("check", sorted(DEFECT_CHECKS))
-def test_defect_check_fails_with_pythonfmus_binary(c_host: Path, old_fmu: Path, md: ModelDescription,
-                                                   check: str) -> None:
+def test_defect_check_fails_with_pythonfmus_binary(c_host: Path, old_fmu: Path, md: ModelDescription, check: str) -> None:
     assert passed(run_old(c_host, old_fmu, md.guid, "run", "10", "1.0", "0.5")), "pythonfmu's binary does not even run"
     run = run_old(c_host, old_fmu, md.guid, check, *DEFECT_CHECKS[check])
     assert not passed(run), run.stdout
@@ -118,8 +133,7 @@ def uri_forms(resources: Path) -> dict[str, str]:
 
 
 @pytest.mark.parametrize("form", sorted(uri_forms(Path("/x"))))
-def test_every_file_uri_form_instantiates(c_host: Path, unzipped: Path, md: ModelDescription, tmp_path: Path,
-                                          form: str) -> None:
+def test_every_file_uri_form_instantiates(c_host: Path, unzipped: Path, md: ModelDescription, tmp_path: Path, form: str) -> None:
     """1: in a folder named 'fmü+plus 100%', every valid spelling of the resource URI works."""
     root = fmu_in(unzipped, tmp_path)
     run = run_check(c_host, root, md.guid, "run", "100", "1.5", "0.5", uri=uri_forms(root / "resources")[form])
@@ -127,8 +141,7 @@ def test_every_file_uri_form_instantiates(c_host: Path, unzipped: Path, md: Mode
     assert printed_floats(run) == model_outputs(100, 1.5, 0.5)
 
 
-def test_pythonfmus_binary_crashes_on_an_escaped_uri(c_host: Path, old_fmu: Path, md: ModelDescription,
-                                                     tmp_path: Path) -> None:
+def test_pythonfmus_binary_crashes_on_an_escaped_uri(c_host: Path, old_fmu: Path, md: ModelDescription, tmp_path: Path) -> None:
     root = fmu_in(old_fmu, tmp_path)
     run = run_old(c_host, root, md.guid, "run", "10", "1.5", "0.5", uri=uri_forms(root / "resources")["file-single-slash"])
     assert not passed(run)
@@ -136,9 +149,18 @@ def test_pythonfmus_binary_crashes_on_an_escaped_uri(c_host: Path, old_fmu: Path
 
 @pytest.mark.parametrize(
     "uri",
-    ["http://example.com/resources", "file://otherhost/tmp/resources", "file:///tmp/bad%G1escape", "file:///tmp/cut%2",
-     "file:///tmp/nul%00byte", "relative/resources", "file:relative/resources", "file:///nonexistent/resources",
-     "file:///tmp/query?x=1", ""],
+    [
+        "http://example.com/resources",
+        "file://otherhost/tmp/resources",
+        "file:///tmp/bad%G1escape",
+        "file:///tmp/cut%2",
+        "file:///tmp/nul%00byte",
+        "relative/resources",
+        "file:relative/resources",
+        "file:///nonexistent/resources",
+        "file:///tmp/query?x=1",
+        "",
+    ],
 )
 def test_unusable_uri_gives_null_and_a_reason(c_host: Path, unzipped: Path, md: ModelDescription, uri: str) -> None:
     """1: anything that is not a local file URI of the resources directory: NULL, logged, no crash."""
@@ -161,8 +183,12 @@ def corrupt_payload(name: str, good: dict) -> bytes:
     if CORRUPT_PAYLOADS[name] is not None:
         return CORRUPT_PAYLOADS[name]  # type: ignore[return-value]
     values = list(good["values"])
-    replace = {"nan-torque": (VR["tau_right"], float("nan")), "inf-output": (VR["x"], float("inf")),
-               "bool-value": (VR["m"], True), "string-value": (VR["m"], "10.0")}
+    replace = {
+        "nan-torque": (VR["tau_right"], float("nan")),
+        "inf-output": (VR["x"], float("inf")),
+        "bool-value": (VR["m"], True),
+        "string-value": (VR["m"], "10.0"),
+    }
     vr, value = replace[name]
     values[vr] = value
     return json.dumps(good | {"values": values}).encode()
@@ -170,14 +196,19 @@ def corrupt_payload(name: str, good: dict) -> bytes:
 
 @pytest.fixture(scope="session")
 def good_state(c_host: Path, unzipped: Path, md: ModelDescription) -> dict:
-    run = subprocess.run([str(c_host), str(unzipped / LINUX_BINARY), md.guid, (unzipped / "resources").as_uri(),
-                          "dump-state"], capture_output=True, check=True, env={"C_HOST_QUIET": "1"})
+    run = subprocess.run(
+        [str(c_host), str(unzipped / LINUX_BINARY), md.guid, (unzipped / "resources").as_uri(), "dump-state"],
+        capture_output=True,
+        check=True,
+        env={"C_HOST_QUIET": "1"},
+    )
     return json.loads(run.stdout)
 
 
 @pytest.mark.parametrize("name", sorted(CORRUPT_PAYLOADS))
-def test_corrupt_serialized_state_is_an_error(c_host: Path, unzipped: Path, md: ModelDescription, good_state: dict,
-                                              tmp_path: Path, name: str) -> None:
+def test_corrupt_serialized_state_is_an_error(
+    c_host: Path, unzipped: Path, md: ModelDescription, good_state: dict, tmp_path: Path, name: str
+) -> None:
     """6, 11: validated completely before adoption; fmi2Error (not fmi2Fatal), nothing changes."""
     payload = tmp_path / "payload"
     payload.write_bytes(corrupt_payload(name, good_state))
@@ -186,8 +217,9 @@ def test_corrupt_serialized_state_is_an_error(c_host: Path, unzipped: Path, md: 
 
 
 @pytest.mark.parametrize("name", ["deeply-nested", "nan-torque"])
-def test_corrupt_state_check_fails_with_pythonfmus_binary(c_host: Path, old_fmu: Path, md: ModelDescription,
-                                                          good_state: dict, tmp_path: Path, name: str) -> None:
+def test_corrupt_state_check_fails_with_pythonfmus_binary(
+    c_host: Path, old_fmu: Path, md: ModelDescription, good_state: dict, tmp_path: Path, name: str
+) -> None:
     payload = tmp_path / "payload"
     payload.write_bytes(corrupt_payload(name, good_state))
     assert not passed(run_old(c_host, old_fmu, md.guid, "corrupt-state", str(payload)))
@@ -253,8 +285,15 @@ def test_host_python_environment_is_ignored(c_host: Path, unzipped: Path, md: Mo
     poison.mkdir()
     for module in ("json", "encodings", "pythonfmu", "uuid", "dataclasses"):
         (poison / f"{module}.py").write_text("raise SystemExit('imported from PYTHONPATH')\n")
-    env = {"C_HOST_QUIET": "1", "PYTHONHOME": "/nonexistent", "PYTHONPATH": str(poison), "PYTHONSTARTUP": str(poison / "json.py"),
-           "PYTHONVERBOSE": "1", "PYTHONMALLOC": "debug", "PYTHONWARNINGS": "error"}
+    env = {
+        "C_HOST_QUIET": "1",
+        "PYTHONHOME": "/nonexistent",
+        "PYTHONPATH": str(poison),
+        "PYTHONSTARTUP": str(poison / "json.py"),
+        "PYTHONVERBOSE": "1",
+        "PYTHONMALLOC": "debug",
+        "PYTHONWARNINGS": "error",
+    }
     run = run_check(c_host, unzipped, md.guid, "run", "1000", "1.5", "0.5", env=env)
     assert passed(run), run.stdout + run.stderr
     assert printed_floats(run) == model_outputs(1000, 1.5, 0.5)
@@ -262,11 +301,22 @@ def test_host_python_environment_is_ignored(c_host: Path, unzipped: Path, md: Mo
 
 def _python_locations() -> tuple[list[str], list[str]]:
     """Directories and files holding a Python installation or libpython on this machine."""
-    dirs = {sys.prefix, sys.base_prefix, *(str(p) for p in Path("/usr/lib").glob("python3*")),
-            *(str(p) for p in Path("/usr/local/lib").glob("python3*")), "/root/.pyenv", "/opt"}
+    dirs = {
+        sys.prefix,
+        sys.base_prefix,
+        *(str(p) for p in Path("/usr/lib").glob("python3*")),
+        *(str(p) for p in Path("/usr/local/lib").glob("python3*")),
+        "/root/.pyenv",
+        "/opt",
+    }
     files = set()
-    for pattern in ("/usr/lib/x86_64-linux-gnu/libpython3*", "/usr/local/lib/libpython3*", "/usr/bin/python3*",
-                    "/usr/local/bin/python3*", "/lib/x86_64-linux-gnu/libpython3*"):
+    for pattern in (
+        "/usr/lib/x86_64-linux-gnu/libpython3*",
+        "/usr/local/lib/libpython3*",
+        "/usr/bin/python3*",
+        "/usr/local/bin/python3*",
+        "/lib/x86_64-linux-gnu/libpython3*",
+    ):
         files |= {os.path.realpath(p) for p in map(str, Path("/").glob(pattern.lstrip("/"))) if os.path.isfile(p)}
     real = {os.path.realpath(d) for d in dirs if os.path.isdir(d)}
     outer = sorted(d for d in real if not any(d != o and Path(d).is_relative_to(o) for o in real))
@@ -278,13 +328,19 @@ def test_steps_bit_identically_where_no_python_is_visible(c_host: Path, unzipped
     """unshare -m: every Python installation and libpython hidden, env -i PYTHONHOME=/nonexistent."""
     dirs, files = _python_locations()
     hide = [f"mount -t tmpfs none {d!r}" for d in dirs] + [f"mount --bind /dev/null {f!r}" for f in files]
-    check_hidden = [f"[ -z \"$(ls -A {d!r})\" ] || exit 90" for d in dirs] + [f"[ ! -s {f!r} ] || exit 91" for f in files]
+    check_hidden = [f'[ -z "$(ls -A {d!r})" ] || exit 90' for d in dirs] + [f"[ ! -s {f!r} ] || exit 91" for f in files]
     cmd = [str(c_host), str(unzipped / LINUX_BINARY), md.guid, (unzipped / "resources").as_uri(), "run", "10000", "1.5", "0.5"]
-    script = " && ".join(hide) + "; " + "; ".join(check_hidden) + "; exec env -i PYTHONHOME=/nonexistent C_HOST_QUIET=1 " + " ".join(
-        f"{c!r}" for c in cmd)
+    script = (
+        " && ".join(hide)
+        + "; "
+        + "; ".join(check_hidden)
+        + "; exec env -i PYTHONHOME=/nonexistent C_HOST_QUIET=1 "
+        + " ".join(f"{c!r}" for c in cmd)
+    )
     assert unzipped.resolve().is_relative_to("/tmp") or not any(unzipped.resolve().is_relative_to(d) for d in dirs)
-    run = subprocess.run(["unshare", "-m", "--propagation", "private", "sh", "-c", script], capture_output=True, text=True,
-                         timeout=CHECK_TIMEOUT_S)
+    run = subprocess.run(
+        ["unshare", "-m", "--propagation", "private", "sh", "-c", script], capture_output=True, text=True, timeout=CHECK_TIMEOUT_S
+    )
     assert passed(run), f"rc {run.returncode}\n{run.stdout}\n{run.stderr}"
     assert printed_floats(run) == model_outputs(10000, 1.5, 0.5)
 
@@ -303,7 +359,8 @@ lib.fmi2Instantiate.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, 
                                 ctypes.c_int, ctypes.c_int]
 c = ctypes.c_void_p(lib.fmi2Instantiate(b"py", 1, sys.argv[2].encode(), sys.argv[3].encode(), ctypes.byref(cb), 0, 0))
 assert c.value, "instantiate failed"
-lib.fmi2SetupExperiment.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.c_int, ctypes.c_double]
+D, I = ctypes.c_double, ctypes.c_int
+lib.fmi2SetupExperiment.argtypes = [ctypes.c_void_p, I, D, D, I, D]
 lib.fmi2DoStep.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
 assert lib.fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == 0
 assert lib.fmi2EnterInitializationMode(c) == 0 and lib.fmi2ExitInitializationMode(c) == 0
@@ -333,8 +390,12 @@ def _other_pythons() -> list[str]:
 
 @pytest.mark.parametrize("python", _other_pythons())
 def test_runs_inside_a_python_process_of_another_version(python: str, unzipped: Path, md: ModelDescription) -> None:
-    run = subprocess.run([python, "-I", "-c", CTYPES_HOST, str(unzipped / LINUX_BINARY), md.guid,
-                          (unzipped / "resources").as_uri()], capture_output=True, text=True, timeout=CHECK_TIMEOUT_S)
+    run = subprocess.run(
+        [python, "-I", "-c", CTYPES_HOST, str(unzipped / LINUX_BINARY), md.guid, (unzipped / "resources").as_uri()],
+        capture_output=True,
+        text=True,
+        timeout=CHECK_TIMEOUT_S,
+    )
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout) == model_outputs(1000, 1.5, 0.5)
 
@@ -344,13 +405,15 @@ def test_runs_inside_a_python_process_of_another_version(python: str, unzipped: 
 
 @pytest.fixture(scope="session")
 def binary_headers(unzipped: Path) -> str:
-    return subprocess.run(["objdump", "-p", "-T", str(unzipped / LINUX_BINARY)], capture_output=True, text=True,
-                          check=True).stdout
+    return subprocess.run(
+        ["objdump", "-p", "-T", str(unzipped / LINUX_BINARY)], capture_output=True, text=True, check=True
+    ).stdout
 
 
 def test_binary_exports_only_fmi2_functions(binary_headers: str) -> None:
-    exported = [line.split()[-1] for line in binary_headers.splitlines()
-                if re.search(r"\s(DF|DO)\s", line) and "*UND*" not in line]
+    exported = [
+        line.split()[-1] for line in binary_headers.splitlines() if re.search(r"\s(DF|DO)\s", line) and "*UND*" not in line
+    ]
     assert exported and all(name.startswith("fmi2") for name in exported), exported
 
 

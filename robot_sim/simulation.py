@@ -12,12 +12,13 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import chain
+from typing import cast
 
 import numpy as np
-from fmu_plant.model import RobotModel
 
 from controller_service.law import ControlOutput, Measurement, ReferenceSample
-from controller_service.scenario import Scenario
+from fmu_plant.model import RobotModel
+from robot_sim.scenario import Scenario
 
 
 def _table(rows: Sequence[Sequence[float]], width: int) -> np.ndarray:
@@ -73,13 +74,13 @@ class Trace:
         n = len(t_s)
         if not len(measurements) == len(references) == len(outputs) == n:
             raise ValueError(
-                f"lengths differ: t_s {n}, measurements {len(measurements)}, "
-                f"references {len(references)}, outputs {len(outputs)}"
+                f"lengths differ: t_s {n}, measurements {len(measurements)}, references {len(references)}, outputs {len(outputs)}"
             )
         meas = _table(measurements, len(Measurement._fields))
         ref = _table(references, len(ReferenceSample._fields))
         phi_at = ControlOutput._fields.index("phi_hat")
-        flat = _table([o[:phi_at] + o[phi_at + 1 :] for o in outputs], len(ControlOutput._fields) - 1)
+        scalars = [cast(tuple[float, ...], o[:phi_at] + o[phi_at + 1 :]) for o in outputs]  # all but phi_hat
+        flat = _table(scalars, len(ControlOutput._fields) - 1)
         scalar_names = ControlOutput._fields[:phi_at] + ControlOutput._fields[phi_at + 1 :]
         out = {name: flat[:, i] for i, name in enumerate(scalar_names)}
         out["phi_hat"] = _table([o.phi_hat for o in outputs], 3)
