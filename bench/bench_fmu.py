@@ -30,6 +30,7 @@ CALLS = 10_000
 ROUNDS = 7
 TARGET_FLOOR_RATIO = 1.15
 TARGET_RATIO = 1.5
+TARGET_RATE = 40_000.0
 TAU = (1.0, 0.5)
 IN_VRS = [VR["tau_right"], VR["tau_left"]]
 OUT_VRS = [VR[name] for name in OUTPUT_NAMES]
@@ -191,6 +192,7 @@ def run() -> list[Row]:
         ratio("ours_fmpy", "bare"),
     )
     size_mb = fmu_file.stat().st_size / 1e6
+    rate = 1.0 / med("ours_fmpy")
     return [
         Row("plant step, bare model do_step (1 ms, RK4)", med("bare") * 1e6, "us"),
         Row("plant step via FMU (fmpy setReal+doStep+getReal)", med("ours_fmpy") * 1e6, "us"),
@@ -214,6 +216,7 @@ def run() -> list[Row]:
             bare_ratio <= TARGET_RATIO,
             "the old ratio, for continuity",
         ),
+        Row("FMU steps per second (fmpy)", rate, "steps/s", f">= {TARGET_RATE:.0f}", rate >= TARGET_RATE),
         Row("FMU size", size_mb, "MB", "", None, "RobotPlant.fmu, embedded CPython and its stdlib subset included"),
         Row(
             "first fmi2Instantiate in a process",

@@ -604,10 +604,17 @@ static Instance *as_instance(fmi2Component c) {
     return inst != NULL && inst->magic == INSTANCE_MAGIC ? inst : NULL;
 }
 
-#define ENTER(c)                                          \
-    Instance *inst = as_instance(c);                      \
-    if (inst == NULL) return fmi2Error;                   \
-    PyGILState_STATE gil_ = PyGILState_Ensure();          \
+/* Every FMI call on an instance: the instance checked, the GIL taken; a failed fmi2Reset leaves
+ * no slave, and then only fmi2FreeInstance is possible. */
+#define ENTER(c)                                                                                  \
+    Instance *inst = as_instance(c);                                                              \
+    if (inst == NULL) return fmi2Error;                                                           \
+    if (inst->slave == NULL) {                                                                    \
+        log_instantiate_error(&inst->cb, inst->name, "%s: this instance has no slave (fmi2Reset failed); " \
+                              "only fmi2FreeInstance is possible", __func__);                     \
+        return fmi2Error;                                                                         \
+    }                                                                                             \
+    PyGILState_STATE gil_ = PyGILState_Ensure();                                                  \
     fmi2Status status_ = fmi2OK;
 #define RETURN(s)                                         \
     do {                                                  \
