@@ -17,6 +17,7 @@ script, ``resources/``, the win64 binary) and replaces the rest:
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import re
 import shutil
@@ -42,6 +43,8 @@ from fmu_plant.embedded import (
 from fmu_plant.interface import QUANTITY_UNITS, VARIABLES, VR
 
 MODEL_IDENTIFIER = "RobotPlant"
+DISTRIBUTION = "robot-adaptive-tracking"
+"""The distribution whose version (pyproject.toml, the one place it is written) the FMU carries."""
 PACKAGE_DIR = Path(__file__).resolve().parent
 SLAVE_SCRIPT = PACKAGE_DIR / "robot_plant_slave.py"
 SHIPPED_MODULES = ("__init__.py", "model.py", "interface.py")
@@ -186,6 +189,9 @@ def improve_model_description(xml: bytes) -> bytes:
     if found != expected:
         raise RuntimeError(f"pythonfmu's variables {found} do not match fmu_plant.interface {expected}")
 
+    version = importlib.metadata.version(DISTRIBUTION)  # written once, in pyproject.toml
+    root.set("version", version)
+    root.set("generationTool", f"fmu-plant {version} (pythonfmu {importlib.metadata.version('pythonfmu')} slave API)")
     cosim = root.find("CoSimulation")
     if cosim is None:
         raise RuntimeError("pythonfmu's modelDescription.xml has no CoSimulation element")

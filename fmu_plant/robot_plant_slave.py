@@ -47,7 +47,6 @@ class RobotPlant(Fmi2Slave):  # type: ignore[misc]  # pythonfmu has no type info
         "reduced dynamics (16) with per-wheel friction, bounded disturbance and torque saturation; "
         "fixed-step RK4. Inputs: wheel torques; outputs: pose of M and of the axle center C, V, wheel speeds and angles."
     )
-    version = "0.1.0"
     license = "MIT"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import math
 import sys
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
+from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
@@ -350,3 +353,12 @@ def test_cli_build_writes_a_valid_fmu(tmp_path: Path) -> None:
     assert main(["build", "-o", str(tmp_path / "out")]) == 0
     built = tmp_path / "out" / "RobotPlant.fmu"
     assert validate_fmu(str(built)) == []
+
+
+def test_model_description_carries_the_project_version(fmu_path: Path) -> None:
+    """The version is written once (pyproject.toml); the FMU's modelDescription carries it."""
+    with zipfile.ZipFile(fmu_path) as fmu:
+        root = ET.fromstring(fmu.read("modelDescription.xml"))
+    version = importlib.metadata.version("robot-adaptive-tracking")
+    assert root.get("version") == version
+    assert root.get("generationTool", "").startswith(f"fmu-plant {version} ")
