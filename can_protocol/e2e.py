@@ -155,6 +155,9 @@ class E2EStatus(enum.Enum):
     """CRC mismatch (corruption or a frame of another message/data ID): rejected, state unchanged."""
     WRONGDLC = "WRONGDLC"
     """Payload length differs from the DBC length: rejected before any other check."""
+    WRONGTIME = "WRONGTIME"
+    """Accepted by the E2E check but revoked by the receiver's user: received too early for the
+    counter jump it carries (receive-time plausibility, a replay); the check state is rolled back."""
 
     # Members are singletons compared by identity, so identity hashing is consistent with
     # equality; it is a C slot, where Enum's default hashes the name in Python code (the
@@ -174,7 +177,7 @@ ACCEPTED_STATUSES = frozenset({E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OKSOME
 class P01Checker:
     """Receiver state of one data ID (E2E_P01CheckStateType, event-driven: one call per frame)."""
 
-    __slots__ = ("last_valid_counter", "lost_data", "max_delta_counter", "wait_for_first_data")
+    __slots__ = ("_before", "last_valid_counter", "lost_data", "max_delta_counter", "wait_for_first_data")
 
     def __init__(self, max_delta_counter: int) -> None:
         if not 1 <= max_delta_counter <= MAX_DELTA_COUNTER_LIMIT:
@@ -185,6 +188,7 @@ class P01Checker:
         self.lost_data = 0
         """Frames lost just before the last accepted frame, 0 unless it was OKSOMELOST
         (E2E_P01CheckStateType.LostData)."""
+        self._before = (0, True, 0)
 
     def reset(self) -> None:
         """Back to the initial state: the next frame with a correct CRC is INITIAL."""
@@ -192,10 +196,15 @@ class P01Checker:
         self.wait_for_first_data = True
         self.lost_data = 0
 
+    def undo(self) -> None:
+        """Back to the state before the last ``check_counter`` (a frame its user refused after all)."""
+        self.last_valid_counter, self.wait_for_first_data, self.lost_data = self._before
+
     def check_counter(self, counter: int) -> E2EStatus:
         """Sequence check of a frame whose CRC was correct; updates the state."""
         if counter >= COUNTER_MODULO:
             return E2EStatus.WRONGSEQUENCE
+        self._before = (self.last_valid_counter, self.wait_for_first_data, self.lost_data)
         if self.wait_for_first_data:
             self.wait_for_first_data = False
             self.last_valid_counter = counter

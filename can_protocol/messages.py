@@ -86,6 +86,8 @@ class DriveFault(enum.IntFlag):
     ENCODER = 1 << 7
     PLANT_ERROR = 1 << 8
     """HIL only: the plant model refused a step (non-finite input or state)."""
+    INTERLEAVED_COMMANDS = 1 << 9
+    """Torque frames from more than one sender (interleaved alive counters): torques forced to zero."""
 
 
 class ControllerState(enum.IntEnum):
@@ -107,3 +109,11 @@ class StopReason(enum.IntEnum):
     NON_FINITE_OUTPUT = 5
     OPERATOR = 6
     BUS_ERROR = 7
+    STALE_FEEDBACK = 8
+    """Feedback older than the bound (``safety.max_feedback_age_s``) on receipt: a stall or an overloaded loop."""
+    SECOND_CONTROLLER = 9
+    """A torque or heartbeat frame on the controller's own id that it did not send (latching)."""
+    FEEDBACK_RATE = 10
+    """Encoder feedback rate outside ``control.period_tolerance`` of 1/T over the rate window."""
+    FRAME_LOG = 11
+    """The frame log failed and ``logging.on_frame_log_failure = "stop"`` (latching)."""

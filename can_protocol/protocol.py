@@ -106,6 +106,14 @@ class CanProtocol:
         db.refresh()
         return db
 
+    def can_filters(self) -> list[dict[str, int | bool]]:
+        """python-can ``can_filters`` passing exactly this protocol's frames (11-bit ids only).
+
+        On SocketCAN they become the kernel's ``CAN_RAW_FILTER``: other frames never reach the
+        process. Error frames are not filtered by them (``CAN_RAW_ERR_FILTER`` is separate).
+        """
+        return [{"can_id": i, "can_mask": MAX_STANDARD_ID, "extended": False} for i in sorted(self._by_id)]
+
     def sender(self) -> FrameSender:
         """A sender keeping one alive counter per message type (each starts at 0)."""
         return FrameSender(self)
@@ -199,6 +207,19 @@ class FrameReceiver:
                 self.counts_by_type[t],
                 rejections,
             )
+
+    def revoke(self, decoded: Decoded[Any]) -> Decoded[Any]:
+        """Refuse the frame just accepted as ``decoded`` after all (WRONGTIME, e.g. received too early
+        for its counter: a replay): its type's check state goes back to before it, so the next
+        genuine frame is still in sequence, and it is counted as WRONGTIME instead."""
+        message_type = decoded.message_type
+        assert message_type is not None and decoded.accepted
+        self._checkers[message_type].undo()
+        type_counts = self.counts_by_type[message_type]
+        for counts in (self.counts, type_counts):
+            counts[decoded.status] -= 1
+            counts[E2EStatus.WRONGTIME] += 1
+        return Decoded(None, E2EStatus.WRONGTIME, message_type)
 
     def reset(self) -> None:
         """Forget every counter: the next valid frame of each type is INITIAL again (counts are kept)."""

@@ -134,7 +134,12 @@ def service_config_dict(cfg: RigConfig) -> dict[str, Any]:
             "reference_theta0_rad": th0,
         },
         "pose": {"source": "frames", "max_propagation_s": max(0.1, 5.0 * cfg.drive.pose_every_n_cycles * T)},
-        "safety": {"feedback_timeout_s": max(timeout, T)},
+        # Lockstep: frames wait for a slow simulator (or VM) by design, their age bounded by the timeout;
+        # real time: the service default (20 ms), at least two periods.
+        "safety": {
+            "feedback_timeout_s": max(timeout, T),
+            "max_feedback_age_s": max(timeout, T) if cfg.clock == "lockstep" else max(0.02, 2.0 * T),
+        },
         "logging": {"level": "warning", "status_interval_s": 0.0},
     }
     if cfg.interface != "virtual":
@@ -572,7 +577,14 @@ def replay_controller(
     tap = can.Bus(interface="virtual", channel=channel)
     try:
         loop = ControlLoop(
-            config, sink, controller, scenario.make_reference(), protocol=protocol, clock=lambda: now[0], logger=quiet_logger()
+            config,
+            sink,
+            controller,
+            scenario.make_reference(),
+            protocol=protocol,
+            clock=lambda: now[0],
+            wall_clock=lambda: now[0],
+            logger=quiet_logger(),
         )
         for msg in frames:
             if msg.arbitration_id in own_ids and not msg.is_error_frame:

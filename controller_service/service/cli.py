@@ -1,4 +1,11 @@
-"""``controller-service run``: the control loop on a CAN bus, until SIGTERM or SIGINT.
+"""``controller-service run``: the control loop on a CAN bus, until a signal asks it to stop.
+
+Every signal the process can catch whose default action would end it (SIGTERM, SIGINT, SIGHUP,
+SIGQUIT, SIGUSR1/2, SIGALRM, SIGVTALRM, SIGPROF, SIGPOLL, SIGPWR, SIGSTKFLT, SIGXCPU, SIGSYS,
+SIGTRAP, SIGABRT, the real-time signals; not those Python already ignores, SIGPIPE and SIGXFSZ)
+ends it through the zero-torque exit. Left alone: SIGKILL and SIGSTOP (cannot be caught; the
+drives' watchdogs cover them), the stop/continue signals, and the synchronous faults SIGSEGV,
+SIGBUS, SIGFPE, SIGILL (a handler cannot return from them).
 
 Exit codes: 0 after a clean stop (zero torque commanded, frame log flushed, bus closed);
 2 for a bad configuration (reported before the bus is touched); 1 when the bus or the frame
@@ -21,10 +28,35 @@ import can
 
 from controller_service.law.validation import ValidationError
 from controller_service.service.config import ServiceConfig
+from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging, log_event
 from controller_service.service.loop import ControlLoop
 
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
+
+# Signals whose default action does not end the process, or that cannot be caught or returned from.
+_NOT_TERMINATING = {"SIGCHLD", "SIGCONT", "SIGSTOP", "SIGTSTP", "SIGTTIN", "SIGTTOU", "SIGURG", "SIGWINCH", "SIGKILL"}
+_SYNCHRONOUS_FAULTS = {"SIGSEGV", "SIGBUS", "SIGFPE", "SIGILL"}
+
+
+def terminating_signals() -> list[int]:
+    """The catchable signals that would end the process by default (and are not ignored already)."""
+    out = []
+    for number in sorted(signal.valid_signals()):
+        if _signal_name(number) in _NOT_TERMINATING | _SYNCHRONOUS_FAULTS:
+            continue
+        handler = signal.getsignal(number)
+        if handler is not signal.SIG_DFL and handler is not signal.default_int_handler:
+            continue  # Python's own choices (SIGPIPE, SIGXFSZ ignored) and handlers installed by others
+        out.append(int(number))
+    return out
+
+
+def _signal_name(signum: int) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"SIG{signum}"
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
@@ -92,22 +124,25 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
 
     def request_stop(signum: int, _frame: object) -> None:
-        log_event(log, "signal", signal=signal.Signals(signum).name)
+        log_event(log, "signal", signal=_signal_name(signum))
         stop.set()
 
-    signal.signal(signal.SIGTERM, request_stop)
-    signal.signal(signal.SIGINT, request_stop)
+    for sig in terminating_signals():
+        signal.signal(sig, request_stop)
 
+    protocol = config.protocol.make_protocol()
+    filters = protocol.can_filters() if config.bus.receive_filters else None
     try:
-        bus = can.Bus(**config.bus.can_kwargs())
+        bus = can.Bus(**config.bus.can_kwargs(), can_filters=filters)
     except (can.CanError, OSError, ValueError, ImportError) as error:
         log_event(log, "bus_open_failed", logging.ERROR, error=str(error), **config.bus.can_kwargs())
         return EXIT_FAILURE
-    frame_log: can.Listener | None = None
+    loop: ControlLoop | None = None
+    writer: can.Listener | None = None
     try:
         if config.logging.frame_log is not None:
-            frame_log = can.Logger(config.logging.frame_log)
-        loop = ControlLoop.from_config(config, bus, frame_log=frame_log, logger=log)
+            writer = open_writer(config.logging.frame_log, config.logging.frame_log_max_bytes)
+        loop = ControlLoop.from_config(config, bus, protocol=protocol, frame_log=writer, logger=log)
         _sd_notify("READY=1")
         loop.run(stop)
     except OSError as error:
@@ -115,8 +150,10 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_FAILURE
     finally:
         _sd_notify("STOPPING=1")
-        if frame_log is not None:
-            frame_log.stop()
+        if loop is not None and loop.frame_log is not None:
+            loop.frame_log.stop()
+        elif writer is not None:
+            writer.stop()
         bus.shutdown()
     log_event(log, "exit", code=EXIT_OK)
     return EXIT_OK

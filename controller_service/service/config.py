@@ -109,6 +109,7 @@ class BusConfig(_Section):
     interface: str | None = None
     channel: str | None = None
     bitrate: int | None = None
+    receive_filters: bool = True
 
     def _check(self) -> None:
         if self.bitrate is not None:
@@ -169,6 +170,7 @@ class ControlConfig(_Section):
     period_s: float = 0.001
     check_period: bool = True
     period_tolerance: float = 0.5
+    rate_window_sets: int = 50
     reference: str = "paper-circle"
     reference_d_m: float = 0.25
     reference_x0_m: float = 0.0
@@ -179,6 +181,7 @@ class ControlConfig(_Section):
     def _check(self) -> None:
         _in_range("period_s", self.period_s, 0.0, 1.0, lo_open=True)
         _in_range("period_tolerance", self.period_tolerance, 0.0, 10.0, lo_open=True)
+        _in_range("rate_window_sets", self.rate_window_sets, 2, 100_000)
         _in_range("reference_d_m", self.reference_d_m, -10.0, 10.0)
         for name in ("reference_x0_m", "reference_y0_m", "reference_theta0_rad"):
             _in_range(name, getattr(self, name), -1e6, 1e6)
@@ -222,6 +225,7 @@ class SafetyConfig(_Section):
     allow_recovery: bool = True
     recovery_sets: int = 10
     send_timeout_s: float = 0.0002
+    max_feedback_age_s: float = 0.02
 
     def _check(self) -> None:
         _in_range("feedback_timeout_s", self.feedback_timeout_s, 0.0, 60.0, lo_open=True)
@@ -231,6 +235,7 @@ class SafetyConfig(_Section):
         _in_range("max_bus_errors_in_window", self.max_bus_errors_in_window, 0, 1_000_000)
         _in_range("recovery_sets", self.recovery_sets, 1, 1_000_000)
         _in_range("send_timeout_s", self.send_timeout_s, 0.0, 0.1)
+        _in_range("max_feedback_age_s", self.max_feedback_age_s, 0.0, 60.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -242,6 +247,9 @@ class LoggingConfig(_Section):
     level: Literal["debug", "info", "warning", "error"] = "info"
     status_interval_s: float = 1.0
     frame_log: str | None = None
+    frame_log_max_bytes: int = 0
+    frame_log_flush_interval_s: float = 0.1
+    on_frame_log_failure: Literal["continue", "stop"] = "continue"
 
     def _check(self) -> None:
         if self.status_interval_s != 0.0:
@@ -249,6 +257,10 @@ class LoggingConfig(_Section):
         if self.frame_log is not None:
             ok = "\0" not in self.frame_log and Path(self.frame_log).suffix.lower() in FRAME_LOG_SUFFIXES
             check("frame_log", self.frame_log, ok, "a path ending in " + ", ".join(FRAME_LOG_SUFFIXES))
+        max_bytes = self.frame_log_max_bytes
+        ok = max_bytes == 0 or 4096 <= max_bytes <= 1 << 40
+        check("frame_log_max_bytes", max_bytes, ok, "0 (no rotation) or an integer in [4096, 2**40]")
+        _in_range("frame_log_flush_interval_s", self.frame_log_flush_interval_s, 0.0, 60.0)
 
 
 @dataclass(frozen=True)
@@ -272,13 +284,10 @@ class ServiceConfig:
         check_choice("controller.kind", self.controller_kind, CONFIG_TYPES)
         expected = CONFIG_TYPES[self.controller_kind]
         check("controller", self.controller, isinstance(self.controller, expected), f"a {expected.__name__}")
-        timeout_s = self.safety.feedback_timeout_s
-        check(
-            "safety.feedback_timeout_s",
-            timeout_s,
-            timeout_s >= self.control.period_s,
-            f">= control.period_s = {self.control.period_s}",
-        )
+        period_s = self.control.period_s
+        for key in ("feedback_timeout_s", "max_feedback_age_s"):
+            value = getattr(self.safety, key)
+            check(f"safety.{key}", value, value >= period_s, f">= control.period_s = {period_s}")
 
     @property
     def geometry(self) -> RobotGeometry:

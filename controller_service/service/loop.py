@@ -25,8 +25,16 @@ stopped instead of running away from it. A gap longer than ``max_delta_counter``
 a WRONGSEQUENCE (rejected: counters are modulo 15, so its length is unknown) and is not added.
 The same code path serves a real 1 kHz drive and a lockstep simulator.
 
+Receive times (``timing``): every frame is judged by the kernel's receive time ``msg.timestamp``
+(on the wall clock ``wall_clock``), not by when the loop gets to it. Encoder or pose frames older
+than ``safety.max_feedback_age_s`` never produce a torque (STALE_FEEDBACK: a stalled process or
+a loop that cannot keep its period; the frames queued meanwhile do not count toward recovery);
+an encoder frame received too early for its counter jump is a replay (rejected as WRONGTIME,
+E2E state rolled back); a feedback rate outside the tolerance is FEEDBACK_RATE. A torque or
+heartbeat frame on the service's own ids is another controller (SECOND_CONTROLLER, latching).
+
 Timers (``poll``; ``run`` receives with a timeout of the time left until ``deadline_s`` and
-calls ``poll`` once it has passed): stale feedback, heartbeat, status line.
+calls ``poll`` once it has passed): stale feedback, heartbeat, status line, frame-log flush.
 SAFE_STOP reasons: FEEDBACK_TIMEOUT / POSE_TIMEOUT (no valid set within the feedback timeout),
 E2E_ERROR (too many rejected frames in the window), BUS_ERROR (bus-off, error-passive, bus
 errors or failed sends, see ``bus_faults``), DRIVE_FAULT (a drive reports state FAULT),
@@ -47,29 +55,45 @@ from typing import Any
 
 import can
 
-from can_protocol import CanProtocol, ControllerHeartbeat, DriveStatus, EncoderFeedback, PoseMeasurement, TorqueCommand
+from can_protocol import (
+    CanProtocol,
+    ControllerHeartbeat,
+    Decoded,
+    DriveStatus,
+    E2EStatus,
+    EncoderFeedback,
+    PoseMeasurement,
+    TorqueCommand,
+)
 from can_protocol.messages import ControllerState, DriveFault, DriveState, StopReason
 from controller_service.law import make_controller, make_reference
 from controller_service.law.reference import Reference
 from controller_service.law.types import ControlOutput, Measurement, TrackingController
 from controller_service.service.bus_faults import BusHealth, ErrorFrame
 from controller_service.service.config import ServiceConfig
+from controller_service.service.frame_log import FrameLog
 from controller_service.service.logs import LOGGER_NAME, log_event
 from controller_service.service.odometry import Pose, PoseEstimator
 from controller_service.service.states import StateMachine, Transition
 from controller_service.service.stats import LoopTimes, WindowCounter
+from controller_service.service.timing import FeedbackTiming
 
 # Upper bound of one blocking receive, so that a stop request is seen within this time.
 MAX_WAIT_S = 0.1
 # Pause between attempts to send the final zero-torque frame when the bus refuses it [s].
 SHUTDOWN_RETRY_S = 0.001
+# Statuses of a frame on one of our ids that does not prove another sender (noise, a bad frame).
+_NOT_A_FRAME_OF_OURS = frozenset({E2EStatus.WRONGCRC, E2EStatus.WRONGDLC})
 
 
 class ControlLoop:
     """The service's loop around one controller and one reference on an injected bus.
 
-    ``clock`` is the monotonic time source of the timers (tests pass a fake one); ``frame_log``
-    receives every frame received and sent (a python-can ``Listener`` such as ``can.Logger``).
+    ``clock`` is the monotonic time source of the timers (tests pass a fake one), ``wall_clock``
+    the time base of the frames' receive timestamps (``time.time`` for SocketCAN and python-can's
+    virtual bus; a replay passes its own); ``frame_log`` receives every frame received and sent (a
+    python-can ``Listener`` such as ``can.Logger``), wrapped so that its failures never stop control
+    (``frame_log.FrameLog``).
     """
 
     def __init__(
@@ -81,7 +105,8 @@ class ControlLoop:
         *,
         protocol: CanProtocol | None = None,
         clock: Callable[[], float] = time.monotonic,
-        frame_log: can.Listener | None = None,
+        wall_clock: Callable[[], float] = time.time,
+        frame_log: Callable[[can.Message], object] | None = None,
         logger: logging.Logger | None = None,
     ) -> None:
         self.config = config
@@ -89,8 +114,16 @@ class ControlLoop:
         self.controller = controller
         self.reference = reference
         self.clock = clock
-        self.frame_log = frame_log
+        self.wall_clock = wall_clock
         self.log = logger if logger is not None else logging.getLogger(LOGGER_NAME)
+        logs = config.logging
+        self.frame_log = (
+            None
+            if frame_log is None
+            else FrameLog(
+                frame_log, logs.frame_log_flush_interval_s, logs.on_frame_log_failure, self.log, self._on_frame_log_stop
+            )
+        )
         self.protocol = protocol if protocol is not None else config.protocol.make_protocol()
         self.sender = self.protocol.sender()
         self.receiver = config.protocol.make_receiver(self.protocol)
@@ -114,6 +147,15 @@ class ControlLoop:
         self._send_timeout_s = safety.send_timeout_s
         self._feedback_timeout_s = safety.feedback_timeout_s
         self._check_period = config.control.check_period
+        self.timing = FeedbackTiming(
+            self.period_s,
+            config.control.period_tolerance,
+            config.control.rate_window_sets,
+            safety.max_feedback_age_s,
+            config.control.check_period,
+        )
+        self._rate_fault: str | None = None
+        self._own_types = (TorqueCommand, ControllerHeartbeat)
 
         self.k = 0
         """Control periods of reference time so far (law updates plus credited lost frames); the
@@ -190,13 +232,21 @@ class ControlLoop:
         if decoded is None:
             self.rx["other"] += 1
             return
+        if decoded.message_type in self._own_types and decoded.status not in _NOT_A_FRAME_OF_OURS:
+            self._on_second_controller(decoded, now)
+            return
         value = decoded.value
+        if value is not None and type(value) is EncoderFeedback and not self.timing.plausible(msg.timestamp, decoded.lost):
+            value = self.receiver.revoke(decoded).value  # None: a replay, or frames from a second drive
         if value is None:
             self.rx["rejected"] += 1
             self._on_rejected(now)
             return
         kind = type(value)
         self.rx[kind.__name__] += 1
+        if kind is not DriveStatus and self.timing.stale(msg.timestamp, self.wall_clock()):
+            self._on_stale(kind, msg.timestamp, now, t0)
+            return
         if kind is EncoderFeedback:
             self._on_encoder(value, decoded.lost, msg.timestamp, now, t0)
         elif kind is PoseMeasurement:
@@ -217,6 +267,9 @@ class ControlLoop:
         ):
             self.period_violations += 1
         self._last_stamp = stamp
+        self._rate_fault = self.timing.accept(stamp, lost)
+        if self._rate_fault is not None and self.state_machine.state is ControllerState.RUNNING:
+            self.state_machine.fault(StopReason.FEEDBACK_RATE, now, self._rate_fault)
         timeout_s = self._feedback_timeout_s
         if self._encoder_seen and now - self._last_encoder_s > timeout_s:
             # Odometry cannot bridge a feedback gap: a pose from before it must not come back as current.
@@ -263,6 +316,28 @@ class ControlLoop:
         self._d_hat_m = out.d_hat
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
 
+    def _on_stale(self, kind: type, stamp: float, now: float, t0: float) -> None:
+        """An encoder or pose frame older than the bound: never used; an encoder frame is answered with zero."""
+        self.rx["stale"] += 1
+        if kind is not EncoderFeedback:
+            return
+        sm = self.state_machine
+        sm.on_incomplete_set()  # the backlog of a stall never counts toward recovery
+        self._clock_running = False
+        self.timing.restart()
+        if sm.state is ControllerState.RUNNING:
+            sm.fault(StopReason.STALE_FEEDBACK, now, f"feedback {self.wall_clock() - stamp:.4g} s old on receipt")
+        self._send_torque(0.0, 0.0, now, t0)
+
+    def _on_second_controller(self, decoded: Decoded[Any], now: float) -> None:
+        """A frame on our own command or heartbeat id that we did not send: another controller."""
+        name = decoded.message_type.__name__ if decoded.message_type is not None else "?"
+        self.rx[f"foreign_{name}"] += 1
+        self.state_machine.fault(StopReason.SECOND_CONTROLLER, now, f"a {name} frame from another sender ({decoded.status.name})")
+
+    def _on_frame_log_stop(self, detail: str) -> None:
+        self.state_machine.fault(StopReason.FRAME_LOG, self.clock(), detail)
+
     def _on_rejected(self, now: float) -> None:
         self._rejects.add(now)
         count = self._rejects.count(now)
@@ -307,6 +382,8 @@ class ControlLoop:
             return StopReason.E2E_ERROR, f"{count} rejected frames in {self._rejects.window_s} s"
         if self._drive_fault is not None:
             return StopReason.DRIVE_FAULT, self._drive_fault
+        if self._rate_fault is not None:
+            return StopReason.FEEDBACK_RATE, self._rate_fault
         return None
 
     # ---------------------------------------------------------------- frames out
@@ -368,6 +445,8 @@ class ControlLoop:
         if now >= self._next_heartbeat_s:
             self._send_heartbeat(now)
             self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.control.heartbeat_period_s, now)
+        if self.frame_log is not None:
+            self.frame_log.flush(now)
         if now >= self._next_status_s:
             log_event(self.log, "status", **self.status(now))
             self.loop_times.reset()
@@ -375,7 +454,8 @@ class ControlLoop:
             self._next_status_s += self._status_interval_s
         stale_s = self._last_valid_s + timeout_s
         # A valid set arriving later only moves the stale deadline later: one early poll, no miss.
-        self.deadline_s = min(self._next_heartbeat_s, self._next_status_s, stale_s if stale_s > now else now + timeout_s)
+        flush_s = now + self.config.logging.frame_log_flush_interval_s if self.frame_log is not None else math.inf
+        self.deadline_s = min(self._next_heartbeat_s, self._next_status_s, flush_s, stale_s if stale_s > now else now + timeout_s)
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """State, torque-frame rate, loop time p50/p99 since the last status line, frame counters."""
@@ -400,6 +480,7 @@ class ControlLoop:
             "error_frames": dict(self.bus_health.error_frames),
             "tx_failures": dict(self.bus_health.tx_failures),
             "rx_failures": dict(self.bus_health.rx_failures),
+            "frame_log_failures": 0 if self.frame_log is None else self.frame_log.failures,
         }
 
     def rejected(self) -> dict[str, int]:

@@ -21,7 +21,10 @@ from dataclasses import dataclass
 from can_protocol.messages import ControllerState, StopReason
 
 # A non-finite law output means the law's states may be poisoned; OPERATOR is the shutdown.
-LATCHING_REASONS = frozenset({StopReason.NON_FINITE_OUTPUT, StopReason.OPERATOR})
+# Another controller on the bus, or a frame log that must not fail, need an operator as well.
+LATCHING_REASONS = frozenset(
+    {StopReason.NON_FINITE_OUTPUT, StopReason.OPERATOR, StopReason.SECOND_CONTROLLER, StopReason.FRAME_LOG}
+)
 
 
 @dataclass(frozen=True)

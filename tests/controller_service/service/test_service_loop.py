@@ -157,7 +157,9 @@ class Twin:
 
 
 def feed(loop: ControlLoop, clock: FakeClock, frames: Iterable[can.Message]) -> None:
+    """Hand ``frames`` to the loop as received now (kernel receive time = the fake clock), run its timers, advance T."""
     for msg in frames:
+        msg.timestamp = clock.t_s
         loop.handle(msg)
     loop.poll()
     clock.advance(T)
@@ -166,7 +168,7 @@ def feed(loop: ControlLoop, clock: FakeClock, frames: Iterable[can.Message]) -> 
 @pytest.fixture
 def rig(buses: tuple[can.BusABC, can.BusABC], clock: FakeClock):
     def build(config: ServiceConfig | None = None, **kwargs: Any) -> tuple[ControlLoop, FakeDrive]:
-        loop = ControlLoop.from_config(config or make_config(), buses[0], clock=clock, **kwargs)
+        loop = ControlLoop.from_config(config or make_config(), buses[0], clock=clock, wall_clock=clock, **kwargs)
         return loop, FakeDrive(buses[1])
 
     return build
@@ -291,7 +293,7 @@ def recording_rig(
     buses: tuple[can.BusABC, can.BusABC], clock: FakeClock, config: ServiceConfig
 ) -> tuple[ControlLoop, FakeDrive, Recording]:
     recording = Recording(config)
-    loop = ControlLoop(config, buses[0], recording, recording, clock=clock)
+    loop = ControlLoop(config, buses[0], recording, recording, clock=clock, wall_clock=clock)
     return loop, FakeDrive(buses[1]), recording
 
 
@@ -329,7 +331,7 @@ def test_lost_encoder_frames_advance_the_reference_clock_and_the_adaptation_step
         lose(drive, lost)
         sent += lost
         frames = drive.frames(*script(k))
-        frames[-1].timestamp = sent * T  # the drive's send time: one frame per period
+        clock.t_s = 1000.0 + sent * T  # received at the drive's send time: one frame per period
         sent += 1
         feed(loop, clock, frames)
         answered += [(k, torque, twin.measurement(*script(k))) for torque in drive.torques()]
@@ -437,6 +439,7 @@ def test_100k_random_frames_never_crash_and_every_accepted_encoder_frame_is_answ
     run_sets(loop, drive, clock, Twin(loop.config), range(3))
     frames = random_frames(100_000, seed=5)
     for i, msg in enumerate(frames):
+        msg.timestamp = clock.t_s
         loop.handle(msg)
         if i % 100 == 0:
             loop.poll()
@@ -445,7 +448,10 @@ def test_100k_random_frames_never_crash_and_every_accepted_encoder_frame_is_answ
     rejected = loop.rejected()
     assert {"WRONGCRC", "WRONGDLC", "WRONGSEQUENCE"} <= set(rejected) <= {"WRONGCRC", "WRONGDLC", "WRONGSEQUENCE", "REPEATED"}
     assert rejected["WRONGCRC"] > 10_000 and rejected["WRONGDLC"] > 10_000
-    assert loop.rx["rejected"] == sum(rejected.values())
+    # Frames on our own ids with a good CRC are another controller's, not rejections (and latch).
+    foreign = loop.rx["foreign_TorqueCommand"] + loop.rx["foreign_ControllerHeartbeat"]
+    assert foreign > 0 and loop.reason is StopReason.SECOND_CONTROLLER
+    assert 0 <= sum(rejected.values()) - loop.rx["rejected"] <= foreign
     assert loop.rx["error_frame"] > 1000 and loop.rx["other"] > 1000
     assert loop.state is ControllerState.SAFE_STOP
     # One answer per accepted encoder frame (random ones with a valid CRC included), plus at most
@@ -508,7 +514,7 @@ class FullQueueBus(can.BusABC):
 
 def test_enobufs_is_a_counted_fault_not_a_crash(clock: FakeClock) -> None:
     with FullQueueBus() as bus:
-        loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 4}), bus, clock=clock)
+        loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 4}), bus, clock=clock, wall_clock=clock)
         sender = CanProtocol().sender()
         for k in range(3):
             feed(loop, clock, set_frames(sender, *script(k)))
@@ -537,7 +543,7 @@ class BusyThenFreeBus(can.BusABC):
 
 def test_shutdown_retries_the_zero_torque_frame_with_its_counter_in_sequence(clock: FakeClock) -> None:
     bus = BusyThenFreeBus(busy=0)
-    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 100}), bus, clock=clock)
+    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 100}), bus, clock=clock, wall_clock=clock)
     sender = CanProtocol().sender()
     for k in range(3):
         feed(loop, clock, set_frames(sender, *script(k)))
@@ -555,7 +561,7 @@ def test_shutdown_retries_the_zero_torque_frame_with_its_counter_in_sequence(clo
 
 def test_shutdown_gives_up_on_a_bus_that_never_takes_the_frame(clock: FakeClock) -> None:
     with FullQueueBus() as bus:
-        loop = ControlLoop.from_config(make_config(), bus, clock=clock)
+        loop = ControlLoop.from_config(make_config(), bus, clock=clock, wall_clock=clock)
         loop.shutdown()  # returns (bounded by feedback_timeout_s of wall time) instead of hanging
     assert loop.tx["TorqueCommand"] == 0 and loop.bus_health.tx_failures["ENOBUFS"] > 0
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.OPERATOR
@@ -575,15 +581,17 @@ def test_drive_fault_stops_and_recovers_when_the_drive_is_enabled(rig, clock: Fa
     assert loop.state is ControllerState.RUNNING
 
 
-def test_period_violations_counted_from_frame_timestamps(rig, clock: FakeClock) -> None:
+def test_period_violations_counted_from_frame_timestamps_and_an_early_frame_is_refused(rig, clock: FakeClock) -> None:
     loop, drive = rig(make_config(control={"check_period": True, "period_tolerance": 0.5}))
-    stamps = [0.0, 0.001, 0.002, 0.005, 0.006, 0.0062, 0.0072]  # one late gap, one early frame
+    stamps = [0.0, 0.001, 0.002, 0.005, 0.006, 0.0062, 0.008]  # one late gap, one early frame
     for k, stamp in enumerate(stamps):
-        frames = drive.frames(*script(k))
-        frames[-1].timestamp = stamp
-        feed(loop, clock, frames)
-    assert loop.period_violations == 2
-    assert loop.k == len(stamps)  # counted, not acted upon
+        clock.t_s = 1000.0 + stamp
+        feed(loop, clock, drive.frames(*script(k)))
+    assert loop.period_violations == 1  # the late gap: counted, not acted upon
+    # 0.2 T after the previous one, claiming a full period: refused (WRONGTIME), not answered, its
+    # counter not taken: the next frame, 2 T later, is accepted as one frame lost (OKSOMELOST).
+    assert loop.rejected() == {"WRONGTIME": 1}
+    assert loop.updates == len(stamps) - 1 and loop.k == len(stamps) and loop.state is ControllerState.RUNNING
 
 
 def test_odometry_source_runs_without_pose_frames(rig, clock: FakeClock) -> None:
@@ -615,8 +623,7 @@ def test_no_recovery_on_a_pose_from_before_a_feedback_gap(rig, clock: FakeClock,
     twin = Twin(loop.config)
     run_sets(loop, drive, clock, twin, range(5))
     if stale_pose_waiting:  # a pose frame whose encoder frame never came, then the drive went silent
-        for msg in drive.frames(script(5)[0], 0.0, 0.0)[:1]:
-            loop.handle(msg)
+        feed(loop, clock, drive.frames(script(5)[0], 0.0, 0.0)[:1])
     stop_by_silence(loop, drive, clock)
     for _ in range(10):  # encoder frames resume, no fresh pose: odometry must not resurrect the old pose
         feed(loop, clock, drive.frames(None, 3.0, 3.0))
@@ -741,9 +748,8 @@ def test_a_fault_raised_by_the_transition_to_running_keeps_torque_zero_and_the_l
     """The heartbeat announcing INIT -> RUNNING fails, and that failure stops the loop (BUS_ERROR):
     the set that triggered the transition gets zero torque and no law update."""
     bus = FailingHeartbeatBus()
-    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 0}), bus, clock=clock)
-    for msg in set_frames(CanProtocol().sender(), *script(0)):
-        loop.handle(msg)
+    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 0}), bus, clock=clock, wall_clock=clock)
+    feed(loop, clock, set_frames(CanProtocol().sender(), *script(0)))
     bus.shutdown()
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.BUS_ERROR
     protocol = CanProtocol()
@@ -779,7 +785,7 @@ def test_non_finite_output_stops_for_good_instead_of_crashing_the_loop(buses, cl
     config = make_config()
     c = config.control
     controller = law(good=2)
-    loop = ControlLoop(config, buses[0], controller, make_reference(c.reference, c.reference_d_m), clock=clock)
+    loop = ControlLoop(config, buses[0], controller, make_reference(c.reference, c.reference_d_m), clock=clock, wall_clock=clock)
     drive = FakeDrive(buses[1])
     answers = []
     for k in range(10):
