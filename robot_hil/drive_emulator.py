@@ -9,7 +9,9 @@ Each control cycle k the drive emulator
    long it listens being up to the clock (``robot_hil.clocks``);
 3. applies it the way a real drive would: zero torque when no valid command came within
    ``cmd_timeout_s`` (the watchdog; status FAULT with CMD_TIMEOUT), each wheel limited to
-   ``tau_max_Nm`` (TORQUE_LIMITED);
+   ``tau_max_Nm`` (TORQUE_LIMITED); torque frames from two senders (their alive counters
+   interleave: ``INTERLEAVED_LIMIT`` out-of-sequence frames within ``INTERLEAVED_WINDOW_CYCLES``)
+   latch zero torque with INTERLEAVED_COMMANDS, as a drive must not follow two controllers;
 4. steps the FMU from t_k to t_k + T.
 
 Optional measurement and wire effects, all seeded: encoder quantization (``encoder_cpr``
@@ -39,6 +41,7 @@ from can_protocol import (
     DriveFault,
     DriveState,
     DriveStatus,
+    E2EStatus,
     EncoderFeedback,
     PoseMeasurement,
     TorqueCommand,
@@ -47,6 +50,12 @@ from controller_service.law.validation import ValidationError, check, check_real
 from fmu_plant.model import PlantParams, PlantState
 from robot_hil.clocks import Clock
 from robot_hil.fmu import FmuPlant, PlantOutputs
+
+INTERLEAVED_LIMIT = 3
+"""Out-of-sequence torque frames (good CRC, counter REPEATED or WRONGSEQUENCE) that mean two senders ..."""
+INTERLEAVED_WINDOW_CYCLES = 10
+"""... when they come within this many cycles (one source with loss or one duplicate does not reach it)."""
+_OUT_OF_SEQUENCE = frozenset({E2EStatus.REPEATED, E2EStatus.WRONGSEQUENCE})
 
 TRACE_COLUMNS: tuple[str, ...] = (
     "t_s",
@@ -187,6 +196,10 @@ class DriveEmulator:
         self._t_cmd_s: float | None = None
         self._t_answer: float | None = None
         self._e2e_error = False
+        self._out_of_sequence: deque[int] = deque(maxlen=INTERLEAVED_LIMIT)
+        """Cycles of the latest out-of-sequence torque frames."""
+        self.interleaved = False
+        """Latched: torque frames from more than one sender were seen."""
         self._k = 0
         self._sent: Counter[str] = Counter()
         self._lost: Counter[str] = Counter()
@@ -246,6 +259,8 @@ class DriveEmulator:
         value = decoded.value
         if value is None:
             self._e2e_error = True
+            if decoded.message_type is TorqueCommand and decoded.status in _OUT_OF_SEQUENCE:
+                self._on_out_of_sequence()
             return False
         kind = type(value).__name__
         self._received[kind] += 1
@@ -259,6 +274,12 @@ class DriveEmulator:
         self._cmd = value
         self._t_cmd_s = self.clock.now_s(self._k, self.config.control_period_s)
         return True
+
+    def _on_out_of_sequence(self) -> None:
+        seen = self._out_of_sequence
+        seen.append(self._k)
+        if len(seen) == INTERLEAVED_LIMIT and self._k - seen[0] < INTERLEAVED_WINDOW_CYCLES:
+            self.interleaved = True
 
     # -- the drive ------------------------------------------------------------------------
     def _measure(self, out: PlantOutputs) -> tuple[float, float]:
@@ -286,6 +307,8 @@ class DriveEmulator:
         """Watchdog and torque limits: (tau_right, tau_left, state, fault_flags) for this step."""
         flags = DriveFault.E2E_ERROR if self._e2e_error else 0
         self._e2e_error = False
+        if self.interleaved:
+            return 0.0, 0.0, DriveState.FAULT, flags | DriveFault.INTERLEAVED_COMMANDS
         if self._t_cmd_s is None:
             return 0.0, 0.0, DriveState.READY, flags
         # The tolerance keeps k*T - j*T == timeout (lockstep time) from tripping on rounding.

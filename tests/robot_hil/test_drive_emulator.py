@@ -26,7 +26,7 @@ from can_protocol import (
 )
 from fmu_plant.model import PlantState, RobotModel
 from robot_hil.clocks import Clock, LockstepClock, RealtimeClock
-from robot_hil.drive_emulator import DriveConfig, DriveEmulator, DriveTrace
+from robot_hil.drive_emulator import INTERLEAVED_WINDOW_CYCLES, DriveConfig, DriveEmulator, DriveTrace
 from robot_hil.fmu import FmuPlant
 from robot_sim.scenario import SMALL_ROBOT
 
@@ -286,3 +286,29 @@ def test_realtime_clock_applies_each_answer_one_period_later(drive_against) -> N
 def test_drive_config_rejects_bad_values(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field):
         replace(DriveConfig(control_period_s=T, cmd_timeout_s=2 * T), **{field: value})
+
+
+def test_interleaved_torque_sources_latch_zero_torque(drive_against) -> None:
+    """A second controller sending on the same command id: its alive counters interleave with the
+    first's, the drive sees out-of-sequence frames, latches zero torque and reports INTERLEAVED_COMMANDS."""
+    second = CanProtocol().sender()
+    for _ in range(7):  # its counter is 7 ahead of the first controller's
+        second.encode(TorqueCommand(0.0, 0.0))
+
+    def two_controllers(n: int, _: EncoderFeedback) -> Answer | tuple[Answer, ...]:
+        mine = TorqueCommand(0.05, 0.02)
+        return mine if n < 10 else (mine, second.encode(TorqueCommand(-0.3, 0.3)))
+
+    trace, ctl = drive_against(two_controllers, 30, clock=LockstepClock(wait_s=0.02))
+    tau = trace.rows[:, [12, 13]]
+    flags = trace.column("fault_flags").astype(int)
+    assert np.all(tau[1:10] != 0.0) and not np.any(flags[:10] & DriveFault.INTERLEAVED_COMMANDS)
+    latched = np.flatnonzero(flags & DriveFault.INTERLEAVED_COMMANDS)
+    assert latched.size and latched[0] <= 10 + INTERLEAVED_WINDOW_CYCLES
+    assert np.all(tau[latched[0] :] == 0.0) and np.all(trace.column("state")[latched[0] :] == DriveState.FAULT)
+    assert DriveStatus(DriveState.FAULT, DriveFault.INTERLEAVED_COMMANDS | DriveFault.E2E_ERROR) in ctl.of_type(DriveStatus)
+
+
+def test_one_source_with_loss_is_not_interleaved(drive_against) -> None:
+    trace, _ = drive_against(constant(0.05, 0.02), 200, clock=LockstepClock(wait_s=0.02), loss_probability=0.1, seed=3)
+    assert not np.any(trace.column("fault_flags").astype(int) & DriveFault.INTERLEAVED_COMMANDS)
