@@ -143,6 +143,8 @@ class ControlLoop:
         self.state_machine = StateMachine(safety.allow_recovery, safety.recovery_sets, self._on_transition)
         self.bus_health = BusHealth(safety.bus_error_window_s, safety.max_bus_errors_in_window, safety.stop_on_error_passive)
         self._rejects = WindowCounter(safety.reject_window_s)
+        self._early = WindowCounter(safety.reject_window_s)
+        """Encoder frames refused as too early for their counter (WRONGTIME): a replay or a rate fault."""
         self._drive_fault: str | None = None
         self._send_timeout_s = safety.send_timeout_s
         self._feedback_timeout_s = safety.feedback_timeout_s
@@ -237,7 +239,10 @@ class ControlLoop:
             return
         value = decoded.value
         if value is not None and type(value) is EncoderFeedback and not self.timing.plausible(msg.timestamp, decoded.lost):
-            value = self.receiver.revoke(decoded).value  # None: a replay, or frames from a second drive
+            self.receiver.revoke(decoded)  # a replay, a second drive, or feedback faster than 1/T
+            self.rx["rejected"] += 1
+            self._on_early(now)
+            return
         if value is None:
             self.rx["rejected"] += 1
             self._on_rejected(now)
@@ -338,6 +343,14 @@ class ControlLoop:
     def _on_frame_log_stop(self, detail: str) -> None:
         self.state_machine.fault(StopReason.FRAME_LOG, self.clock(), detail)
 
+    def _on_early(self, now: float) -> None:
+        self._early.add(now)
+        count = self._early.count(now)
+        if count > self.config.safety.max_rejected_in_window:
+            self.state_machine.fault(
+                StopReason.FEEDBACK_RATE, now, f"{count} encoder frames too early in {self._early.window_s} s"
+            )
+
     def _on_rejected(self, now: float) -> None:
         self._rejects.add(now)
         count = self._rejects.count(now)
@@ -384,6 +397,9 @@ class ControlLoop:
             return StopReason.DRIVE_FAULT, self._drive_fault
         if self._rate_fault is not None:
             return StopReason.FEEDBACK_RATE, self._rate_fault
+        early = self._early.count(now)
+        if early > self.config.safety.max_rejected_in_window:
+            return StopReason.FEEDBACK_RATE, f"{early} encoder frames too early in {self._early.window_s} s"
         return None
 
     # ---------------------------------------------------------------- frames out

@@ -851,3 +851,117 @@ def test_a_failing_receive_is_a_counted_bus_error_not_the_end_of_the_loop(fail: 
     protocol = CanProtocol()
     torque_id = protocol.frame_id(TorqueCommand)
     assert [m for m in bus.sent if m.arbitration_id == torque_id], "shutdown commands zero torque"
+
+
+# ------------------------------------------------------------------------------------------------
+# Hardening (issue 10, items 1-3 and 5): receive times, replays, a second controller, the rate.
+
+
+def realtime_config(**safety: Any) -> ServiceConfig:
+    """Checks of a real-time run: period and rate checked, the default bound on feedback age."""
+    return make_config(control={"check_period": True}, safety={"max_feedback_age_s": 0.02, **safety})
+
+
+def test_feedback_older_than_the_bound_never_produces_a_torque_and_recovery_needs_fresh_sets(rig, clock: FakeClock) -> None:
+    """A stall of 2 s (SIGSTOP, a GC pause, swap): the frames queued meanwhile arrive at once with their
+    kernel receive times; none of them may be answered with a torque or count toward recovery."""
+    loop, drive = rig(realtime_config())
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(5))
+    received_s = clock.t_s
+    backlog = []
+    for k in range(5, 205):  # 200 sets queued in the socket during the stall, stamped on receipt
+        frames = drive.frames(*script(k))
+        for msg in frames:
+            msg.timestamp = received_s + (k - 5) * T
+        backlog += frames
+    clock.advance(2.0)  # the process runs again
+    for msg in backlog:
+        loop.handle(msg)
+        loop.poll()
+    torques = drive.torques()
+    assert len(torques) >= 200 and all(t == TorqueCommand(0.0, 0.0) for t in torques)
+    # The first timer after the stall sees 2 s without a valid set; stale frames while RUNNING say so.
+    assert loop.state is ControllerState.SAFE_STOP
+    assert loop.reason in (StopReason.FEEDBACK_TIMEOUT, StopReason.STALE_FEEDBACK)
+    assert loop.rx["stale"] == 400 and loop.updates == 5
+    # Fresh sets in real time: recovery after recovery_sets of them, the law resumes where it stopped.
+    for k in range(205, 205 + loop.config.safety.recovery_sets - 1):
+        feed(loop, clock, drive.frames(*script(k)))
+        assert drive.torques() == [TorqueCommand(0.0, 0.0)] and loop.state is ControllerState.SAFE_STOP
+    feed(loop, clock, drive.frames(*script(300)))
+    assert loop.state is ControllerState.RUNNING
+    assert drive.torques() == [twin.update(twin.measurement(*script(300)))[0]]
+
+
+@pytest.mark.parametrize("age_periods", [12, 13, 14, 29])
+def test_a_replayed_encoder_frame_is_refused_and_the_genuine_stream_goes_on(rig, clock: FakeClock, age_periods: int) -> None:
+    """A captured encoder frame replayed between two genuine ones: its counter fits (modulo 15) but
+    it comes too early for it; it is refused (WRONGTIME), unanswered, and the next genuine frame is
+    in sequence, so the reference clock does not move."""
+    loop, drive = rig(realtime_config())
+    twin = Twin(loop.config)
+    captured: list[can.Message] = []
+    for k in range(40):
+        frames = drive.frames(*script(k))
+        captured.append(frames[-1])
+        feed(loop, clock, frames)
+        assert drive.torques() == [twin.update(twin.measurement(*script(k)))[0]]
+    clock.advance(-0.6 * T)  # 0.4 T after the last genuine frame
+    replay = captured[-1 - age_periods]
+    feed(loop, clock, [replay])
+    assert drive.torques() == []
+    assert loop.rejected() == {"WRONGTIME": 1}
+    clock.advance(-0.4 * T)
+    for k in range(40, 45):
+        feed(loop, clock, drive.frames(*script(k)))
+        assert drive.torques() == [twin.update(twin.measurement(*script(k)))[0]], f"set {k}"
+    assert loop.state is ControllerState.RUNNING and loop.k == 45
+
+
+def test_a_second_controller_on_the_bus_latches_both_into_a_stop_of_their_own(clock: FakeClock) -> None:
+    """Two services on one bus: each sees the other's torque frames on its own command id."""
+    channel = f"svc-{uuid.uuid4().hex}"
+    ctl_a, ctl_b, drv = (can.Bus(interface="virtual", channel=channel) for _ in range(3))
+    try:
+        config = realtime_config()
+        loops = [ControlLoop.from_config(config, bus, clock=clock, wall_clock=clock) for bus in (ctl_a, ctl_b)]
+        drive = FakeDrive(drv)
+        for k in range(20):
+            for msg in drive.frames(*script(k)):
+                drv.send(msg)
+            for loop in loops:
+                while (msg := loop.bus.recv(0.0)) is not None:
+                    msg.timestamp = clock.t_s
+                    loop.step(msg)
+            clock.advance(T)
+        for loop in loops:
+            assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.SECOND_CONTROLLER
+            assert loop.rx["foreign_TorqueCommand"] > 0
+        # Latched: good feedback does not bring them back.
+        assert not loops[0].state_machine.can_recover
+    finally:
+        for bus in (ctl_a, ctl_b, drv):
+            bus.shutdown()
+
+
+@pytest.mark.parametrize(("rate", "reason"), [(10.0, StopReason.FEEDBACK_RATE), (0.4, StopReason.FEEDBACK_RATE)])
+def test_feedback_at_the_wrong_rate_is_a_fault_not_a_faster_clock(rig, clock: FakeClock, rate: float, reason: StopReason) -> None:
+    loop, drive = rig(realtime_config(feedback_timeout_s=1.0, max_feedback_age_s=1.0))
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(3))
+    k_before = loop.k
+    nonzero_after_fault = 0
+    for k in range(3, 3 + 200):
+        frames = drive.frames(*script(k))
+        for msg in frames:
+            msg.timestamp = clock.t_s
+            loop.handle(msg)
+        loop.poll()
+        clock.advance(T / rate)
+        torques = drive.torques()
+        if loop.state is not ControllerState.RUNNING:
+            nonzero_after_fault += sum(t != TorqueCommand(0.0, 0.0) for t in torques)
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is reason
+    assert nonzero_after_fault == 0
+    assert loop.k - k_before < loop.config.control.rate_window_sets + 2  # the reference did not run 10x
