@@ -328,13 +328,19 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
     except (OSError, ValueError) as error:  # ValueError: a NUL in the path
         raise ValidationError(CONFIG_FILE, name, f"a readable TOML file ({getattr(error, 'strerror', None) or error})") from None
-    with os.fdopen(fd, "rb") as f:
+    try:
         mode = os.fstat(fd).st_mode
         check(CONFIG_FILE, name, stat.S_ISREG(mode), f"a regular file (this is a {_file_kind(mode)})")
-        try:
-            raw = f.read(MAX_CONFIG_BYTES + 1)
-        except OSError as error:
-            raise ValidationError(CONFIG_FILE, name, f"a readable TOML file ({error.strerror})") from None
+        chunks: list[bytes] = []
+        size = 0
+        while size <= MAX_CONFIG_BYTES and (chunk := os.read(fd, MAX_CONFIG_BYTES + 1 - size)):
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as error:
+        raise ValidationError(CONFIG_FILE, name, f"a readable TOML file ({error.strerror})") from None
+    finally:
+        os.close(fd)
+    raw = b"".join(chunks)
     check(CONFIG_FILE, name, len(raw) <= MAX_CONFIG_BYTES, f"a file of at most {MAX_CONFIG_BYTES} bytes")
     try:
         text = raw.decode("utf-8")

@@ -7,12 +7,19 @@ lines (the zero-torque frame on a shared bus is checked by the vcan suite and te
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
+import can
 import pytest
+
+from controller_service.cli import main
+from controller_service.service.cli import _signal_name
 
 SCRIPT = str(Path(sys.executable).with_name("controller-service"))
 EXAMPLE = Path(__file__).resolve().parents[3] / "packaging" / "service.toml"
@@ -22,25 +29,54 @@ def events(stderr: str) -> list[dict]:
     return [json.loads(line) for line in stderr.splitlines() if line.startswith("{")]
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_signal_commands_zero_torque_and_exits_0(signum: signal.Signals) -> None:
+# Every catchable signal whose default would end the process (issue 10, item 6): a sample of each kind.
+EXIT_SIGNALS = [
+    signal.SIGTERM,
+    signal.SIGINT,
+    signal.SIGHUP,
+    signal.SIGUSR1,
+    signal.SIGUSR2,
+    signal.SIGALRM,
+    signal.SIGQUIT,
+    signal.SIGVTALRM,
+    signal.SIGPWR,
+    signal.SIGRTMIN + 3,
+]
+
+
+def test_every_catchable_terminating_signal_is_handled() -> None:
+    # In a fresh interpreter: pytest itself handles some signals (SIGALRM for its timeouts).
+    code = "from controller_service.service.cli import _signal_name, terminating_signals as t; print(*map(_signal_name, t()))"
+    names = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
+    assert {_signal_name(s) for s in EXIT_SIGNALS} <= names
+    assert names.isdisjoint({"SIGKILL", "SIGSTOP", "SIGCONT", "SIGCHLD", "SIGSEGV", "SIGPIPE", "SIGWINCH"})
+
+
+def start_service(*extra: str) -> subprocess.Popen[str]:
+    """The service alone on a private virtual bus, its JSON log on stderr; returns once it has started."""
     # The example file says socketcan/can0: -i/-c must override it (this host has no CAN at all).
     proc = subprocess.Popen(
-        [SCRIPT, "run", "--config", str(EXAMPLE), "-i", "virtual", "-c", "cli-test", "--log-format", "json"],
+        [SCRIPT, "run", "--config", str(EXAMPLE), "-i", "virtual", "-c", "cli-test", "--log-format", "json", *extra],
         stderr=subprocess.PIPE,
         text=True,
     )
+    assert proc.stderr is not None
+    first = json.loads(proc.stderr.readline())
+    assert first["event"] == "started" and first["state"] == "INIT"
+    return proc
+
+
+@pytest.mark.parametrize("signum", EXIT_SIGNALS, ids=_signal_name)
+def test_signal_commands_zero_torque_and_exits_0(signum: int) -> None:
+    proc = start_service()
     try:
-        assert proc.stderr is not None
-        first = json.loads(proc.stderr.readline())
-        assert first["event"] == "started" and first["state"] == "INIT"
         proc.send_signal(signum)
         _, rest = proc.communicate(timeout=20)
     finally:
         proc.kill()
     assert proc.returncode == 0
     log = {e["event"]: e for e in events(rest)}
-    assert log["signal"]["signal"] == signum.name
+    assert log["signal"]["signal"] == _signal_name(signum)
     assert log["stopped"]["state"] == "SAFE_STOP" and log["stopped"]["reason"] == "OPERATOR"
     assert log["stopped"]["tx"]["TorqueCommand"] == 1  # the zero-torque frame of the shutdown
     assert log["exit"]["code"] == 0
@@ -74,3 +110,114 @@ def test_bus_that_cannot_open_exits_1(tmp_path: Path) -> None:
     )
     assert done.returncode == 1
     assert [e["event"] for e in events(done.stderr)] == ["bus_open_failed"]
+
+
+# ------------------------------------------------------------------------------------------------
+# Hostile configurations (issue 10, item 8): each exits 2 naming the key or the file, before the bus opens.
+
+HOSTILE = Path(__file__).resolve().parent / "hostile_configs"
+"""One file per hostile configuration; its first line says ``# expect: <key>`` (``--config``: the file itself)."""
+
+
+def expected_key(path: Path) -> str:
+    first = path.read_bytes().split(b"\n", 1)[0].decode("ascii")
+    assert first.startswith("# expect: "), f"{path.name}: first line must say '# expect: <key>'"
+    return first.removeprefix("# expect: ")
+
+
+def run_in_process(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str]:
+    """``controller-service ARGV`` in this process, failing the test if it opens a bus."""
+
+    def no_bus(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the bus was opened despite a bad configuration")
+
+    monkeypatch.setattr(can, "Bus", no_bus)
+    code = main(argv)
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("path", sorted(HOSTILE.glob("*.toml")), ids=lambda p: p.stem)
+def test_hostile_config_exits_2_naming_the_key_before_the_bus_opens(
+    path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, err = run_in_process(monkeypatch, capsys, ["run", "--config", str(path)])
+    assert code == 2, err
+    assert f"config error: {expected_key(path)} = " in err
+    assert len(err) < 1000 and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        pytest.param(lambda tmp: tmp / "missing.toml", id="missing"),
+        pytest.param(lambda tmp: tmp, id="directory"),
+        pytest.param(lambda tmp: Path("/dev/zero"), id="dev-zero"),
+        pytest.param(lambda tmp: Path("/dev/null"), id="dev-null"),
+        pytest.param(lambda tmp: _fifo(tmp), id="fifo-without-writer"),
+        pytest.param(lambda tmp: _big(tmp), id="two-mebibytes"),
+    ],
+)
+def test_a_config_path_that_is_no_small_regular_file_exits_2_at_once(
+    make: Callable[[Path], Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, err = run_in_process(monkeypatch, capsys, ["run", "--config", str(make(tmp_path))])
+    assert code == 2 and "config error: --config = " in err, err
+
+
+def _fifo(tmp: Path) -> Path:
+    path = tmp / "fifo.toml"
+    os.mkfifo(path)
+    return path
+
+
+def _big(tmp: Path) -> Path:
+    path = tmp / "big.toml"
+    path.write_text("# padding\n" * 210_000)
+    return path
+
+
+@pytest.mark.parametrize("value", ["1" + "0" * 400, "-1", "0"])
+def test_a_hostile_bitrate_on_the_command_line_exits_2(
+    value: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, err = run_in_process(monkeypatch, capsys, ["run", "--config", str(EXAMPLE), "-b", value])
+    assert code == 2 and "config error: bus.bitrate = " in err, err
+
+
+# ------------------------------------------------------------------------------------------------
+# The frame log (issue 10, item 7): control outlives its log; a kill loses at most the flush interval.
+
+
+def logged_heartbeats(path: Path) -> int:
+    return sum(1 for msg in can.LogReader(str(path)) if msg.arbitration_id == 0x109)
+
+
+def test_a_frame_log_on_a_full_disk_is_reported_and_control_goes_on(tmp_path: Path) -> None:
+    full = tmp_path / "frames.log"
+    full.symlink_to("/dev/full")  # every write-out fails with ENOSPC, like a full disk
+    proc = start_service("--frame-log", str(full))
+    try:
+        time.sleep(0.5)  # heartbeats at 10 Hz, flushes every 0.1 s: several failed write-outs
+        assert proc.poll() is None, "the service died of its frame log"
+        proc.send_signal(signal.SIGTERM)
+        _, rest = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "Traceback" not in rest
+    log = {e["event"]: e for e in events(rest)}
+    assert "ENOSPC" in log["frame_log_failed"]["error"] or "No space" in log["frame_log_failed"]["error"]
+    assert log["stopped"]["frame_log_failures"] >= 1
+    assert log["stopped"]["tx"]["TorqueCommand"] == 1  # the zero-torque exit still went out
+
+
+def test_sigkill_loses_at_most_the_flush_interval_of_the_frame_log(tmp_path: Path) -> None:
+    path = tmp_path / "frames.log"
+    proc = start_service("--frame-log", str(path))
+    try:
+        time.sleep(1.5)
+        proc.kill()
+        proc.wait(timeout=20)
+    finally:
+        proc.kill()
+    # 10 heartbeats a second for about 1.5 s; the flush every 0.1 s keeps all but the last few.
+    assert logged_heartbeats(path) >= 8

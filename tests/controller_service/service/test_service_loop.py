@@ -39,6 +39,7 @@ from controller_service.law import make_controller, make_reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample
 from controller_service.service.bus_faults import ErrorClass
 from controller_service.service.config import ServiceConfig
+from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging
 from controller_service.service.loop import ControlLoop
 from controller_service.service.odometry import Pose, integrate_unicycle, mass_center
@@ -965,3 +966,51 @@ def test_feedback_at_the_wrong_rate_is_a_fault_not_a_faster_clock(rig, clock: Fa
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is reason
     assert nonzero_after_fault == 0
     assert loop.k - k_before < loop.config.control.rate_window_sets + 2  # the reference did not run 10x
+
+
+# ------------------------------------------------------------------------------------------------
+# The frame log (item 7): its failures never stop control unless configured; rotation by size.
+
+
+class FullDiskWriter:
+    """A frame log writer on a full disk: every write fails with ENOSPC."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def __call__(self, msg: can.Message) -> None:
+        self.calls += 1
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+@pytest.mark.parametrize(("policy", "state"), [("continue", ControllerState.RUNNING), ("stop", ControllerState.SAFE_STOP)])
+def test_a_failing_frame_log_is_counted_and_control_goes_on_or_stops_as_configured(
+    rig, clock: FakeClock, policy: str, state: ControllerState
+) -> None:
+    writer = FullDiskWriter()
+    loop, drive = rig(make_config(logging={"on_frame_log_failure": policy}), frame_log=writer)
+    twin = Twin(loop.config)
+    if policy == "continue":
+        run_sets(loop, drive, clock, twin, range(20))
+    else:
+        for k in range(20):
+            feed(loop, clock, drive.frames(*script(k)))
+        assert all(t == TorqueCommand(0.0, 0.0) for t in drive.torques())
+        assert loop.reason is StopReason.FRAME_LOG and not loop.state_machine.can_recover
+    assert loop.state is state
+    assert loop.frame_log is not None and loop.frame_log.failures == writer.calls > 20
+    assert loop.status()["frame_log_failures"] == writer.calls
+
+
+def test_the_frame_log_rotates_by_size_and_keeps_every_frame(rig, clock: FakeClock, tmp_path: Path) -> None:
+    path = tmp_path / "frames.log"
+    writer = open_writer(str(path), max_bytes=4096)
+    loop, drive = rig(make_config(logging={"frame_log_max_bytes": 4096}), frame_log=writer)
+    for k in range(300):
+        feed(loop, clock, drive.frames(*script(k)))
+    assert loop.frame_log is not None
+    loop.frame_log.stop()
+    files = sorted(tmp_path.glob("frames*.log"))
+    assert len(files) >= 5 and all(f.stat().st_size <= 4096 + 100 for f in files)
+    frames = [m for f in files for m in can.LogReader(str(f))]
+    assert len(frames) == loop.frame_log.written == sum(loop.rx.values()) + sum(loop.tx.values())
