@@ -197,14 +197,17 @@ def test_a_frame_log_on_a_full_disk_is_reported_and_control_goes_on(tmp_path: Pa
     full.symlink_to("/dev/full")  # every write-out fails with ENOSPC, like a full disk
     proc = start_service("--frame-log", str(full))
     try:
-        time.sleep(0.5)  # heartbeats at 10 Hz, flushes every 0.1 s: several failed write-outs
+        assert proc.stderr is not None
+        failed = json.loads(proc.stderr.readline())  # the first flush (heartbeats at 10 Hz) fails
+        assert failed["event"] == "frame_log_failed", failed
+        time.sleep(0.3)
         assert proc.poll() is None, "the service died of its frame log"
         proc.send_signal(signal.SIGTERM)
         _, rest = proc.communicate(timeout=20)
     finally:
         proc.kill()
     assert proc.returncode == 0 and "Traceback" not in rest
-    log = {e["event"]: e for e in events(rest)}
+    log = {e["event"]: e for e in [failed, *events(rest)]}
     assert "ENOSPC" in log["frame_log_failed"]["error"] or "No space" in log["frame_log_failed"]["error"]
     assert log["stopped"]["frame_log_failures"] >= 1
     assert log["stopped"]["tx"]["TorqueCommand"] == 1  # the zero-torque exit still went out
