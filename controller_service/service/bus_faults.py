@@ -16,10 +16,12 @@ from __future__ import annotations
 import enum
 import errno
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
 
+from controller_service.service.netlink import CanState, LinkState
 from controller_service.service.stats import WindowCounter
 
 
@@ -92,6 +94,16 @@ class ErrorFrame:
         return names
 
 
+_SEVERITY = {BusCondition.ERROR_ACTIVE: 0, BusCondition.ERROR_PASSIVE: 1, BusCondition.BUS_OFF: 2}
+# The kernel's state as a condition; STOPPED and SLEEPING (interface down) count as off the bus.
+_FROM_CAN_STATE = {
+    CanState.ERROR_ACTIVE: BusCondition.ERROR_ACTIVE,
+    CanState.ERROR_WARNING: BusCondition.ERROR_ACTIVE,
+    CanState.ERROR_PASSIVE: BusCondition.ERROR_PASSIVE,
+    CanState.BUS_OFF: BusCondition.BUS_OFF,
+}
+
+
 def is_enobufs(error: can.CanError) -> bool:
     """True for a send that failed because the kernel's transmit queue is full (errno ENOBUFS)."""
     return getattr(error, "error_code", None) == errno.ENOBUFS
@@ -103,9 +115,24 @@ class BusHealth:
     Bus-off ends with CAN_ERR_RESTARTED (the kernel's ``restart-ms`` or a manual restart);
     error-passive ends with a CRTL frame that reports a warning or active state without the
     passive bits. ``fault()`` is the SAFE_STOP reason the current condition calls for.
+
+    Error frames can be forged by anyone with a raw socket. A frame that would clear a bus-off or
+    an error-passive condition is therefore checked against ``confirm`` (the interface's own state
+    from the kernel, ``netlink.link_state``) where the platform gives one: the condition becomes
+    the interface's (a forged "restarted" during a real bus-off leaves it bus-off, counted in
+    ``unconfirmed``). Without a state (vcan, non-Linux), the frames decide.
     """
 
-    def __init__(self, window_s: float, max_errors_in_window: int, stop_on_error_passive: bool) -> None:
+    def __init__(
+        self,
+        window_s: float,
+        max_errors_in_window: int,
+        stop_on_error_passive: bool,
+        confirm: Callable[[], LinkState | None] | None = None,
+    ) -> None:
+        self.confirm = confirm
+        self.unconfirmed = 0
+        """Recoveries announced by error frames that the interface's own state contradicted."""
         self.condition = BusCondition.ERROR_ACTIVE
         self.stop_on_error_passive = stop_on_error_passive
         self.max_errors_in_window = max_errors_in_window
@@ -124,12 +151,26 @@ class BusHealth:
         if ErrorClass.BUSOFF in frame.classes:
             self.condition = BusCondition.BUS_OFF
         elif ErrorClass.RESTARTED in frame.classes:
-            self.condition = BusCondition.ERROR_ACTIVE
+            self._recover_to(BusCondition.ERROR_ACTIVE)
         elif ErrorClass.CRTL in frame.classes and frame.controller & ~_OVERFLOWS:
             passive = bool(frame.controller & _PASSIVE)
-            self.condition = BusCondition.ERROR_PASSIVE if passive else BusCondition.ERROR_ACTIVE
+            self._recover_to(BusCondition.ERROR_PASSIVE if passive else BusCondition.ERROR_ACTIVE)
         if frame.classes & _BUS_ERROR_CLASSES or frame.controller & _OVERFLOWS:
             self.errors.add(t_s)
+
+    def _recover_to(self, announced: BusCondition) -> None:
+        """Move to the less severe condition a frame announces, if the interface's own state agrees."""
+        if _SEVERITY[announced] >= _SEVERITY[self.condition] or self.confirm is None:
+            self.condition = announced
+            return
+        link = self.confirm()
+        if link is None or link.can_state is None:
+            self.condition = announced  # no state to check against (vcan): the frames decide
+            return
+        actual = _FROM_CAN_STATE.get(link.can_state, BusCondition.BUS_OFF)
+        if _SEVERITY[actual] > _SEVERITY[announced]:
+            self.unconfirmed += 1
+        self.condition = actual
 
     def on_tx_failure(self, error: can.CanError, t_s: float) -> None:
         """Account for one failed send (ENOBUFS or any other CanError): counted, never raised."""

@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import logging
 import os
 import signal
 import socket
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -31,6 +33,7 @@ from controller_service.service.config import ServiceConfig
 from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging, log_event
 from controller_service.service.loop import ControlLoop
+from controller_service.service.netlink import LinkState, link_state
 
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
 
@@ -97,6 +100,14 @@ def _with_overrides(config: ServiceConfig, args: argparse.Namespace) -> ServiceC
         raise error.within("bus" if error.field in bus else "logging") from None
 
 
+def _link_of(bus: can.BusABC) -> Callable[[], LinkState | None] | None:
+    """The kernel's state of a SocketCAN bus's interface (None for other interfaces)."""
+    channel = getattr(bus, "channel", None)
+    if type(bus).__name__ != "SocketcanBus" or not isinstance(channel, str):
+        return None
+    return functools.partial(link_state, channel)
+
+
 def _sd_notify(state: str) -> None:
     """Tell systemd (Type=notify) about ``state``; a no-op when not started by systemd."""
     address = os.environ.get("NOTIFY_SOCKET")
@@ -142,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if config.logging.frame_log is not None:
             writer = open_writer(config.logging.frame_log, config.logging.frame_log_max_bytes)
-        loop = ControlLoop.from_config(config, bus, protocol=protocol, frame_log=writer, logger=log)
+        loop = ControlLoop.from_config(config, bus, protocol=protocol, frame_log=writer, logger=log, link_state=_link_of(bus))
         _sd_notify("READY=1")
         loop.run(stop)
     except OSError as error:

@@ -73,6 +73,7 @@ from controller_service.service.bus_faults import BusHealth, ErrorFrame
 from controller_service.service.config import ServiceConfig
 from controller_service.service.frame_log import FrameLog
 from controller_service.service.logs import LOGGER_NAME, log_event
+from controller_service.service.netlink import LinkState
 from controller_service.service.odometry import Pose, PoseEstimator
 from controller_service.service.states import StateMachine, Transition
 from controller_service.service.stats import LoopTimes, WindowCounter
@@ -93,7 +94,8 @@ class ControlLoop:
     the time base of the frames' receive timestamps (``time.time`` for SocketCAN and python-can's
     virtual bus; a replay passes its own); ``frame_log`` receives every frame received and sent (a
     python-can ``Listener`` such as ``can.Logger``), wrapped so that its failures never stop control
-    (``frame_log.FrameLog``).
+    (``frame_log.FrameLog``); ``link_state`` gives the interface's own CAN state (``netlink``), which
+    confirms a recovery from bus-off or error-passive that error frames announce.
     """
 
     def __init__(
@@ -108,6 +110,7 @@ class ControlLoop:
         wall_clock: Callable[[], float] = time.time,
         frame_log: Callable[[can.Message], object] | None = None,
         logger: logging.Logger | None = None,
+        link_state: Callable[[], LinkState | None] | None = None,
     ) -> None:
         self.config = config
         self.bus = bus
@@ -141,7 +144,9 @@ class ControlLoop:
         )
         safety = config.safety
         self.state_machine = StateMachine(safety.allow_recovery, safety.recovery_sets, self._on_transition)
-        self.bus_health = BusHealth(safety.bus_error_window_s, safety.max_bus_errors_in_window, safety.stop_on_error_passive)
+        self.bus_health = BusHealth(
+            safety.bus_error_window_s, safety.max_bus_errors_in_window, safety.stop_on_error_passive, link_state
+        )
         self._rejects = WindowCounter(safety.reject_window_s)
         self._early = WindowCounter(safety.reject_window_s)
         """Encoder frames refused as too early for their counter (WRONGTIME): a replay or a rate fault."""
@@ -497,6 +502,7 @@ class ControlLoop:
             "tx_failures": dict(self.bus_health.tx_failures),
             "rx_failures": dict(self.bus_health.rx_failures),
             "frame_log_failures": 0 if self.frame_log is None else self.frame_log.failures,
+            "unconfirmed_bus_recoveries": self.bus_health.unconfirmed,
         }
 
     def rejected(self) -> dict[str, int]:

@@ -3,11 +3,22 @@
 from __future__ import annotations
 
 import errno
+import struct
 
 import can
 import pytest
 
 from controller_service.service.bus_faults import BusCondition, BusHealth, ControllerProblem, ErrorClass, ErrorFrame, is_enobufs
+from controller_service.service.netlink import (
+    IFLA_CAN_STATE,
+    IFLA_IFNAME,
+    IFLA_INFO_DATA,
+    IFLA_INFO_KIND,
+    IFLA_LINKINFO,
+    CanState,
+    LinkState,
+    parse_link,
+)
 
 
 def error_frame(classes: int, data1: int = 0, counters: tuple[int, int] | None = None) -> can.Message:
@@ -85,3 +96,44 @@ def test_enobufs_and_other_send_failures_are_counted() -> None:
     health.on_tx_failure(can.CanOperationError("Transmit buffer full"), 0.0)
     assert dict(health.tx_failures) == {"ENOBUFS": 1, "CanOperationError": 1}
     assert health.fault(0.0) == "2 bus errors in 1.0 s"
+
+
+# Forged error frames (issue 10, item 9): a recovery is confirmed from the interface's own state.
+
+
+def rtattr(kind: int, payload: bytes) -> bytes:
+    length = 4 + len(payload)
+    return struct.pack("=HH", length, kind) + payload + b"\0" * (-length % 4)
+
+
+def newlink_payload(kind: str, state: CanState | None) -> bytes:
+    """An RTM_NEWLINK payload as the kernel sends it for a CAN interface (ifinfomsg + rtattrs)."""
+    data = b"" if state is None else rtattr(IFLA_CAN_STATE, struct.pack("=I", state))
+    info = rtattr(IFLA_INFO_KIND, kind.encode() + b"\0") + (rtattr(IFLA_INFO_DATA | 0x8000, data) if data else b"")
+    return struct.pack("=BxHiII", 0, 280, 3, 0, 0) + rtattr(IFLA_IFNAME, b"can0\0") + rtattr(IFLA_LINKINFO | 0x8000, info)
+
+
+@pytest.mark.parametrize("state", [*CanState, None])
+def test_rtnetlink_link_message_gives_the_can_state(state: CanState | None) -> None:
+    assert parse_link(newlink_payload("can", state)) == LinkState("can", state)
+
+
+@pytest.mark.parametrize(
+    ("kernel", "announced", "condition", "unconfirmed"),
+    [
+        (CanState.BUS_OFF, (ErrorClass.RESTARTED, 0), BusCondition.BUS_OFF, 1),  # forged "restarted"
+        (CanState.ERROR_ACTIVE, (ErrorClass.RESTARTED, 0), BusCondition.ERROR_ACTIVE, 0),  # the real restart
+        (CanState.ERROR_PASSIVE, (ErrorClass.RESTARTED, 0), BusCondition.ERROR_PASSIVE, 1),
+        (CanState.BUS_OFF, (ErrorClass.CRTL, ControllerProblem.ACTIVE), BusCondition.BUS_OFF, 1),  # forged "active"
+        (None, (ErrorClass.RESTARTED, 0), BusCondition.ERROR_ACTIVE, 0),  # vcan: no state, the frames decide
+    ],
+)
+def test_a_recovery_announced_by_error_frames_needs_the_interfaces_own_state(
+    kernel: CanState | None, announced: tuple[int, int], condition: BusCondition, unconfirmed: int
+) -> None:
+    health = BusHealth(1.0, 10, True, confirm=lambda: LinkState("can" if kernel is not None else "vcan", kernel))
+    health.on_error_frame(ErrorFrame.from_message(error_frame(ErrorClass.BUSOFF)), 0.0)
+    health.on_error_frame(ErrorFrame.from_message(error_frame(*announced)), 0.1)
+    assert health.condition is condition and health.unconfirmed == unconfirmed
+    # A forged bus-off needs no confirmation: stopping is the safe side.
+    assert (health.fault(0.2) is None) == (condition is BusCondition.ERROR_ACTIVE)
