@@ -55,4 +55,4 @@ def test_unit_runs_unprivileged_restarts_on_failure(key: str, expected: str) -> 
 
 
 def test_hardening_still_allows_af_can() -> None:
-    assert "AF_CAN" in _service_section()["RestrictAddressFamilies"].split()
+    assert {"AF_CAN", "AF_NETLINK"} <= set(_service_section()["RestrictAddressFamilies"].split())
