@@ -324,6 +324,9 @@ class ControlLoop:
         self._clock_running = True
         self.last_output = out
         self._d_hat_m = out.d_hat
+        if self.timing.stale(stamp, self.wall_clock()):  # stopped or starved while computing: never send it late
+            self._on_stale(EncoderFeedback, stamp, now, t0)
+            return
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
 
     def _on_stale(self, kind: type, stamp: float, now: float, t0: float) -> None:

@@ -1014,3 +1014,34 @@ def test_the_frame_log_rotates_by_size_and_keeps_every_frame(rig, clock: FakeClo
     assert len(files) >= 5 and all(f.stat().st_size <= 4096 + 100 for f in files)
     frames = [m for f in files for m in can.LogReader(str(f))]
     assert len(frames) == loop.frame_log.written == sum(loop.rx.values()) + sum(loop.tx.values())
+
+
+class StallingController:
+    """The real law, but the process is stopped (SIGSTOP, swap) while it computes."""
+
+    def __init__(self, law: Any, clock: FakeClock, stall_s: float) -> None:
+        self.law, self.clock, self.stall_s = law, clock, stall_s
+        self.name = law.name
+
+    def update(self, ref: ReferenceSample, meas: Measurement, dt_s: float) -> ControlOutput:
+        out = self.law.update(ref, meas, dt_s)
+        self.clock.advance(self.stall_s)
+        return out
+
+    def reset(self) -> None:
+        self.law.reset()
+
+
+def test_a_torque_computed_from_fresh_feedback_is_not_sent_once_it_is_late(buses, clock: FakeClock) -> None:
+    config = realtime_config()
+    c = config.control
+    law = StallingController(make_controller(config.controller_kind, config.controller), clock, stall_s=0.0)
+    loop = ControlLoop(config, buses[0], law, make_reference(c.reference, c.reference_d_m), clock=clock, wall_clock=clock)
+    drive = FakeDrive(buses[1])
+    for k in range(5):
+        feed(loop, clock, drive.frames(*script(k)))
+    assert all(t != TorqueCommand(0.0, 0.0) for t in drive.torques())
+    law.stall_s = 2.0
+    feed(loop, clock, drive.frames(*script(5)))
+    assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+    assert loop.reason is StopReason.STALE_FEEDBACK
