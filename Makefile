@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 OUT ?= out
 FMU := build/RobotPlant.fmu
 # What the FMU is built from: a change to any of these (and only these) rebuilds it.
-FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*)
+FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*.c fmu_plant/native/fmi2/*.h)
 
 .PHONY: setup fmu demo test test-host test-vcan lint bench bench-long bench-vcan paper clean
 
@@ -35,7 +35,7 @@ lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
-	$(VENV)/bin/lint-imports
+	$(VENV)/bin/lint-imports --no-logo
 
 test-host: fmu
 	$(VENV)/bin/pytest -m "not vcan" -p no:cacheprovider

@@ -3,10 +3,12 @@
 Shipped as the FMU's script; only the standard library, pythonfmu (embedded by its builder)
 and the ``fmu_plant`` model modules (shipped in resources/) are imported.
 
-Robustness: pythonfmu turns a Python exception into fmi2Fatal *and frees the Python instance*,
-so nothing here may raise. Bad input (a non-finite torque, a step that would diverge, invalid
-parameters) is logged and ``do_step`` returns False, which pythonfmu reports as fmi2Discard
-with the state unchanged.
+Robustness: bad input in a step (a non-finite torque, a step that would diverge, invalid
+parameters) is logged and ``do_step`` returns False: fmi2Discard with the state unchanged. A
+call that cannot be done at all (restoring a state that is not one of this FMU's) raises
+ValueError before anything changes; the project's linux64 binary
+(:mod:`fmu_plant.embedded`) reports that as fmi2Error and the instance stays usable. (pythonfmu's
+win64 binary turns any exception into fmi2Fatal.)
 
 Speed: every variable's current value lives in one list indexed by value reference, so the
 getters and setters are list look-ups (pythonfmu's defaults go through a lambda per variable).
@@ -15,6 +17,7 @@ getters and setters are list look-ups (pythonfmu's defaults go through a lambda 
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -35,7 +38,7 @@ _OUTPUT_LIST = list(OUTPUT_VRS)
 _STATE_KEYS = ("values", "t_s", "state", "initialized")
 
 
-class RobotPlant(Fmi2Slave):
+class RobotPlant(Fmi2Slave):  # type: ignore[misc]  # pythonfmu has no type information
     """Two-wheeled robot of Hu & Wang (2011): kinematics (2) of the mass center, dynamics (16)."""
 
     author = "robot-adaptive-tracking"
@@ -44,7 +47,6 @@ class RobotPlant(Fmi2Slave):
         "reduced dynamics (16) with per-wheel friction, bounded disturbance and torque saturation; "
         "fixed-step RK4. Inputs: wheel torques; outputs: pose of M and of the axle center C, V, wheel speeds and angles."
     )
-    version = "0.1.0"
     license = "MIT"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 
@@ -129,34 +131,28 @@ class RobotPlant(Fmi2Slave):
             "initialized": self._initialized,
         }
 
-    def _set_fmu_state(self, state: dict[str, Any] | None) -> None:
-        # A malformed state (e.g. from a corrupt serialized blob) is reported and ignored: an
-        # exception here would be fmi2Fatal for the host.
-        try:
-            if not (isinstance(state, dict) and set(state) == set(_STATE_KEYS)):
-                raise TypeError("wrong keys")
-            values = list(state["values"])
-            if len(values) != len(VARIABLES) or not all(isinstance(v, (int, float)) for v in values):
-                raise ValueError(f"values must be {len(VARIABLES)} numbers")
-            plant_state = PlantState(*(float(v) for v in state["state"]))
-            t_s = float(state["t_s"])
-        except (TypeError, ValueError) as error:
-            self.log(f"fmi2SetFMUstate: not a RobotPlant state ({error}); ignored", Fmi2Status.error)
-            return
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        # Validated completely before anything is adopted: a bad state raises ValueError, which
+        # the binary reports as fmi2Error with this instance unchanged.
+        values, model, initialized = _validated_state(state)
         self._values = values
-        self._initialized = bool(state["initialized"])
-        self._build_model(t_s, plant_state)
+        self._initialized = initialized
+        self._model = model
+        self._error = None
+        self._publish()
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
         return json.dumps(state).encode("utf-8")
 
     @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> dict[str, Any] | None:
+    def _fmu_state_from_bytes(state: bytes) -> dict[str, Any]:
         try:
-            return json.loads(state.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
-            return None  # reported by _set_fmu_state: an exception here would be fatal
+            decoded: dict[str, Any] = json.loads(state.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError, RecursionError) as error:
+            raise ValueError(f"not a RobotPlant state: not the JSON this FMU writes ({error})") from None
+        _validated_state(decoded)
+        return decoded
 
     # ---- helpers -------------------------------------------------------------------------------
 
@@ -164,7 +160,8 @@ class RobotPlant(Fmi2Slave):
         """(Re)build the model from the parameter values; the initial state unless ``state`` is given."""
         values = self._values
         try:
-            params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS})
+            fields: dict[str, Any] = {field: values[vr] for vr, field in PARAM_FIELDS}
+            params = PlantParams(**fields)
             if state is None:
                 state = PlantState(**{field: values[vr] for vr, field in STATE_FIELDS})
             self._model = RobotModel(params, state, t_s)
@@ -177,3 +174,42 @@ class RobotPlant(Fmi2Slave):
 
     def _publish(self) -> None:
         self._values[_OUT_FIRST:_OUT_END] = self._model.output_values()
+
+
+def _validated_state(state: object) -> tuple[list[float | int], RobotModel, bool]:
+    """(values, model, initialized) of a state from ``_get_fmu_state``; ValueError naming what is wrong.
+
+    Every variable must be a real number (an integer where the variable is one; no bools, no
+    strings), the inputs, outputs and model state finite, and the parameters valid for the model
+    (which allows tau_max = inf, and nothing else non-finite).
+    """
+    if not (isinstance(state, dict) and set(state) == set(_STATE_KEYS)):
+        raise ValueError(f"not a RobotPlant state: keys must be {sorted(_STATE_KEYS)}")
+    values, t_s, plant, initialized = (state[k] for k in _STATE_KEYS)
+    if not (isinstance(values, list) and len(values) == len(VARIABLES)):
+        raise ValueError(f"not a RobotPlant state: 'values' must be a list of {len(VARIABLES)} numbers")
+    for var, value in zip(VARIABLES, values):
+        kinds = (int,) if var.is_integer else (int, float)
+        if isinstance(value, bool) or not isinstance(value, kinds):
+            raise ValueError(
+                f"not a RobotPlant state: {var.name} = {value!r} is not {'an integer' if var.is_integer else 'a number'}"
+            )
+        if var.causality != "parameter" and not math.isfinite(value):
+            raise ValueError(f"not a RobotPlant state: {var.name} = {value!r} is not finite")
+    if isinstance(t_s, bool) or not isinstance(t_s, (int, float)) or not math.isfinite(t_s):
+        raise ValueError(f"not a RobotPlant state: t_s = {t_s!r} is not a finite number")
+    n_state = len(PlantState.__dataclass_fields__)
+    if not (
+        isinstance(plant, list)
+        and len(plant) == n_state
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in plant)
+    ):
+        raise ValueError(f"not a RobotPlant state: 'state' must be a list of {n_state} numbers")
+    if not isinstance(initialized, bool):
+        raise ValueError(f"not a RobotPlant state: initialized = {initialized!r} is not a bool")
+    try:
+        params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS})
+        model = RobotModel(params, PlantState(*(float(v) for v in plant)), float(t_s))
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"not a RobotPlant state: {error}") from None
+    return list(values), model, initialized

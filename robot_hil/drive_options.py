@@ -49,7 +49,7 @@ class DriveOption:
 
 DRIVE_OPTIONS: tuple[DriveOption, ...] = (
     DriveOption("cmd_timeout_s", f"command watchdog [s] (default: {CMD_TIMEOUT_PERIODS:g} control periods)"),
-    DriveOption("tau_limit_Nm", "drive torque limit per wheel [N.m] (default inf: off)"),
+    DriveOption("tau_max_Nm", "drive torque limit per wheel [N.m] (default inf: off)"),
     DriveOption(
         "pose_every_n_cycles",
         f"a pose frame every N cycles (default: {POSE_RATE_HZ:g} Hz, N = round(1 / ({POSE_RATE_HZ:g} Hz T)); 1: every cycle)",

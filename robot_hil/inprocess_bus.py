@@ -26,6 +26,7 @@ from typing import Any, NoReturn, cast
 import can
 from can.exceptions import CanOperationError
 
+
 class _Channel:
     """The buses of one channel: a tuple replaced (under ``_channels_lock``) when one joins or leaves,
     so that ``send`` iterates a snapshot without a lock."""

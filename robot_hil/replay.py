@@ -49,7 +49,16 @@ def replay_controller(
     sink = can.Bus(interface="inprocess", channel=channel)
     tap = can.Bus(interface="inprocess", channel=channel)
     try:
-        loop = ControlLoop(config, sink, controller, reference, protocol=protocol, clock=lambda: now[0], logger=service_logger())
+        loop = ControlLoop(
+            config,
+            sink,
+            controller,
+            reference,
+            protocol=protocol,
+            clock=lambda: now[0],
+            wall_clock=lambda: now[0],
+            logger=service_logger(),
+        )
         for msg in frames:
             if msg.arbitration_id in own_ids and not msg.is_error_frame:
                 torques(msg, logged_rx, logged)
