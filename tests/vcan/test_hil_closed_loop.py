@@ -35,7 +35,9 @@ def socketcan_rig(fmu_path: Path, channel: str, **drive: object) -> RigConfig:
         lockstep_wait_s=5.0,
         interface="socketcan",
         channel=channel,
-        feedback_timeout_s=3.0,
+        # The service's timers run on its wall clock: an emulated guest on a loaded host stalls for
+        # seconds (4 s seen at a host load of 20), which must not end the run in FEEDBACK_TIMEOUT.
+        feedback_timeout_s=30.0,
     )
 
 

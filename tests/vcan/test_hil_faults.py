@@ -33,8 +33,8 @@ from robot_sim.scenario import scenario_preset
 SCENARIO = replace(scenario_preset("slow-circle"), duration_s=600.0, control_period_s=0.01)
 RUNNING_COMMANDS = 50
 """Torque frames to see before the fault (the loop is RUNNING by then)."""
-STEP_TIMEOUT_S = 120.0
-"""Upper bound of each wait; only reached when the test fails."""
+STEP_TIMEOUT_S = 600.0
+"""Upper bound of each wait; only reached when the test fails (the guest's start-up alone took 250 s on a loaded host)."""
 
 
 def fault_rig(fmu_path: Path, channel: str, lockstep_wait_s: float) -> RigConfig:
