@@ -40,7 +40,7 @@ def velocity_error_norm(trace: Trace) -> np.ndarray:
     return norm
 
 
-PAIRWISE_LEAF_ROWS = 1 << 16
+PAIRWISE_LEAF_ROWS = 1 << 13
 """The largest piece summed by one ``np.sum`` in ``pairwise_sum``."""
 
 

@@ -17,8 +17,9 @@ from typing import BinaryIO, Protocol
 
 import numpy as np
 
-CHUNK_ROWS = 1 << 16
-"""Rows per piece when a table is walked (``chunks``): 13 MB at 26 columns."""
+CHUNK_ROWS = 1 << 13
+"""Rows per piece when a table is walked (``chunks``): 1.7 MB at 26 columns, so that reading a long
+run adds little to the memory of the run itself."""
 _MAGIC = b"\x93NUMPY\x01\x00"
 _HEADER_BYTES = 128
 """The fixed size of the .npy header written here (magic, length, dict, padding, newline)."""
