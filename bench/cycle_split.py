@@ -40,7 +40,7 @@ from robot_hil.config import RigConfig, service_config_dict
 from robot_hil.drive_emulator import TRACE_COLUMNS as DRIVE_COLUMNS
 from robot_hil.drive_options import default_drive_config
 from robot_hil.fmu import FmuPlant
-from robot_hil.frame_log import FrameRecorder
+from robot_hil.frame_log import CandumpWriter, FrameRecorder
 from robot_hil.in_process import private_channel
 from robot_hil.inprocess_bus import FrozenMessage
 from robot_sim.scenario import scenario_preset
@@ -163,18 +163,22 @@ def law_us() -> float:
     return _median_us(update)
 
 
-def log_us(frames_per_cycle: float) -> tuple[float, float]:
-    """One cycle's frame log: the rig's (candump writer and the count by type), and python-can's can.Logger."""
+def log_us(frames_per_cycle: float) -> tuple[float, float, float]:
+    """One cycle's frame log: the rig's recorder (candump writer and the count by type), and the
+    writers alone taking turns: the rig's ``CandumpWriter`` and python-can's ``can.Logger``."""
     msg = CanProtocol().sender().encode(TorqueCommand(0.05, -0.07), timestamp=time.time())
     with tempfile.TemporaryDirectory() as tmp:
-        ours = FrameRecorder(Path(tmp) / "ours.log", CanProtocol())
+        recorder = FrameRecorder(Path(tmp) / "recorder.log", CanProtocol())
+        ours = CandumpWriter(Path(tmp) / "ours.log")
         theirs = can.Logger(str(Path(tmp) / "theirs.log"))
         try:
+            whole = _median_us(lambda i: recorder(msg))
             a, b = _medians_us(lambda i: ours(msg), lambda i: theirs(msg))
         finally:
+            recorder.stop()
             ours.stop()
             theirs.stop()
-    return a * frames_per_cycle, b * frames_per_cycle
+    return whole * frames_per_cycle, a * frames_per_cycle, b * frames_per_cycle
 
 
 def recorder_us() -> float:
@@ -243,7 +247,7 @@ def cycle_split_rows(run: Measured) -> list[Row]:
     # The service decodes pose + encoder and encodes the torque; the drive the reverse, and its status.
     protocol = protocol_us(per_cycle)
     bus, virtual = bus_us(frames_per_cycle)
-    log, python_can_log = log_us(frames_per_cycle)
+    log, writer, python_can_log = log_us(frames_per_cycle)
     frozen, deep = copy_us()
     parts = {
         "bus (inprocess)": bus,
@@ -282,7 +286,8 @@ def cycle_split_rows(run: Measured) -> list[Row]:
             "slot copy, read-only, shared by receivers",
         ),
         Row("HIL bus: a received frame's copy, copy.deepcopy (virtual)", deep, "us", "", None, "one per receiver"),
-        Row("HIL cycle: frame log with python-can's can.Logger, for comparison", python_can_log, "us", "", None, "taking turns"),
-        Row("HIL frame log: candump writer / can.Logger", log / python_can_log, "x", "", None, "same run"),
+        Row("HIL cycle: frame log writer alone, CandumpWriter", writer, "us", "", None, "taking turns with can.Logger"),
+        Row("HIL cycle: frame log writer alone, python-can's can.Logger", python_can_log, "us", "", None, "taking turns"),
+        Row("HIL frame log: CandumpWriter / can.Logger", writer / python_can_log, "x", "", None, "same run"),
     ]
     return rows
