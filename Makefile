@@ -8,7 +8,7 @@ FMU := build/RobotPlant.fmu
 # What the FMU is built from: a change to any of these (and only these) rebuilds it.
 FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*)
 
-.PHONY: setup fmu demo test test-host test-vcan lint bench bench-vcan paper clean
+.PHONY: setup fmu demo test test-host test-vcan lint bench bench-vcan soak soak-vcan paper clean
 
 $(VENV)/.installed: pyproject.toml tools/ensure-system-deps.sh
 	@tools/ensure-system-deps.sh "$(PYTHON)"
@@ -49,6 +49,18 @@ bench: fmu
 # The HIL's per-cycle cost over vcan against a bare python-can echo, where vcan0 is (natively or in the VM).
 bench-vcan: fmu
 	tools/vcan-exec.sh $(CURDIR)/$(PY) -m bench.bench_hil --vcan
+
+# The real-time soak (not part of `make test`: it needs wall time): SOAK_S of the closed loop on
+# the wall clock, a report line every minute, exit 1 unless it converged and stayed converged
+# (docs/adaptation.md). soak-vcan: the same over vcan0 in the VM (or natively), shorter.
+SOAK_S ?= 3600
+SOAK_VCAN_S ?= 600
+soak: fmu
+	$(VENV)/bin/robot-hil soak --bus virtual --duration-s $(SOAK_S) --fmu $(FMU) --out $(OUT)/soak
+
+soak-vcan: fmu
+	tools/vcan-exec.sh $(CURDIR)/$(VENV)/bin/python -m robot_hil.cli soak -i socketcan -c vcan0 \
+		--duration-s $(SOAK_VCAN_S) --fmu $(CURDIR)/$(FMU) --out $(CURDIR)/$(OUT)/soak-vcan
 
 paper: setup
 	$(VENV)/bin/robot-sim paper --out docs/paper

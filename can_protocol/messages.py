@@ -107,3 +107,5 @@ class StopReason(enum.IntEnum):
     NON_FINITE_OUTPUT = 5
     OPERATOR = 6
     BUS_ERROR = 7
+    SUPERVISOR = 8
+    """The adaptation supervisor latched a stop (saturation, estimates at bounds, growing error)."""

@@ -22,7 +22,7 @@ from typing import Any
 import can
 
 from robot_hil.clocks import make_clock
-from robot_hil.drive_emulator import DriveConfig, DriveEmulator
+from robot_hil.drive_emulator import DEFAULT_CMD_TIMEOUT_S, DriveConfig, DriveEmulator
 from robot_hil.rig import (
     CONTROLLER_WAIT_S,
     RigConfig,
@@ -49,7 +49,9 @@ def _assignment(text: str) -> tuple[str, Any]:
 
 def _add_drive_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("drive emulator and faults")
-    g.add_argument("--cmd-timeout-s", type=float, help="command watchdog [s] (default: 2 control periods)")
+    g.add_argument(
+        "--cmd-timeout-s", type=float, help=f"command watchdog [s] (default {DEFAULT_CMD_TIMEOUT_S:g}, as real drives)"
+    )
     g.add_argument("--tau-limit-Nm", type=float, default=float("inf"), help="drive torque limit per wheel [N.m]")
     g.add_argument("--pose-every", type=int, default=1, help="a pose frame every N cycles (default 1)")
     g.add_argument("--encoder-cpr", type=int, default=0, help="encoder counts per wheel revolution (0 = exact speeds)")
@@ -137,6 +139,34 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_soak(args: argparse.Namespace) -> int:
+    """The real-time soak: the closed loop on the wall clock for --duration-s, a report line every
+    --interval-s (robot_hil.soak); exit 0 when it converged and stayed converged, 1 otherwise."""
+    from robot_hil.soak import run_soak
+
+    interface = args.interface or args.bus
+    if args.bus != "virtual" and args.interface is None:
+        raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: 'virtual'; else give --interface)")
+    scenario = scenario_from_args(args)
+    cfg = RigConfig(
+        scenario=scenario,
+        fmu_path=args.fmu,
+        drive=_drive_config(args, scenario),
+        clock="realtime",
+        interface=interface,
+        channel=args.channel,
+    )
+    if not cfg.fmu_path.is_file():
+        raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary = run_soak(cfg, args.out, args.interval_s, sys.stdout, args.settle_s, args.threshold)
+    print(json.dumps({k: v for k, v in summary.items() if k != "failures"}, allow_nan=True))
+    for failure in summary["failures"]:
+        print(f"  FAIL {failure}")
+    print(f"soak: {'converged and stayed converged' if summary['converged'] else 'FAILED'} (see {args.out / 'soak.jsonl'})")
+    return EXIT_OK if summary["converged"] else EXIT_FAILURE
+
+
 def cmd_drive(args: argparse.Namespace) -> int:
     """The drive emulator alone on a real bus, until the scenario ends or SIGTERM/SIGINT; then write --trace."""
     scenario = Scenario.from_dict(json.loads(args.scenario.read_text()))
@@ -193,6 +223,21 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, default=Path("out/hil"), help="output directory (default out/hil)")
     run.add_argument("--no-plots", dest="plots", action="store_false", help="do not write the plot")
     run.set_defaults(func=cmd_run)
+
+    soak = sub.add_parser("soak", help="real-time soak with a report every minute", description=cmd_soak.__doc__)
+    k = soak.add_argument_group("scenario and verdict")
+    k.add_argument("--preset", choices=sorted(SCENARIO_PRESETS), default="paper-circle")
+    k.add_argument("--duration-s", type=float, default=3600.0, help="wall (= simulated) time [s] (default 3600)")
+    k.add_argument("--interval-s", type=float, default=60.0, help="report interval [s] (default 60)")
+    k.add_argument("--settle-s", type=float, default=60.0, help="settling time before the verdict applies [s] (default 60)")
+    k.add_argument("--threshold", type=float, default=0.01, help="posture error bound after settling (default 0.01)")
+    kb = soak.add_argument_group("bus")
+    kb.add_argument("--bus", default="virtual", help="'virtual': both sides in this process (default)")
+    kb.add_argument("-i", "--interface", help="python-can interface (e.g. socketcan): each side its own process")
+    kb.add_argument("-c", "--channel", help="python-can channel (e.g. vcan0)")
+    _add_drive_options(soak)
+    soak.add_argument("--out", type=Path, default=Path("out/soak"), help="output directory (default out/soak)")
+    soak.set_defaults(func=cmd_soak, controller="adaptive", control_rate_hz=None, plant=None, initial=None, controller_param=None)
 
     drive = sub.add_parser("drive", help="the drive emulator alone, on a real bus", description=cmd_drive.__doc__)
     drive.add_argument("--scenario", type=Path, required=True, help="scenario JSON (Scenario.to_dict)")

@@ -71,6 +71,15 @@ command, torque applied over [t_k, t_k + T], status, and the wall time from the 
 sent to its answer received (NaN without an answer in that cycle)."""
 
 
+DEFAULT_CMD_TIMEOUT_S = 0.1
+"""The drive's default command watchdog [s], as real drives set it: ODrive's
+``axis.config.watchdog_timeout`` and the CiA 402 heartbeat consumer time (0x1016) are tens to
+hundreds of milliseconds (docs/drives.md, docs/adaptation.md). It must outlast the controller's
+own stale-feedback timeout (``safety.feedback_timeout_s``, 50 ms) and the scheduling jitter of a
+loaded onboard computer: it is the backstop against a dead controller, not a jitter detector. The
+former default, 2 control periods (2 ms), tripped on ordinary jitter in real time (docs/adaptation.md)."""
+
+
 def _check(owner: str, name: str, value: object, ok: bool, allowed: str) -> None:
     if isinstance(value, bool) or not ok:
         raise ValueError(f"{owner}.{name} = {value!r} is out of range (allowed: {allowed})")
@@ -82,7 +91,7 @@ class DriveConfig:
 
     control_period_s: float
     """T: the drive's cycle [s] (> 0)."""
-    cmd_timeout_s: float
+    cmd_timeout_s: float = DEFAULT_CMD_TIMEOUT_S
     """Watchdog: with no valid command for longer than this [s], the drive commands zero torque (> 0)."""
     tau_limit_Nm: float = math.inf
     """Torque limit per wheel [N.m] (> 0, inf = off)."""
@@ -327,14 +336,19 @@ class DriveEmulator:
         n_cycles: int,
         stop: threading.Event | None = None,
         on_cycle: Callable[[int], None] | None = None,
+        on_row: Callable[[tuple[float, ...]], None] | None = None,
     ) -> DriveTrace:
-        """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace."""
+        """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace.
+
+        ``on_row``: each cycle's trace row (TRACE_COLUMNS) goes to it instead of into the trace,
+        whose rows then stay empty (a long soak keeps its memory flat)."""
         cfg = self.config
         T = cfg.control_period_s
         status_every = max(1, round(cfg.status_period_s / T))
         clock = self.clock
         listen = self._listen
         rows: list[tuple[float, ...]] = []
+        keep = rows.append if on_row is None else on_row
         status: tuple[int, int] | None = None
         clock.start()
         wall0 = time.perf_counter()
@@ -365,7 +379,7 @@ class DriveEmulator:
                 clock.after_step(listen, k, T)
                 latency = math.nan if self._t_answer is None else self._t_answer - t_sent
                 cmd = self._cmd
-                rows.append((k * T, *out[:7], w_r, w_l, cmd.tau_right_Nm, cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency))
+                keep((k * T, *out[:7], w_r, w_l, cmd.tau_right_Nm, cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency))
                 if failed:
                     break
                 if on_cycle is not None:

@@ -108,10 +108,9 @@ class RigConfig:
 
 
 def default_drive_config(scenario: Scenario, **overrides: Any) -> DriveConfig:
-    """Drive settings for ``scenario``: its control period, a watchdog of 2 periods (zero torque
-    from the third period without a valid command), then ``overrides`` (DriveConfig fields)."""
-    T = scenario.control_period_s
-    return DriveConfig(**{"control_period_s": T, "cmd_timeout_s": 2.0 * T, **overrides})
+    """Drive settings for ``scenario``: its control period, the real drives' watchdog
+    (``DEFAULT_CMD_TIMEOUT_S``), then ``overrides`` (DriveConfig fields)."""
+    return DriveConfig(**{"control_period_s": scenario.control_period_s, **overrides})
 
 
 def service_config_dict(cfg: RigConfig) -> dict[str, Any]:

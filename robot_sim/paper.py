@@ -101,7 +101,8 @@ def reference_pose0(
 
 
 def reading_law(reading: Reading, plant: PlantParams) -> AdaptiveConfig:
-    """The proposed law's config under ``reading`` (the paper's gains, geometry of the plant)."""
+    """The proposed law's config under ``reading`` (the paper's gains, geometry of the plant; no
+    projection: the paper's law, and some readings start outside physical plausibility)."""
     phi_true = (plant.m_kg, plant.I_kgm2, plant.m_kg * plant.d_m**2)
     phi_hat0 = {"printed": PRINTED_PHI, "true": phi_true, "zero": (0.0, 0.0, 0.0)}[reading.phi_hat0]
     gamma = IDENTITY3 if reading.gamma == "identity" else PRINTED_PHI
@@ -111,6 +112,7 @@ def reading_law(reading: Reading, plant: PlantParams) -> AdaptiveConfig:
         d_hat0_m=reading.d_hat0_m,
         phi_hat0=phi_hat0,
         d_hat_law=reading.d_hat_law,
+        projection=None,
     )
 
 
@@ -174,7 +176,7 @@ def assumptions(reading: Reading, scenario: Scenario) -> dict[str, Any]:
         "friction": {"viscous_Nms": scenario.plant.viscous_Nms, "coulomb_Nm": scenario.plant.coulomb_Nm},
         "disturbance": "none",
         "torque_saturation": "none",
-        "projection": "off",
+        "projection": "off" if law.projection is None else asdict(law.projection),
         "v_c_dot_w_c_dot": "analytic, certainty equivalence (d -> d_hat in e2' of (10))",
         "adaptation": "explicit Euler at the control period (torque with current estimates, then update)",
         "control": f"zero-order hold at {scenario.control_period_s:g} s (the paper's control is continuous)",

@@ -16,6 +16,7 @@ from controller_service.law import (
     ControllerConfig,
     FierroLewisConfig,
     KnownOffsetConfig,
+    Projection,
     RobotGeometry,
     TrackingController,
     controller_config,
@@ -137,7 +138,12 @@ class Scenario:
 # A small indoor robot (order of a TurtleBot-class base): I - m d^2 = 0.0375 kg m^2.
 SMALL_ROBOT = PlantParams(m_kg=5.0, I_kgm2=0.05, d_m=0.05, R_m=0.12, r_m=0.035)
 _SMALL_GEOMETRY = RobotGeometry(r_m=SMALL_ROBOT.r_m, R_m=SMALL_ROBOT.R_m)
-_SMALL_LAW = AdaptiveConfig(geometry=_SMALL_GEOMETRY, d_hat0_m=0.03, phi_hat0=(4.0, 0.04, 0.01))
+# Plausible for that robot: 0 <= d <= R, 0.5 kg <= m <= 50 kg, I <= 1 kg m^2, m d^2 <= 0.5 kg m^2
+# (m_max R^2 = 0.72), I - m d^2 >= 0.001 kg m^2 (Projection; docs/adaptation.md).
+_SMALL_PROJECTION = Projection(
+    d_min_m=0.0, d_max_m=SMALL_ROBOT.R_m, phi_min=(0.5, 0.001, 0.0), phi_max=(50.0, 1.0, 0.5), yaw_inertia_min_kgm2=0.001
+)
+_SMALL_LAW = AdaptiveConfig(geometry=_SMALL_GEOMETRY, d_hat0_m=0.03, phi_hat0=(4.0, 0.04, 0.01), projection=_SMALL_PROJECTION)
 _SMALL_ROBOT_CONFIGS: dict[str, ControllerConfig] = {
     "adaptive": _SMALL_LAW,
     "known-offset": KnownOffsetConfig(law=_SMALL_LAW, d_m=SMALL_ROBOT.d_m),

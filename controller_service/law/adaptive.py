@@ -16,7 +16,13 @@ Readings of the paper made here (see the notes, items 1 and 4):
   ``(d - d_hat) w`` that persists at ``w = w_r`` and stalls the tracking.)
 * The adaptation (28), (29) is integrated in discrete time at the control rate: ``update`` computes
   the torque with the current estimates, then advances ``d_hat`` and ``phi_hat`` by one explicit
-  Euler step of ``dt_s`` (then clips them to the optional projection box).
+  Euler step of ``dt_s``, then projects them onto the bounds of physical plausibility
+  (``controller_service.law.projection``; off only with ``projection=None``).
+* (28), (29) assume that the torque (27) acts on the robot: L' of (33) then has no term in the
+  torque error. When the law saturates a wheel torque (``tau_max_Nm``), L' gains
+  ``eta^T B_bar (tau_sat - tau)``, of unknown sign, so that update leaves the estimates as they
+  are (the step is frozen). A caller that knows the drive did not apply the torque (watchdog,
+  limit, fault) freezes the adaptation the same way by passing ``dt_s = 0``.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import math
 from typing import NamedTuple
 
 from controller_service.law.params import AdaptiveConfig, DHatLaw, KnownOffsetConfig, Vector3
+from controller_service.law.projection import project_d_hat, project_phi_hat
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample
 
 _PI = math.pi
@@ -126,6 +133,7 @@ class _CertaintyEquivalenceLaw:
         self._robust = (rb.N_force_N, rb.boundary_layer_v_mps, rb.N_moment_Nm, rb.boundary_layer_w_radps)
         self._tau_max = law.tau_max_Nm
         self._projection = law.projection
+        self._gamma_diag = (G[0][0], G[1][1], G[2][2])
         self._d_hat_law = law.d_hat_law
         self._adapt_d = adapt_d
         self._d_hat0 = float(d_hat0_m)
@@ -190,8 +198,10 @@ class _CertaintyEquivalenceLaw:
         if not (math.isfinite(tau_r) and math.isfinite(tau_l)):
             raise ValueError(f"non-finite torque ({tau_r}, {tau_l}) from measurement {meas} and reference {ref}")
         tau_max = self._tau_max
-        tau_r = tau_max if tau_r > tau_max else -tau_max if tau_r < -tau_max else tau_r
-        tau_l = tau_max if tau_l > tau_max else -tau_max if tau_l < -tau_max else tau_l
+        if abs(tau_r) > tau_max or abs(tau_l) > tau_max:
+            tau_r = tau_max if tau_r > tau_max else -tau_max if tau_r < -tau_max else tau_r
+            tau_l = tau_max if tau_l > tau_max else -tau_max if tau_l < -tau_max else tau_l
+            dt_s = 0.0  # saturated: (27) is not what acts, so (28), (29) are frozen for this step
 
         # (28): phi_hat' = -Gamma Y^T eta; (29): d_hat'; explicit Euler over dt_s.
         q1 = dv_c * eta1
@@ -203,12 +213,9 @@ class _CertaintyEquivalenceLaw:
         d_hat_n = d_hat + dt_s * d_hat_dot
         proj = self._projection
         if proj is not None:
-            lo, hi = proj.phi_min, proj.phi_max
-            p1n = min(max(p1n, lo[0]), hi[0])
-            p2n = min(max(p2n, lo[1]), hi[1])
-            p3n = min(max(p3n, lo[2]), hi[2])
+            p1n, p2n, p3n = project_phi_hat((p1n, p2n, p3n), self._gamma_diag, proj)
             if self._adapt_d:
-                d_hat_n = min(max(d_hat_n, proj.d_min_m), proj.d_max_m)
+                d_hat_n = project_d_hat(d_hat_n, proj)
         self._p1, self._p2, self._p3 = p1n, p2n, p3n
         self._d_hat = d_hat_n
         return ControlOutput(tau_r, tau_l, e1, e2, e3, eta1, eta2, v_c, w_c, d_hat, (p1, p2, p3), dv_c, dw_c)

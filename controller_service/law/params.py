@@ -2,8 +2,10 @@
 
 Defaults are the paper's Section 4 (R = 0.75 m, r = 0.15 m, k1 = 2, k2 = 0.5, k3 = 2, k4 = 0.5,
 a = 1, d_hat(0) = 0.2 m as Figure 4 suggests, phi_hat(0) = (0.8, 1.5, 0.3) under the reading
-"the printed phi values are the initial estimates", Gamma = identity, no robust term, no saturation,
-no projection). A bad value raises ``ValueError`` naming the field, the value and the allowed range.
+"the printed phi values are the initial estimates", Gamma = identity, no robust term, no saturation),
+plus what the paper does not have: the estimates are projected onto bounds of physical
+plausibility (``Projection``; ``projection = "off"`` only for research). A bad value raises
+``ValueError`` naming the field, the value and the allowed range.
 
 Each config has ``from_dict`` (unknown keys raise ``ValueError``) and ``to_dict`` so that it
 round-trips through TOML/JSON.
@@ -187,16 +189,25 @@ class RobustTerm:
 
 @dataclass(frozen=True)
 class Projection:
-    """Box bounds that the discrete-time adaptation clips d_hat [m] and phi_hat (kg, kg m^2, kg m^2) to.
+    """Bounds of physical plausibility that the adaptation projects d_hat [m] and phi_hat onto.
 
-    Off (None in the configs) to reproduce the paper; on for deployment, where it keeps the
-    estimates physical under disturbances the theory does not cover (and keeps I - m d^2 > 0).
+    phi_hat = (m, I, m d^2) estimates [kg, kg m^2, kg m^2] stay in the box [phi_min, phi_max] and
+    keep ``phi_hat[1] - phi_hat[2] >= yaw_inertia_min_kgm2`` (I - m d^2, the yaw entry of M_bar in
+    (16), stays positive); d_hat stays in [d_min_m, d_max_m]. The projection is the one in the norm
+    of the Lyapunov function (30) (``controller_service.law.projection``), so Theorem 2 holds while
+    the true parameters lie inside (docs/adaptation.md).
+
+    The defaults are plausible for the paper's robot (m = 20 kg, I = 5 kg m^2, d = 0.25 m, half
+    track R = 0.75 m): 0 <= d <= R (M between the axle and the rim of the footprint), 0.1 kg <= m
+    <= 200 kg (ten times the nominal mass), 0.01 <= I <= 100 kg m^2, m d^2 <= 100 kg m^2
+    (m_max R^2 = 112.5), I - m d^2 >= 0.01 kg m^2. A config may be "off" only in research code.
     """
 
     d_min_m: float = 0.0
-    d_max_m: float = 0.5
+    d_max_m: float = 0.75
     phi_min: Vector3 = (0.1, 0.01, 0.0)
-    phi_max: Vector3 = (100.0, 50.0, 25.0)
+    phi_max: Vector3 = (200.0, 100.0, 100.0)
+    yaw_inertia_min_kgm2: float = 0.01
 
     def __post_init__(self) -> None:
         _finite("d_min_m", self.d_min_m)
@@ -206,12 +217,32 @@ class Projection:
         hi = _vector3("phi_max", self.phi_max)
         for i in range(3):
             _check(f"phi_max[{i}]", hi[i], hi[i] >= lo[i], f">= phi_min[{i}] = {lo[i]}")
+        _non_negative("yaw_inertia_min_kgm2", self.yaw_inertia_min_kgm2)
+        J = self.yaw_inertia_min_kgm2
+        _check(
+            "yaw_inertia_min_kgm2",
+            J,
+            hi[1] - lo[2] >= J,
+            f"<= phi_max[1] - phi_min[2] = {hi[1] - lo[2]} (else no phi_hat satisfies the bounds)",
+        )
         object.__setattr__(self, "phi_min", lo)
         object.__setattr__(self, "phi_max", hi)
+
+    def contains(self, d_m: float, phi: Vector3) -> bool:
+        """True when (d, phi) satisfies every bound."""
+        return (
+            self.d_min_m <= d_m <= self.d_max_m
+            and all(self.phi_min[i] <= phi[i] <= self.phi_max[i] for i in range(3))
+            and phi[1] - phi[2] >= self.yaw_inertia_min_kgm2
+        )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Projection:
         return _from_dict(cls, data)
+
+
+PROJECTION_OFF = "off"
+"""The value of ``projection`` in a config mapping that turns projection off (research only)."""
 
 
 def _tau_max(value: float) -> None:
@@ -234,7 +265,7 @@ class AdaptiveConfig:
     phi_hat0: Vector3 = (0.8, 1.5, 0.3)
     robust: RobustTerm = field(default_factory=RobustTerm)
     tau_max_Nm: float = math.inf
-    projection: Projection | None = None
+    projection: Projection | None = field(default_factory=Projection)
     d_hat_law: DHatLaw = "derived"
 
     def __post_init__(self) -> None:
@@ -242,21 +273,38 @@ class AdaptiveConfig:
         object.__setattr__(self, "phi_hat0", _vector3("phi_hat0", self.phi_hat0))
         _tau_max(self.tau_max_Nm)
         _check("d_hat_law", self.d_hat_law, self.d_hat_law in ("derived", "printed"), "'derived' or 'printed'")
-        if self.projection is not None:
-            p = self.projection
-            _check("d_hat0_m", self.d_hat0_m, p.d_min_m <= self.d_hat0_m <= p.d_max_m, f"[{p.d_min_m}, {p.d_max_m}] (projection)")
-            for i in range(3):
-                x = self.phi_hat0[i]
-                _check(f"phi_hat0[{i}]", x, p.phi_min[i] <= x <= p.phi_max[i], f"[{p.phi_min[i]}, {p.phi_max[i]}] (projection)")
+        p = self.projection
+        if p is None:
+            return
+        _check("projection", p, isinstance(p, Projection), f"a table of bounds or {PROJECTION_OFF!r}")
+        G = self.gains.gamma
+        diagonal = all(G[i][j] == 0.0 for i in range(3) for j in range(3) if i != j)
+        _check("gains.gamma", G, diagonal, "a diagonal matrix while projection is on (docs/adaptation.md)")
+        _check("d_hat0_m", self.d_hat0_m, p.d_min_m <= self.d_hat0_m <= p.d_max_m, f"[{p.d_min_m}, {p.d_max_m}] (projection)")
+        for i in range(3):
+            x = self.phi_hat0[i]
+            _check(f"phi_hat0[{i}]", x, p.phi_min[i] <= x <= p.phi_max[i], f"[{p.phi_min[i]}, {p.phi_max[i]}] (projection)")
+        yaw_inertia0 = self.phi_hat0[1] - self.phi_hat0[2]
+        _check(
+            "phi_hat0",
+            self.phi_hat0,
+            yaw_inertia0 >= p.yaw_inertia_min_kgm2,
+            f"phi_hat0[1] - phi_hat0[2] >= {p.yaw_inertia_min_kgm2}",
+        )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> AdaptiveConfig:
+        if data.get("projection") == PROJECTION_OFF:
+            data = {**data, "projection": None}
         return _from_dict(
             cls, data, {"geometry": RobotGeometry, "gains": AdaptiveGains, "robust": RobustTerm, "projection": Projection}
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return _to_dict(self)
+        out = _to_dict(self)
+        if self.projection is None:
+            out["projection"] = PROJECTION_OFF
+        return out
 
 
 @dataclass(frozen=True)
@@ -278,7 +326,7 @@ class KnownOffsetConfig:
         return _from_dict(cls, data, {"law": AdaptiveConfig})
 
     def to_dict(self) -> dict[str, Any]:
-        return _to_dict(self)
+        return {**_to_dict(self), "law": self.law.to_dict()}
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from typing import Any, ClassVar, Literal
 from can_protocol import CanProtocol, FrameReceiver, ProtocolError
 from can_protocol.e2e import MAX_DELTA_COUNTER_LIMIT
 from controller_service.law import CONFIG_TYPES, controller_config
-from controller_service.law.params import AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
+from controller_service.law.params import PROJECTION_OFF, AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
 from controller_service.law.reference import REFERENCE_PRESETS
 
 FRAME_LOG_SUFFIXES = (".log", ".asc", ".blf")
@@ -162,6 +162,9 @@ class ControlConfig(_Section):
     law updates since the first RUNNING update (paused in SAFE_STOP, resumed on recovery).
     The reference preset is placed with M_r(0) at (reference_x0_m, reference_y0_m) heading
     reference_theta0_rad, for a reference robot of mass-center offset reference_d_m (see (7)).
+    After a SAFE_STOP the reference resumes (``resume_reference``) at the sample nearest the
+    robot's posture among those the stop spanned ("nearest", see ``service.resume``) or at the
+    sample after the last update ("pause").
     Feedback frames spaced by more than ``(1 + period_tolerance) T`` or less than
     ``(1 - period_tolerance) T`` count as period violations when ``check_period`` is set (turn it
     off for lockstep simulation, where frames come as fast as the simulator runs).
@@ -177,6 +180,7 @@ class ControlConfig(_Section):
     reference_y0_m: float = 0.0
     reference_theta0_rad: float = 0.0
     heartbeat_period_s: float = 0.1
+    resume_reference: Literal["nearest", "pause"] = "nearest"
 
     def _check(self) -> None:
         _in_range("period_s", self.period_s, 0.0, 1.0, lo_open=True)
@@ -234,6 +238,34 @@ class SafetyConfig(_Section):
         _in_range("max_bus_errors_in_window", self.max_bus_errors_in_window, 0, 1_000_000)
         _in_range("recovery_sets", self.recovery_sets, 1, 1_000_000)
         _in_range("send_timeout_s", self.send_timeout_s, 0.0, 0.1)
+
+
+@dataclass(frozen=True)
+class SupervisorConfig(_Section):
+    """The adaptation supervisor (``controller_service.service.supervisor``; docs/adaptation.md):
+    when it latches a SUPERVISOR stop (recovery: an operator restarts the service), and whether the
+    adaptation freezes while the drive reports that it does not apply the commanded torque."""
+
+    NAME: ClassVar[str] = "supervisor"
+    enabled: bool = True
+    freeze_on_drive_status: bool = True
+    saturation_window_s: float = 1.0
+    max_saturated_share: float = 0.5
+    bounds_hold_s: float = 5.0
+    error_window_s: float = 1.0
+    growth_windows: int = 5
+    growth_floor: float = 0.05
+    max_posture_error: float = math.inf
+
+    def _check(self) -> None:
+        _in_range("saturation_window_s", self.saturation_window_s, 0.0, 3600.0, lo_open=True)
+        _in_range("max_saturated_share", self.max_saturated_share, 0.0, 1.0)
+        _in_range("bounds_hold_s", self.bounds_hold_s, 0.0, 3600.0, lo_open=True)
+        _in_range("error_window_s", self.error_window_s, 0.0, 3600.0, lo_open=True)
+        _in_range("growth_windows", self.growth_windows, 2, 1000)
+        _in_range("growth_floor", self.growth_floor, 0.0, 1e6)
+        if not (self.max_posture_error > 0.0):  # inf (off) allowed; NaN and <= 0 not
+            raise ConfigError("max_posture_error", self.max_posture_error, "(0, inf] (inf = off)")
 
 
 @dataclass(frozen=True)
@@ -300,9 +332,10 @@ class ServiceConfig:
     pose: PoseConfig = field(default_factory=PoseConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
 
     SECTIONS: ClassVar[dict[str, type[_Section]]] = {
-        s.NAME: s for s in (BusConfig, ProtocolConfig, ControlConfig, PoseConfig, SafetyConfig, LoggingConfig)
+        s.NAME: s for s in (BusConfig, ProtocolConfig, ControlConfig, PoseConfig, SafetyConfig, LoggingConfig, SupervisorConfig)
     }
 
     def __post_init__(self) -> None:
@@ -311,10 +344,23 @@ class ServiceConfig:
         expected = CONFIG_TYPES[self.controller_kind]
         if not isinstance(self.controller, expected):
             raise ConfigError("controller", type(self.controller).__name__, f"a {expected.__name__}")
+        if self.law is not None and self.law.projection is None:
+            raise ConfigError(
+                "controller.projection",
+                PROJECTION_OFF,
+                "bounds of the estimates; the service never adapts unbounded (docs/adaptation.md)",
+            )
         if self.safety.feedback_timeout_s < self.control.period_s:
             raise ConfigError(
                 "safety.feedback_timeout_s", self.safety.feedback_timeout_s, f">= control.period_s = {self.control.period_s}"
             )
+
+    @property
+    def law(self) -> AdaptiveConfig | None:
+        """The adaptive law's config (its own, or the one of the known-offset law); None for Fierro-Lewis."""
+        if isinstance(self.controller, KnownOffsetConfig):
+            return self.controller.law
+        return self.controller if isinstance(self.controller, AdaptiveConfig) else None
 
     @property
     def geometry(self) -> RobotGeometry:

@@ -20,8 +20,10 @@ law's update at t_k integrates its adaptation explicitly to the next expected sa
 when that sample comes n periods late, the next update's dt = (1 + n) T makes up the gap, so
 the adaptation time after every update is k T (the sum of the dt passed equals k T). The clock
 pauses in SAFE_STOP and on incomplete sets (zero torque, law not updated, frames lost meanwhile
-not added) and resumes at the next sample with dt = T: the reference waits for a robot that was
-stopped instead of running away from it. A gap longer than ``max_delta_counter`` - 1 frames is
+not added) and resumes with dt = T: with ``control.resume_reference = "pause"`` at the next
+sample (the reference waits for a robot that was stopped), with "nearest" (the default) at the
+sample, among those the stop spanned, nearest the robot's posture (``resume``: a robot that
+coasted through the stop finds the reference where it is). A gap longer than ``max_delta_counter`` - 1 frames is
 a WRONGSEQUENCE (rejected: counters are modulo 15, so its length is unknown) and is not added.
 The same code path serves a real 1 kHz drive and a lockstep simulator.
 
@@ -30,7 +32,9 @@ calls ``poll`` once it has passed): stale feedback, heartbeat, status line.
 SAFE_STOP reasons: FEEDBACK_TIMEOUT / POSE_TIMEOUT (no valid set within the feedback timeout),
 E2E_ERROR (too many rejected frames in the window), BUS_ERROR (bus-off, error-passive, bus
 errors or failed sends, see ``bus_faults``), DRIVE_FAULT (a drive reports state FAULT),
-NON_FINITE_OUTPUT, OPERATOR (shutdown). In SAFE_STOP the law is not updated (adaptation frozen).
+NON_FINITE_OUTPUT, SUPERVISOR (the law diverges: ``supervisor``), OPERATOR (shutdown). In
+SAFE_STOP the law is not updated (adaptation frozen). In RUNNING the law adapts only while the
+drive applies the commanded torque (``adaptation``); otherwise it updates with dt = 0.
 Besides the one answer per encoder frame, a zero-torque frame goes out when the last torque
 sent was non-zero and no valid set arrived within the feedback timeout, and at shutdown.
 """
@@ -52,12 +56,15 @@ from can_protocol.messages import DriveFault, DriveState
 from controller_service.law import make_controller, make_reference
 from controller_service.law.reference import Reference
 from controller_service.law.types import ControlOutput, Measurement, TrackingController
+from controller_service.service.adaptation import TorqueApplication
 from controller_service.service.bus_faults import BusHealth, ErrorFrame
 from controller_service.service.config import ServiceConfig
 from controller_service.service.logs import LOGGER_NAME, log_event
 from controller_service.service.odometry import Pose, PoseEstimator
+from controller_service.service.resume import nearest_sample
 from controller_service.service.states import ControllerState, StateMachine, StopReason, Transition
 from controller_service.service.stats import LoopTimes, WindowCounter
+from controller_service.service.supervisor import Supervisor
 
 # Upper bound of one blocking receive, so that a stop request is seen within this time.
 MAX_WAIT_S = 0.1
@@ -114,6 +121,13 @@ class ControlLoop:
         self._send_timeout_s = safety.send_timeout_s
         self._feedback_timeout_s = safety.feedback_timeout_s
         self._check_period = config.control.check_period
+        frame_max = min(s.maximum for s in self.protocol.codec(TorqueCommand).layouts if s.name.startswith("tau_"))
+        law_max = getattr(config.law or config.controller, "tau_max_Nm", math.inf)
+        self.application = TorqueApplication(min(law_max, frame_max), config.supervisor.freeze_on_drive_status)
+        law = config.law
+        self.supervisor = Supervisor(
+            config.supervisor, law.projection if law is not None else None, config.controller_kind == "adaptive"
+        )
 
         self.k = 0
         """Control periods of reference time so far (law updates plus credited lost frames); the
@@ -131,6 +145,11 @@ class ControlLoop:
         self.loop_times = LoopTimes()
         self._last_stamp: float | None = None
         self._torque_nonzero = False
+        self._resume_nearest = config.control.resume_reference == "nearest"
+        self._stopped_periods = 0
+        """Encoder periods seen while not RUNNING since the last law update (the stop's length)."""
+        self.transition_count = 0
+        """State changes so far (``state_machine.transitions`` keeps only the latest)."""
 
         now = clock()
         self._last_valid_s = now
@@ -240,14 +259,20 @@ class ControlLoop:
         sm = self.state_machine
         if sm.state is not ControllerState.RUNNING:
             fault = self.active_fault(now)
+            if self.updates:
+                self._stopped_periods += 1 + lost
             if not sm.on_valid_set(fault is None, now):
                 self._send_torque(0.0, 0.0, now, t0)
                 return
+            if self.updates and self._resume_nearest:  # recovery: see ``resume``
+                self.k = nearest_sample(self.reference, self.k, self._stopped_periods, T, pose.x_m, pose.y_m, pose.theta_rad)
+            self._stopped_periods = 0
         periods = 1 + lost if clock_running else 1
         k = self.k + periods - 1
         meas = Measurement(pose.x_m, pose.y_m, pose.theta_rad, v, w)
+        dt_s = periods * T if self.application.adapt() else 0.0  # frozen while the torque is not applied
         try:
-            out = self.controller.update(self.reference.sample(k * T), meas, periods * T)
+            out = self.controller.update(self.reference.sample(k * T), meas, dt_s)
         except (ValueError, ArithmeticError) as error:  # the laws refuse a non-finite torque by raising
             sm.fault(StopReason.NON_FINITE_OUTPUT, now, f"law refused the update: {error}")
             self._send_torque(0.0, 0.0, now, t0)
@@ -261,6 +286,12 @@ class ControlLoop:
         self._clock_running = True
         self.last_output = out
         self._d_hat_m = out.d_hat
+        saturated = self.application.on_command(out.tau_right_Nm, out.tau_left_Nm) or self.application.drive_limited
+        diverging = self.supervisor.check(out, saturated, now)
+        if diverging is not None:
+            sm.fault(StopReason.SUPERVISOR, now, diverging)
+            self._send_torque(0.0, 0.0, now, t0)
+            return
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
 
     def _on_rejected(self, now: float) -> None:
@@ -289,6 +320,7 @@ class ControlLoop:
             self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
 
     def _on_drive_status(self, status: DriveStatus, now: float) -> None:
+        self.application.on_drive_status(status)
         if status.state == DriveState.FAULT:
             detail = "drive FAULT flags=" + "|".join(f.name or "" for f in DriveFault if status.fault_flags & f)
             if self._drive_fault != detail:
@@ -339,6 +371,7 @@ class ControlLoop:
         self._send(self.sender.encode(beat), "ControllerHeartbeat", now)
 
     def _on_transition(self, transition: Transition) -> None:
+        self.transition_count += 1
         level = logging.WARNING if transition.new is ControllerState.SAFE_STOP else logging.INFO
         log_event(
             self.log,
@@ -371,6 +404,7 @@ class ControlLoop:
         if now >= self._next_status_s:
             log_event(self.log, "status", **self.status(now))
             self.loop_times.reset()
+            self.supervisor.posture_error_peak = 0.0
             self._status_mark = (now, self.tx["TorqueCommand"])
             self._next_status_s += self._status_interval_s
         stale_s = self._last_valid_s + timeout_s
@@ -396,6 +430,13 @@ class ControlLoop:
             "rejected": self.rejected(),
             "incomplete_sets": self.incomplete_sets,
             "period_violations": self.period_violations,
+            "adaptation_frozen_updates": self.application.frozen_updates,
+            "saturated_updates": self.supervisor.saturated_updates,
+            "posture_error": self.supervisor.posture_error,
+            "posture_error_peak": self.supervisor.posture_error_peak,
+            "transitions": self.transition_count,
+            "d_hat_m": self._d_hat_m,
+            "phi_hat": list(self.last_output.phi_hat) if self.last_output is not None else None,
             "bus": self.bus_health.condition.value,
             "error_frames": dict(self.bus_health.error_frames),
             "tx_failures": dict(self.bus_health.tx_failures),

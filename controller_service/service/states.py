@@ -9,7 +9,8 @@ RUNNING    each complete valid feedback set gives one law update and one torque 
 SAFE_STOP  zero torque is commanded and the law is not updated (adaptation frozen). The reason
            says why. Recovery to RUNNING needs ``recovery_sets`` consecutive valid feedback sets
            with no active fault, and is possible only when the config allows it and the reason
-           is not latching (a non-finite law output or a shutdown always needs a restart).
+           is not latching (a non-finite law output, a supervisor stop or a shutdown always needs
+           a restart by an operator).
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ from dataclasses import dataclass
 
 from can_protocol.messages import ControllerState, StopReason
 
-# A non-finite law output means the law's states may be poisoned; OPERATOR is the shutdown.
-LATCHING_REASONS = frozenset({StopReason.NON_FINITE_OUTPUT, StopReason.OPERATOR})
+# A non-finite law output or a supervisor stop means the law's states may be poisoned (recovery:
+# an operator restarts the service); OPERATOR is the shutdown.
+LATCHING_REASONS = frozenset({StopReason.NON_FINITE_OUTPUT, StopReason.SUPERVISOR, StopReason.OPERATOR})
 
 
 @dataclass(frozen=True)

@@ -170,6 +170,7 @@ def test_full_lyapunov_30_property(m, I_ratio, d, d_hat0, phi_scale, dx, dy, dth
         gains=AdaptiveGains(k3=k3, k4=k4),
         d_hat0_m=d_hat0,
         phi_hat0=tuple(phi_scale * p for p in phi),
+        projection=None,  # the paper's law; the projected one: test_projected_lyapunov_30_never_increases
     )
     scenario = Scenario(
         plant=plant,
@@ -246,7 +247,7 @@ def test_projection_holds_its_bounds() -> None:
     assert np.all((trace.d_hat >= box.d_min_m) & (trace.d_hat <= box.d_max_m))
     touched = np.isclose(trace.phi_hat, lo) | np.isclose(trace.phi_hat, hi)
     assert touched.any(axis=0).sum() >= 2  # the bounds are active, not just unreached
-    unprojected = simulate(replace(scenario, controller_config=law))
+    unprojected = simulate(replace(scenario, controller_config=replace(law, projection=None)))
     assert np.any((unprojected.phi_hat < lo) | (unprojected.phi_hat > hi))
 
 

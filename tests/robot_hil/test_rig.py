@@ -97,7 +97,8 @@ def test_frame_log_has_every_frame_and_replays_to_the_same_controller(clean_run)
 
 
 def test_five_percent_frame_loss_still_converges(fmu_path: Path, tmp_path: Path) -> None:
-    result = run_virtual(rig(fmu_path, loss_probability=0.05, seed=1), tmp_path)
+    T = SCENARIO.control_period_s
+    result = run_virtual(rig(fmu_path, loss_probability=0.05, seed=1, cmd_timeout_s=2 * T), tmp_path)
     lost = result.drive.frames_lost
     assert lost["EncoderFeedback"] > 0 and lost["PoseMeasurement"] > 0 and lost["TorqueCommand"] > 0
     e = posture_error_norm(result.controller)

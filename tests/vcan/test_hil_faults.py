@@ -39,7 +39,8 @@ def fault_rig(fmu_path: Path, channel: str, lockstep_wait_s: float) -> RigConfig
     return RigConfig(
         SCENARIO,
         fmu_path,
-        default_drive_config(SCENARIO),
+        # A watchdog of 2 periods (not the real drives' 0.1 s) so that a kill shows within three.
+        default_drive_config(SCENARIO, cmd_timeout_s=2 * SCENARIO.control_period_s),
         clock="lockstep",
         lockstep_wait_s=lockstep_wait_s,
         interface="socketcan",

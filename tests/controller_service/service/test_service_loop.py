@@ -238,7 +238,7 @@ def heartbeats_after_poll(loop: ControlLoop, drive: FakeDrive, clock: FakeClock)
 
 @pytest.mark.parametrize("allow_recovery", [True, False])
 def test_recovery_resumes_law_and_reference_where_they_stopped(rig, clock: FakeClock, allow_recovery: bool) -> None:
-    loop, drive = rig(make_config(safety={"allow_recovery": allow_recovery}))
+    loop, drive = rig(make_config(safety={"allow_recovery": allow_recovery}, control={"resume_reference": "pause"}))
     twin = Twin(loop.config)
     run_sets(loop, drive, clock, twin, range(5))
     clock.advance(0.1)
@@ -343,7 +343,7 @@ def test_lost_encoder_frames_advance_the_reference_clock_and_the_adaptation_step
 
 
 def test_reference_clock_pauses_in_safe_stop_whatever_was_lost_and_runs_again_after_recovery(buses, clock: FakeClock) -> None:
-    config = make_config()
+    config = make_config(control={"resume_reference": "pause"})
     loop, drive, recording = recording_rig(buses, clock, config)
     for k in range(3):
         feed(loop, clock, drive.frames(*script(k)))
@@ -606,7 +606,7 @@ def stop_by_silence(loop: ControlLoop, drive: FakeDrive, clock: FakeClock, gap_s
 
 @pytest.mark.parametrize("stale_pose_waiting", [False, True])
 def test_no_recovery_on_a_pose_from_before_a_feedback_gap(rig, clock: FakeClock, stale_pose_waiting: bool) -> None:
-    loop, drive = rig(make_config(pose={"max_propagation_s": 1.0}))
+    loop, drive = rig(make_config(pose={"max_propagation_s": 1.0}, control={"resume_reference": "pause"}))
     twin = Twin(loop.config)
     run_sets(loop, drive, clock, twin, range(5))
     if stale_pose_waiting:  # a pose frame whose encoder frame never came, then the drive went silent
