@@ -148,6 +148,7 @@ class ControlLoop:
         self._resume_nearest = config.control.resume_reference == "nearest"
         self._stopped_periods = 0
         """Encoder periods seen while not RUNNING since the last law update (the stop's length)."""
+        self._last_update_s = -math.inf
         self.transition_count = 0
         """State changes so far (``state_machine.transitions`` keeps only the latest)."""
 
@@ -265,7 +266,10 @@ class ControlLoop:
                 self._send_torque(0.0, 0.0, now, t0)
                 return
             if self.updates and self._resume_nearest:  # recovery: see ``resume``
-                self.k = nearest_sample(self.reference, self.k, self._stopped_periods, T, pose.x_m, pose.y_m, pose.theta_rad)
+                # The stop's length: encoder periods seen, or the time since the last update when
+                # frames were lost beyond what the E2E counter can count (with a margin).
+                n = max(self._stopped_periods, math.ceil(1.25 * (now - self._last_update_s) / T))
+                self.k = nearest_sample(self.reference, self.k, n, T, pose.x_m, pose.y_m, pose.theta_rad)
             self._stopped_periods = 0
         periods = 1 + lost if clock_running else 1
         k = self.k + periods - 1
@@ -283,6 +287,7 @@ class ControlLoop:
             return
         self.k = k + 1
         self.updates += 1
+        self._last_update_s = now
         self._clock_running = True
         self.last_output = out
         self._d_hat_m = out.d_hat

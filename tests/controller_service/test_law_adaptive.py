@@ -24,6 +24,7 @@ from controller_service.law import (
     make_reference,
 )
 from controller_service.law.adaptive import d_hat_rate, kinematic_law
+from controller_service.law.projection import at_bounds
 from fmu_plant.model import PlantParams, PlantState
 from robot_sim.metrics import tracking_metrics
 from robot_sim.scenario import Scenario, scenario_preset
@@ -182,6 +183,24 @@ def test_full_lyapunov_30_property(m, I_ratio, d, d_hat0, phi_scale, dx, dy, dth
     )
     L = lyapunov_30(simulate(scenario), plant, 1.0)
     assert np.max(np.diff(L)) <= 1e-7 * L[0] + 1e-12
+
+
+def test_projected_lyapunov_30_never_increases_while_the_bound_is_active() -> None:
+    """A box with the true (d, phi) inside that the unprojected law leaves: the projection holds
+    phi_hat[2] on its bound, and L of (30) still never increases (Theorem 2 unchanged)."""
+    base = scenario_preset("slow-circle")
+    law = base.resolved_controller_config()
+    box = Projection(d_min_m=0.03, d_max_m=0.06, phi_min=(4.0, 0.04, 0.01), phi_max=(5.5, 0.06, 0.013), yaw_inertia_min_kgm2=0.03)
+    assert box.contains(base.plant.d_m, (base.plant.m_kg, base.plant.I_kgm2, base.plant.m_kg * base.plant.d_m**2))
+    scenario = replace(base, controller_config=replace(law, projection=box), duration_s=10.0)
+    trace = simulate(scenario)
+    held = [at_bounds(d, tuple(p), box) for d, p in zip(trace.d_hat, trace.phi_hat)]
+    assert sum("phi_hat[2]" in names for names in held) > 1000
+    unprojected = simulate(replace(scenario, controller_config=replace(law, projection=None)))
+    assert unprojected.phi_hat[:, 2].min() < box.phi_min[2]
+    L = lyapunov_30(trace, scenario.plant, 1.0)
+    assert np.max(np.diff(L)) <= 1e-7 * L[0]
+    assert L[-1] < 0.6 * L[0]
 
 
 # ---------------------------------------------------------------------------------------------
