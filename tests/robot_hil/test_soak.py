@@ -1,0 +1,61 @@
+"""The real-time closed loop (robot_hil.soak): the drive's watchdog as real drives set it, the
+soak's verdict, and a 60 s real-time regression that used to diverge (docs/adaptation.md)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from controller_service.service.config import SafetyConfig
+from robot_hil.drive_emulator import DEFAULT_CMD_TIMEOUT_S, DriveConfig
+from robot_hil.rig import RigConfig, default_drive_config
+from robot_hil.soak import Interval, soak_virtual, verdict
+from robot_sim.scenario import scenario_preset
+
+PAPER = scenario_preset("paper-circle")
+
+
+def test_the_drive_watchdog_defaults_to_a_real_drives() -> None:
+    """Tens to hundreds of ms (ODrive watchdog_timeout, CiA 402 heartbeat consumer time), longer
+    than the service's own feedback timeout: the former 2 periods (2 ms) tripped on jitter."""
+    assert DriveConfig(control_period_s=1e-3).cmd_timeout_s == DEFAULT_CMD_TIMEOUT_S
+    assert default_drive_config(PAPER).cmd_timeout_s == DEFAULT_CMD_TIMEOUT_S
+    assert 0.01 <= DEFAULT_CMD_TIMEOUT_S < 1.0
+    assert SafetyConfig().feedback_timeout_s < DEFAULT_CMD_TIMEOUT_S
+
+
+def _interval(minute: int, peak: float, saturation: float = 0.0, reason: str = "NONE") -> Interval:
+    return Interval(60.0 * minute, 60.0 * minute, peak, peak, saturation, 0, 0, 0, 0, "RUNNING", reason, 0.2, [1.0] * 3, 60.0)
+
+
+@pytest.mark.parametrize(
+    ("intervals", "converged"),
+    [
+        ([_interval(1, 0.2), _interval(2, 0.005), _interval(3, 0.004)], True),
+        ([_interval(1, 0.2), _interval(2, 0.005), _interval(3, 0.02)], False),  # left the bound after settling
+        ([_interval(1, 0.2), _interval(2, 0.005, saturation=0.01), _interval(3, 0.004)], False),
+        ([_interval(1, 0.2), _interval(2, 0.005), _interval(3, 0.004, reason="SUPERVISOR")], False),
+        ([_interval(1, 0.2)], False),  # nothing judged after settling
+    ],
+)
+def test_soak_verdict(intervals: list[Interval], converged: bool) -> None:
+    assert verdict(intervals, settle_s=60.0, threshold=0.01)["converged"] is converged
+
+
+@pytest.mark.slow
+def test_a_60_s_real_time_run_converges(fmu_path: Path, tmp_path: Path) -> None:
+    """The paper's circle for 60 s on the wall clock, on whatever load this machine has: it used to
+    end at a posture error of 0.2-1.3 (drive watchdog trips, stops, estimates running away)."""
+    scenario = replace(PAPER, duration_s=60.0)
+    cfg = RigConfig(scenario, fmu_path, default_drive_config(scenario), clock="realtime")
+    intervals = soak_virtual(cfg, tmp_path, interval_s=10.0)
+    assert len(intervals) == 6
+    last = intervals[-1]
+    assert last.posture_error <= 0.01
+    assert last.posture_error_peak <= 0.02  # a stop of a stalled process may cost a few mm
+    assert all(iv.saturation_share == 0.0 for iv in intervals)
+    assert all(iv.reason not in ("SUPERVISOR", "NON_FINITE_OUTPUT") for iv in intervals)
+    assert math.isfinite(last.d_hat_m) and abs(last.d_hat_m - PAPER.plant.d_m) < 0.1
