@@ -26,6 +26,7 @@ import json
 import logging
 import math
 import os
+import queue
 import threading
 import time
 from collections.abc import Callable
@@ -155,14 +156,24 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
     wall0 = time.monotonic()
     marks = {"updates": 0, "saturated": 0, "frozen": 0, "transitions": 0, "overruns": 0}
 
+    # The drive's thread only takes a snapshot of counters (no loop.status(): it sorts the loop
+    # times); a thread of its own writes the report, so the soak's I/O never delays a cycle.
+    pending: queue.SimpleQueue[Interval | None] = queue.SimpleQueue()
+
+    def write_reports() -> None:
+        while (iv := pending.get()) is not None:
+            iv.rss_mb = rss_mb()
+            report.add(iv)
+
     def on_cycle(k: int) -> None:
         if (k + 1) % every:
             return
-        status = loop.status()
+        sm = loop.state_machine
+        out = loop.last_output
         sup = loop.supervisor
         updates = loop.updates - marks["updates"]
         saturated = sup.saturated_updates - marks["saturated"]
-        report.add(
+        pending.put(
             Interval(
                 wall_s=time.monotonic() - wall0,
                 sim_s=(k + 1) * T,
@@ -173,12 +184,12 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
                 overruns=clock.overruns - marks["overruns"],
                 transitions=loop.transition_count - marks["transitions"],
                 frozen_updates=loop.application.frozen_updates - marks["frozen"],
-                state=status["state"],
-                reason=status["reason"],
-                d_hat_m=status["d_hat_m"],
-                phi_hat=status["phi_hat"] or [math.nan] * 3,
-                rss_mb=rss_mb(),
-                extra={"period_violations": status["period_violations"], "rejected": status["rejected"]},
+                state=sm.state.name,
+                reason=sm.reason.name,
+                d_hat_m=out.d_hat if out is not None else math.nan,
+                phi_hat=list(out.phi_hat) if out is not None else [math.nan] * 3,
+                rss_mb=math.nan,
+                extra={"period_violations": loop.period_violations},
             )
         )
         sup.posture_error_peak = 0.0
@@ -193,13 +204,17 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
 
     stop = threading.Event()
     service = threading.Thread(target=loop.run, args=(stop,), name="controller-service", daemon=True)
+    reporter = threading.Thread(target=write_reports, name="soak-report", daemon=True)
     try:
+        reporter.start()
         service.start()
         drive.wait_for_controller(CONTROLLER_WAIT_S)
         drive.run(cfg.n_cycles, on_cycle=on_cycle, on_row=on_row)
     finally:
         stop.set()
         service.join()
+        pending.put(None)
+        reporter.join()
         drive_bus.shutdown()
         service_bus.shutdown()
     return report.intervals
