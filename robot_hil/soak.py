@@ -29,7 +29,6 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
@@ -321,9 +320,6 @@ def _interval_from_status(
 def soak_config(cfg: RigConfig) -> RigConfig:
     """``cfg`` with the real-time clock (a soak is real time by definition)."""
     return replace(cfg, clock="realtime")
-
-
-Runner = Callable[[RigConfig, Path, float, "TextIO | None"], list[Interval]]
 
 
 def run_soak(

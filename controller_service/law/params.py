@@ -25,7 +25,7 @@ DHatLaw = Literal["derived", "printed"]
 IDENTITY3: Matrix3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
-def _check(name: str, value: float, ok: bool, allowed: str) -> None:
+def _check(name: str, value: object, ok: bool, allowed: str) -> None:
     if not ok:
         raise ValueError(f"{name} = {value!r} is out of range: allowed {allowed}")
 

@@ -48,15 +48,6 @@ class Supervisor:
         self.posture_error_peak = 0.0
         """Largest ||(e1, e2, e3)|| since the status line last cleared it."""
 
-    def reset(self) -> None:
-        """Forget the history (after a pause of the law: its windows start again)."""
-        self._saturated.clear()
-        self._saturated_count = 0
-        self._bound_since.clear()
-        self._window_end = -math.inf
-        self._window_peak = 0.0
-        self._peaks.clear()
-
     def check(self, out: ControlOutput, saturated: bool, now: float) -> str | None:
         """One law update at monotonic time ``now`` [s]; ``saturated``: its torque is at the limit."""
         e = math.sqrt(out.e1 * out.e1 + out.e2 * out.e2 + out.e3 * out.e3)
