@@ -23,9 +23,7 @@ figures then come from the service's JSON status lines and the drive's trace at 
 from __future__ import annotations
 
 import json
-import logging
 import math
-import os
 import queue
 import threading
 import time
@@ -34,13 +32,16 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import can
+import tomli_w
 
 from can_protocol import CanProtocol, DriveFault, DriveStatus
 from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 from robot_hil.clocks import RealtimeClock
+from robot_hil.config import RigConfig, service_config_dict
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator, DriveTrace
-from robot_hil.rig import CONTROLLER_WAIT_S, ProcessRig, RigConfig, quiet_logger, service_config_dict, to_toml
+from robot_hil.in_process import CONTROLLER_WAIT_S, private_channel, service_logger
+from robot_hil.processes import ProcessRig
 
 SOAK_FILE = "soak.jsonl"
 LATCHED = ("SUPERVISOR", "NON_FINITE_OUTPUT")
@@ -137,13 +138,13 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
     T = sc.control_period_s
     protocol = CanProtocol()
     config = ServiceConfig.from_dict(service_config_dict(cfg))
-    channel = f"robot-hil-soak-{os.getpid()}"
+    channel = private_channel("robot-hil-soak")
     service_bus = can.Bus(interface="virtual", channel=channel)
     drive_bus = can.Bus(interface="virtual", channel=channel)
     clock = RealtimeClock()
     drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol)
     controller = sc.make_controller()
-    loop = ControlLoop(config, service_bus, controller, sc.make_reference(), protocol=protocol, logger=quiet_logger())
+    loop = ControlLoop(config, service_bus, controller, sc.make_reference(), protocol=protocol, logger=service_logger())
     report = _Report(out_dir / SOAK_FILE, stream)
     watchdog = [0]
 
@@ -233,7 +234,7 @@ def soak_processes(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stre
     rig = ProcessRig(cfg, out_dir)
     doc = service_config_dict(cfg)
     doc["logging"] = {"format": "json", "level": "info", "status_interval_s": interval_s}
-    rig.service_path.write_text(to_toml(doc))
+    rig.service_path.write_text(tomli_w.dumps(doc))
     with rig:
         log_path = out_dir / "service.log"
         wall0 = time.monotonic()
@@ -327,8 +328,7 @@ def run_soak(
 ) -> dict[str, Any]:
     """Run the soak in the arrangement ``cfg.interface`` calls for; write and return soak.json's summary."""
     cfg = soak_config(cfg)
-    logging.getLogger("robot_hil.service").setLevel(logging.WARNING)
-    runner = soak_virtual if cfg.interface == "virtual" else soak_processes
+    runner = soak_virtual if cfg.in_process else soak_processes
     intervals = runner(cfg, out_dir, interval_s, stream)
     summary = {
         "scenario": cfg.scenario.name,

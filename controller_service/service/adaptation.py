@@ -36,8 +36,8 @@ E2E_ERROR means the drive rejected commands and held an older one)."""
 class TorqueApplication:
     """Tracks, from the drive's status frames and the law's torques, whether adaptation may run."""
 
-    def __init__(self, tau_limit_Nm: float, use_drive_status: bool = True) -> None:
-        self.tau_limit_Nm = tau_limit_Nm
+    def __init__(self, tau_max_Nm: float, use_drive_status: bool = True) -> None:
+        self.tau_max_Nm = tau_max_Nm
         self.use_drive_status = use_drive_status
         """False: the drive's status frames do not freeze the adaptation (saturation still does)."""
         """Largest torque [N.m] that is applied as commanded: the smaller of the law's tau_max_Nm
@@ -66,7 +66,7 @@ class TorqueApplication:
 
     def on_command(self, tau_right_Nm: float, tau_left_Nm: float) -> bool:
         """Record a law torque about to be sent; True when a wheel is at (or beyond) the limit."""
-        limit = self.tau_limit_Nm
+        limit = self.tau_max_Nm
         self.last_saturated = abs(tau_right_Nm) >= limit or abs(tau_left_Nm) >= limit
         return self.last_saturated
 

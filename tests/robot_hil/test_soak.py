@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 
 from controller_service.service.config import SafetyConfig
+from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DEFAULT_CMD_TIMEOUT_S, DriveConfig
-from robot_hil.rig import RigConfig, default_drive_config
+from robot_hil.drive_options import default_drive_config
 from robot_hil.soak import Interval, soak_virtual, verdict
 from robot_sim.scenario import scenario_preset
 

@@ -17,7 +17,8 @@ from can_protocol import CanProtocol, ControllerHeartbeat, DriveFault, DriveStat
 from can_protocol.messages import ControllerState, StopReason, TorqueCommand
 from controller_service.law import make_controller, make_reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample, TrackingController
-from controller_service.service.config import ConfigError, ServiceConfig, SupervisorConfig
+from controller_service.law.validation import ValidationError
+from controller_service.service.config import ServiceConfig, SupervisorConfig
 from controller_service.service.loop import ControlLoop
 from controller_service.service.resume import nearest_sample, posture_distance
 from controller_service.service.supervisor import Supervisor
@@ -277,12 +278,12 @@ def test_nearest_sample_finds_the_robot_on_a_long_stop() -> None:
 
 
 def test_the_service_refuses_to_adapt_unbounded() -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ValidationError) as info:
         ServiceConfig.from_dict({"controller": {"kind": "adaptive", "projection": "off"}})
-    assert info.value.key == "controller.projection"
-    with pytest.raises(ConfigError) as info:
+    assert info.value.field == "controller.projection"
+    with pytest.raises(ValidationError) as info:
         ServiceConfig.from_dict({"controller": {"kind": "known-offset", "law": {"projection": "off"}}})
-    assert info.value.key == "controller.projection"
+    assert info.value.field == "controller.projection"
     assert ServiceConfig().law is not None and ServiceConfig().law.projection is not None  # type: ignore[union-attr]
     assert ServiceConfig.from_dict({"controller": {"kind": "adaptive"}}).law.projection is not None  # type: ignore[union-attr]
 
@@ -292,6 +293,6 @@ def test_the_service_refuses_to_adapt_unbounded() -> None:
     [("max_saturated_share", 1.5), ("growth_windows", 1), ("max_posture_error", 0.0), ("bounds_hold_s", -1.0)],
 )
 def test_bad_supervisor_values_name_the_key(key: str, value: object) -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ValidationError) as info:
         ServiceConfig.from_dict({"supervisor": {key: value}})
-    assert info.value.key == f"supervisor.{key}"
+    assert info.value.field == f"supervisor.{key}"
