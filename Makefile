@@ -52,7 +52,8 @@ bench-vcan: fmu
 
 # The real-time soak (not part of `make test`: it needs wall time): SOAK_S of the closed loop on
 # the wall clock, a report line every minute, exit 1 unless it converged and stayed converged
-# (docs/adaptation.md). soak-vcan: the same over vcan0 in the VM (or natively), shorter.
+# (docs/adaptation.md). soak-vcan: over vcan0 in the VM (or natively), shorter, the small robot's
+# slow circle at 100 Hz (the software-emulated VM cannot hold 1 kHz in real time).
 SOAK_S ?= 3600
 SOAK_VCAN_S ?= 600
 soak: fmu
@@ -60,7 +61,8 @@ soak: fmu
 
 soak-vcan: fmu
 	tools/vcan-exec.sh $(CURDIR)/$(VENV)/bin/python -m robot_hil.cli soak -i socketcan -c vcan0 \
-		--duration-s $(SOAK_VCAN_S) --fmu $(CURDIR)/$(FMU) --out $(CURDIR)/$(OUT)/soak-vcan
+		--preset slow-circle --control-rate-hz 100 --duration-s $(SOAK_VCAN_S) \
+		--fmu $(CURDIR)/$(FMU) --out $(CURDIR)/$(OUT)/soak-vcan
 
 paper: setup
 	$(VENV)/bin/robot-sim paper --out docs/paper

@@ -230,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     k = soak.add_argument_group("scenario and verdict")
     k.add_argument("--preset", choices=sorted(SCENARIO_PRESETS), default="paper-circle")
     k.add_argument("--duration-s", type=float, default=3600.0, help="wall (= simulated) time [s] (default 3600)")
+    k.add_argument("--control-rate-hz", type=float, help="control rate [Hz] (default: the preset's, 1000)")
     k.add_argument("--interval-s", type=float, default=60.0, help="report interval [s] (default 60)")
     k.add_argument("--settle-s", type=float, default=60.0, help="settling time before the verdict applies [s] (default 60)")
     k.add_argument("--threshold", type=float, default=0.01, help="posture error bound after settling (default 0.01)")
@@ -239,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     kb.add_argument("-c", "--channel", help="python-can channel (e.g. vcan0)")
     _add_drive_options(soak)
     soak.add_argument("--out", type=Path, default=Path("out/soak"), help="output directory (default out/soak)")
-    soak.set_defaults(func=cmd_soak, controller="adaptive", control_rate_hz=None, plant=None, initial=None, controller_param=None)
+    soak.set_defaults(func=cmd_soak, controller="adaptive", plant=None, initial=None, controller_param=None)
 
     drive = sub.add_parser("drive", help="the drive emulator alone, on a real bus", description=cmd_drive.__doc__)
     drive.add_argument("--scenario", type=Path, required=True, help="scenario JSON (Scenario.to_dict)")

@@ -45,6 +45,8 @@ from robot_hil.processes import ProcessRig
 
 SOAK_FILE = "soak.jsonl"
 LATCHED = ("SUPERVISOR", "NON_FINITE_OUTPUT")
+STATUS_MARGIN_S = 1.0
+"""Processes: each interval is read this long after the service's status line is due."""
 _FLAGS = TRACE_COLUMNS.index("fault_flags")
 
 
@@ -238,7 +240,7 @@ def soak_processes(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stre
     with rig:
         log_path = out_dir / "service.log"
         wall0 = time.monotonic()
-        next_s = wall0 + interval_s
+        next_s = wall0 + interval_s + STATUS_MARGIN_S  # just after the service's status line
         trips = [0]
         marks: dict[str, Any] = {"saturated": 0, "updates": 0, "frozen": 0, "transitions": 0}
         read_at = [0]
@@ -248,9 +250,12 @@ def soak_processes(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stre
             value = decoded.value if decoded is not None else None
             if isinstance(value, DriveStatus) and value.fault_flags & DriveFault.CMD_TIMEOUT:
                 trips[0] += 1
-            return time.monotonic() >= next_s
+            return False
 
-        while rig.pump(watch, timeout_s=max(0.0, next_s - time.monotonic()) + 5.0):
+        while rig.drive.poll() is None and rig.service.poll() is None:
+            rig.pump(watch, timeout_s=max(0.0, next_s - time.monotonic()))
+            if time.monotonic() < next_s:
+                continue
             status = _last_status(log_path, read_at)
             if status is not None:
                 iv = _interval_from_status(status, marks, T, time.monotonic() - wall0, trips[0], rss_mb(rig.service.pid))
