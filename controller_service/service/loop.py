@@ -126,7 +126,7 @@ class ControlLoop:
         self.application = TorqueApplication(min(law_max, frame_max), config.supervisor.freeze_on_drive_status)
         law = config.law
         self.supervisor = Supervisor(
-            config.supervisor, law.projection if law is not None else None, config.controller_kind == "adaptive"
+            config.supervisor, law.projection if law is not None else None, config.controller_kind == "adaptive", self.period_s
         )
 
         self.k = 0

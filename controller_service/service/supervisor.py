@@ -6,7 +6,8 @@ Three checks, each on the law's own updates (RUNNING), each cheap enough for eve
   ``saturation_window_s`` commanded a torque at the limit (the law's ``tau_max_Nm`` or the frame's
   range) or ran while the drive reported TORQUE_LIMITED;
 * estimates at their bounds: an estimate (d_hat, a phi_hat component, or phi_hat[1] - phi_hat[2])
-  held on a bound of the projection for ``bounds_hold_s`` (the bounds are chosen with the true
+  held on a bound of the projection for ``bounds_hold_s`` of law time (consecutive updates times
+  the control period, so a stop or a slow machine does not count) (the bounds are chosen with the true
   parameters inside; an estimate that stays on one means the model does not explain the robot);
 * a growing error: the peak posture error ||(e1, e2, e3)|| of (8) over ``error_window_s``
   windows rose in ``growth_windows`` consecutive windows, above ``growth_floor`` and at least
@@ -31,13 +32,14 @@ from controller_service.service.config import SupervisorConfig
 class Supervisor:
     """Watches the law's updates; ``check`` returns the reason to latch a stop, or None."""
 
-    def __init__(self, config: SupervisorConfig, projection: Projection | None, adapt_d: bool) -> None:
+    def __init__(self, config: SupervisorConfig, projection: Projection | None, adapt_d: bool, period_s: float) -> None:
         self.config = config
+        self._bounds_hold_updates = math.ceil(config.bounds_hold_s / period_s - 1e-9)
         self._projection = projection
         self._adapt_d = adapt_d
         self._saturated: deque[tuple[float, bool]] = deque()
         self._saturated_count = 0
-        self._bound_since: dict[str, float] = {}
+        self._bound_updates: dict[str, int] = {}
         self._window_end = -math.inf
         self._window_peak = 0.0
         self._peaks: deque[float] = deque(maxlen=config.growth_windows + 1)
@@ -56,7 +58,7 @@ class Supervisor:
         if not self.config.enabled:
             self.saturated_updates += saturated
             return None
-        return self._saturation(saturated, now) or self._bounds(out, now) or self._error(e, now)
+        return self._saturation(saturated, now) or self._bounds(out) or self._error(e, now)
 
     def _saturation(self, saturated: bool, now: float) -> str | None:
         cfg = self.config
@@ -74,19 +76,19 @@ class Supervisor:
             return f"persistent saturation: {share:.0%} of the updates in {cfg.saturation_window_s:g} s at the torque limit"
         return None
 
-    def _bounds(self, out: ControlOutput, now: float) -> str | None:
+    def _bounds(self, out: ControlOutput) -> str | None:
         proj = self._projection
         if proj is None:
             return None
         names = at_bounds(out.d_hat, out.phi_hat, proj, self._adapt_d)
-        since = self._bound_since
-        for name in list(since):
+        held = self._bound_updates
+        for name in list(held):
             if name not in names:
-                del since[name]
+                del held[name]
         for name in names:
-            t0 = since.setdefault(name, now)
-            if now - t0 >= self.config.bounds_hold_s:
-                return f"estimate at its bound: {name} for {now - t0:.3g} s (d_hat={out.d_hat:.4g}, phi_hat={out.phi_hat})"
+            held[name] = n = held.get(name, 0) + 1
+            if n >= self._bounds_hold_updates:
+                return f"estimate at its bound: {name} for {n} updates (d_hat={out.d_hat:.4g}, phi_hat={out.phi_hat})"
         return None
 
     def _error(self, e: float, now: float) -> str | None:

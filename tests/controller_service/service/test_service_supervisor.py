@@ -226,7 +226,7 @@ def _output(e: float, d_hat: float = 0.2) -> ControlOutput:
 
 
 def test_supervisor_leaves_a_converging_or_oscillating_error_alone() -> None:
-    sup = Supervisor(SupervisorConfig(error_window_s=0.01, growth_windows=3), None, adapt_d=True)
+    sup = Supervisor(SupervisorConfig(error_window_s=0.01, growth_windows=3), None, adapt_d=True, period_s=T)
     for k in range(2000):
         t = k * T
         e = 0.5 * math.exp(-t) * (1.0 + 0.5 * math.sin(40.0 * t))
@@ -235,7 +235,7 @@ def test_supervisor_leaves_a_converging_or_oscillating_error_alone() -> None:
 
 
 def test_supervisor_off_never_latches() -> None:
-    sup = Supervisor(SupervisorConfig(enabled=False, max_posture_error=0.1), None, adapt_d=True)
+    sup = Supervisor(SupervisorConfig(enabled=False, max_posture_error=0.1), None, adapt_d=True, period_s=T)
     assert all(sup.check(_output(1.0), True, k * T) is None for k in range(3000))
     assert sup.saturated_updates == 3000
 
