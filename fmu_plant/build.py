@@ -120,6 +120,7 @@ def add_runtime(entries: dict[str, bytes], class_name: str, work_dir: Path) -> d
     GUID derived from all of it.
     """
     python = EmbeddedPython.find()
+    work_dir.mkdir(parents=True, exist_ok=True)
     model_identifier = re.search(rb'modelIdentifier="([^"]+)"', entries["modelDescription.xml"])
     if model_identifier is None:
         raise RuntimeError("modelDescription.xml has no CoSimulation modelIdentifier")
