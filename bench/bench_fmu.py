@@ -24,6 +24,10 @@ from fmu_plant.model import OUTPUT_NAMES, PlantParams, RobotModel
 
 REPO = Path(__file__).resolve().parents[1]
 TRIVIAL_SOURCE = REPO / "bench" / "native" / "trivial_fmu.c"
+STEP_TIMER_SOURCE = REPO / "bench" / "native" / "step_timer.c"
+DEBIAN_PYTHON = Path("/usr/bin/python3.11")
+"""The CPython build the FMU's binary embeds (Debian's), as an executable."""
+C_HOST_STEPS = 5000
 FMI2_HEADERS = REPO / "fmu_plant" / "native" / "fmi2"
 DT_S = 1e-3
 CALLS = 10_000
@@ -45,6 +49,19 @@ t1 = time.perf_counter()
 fmu.instantiate()
 t2 = time.perf_counter()
 print(t2 - t1)
+"""
+
+
+_BARE_IN_DEBIAN_PYTHON = """
+import sys, time
+sys.path.insert(0, sys.argv[1])
+from fmu_plant.model import PlantParams, RobotModel
+model, n = RobotModel(PlantParams()), int(sys.argv[2])
+model.do_step(1e-3, 1.0, 0.5)
+t0 = time.perf_counter()
+for _ in range(n):
+    model.do_step(1e-3, 1.0, 0.5)
+print((time.perf_counter() - t0) / n * 1e6)
 """
 
 
@@ -113,6 +130,36 @@ class Stepper:
         self.fmu.freeInstance()
 
 
+def _c_host_rounds(root: Path, guid: str, tmp: Path) -> list[tuple[float, float]]:
+    """Per round: (our FMU's step in a plain C host, the bare step in Debian's python3.11), in us.
+
+    In a C host the embedded interpreter is alone in the process, and Debian's python3.11 is the
+    same CPython build: the difference is what the binary and the slave add, nothing else.
+    """
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None or not DEBIAN_PYTHON.exists():
+        return []
+    timer = tmp / "step_timer"
+    subprocess.run([cc, "-O2", f"-I{FMI2_HEADERS}", "-o", str(timer), str(STEP_TIMER_SOURCE), "-ldl"], check=True)
+    uri = (root / "resources").as_uri()
+    rounds = []
+    for _ in range(ROUNDS):
+        fmu_us = subprocess.run(
+            [str(timer), str(root / "binaries/linux64/RobotPlant.so"), guid, uri, str(C_HOST_STEPS)],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
+        bare_us = subprocess.run(
+            [str(DEBIAN_PYTHON), "-I", "-c", _BARE_IN_DEBIAN_PYTHON, str(REPO), str(C_HOST_STEPS)],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
+        rounds.append((float(fmu_us), float(bare_us)))
+    return rounds
+
+
 def _cold_instantiate_s(root: Path, guid: str) -> float:
     """Median time of the first fmi2Instantiate in a fresh process (starts the embedded interpreter)."""
     times = [
@@ -177,6 +224,7 @@ def run() -> list[Row]:
             )
         ours.close()
         floor.close()
+        c_host = _c_host_rounds(root, md.guid, tmp)
         cold_s = _cold_instantiate_s(root, md.guid)
         warm_s = _warm_instantiate_s(root, md.guid)
 
@@ -193,6 +241,35 @@ def run() -> list[Row]:
     )
     size_mb = fmu_file.stat().st_size / 1e6
     rate = 1.0 / med("ours_fmpy")
+    c_host_rows = []
+    if c_host:
+        c_ratio = statistics.median(f / b for f, b in c_host)
+        c_host_rows = [
+            Row(
+                "plant step via FMU in a C host (set+doStep+get)",
+                statistics.median(f for f, _ in c_host),
+                "us",
+                "",
+                None,
+                "the embedded interpreter alone in the process",
+            ),
+            Row(
+                "bare model step in Debian's python3.11",
+                statistics.median(b for _, b in c_host),
+                "us",
+                "",
+                None,
+                "the CPython build the binary embeds",
+            ),
+            Row(
+                "FMU step in a C host / bare step, same CPython build",
+                c_ratio,
+                "x",
+                "",
+                None,
+                "what the binary and the slave add, without a second interpreter in the process",
+            ),
+        ]
     return [
         Row("plant step, bare model do_step (1 ms, RK4)", med("bare") * 1e6, "us"),
         Row("plant step via FMU (fmpy setReal+doStep+getReal)", med("ours_fmpy") * 1e6, "us"),
@@ -217,6 +294,7 @@ def run() -> list[Row]:
             "the old ratio, for continuity",
         ),
         Row("FMU steps per second (fmpy)", rate, "steps/s", f">= {TARGET_RATE:.0f}", rate >= TARGET_RATE),
+        *c_host_rows,
         Row("FMU size", size_mb, "MB", "", None, "RobotPlant.fmu, embedded CPython and its stdlib subset included"),
         Row(
             "first fmi2Instantiate in a process",
