@@ -84,6 +84,8 @@ static const char *const STATUS_CATEGORY[STATUS_CATEGORIES] = {
 #define INSTANCE_MAGIC 0x46324D49u /* "IM2F" */
 #define STATE_MAGIC 0x53324D49u
 
+typedef struct State State;
+
 typedef struct {
     uint32_t magic;
     char *name;
@@ -106,15 +108,20 @@ typedef struct {
     PyObject *get_state, *set_state, *state_to_bytes, *state_from_bytes;
     VrCache get_cache[N_TYPES], set_cache[N_TYPES];
     PyObject *strings; /* keeps the values of the last fmi2GetString alive */
+    State *states;     /* the FMU states made by this instance, freed with it */
 } Instance;
 
-typedef struct {
+struct State {
     uint32_t magic;
     Mode mode;
     double time_s;
     PyObject *slave_state;
     PyObject *bytes; /* the slave's serialization, cached by fmi2SerializedFMUstateSize */
-} State;
+    Instance *owner;
+    State *prev, *next;
+};
+
+static void release_state(State *st);
 
 /* ---- the embedded interpreter (one per loaded copy of this library) ------------------------ */
 
@@ -724,6 +731,7 @@ void fmi2FreeInstance(fmi2Component c) {
     Instance *inst = as_instance(c);
     if (inst == NULL) return;
     PyGILState_STATE gil = PyGILState_Ensure();
+    while (inst->states) release_state(inst->states); /* FMU states end with their instance */
     drop_slave(inst);
     PyGC_Collect(); /* slaves hold reference cycles (their variables' getters close over self) */
     PyGILState_Release(gil);
@@ -1150,6 +1158,28 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
 
 /* ---- FMU states: the slave's state object plus this binary's mode and time ---------------------- */
 
+static State *new_state(Instance *inst) {
+    State *st = calloc(1, sizeof *st);
+    if (st == NULL) return NULL;
+    st->magic = STATE_MAGIC;
+    st->owner = inst;
+    st->next = inst->states;
+    if (inst->states) inst->states->prev = st;
+    inst->states = st;
+    return st;
+}
+
+/* Needs the GIL. */
+static void release_state(State *st) {
+    if (st->prev) st->prev->next = st->next;
+    else st->owner->states = st->next;
+    if (st->next) st->next->prev = st->prev;
+    st->magic = 0;
+    Py_CLEAR(st->slave_state);
+    Py_CLEAR(st->bytes);
+    free(st);
+}
+
 static State *as_state(fmi2FMUstate s) {
     State *st = (State *)s;
     return st != NULL && st->magic == STATE_MAGIC ? st : NULL;
@@ -1169,13 +1199,12 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     PyObject *obj = call(inst->get_state, NULL, 0);
     if (obj == NULL) RETURN(python_error(inst, "_get_fmu_state"));
     if (st == NULL) { /* a new state; an existing one is overwritten in place */
-        st = calloc(1, sizeof *st);
+        st = new_state(inst);
         if (st == NULL) {
             Py_DECREF(obj);
             logf_(inst, fmi2Error, "fmi2GetFMUstate: out of memory");
             RETURN(fmi2Error);
         }
-        st->magic = STATE_MAGIC;
         *FMUstate = st;
     }
     Py_XSETREF(st->slave_state, obj);
@@ -1208,10 +1237,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
         logf_(inst, fmi2Error, "fmi2FreeFMUstate: not a state of this FMU");
         RETURN(fmi2Error);
     }
-    st->magic = 0;
-    Py_CLEAR(st->slave_state);
-    Py_CLEAR(st->bytes);
-    free(st);
+    release_state(st);
     *FMUstate = NULL;
     LEAVE
 }
@@ -1314,13 +1340,13 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
         RETURN(fmi2Error);
     }
     if (st == NULL) {
-        st = calloc(1, sizeof *st);
+        st = new_state(inst);
         if (st == NULL) {
             Py_DECREF(obj);
             Py_DECREF(b);
+            logf_(inst, fmi2Error, "fmi2DeSerializeFMUstate: out of memory");
             RETURN(fmi2Error);
         }
-        st->magic = STATE_MAGIC;
         *FMUstate = st;
     }
     Py_XSETREF(st->slave_state, obj);

@@ -426,6 +426,24 @@ static int check_instantiate_free(int argc, char **argv) {
     return 0;
 }
 
+/* FMU states the host never freed end with their instance: flat memory over many cycles. */
+static int check_states_freed_with_instance(void) {
+    long before = 0;
+    for (int cycle = 0; cycle < 60; cycle++) {
+        if (cycle == 10) before = rss_kb();
+        fmi2Component c = started("states");
+        for (int i = 0; i < 200; i++) {
+            fmi2FMUstate s = NULL;
+            EXPECT(g.get_state(c, &s) == fmi2OK, "fmi2GetFMUstate");
+        }
+        g.free_instance(c);
+    }
+    long grown = rss_kb() - before;
+    EXPECT(grown < 4096, "10,000 states left to fmi2FreeInstance grew the process by %ld kB", grown);
+    printf("PASS\nrss growth %ld kB\n", grown);
+    return 0;
+}
+
 /* 12: doStep before initialization is an error. */
 static int check_step_before_init(void) {
     fmi2Component c = instantiate_on(&g, "early", 0);
@@ -542,6 +560,7 @@ int main(int argc, char **argv) {
     if (strcmp(check, "exit") == 0) return check_exit();
     if (strcmp(check, "instantiate-free") == 0) return check_instantiate_free(n, args);
     if (strcmp(check, "step-before-init") == 0) return check_step_before_init();
+    if (strcmp(check, "states-freed-with-instance") == 0) return check_states_freed_with_instance();
     if (strcmp(check, "instances") == 0) return check_instances(n, args);
     if (strcmp(check, "threads") == 0) return check_threads();
     if (strcmp(check, "two-copies") == 0) return check_two_copies(n, args);

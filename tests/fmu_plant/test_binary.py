@@ -113,6 +113,11 @@ def test_defect_check_fails_with_pythonfmus_binary(c_host: Path, old_fmu: Path, 
     assert not passed(run), run.stdout
 
 
+def test_states_left_to_fmi2_free_instance_are_freed(c_host: Path, unzipped: Path, md: ModelDescription) -> None:
+    run = run_check(c_host, unzipped, md.guid, "states-freed-with-instance")
+    assert passed(run), run.stdout + run.stderr
+
+
 def fmu_in(unzipped: Path, parent: Path) -> Path:
     root = parent / "fmü+plus 100%"
     shutil.copytree(unzipped, root)
