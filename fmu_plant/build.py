@@ -1,5 +1,8 @@
 """Build RobotPlant.fmu: pythonfmu packaging, then the modelDescription and binary brought up to standard.
 
+The same steps build any of the project's pythonfmu FMUs from an :class:`FmuSpec` (the lab's
+``RobotController.fmu`` too); :data:`PLANT` is the plant's.
+
 pythonfmu 0.7 writes variables without units, bounds or types and a ModelStructure without
 InitialUnknowns; its linux64 binary does not declare libpython as a needed library, so a C host
 cannot load it without LD_PRELOAD. :func:`build_fmu` fixes both:
@@ -20,11 +23,14 @@ import sys
 import sysconfig
 import tempfile
 import zipfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
-from fmu_plant.interface import QUANTITY_UNITS, VARIABLES, VR
+from fmu_plant.interface import QUANTITY_UNITS, VARIABLES
 
 MODEL_IDENTIFIER = "RobotPlant"
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -34,6 +40,28 @@ SHIPPED_MODULES = ("__init__.py", "model.py", "interface.py")
 
 LINUX_BINARY = f"binaries/linux64/{MODEL_IDENTIFIER}.so"
 LIBPYTHON = f"libpython{sys.version_info.major}.{sys.version_info.minor}.so.1.0"
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """What one FMU is built from.
+
+    ``resources`` lists, per Python package shipped in resources/, the package's source directory
+    and its module paths relative to it (only those are shipped). ``variables`` is the interface
+    table in value-reference order: objects with ``name``, ``causality``, ``quantity``, ``unit``,
+    ``min``, ``max``, ``is_integer``, ``start`` and ``depends_on`` as
+    :class:`fmu_plant.interface.FmuVariable`, and optionally ``feedthrough`` (the inputs an output
+    depends on directly, ModelStructure/Outputs).
+    """
+
+    model_identifier: str
+    slave_script: Path
+    resources: tuple[tuple[Path, tuple[str, ...]], ...]
+    variables: Sequence[Any]
+    quantity_units: Mapping[str, str]
+
+
+PLANT = FmuSpec(MODEL_IDENTIFIER, SLAVE_SCRIPT, ((PACKAGE_DIR, SHIPPED_MODULES),), VARIABLES, QUANTITY_UNITS)
 
 # SI base-unit exponents of each unit (FMI 2.0 BaseUnit attributes).
 _BASE_UNITS: dict[str, dict[str, int]] = {
@@ -51,19 +79,22 @@ _BASE_UNITS: dict[str, dict[str, int]] = {
 }
 
 
-def build_fmu(out_dir: Path) -> Path:
-    """Write ``out_dir/RobotPlant.fmu`` (creating ``out_dir``) and return its path."""
+def build_fmu(out_dir: Path, spec: FmuSpec = PLANT) -> Path:
+    """Write ``out_dir/<model identifier>.fmu`` (RobotPlant.fmu by default; creating ``out_dir``) and return its path."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    target = out_dir / f"{MODEL_IDENTIFIER}.fmu"
+    target = out_dir / f"{spec.model_identifier}.fmu"
+    linux_binary = f"binaries/linux64/{spec.model_identifier}.so"
     with tempfile.TemporaryDirectory(prefix="fmu_plant_") as tmp:
         tmp_dir = Path(tmp)
         stage = tmp_dir / "stage"
-        (stage / "fmu_plant").mkdir(parents=True)
-        shutil.copy2(SLAVE_SCRIPT, stage)
-        for name in SHIPPED_MODULES:
-            shutil.copy2(PACKAGE_DIR / name, stage / "fmu_plant")
-        raw = tmp_dir / f"{MODEL_IDENTIFIER}.fmu"
+        stage.mkdir()
+        shutil.copy2(spec.slave_script, stage)
+        for package_dir, modules in spec.resources:
+            for name in modules:
+                (stage / package_dir.name / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(package_dir / name, stage / package_dir.name / name)
+        raw = tmp_dir / f"{spec.model_identifier}.fmu"
         # A separate process: pythonfmu's builder imports the script and edits sys.path, and a
         # process that has loaded a pythonfmu FMU may have the FMU's (binary-less) pythonfmu copy imported.
         subprocess.run(
@@ -73,29 +104,29 @@ def build_fmu(out_dir: Path) -> Path:
                 "pythonfmu",
                 "build",
                 "-f",
-                str(stage / SLAVE_SCRIPT.name),
+                str(stage / spec.slave_script.name),
                 "-d",
                 str(raw),
                 "--handle-state",
                 "--serialize-state",
-                str(stage / "fmu_plant"),
+                *(str(stage / package_dir.name) for package_dir, _ in spec.resources),
             ],
             check=True,
             cwd=tmp_dir,
             capture_output=True,
             text=True,
         )
-        binary = tmp_dir / "RobotPlant.so"
+        binary = tmp_dir / f"{spec.model_identifier}.so"
         with zipfile.ZipFile(raw) as src:
-            binary.write_bytes(src.read(LINUX_BINARY))
+            binary.write_bytes(src.read(linux_binary))
             _add_needed_libpython(binary)
-            description = improve_model_description(src.read("modelDescription.xml"))
+            description = improve_model_description(src.read("modelDescription.xml"), spec.variables, spec.quantity_units)
             partial = target.with_suffix(".fmu.part")
             with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
                 for info in src.infolist():
                     if info.filename == "modelDescription.xml":
                         dst.writestr(info.filename, description)
-                    elif info.filename == LINUX_BINARY:
+                    elif info.filename == linux_binary:
                         dst.write(binary, info.filename)
                     else:
                         dst.writestr(info.filename, src.read(info))
@@ -128,10 +159,12 @@ def _fmt(value: float) -> str:
     return repr(float(value))
 
 
-def improve_model_description(xml: bytes) -> bytes:
+def improve_model_description(
+    xml: bytes, variables: Sequence[Any] = VARIABLES, quantity_units: Mapping[str, str] = QUANTITY_UNITS
+) -> bytes:
     """Add units, types, bounds and a complete ModelStructure to pythonfmu's modelDescription.xml.
 
-    Raises RuntimeError if pythonfmu's variables do not match VARIABLES by name and value
+    Raises RuntimeError if pythonfmu's variables do not match ``variables`` by name and value
     reference (the binary addresses variables by value reference, so nothing may be renumbered).
     """
     root = ET.fromstring(xml)
@@ -140,16 +173,17 @@ def improve_model_description(xml: bytes) -> bytes:
         element.tail = None
     scalars = root.findall("ModelVariables/ScalarVariable")
     found = [(sv.get("name"), int(sv.get("valueReference", "-1"))) for sv in scalars]
-    expected = [(v.name, i) for i, v in enumerate(VARIABLES)]
+    expected = [(v.name, i) for i, v in enumerate(variables)]
     if found != expected:
-        raise RuntimeError(f"pythonfmu's variables {found} do not match fmu_plant.interface {expected}")
+        raise RuntimeError(f"pythonfmu's variables {found} do not match the interface table {expected}")
 
     children = list(root)
     insert_at = children.index(root.find("CoSimulation")) + 1
-    root.insert(insert_at, _unit_definitions())
-    root.insert(insert_at + 1, _type_definitions())
+    root.insert(insert_at, _unit_definitions(variables))
+    root.insert(insert_at + 1, _type_definitions(variables, quantity_units))
 
-    for var, sv in zip(VARIABLES, scalars):
+    vr = {v.name: i for i, v in enumerate(variables)}
+    for var, sv in zip(variables, scalars):
         typed = sv[0]
         if var.causality == "output":
             sv.set("initial", "calculated")
@@ -160,36 +194,37 @@ def improve_model_description(xml: bytes) -> bytes:
             typed.set("min", _fmt(var.min) if not var.is_integer else str(int(var.min)))
         if var.max is not None:
             typed.set("max", _fmt(var.max) if not var.is_integer else str(int(var.max)))
-        if "start" in typed.attrib and not var.is_integer:
+        if "start" in typed.attrib and isinstance(var.start, float):
             typed.set("start", _fmt(var.start))
 
     old = root.find("ModelStructure")
     structure = ET.Element("ModelStructure")
     outputs = ET.SubElement(structure, "Outputs")
     initial = ET.SubElement(structure, "InitialUnknowns")
-    for i, var in enumerate(VARIABLES):
+    for i, var in enumerate(variables):
         if var.causality != "output":
             continue
-        # Co-simulation: outputs are states, with no direct feedthrough from the inputs.
-        ET.SubElement(outputs, "Unknown", index=str(i + 1), dependencies="")
-        deps = " ".join(str(j + 1) for j in sorted(VR[name] for name in var.depends_on))
+        # Co-simulation: outputs depend on the inputs they feed through (none for the plant: its outputs are states).
+        feedthrough = " ".join(str(j + 1) for j in sorted(vr[name] for name in getattr(var, "feedthrough", ())))
+        ET.SubElement(outputs, "Unknown", index=str(i + 1), dependencies=feedthrough)
+        deps = " ".join(str(j + 1) for j in sorted(vr[name] for name in var.depends_on))
         ET.SubElement(initial, "Unknown", index=str(i + 1), dependencies=deps)
     root.remove(old)
     root.append(structure)
     return parseString(ET.tostring(root, "UTF-8")).toprettyxml(indent="  ", encoding="UTF-8")
 
 
-def _unit_definitions() -> ET.Element:
+def _unit_definitions(variables: Sequence[Any]) -> ET.Element:
     units = ET.Element("UnitDefinitions")
-    for name in sorted({v.unit for v in VARIABLES if v.unit is not None}):
+    for name in sorted({v.unit for v in variables if v.unit is not None}):
         unit = ET.SubElement(units, "Unit", name=name)
         ET.SubElement(unit, "BaseUnit", {k: str(e) for k, e in _BASE_UNITS[name].items()})
     return units
 
 
-def _type_definitions() -> ET.Element:
+def _type_definitions(variables: Sequence[Any], quantity_units: Mapping[str, str]) -> ET.Element:
     types = ET.Element("TypeDefinitions")
-    for quantity in sorted({v.quantity for v in VARIABLES if v.quantity is not None}):
+    for quantity in sorted({v.quantity for v in variables if v.quantity is not None}):
         simple = ET.SubElement(types, "SimpleType", name=quantity)
-        ET.SubElement(simple, "Real", quantity=quantity, unit=QUANTITY_UNITS[quantity])
+        ET.SubElement(simple, "Real", quantity=quantity, unit=quantity_units[quantity])
     return types

@@ -98,6 +98,8 @@ class RobotPlant(Fmi2Slave):
 
     def get_real(self, vrs: list[int]) -> list[float]:
         values = self._values
+        if not self._initialized:  # initial unknowns: the outputs of the parameters set so far
+            self._publish_start()
         if vrs == _OUTPUT_LIST:  # the usual request: every output, one slice
             return values[_OUT_FIRST:_OUT_END]
         return [values[vr] for vr in vrs]
@@ -174,6 +176,16 @@ class RobotPlant(Fmi2Slave):
             return
         self._error = None
         self._publish()
+
+    def _publish_start(self) -> None:
+        """Outputs of the current parameter values (before initialization ends; unchanged if they are invalid)."""
+        values = self._values
+        try:
+            params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS})
+            state = PlantState(**{field: values[vr] for vr, field in STATE_FIELDS})
+            values[_OUT_FIRST:_OUT_END] = RobotModel(params, state).output_values()
+        except (ValueError, TypeError):
+            pass  # reported when initialization ends
 
     def _publish(self) -> None:
         self._values[_OUT_FIRST:_OUT_END] = self._model.output_values()
