@@ -1,0 +1,62 @@
+"""``robot-cosim``: the controller as an FMU and the closed loop as an SSP package.
+
+* ``robot-cosim build [-o DIR] [--scenario NAME] [--controller KIND]`` writes DIR/RobotPlant.fmu,
+  DIR/RobotController.fmu and DIR/RobotClosedLoop.ssp (both FMUs, the scenario's parameters).
+* ``robot-cosim run SSP --master libcosim|fmpy [--stop-time-s S] [--out DIR]`` runs the SSP's
+  closed loop and writes DIR/metrics.json and DIR/cosim.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from robot_cosim.build import build_all
+from robot_cosim.master import MASTERS, run
+from robot_cosim.report import summary, write_outputs
+from robot_sim.scenario import SCENARIO_PRESETS, scenario_preset
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: allowed finite > 0")
+    return value
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="robot-cosim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="build both FMUs and RobotClosedLoop.ssp")
+    b.add_argument("-o", "--out-dir", type=Path, default=Path("build"), help="output directory (default: build)")
+    b.add_argument("--scenario", choices=sorted(SCENARIO_PRESETS), default="paper-circle", help="parameter set of the SSP")
+    b.add_argument("--controller", choices=["adaptive", "known-offset", "fierro-lewis"], default="adaptive")
+    b.add_argument("--duration-s", type=_positive_float, help="DefaultExperiment stop time [s] (default: the scenario's)")
+    r = sub.add_parser("run", help="run an SSP closed loop with libcosim or fmpy")
+    r.add_argument("ssp", type=Path, help="the SSP package (e.g. build/RobotClosedLoop.ssp)")
+    r.add_argument("--master", choices=MASTERS, default="libcosim", help="co-simulation master (default: libcosim)")
+    r.add_argument("--stop-time-s", type=_positive_float, help="simulated time [s] (default: the SSP's DefaultExperiment)")
+    r.add_argument("--step-size-s", type=_positive_float, help="communication step [s] (default: the SSP's base step)")
+    r.add_argument("--out", type=Path, default=Path("out/cosim"), help="output directory (default: out/cosim)")
+    r.add_argument("--no-plot", action="store_true", help="metrics.json only")
+    args = parser.parse_args(argv)
+    if args.command == "build":
+        scenario = scenario_preset(args.scenario, args.controller)
+        if args.duration_s is not None:
+            scenario = replace(scenario, duration_s=args.duration_s)
+        for path in build_all(args.out_dir, scenario):
+            print(path)
+        return 0
+    if not args.ssp.is_file():
+        parser.error(f"ssp = {str(args.ssp)!r} is not a file (build it with `robot-cosim build`)")
+    result = run(args.ssp, args.master, args.stop_time_s, args.step_size_s)
+    metrics = write_outputs(result, args.ssp, args.out, plots=not args.no_plot)
+    print(summary(metrics, args.out, plots=not args.no_plot))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
