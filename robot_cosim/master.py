@@ -22,7 +22,7 @@ import shutil
 import tempfile
 import time
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,6 +88,22 @@ class CosimRun:
     @property
     def real_time_factor(self) -> float:
         return self.simulated_s / self.loop_wall_s if self.loop_wall_s > 0 else math.inf
+
+
+def one_step_late() -> Callable[[float, float], tuple[float, float]]:
+    """The ``actuate`` hook of ``robot_sim.simulation.simulate`` that gives the loop a Jacobi master runs.
+
+    Under libcosim the plant applies the torque of instant k over [t_(k+1), t_(k+2)); over the first
+    step it applies the torque of instant 0 (exchanged at initialization).
+    """
+    held: list[tuple[float, float]] = []
+
+    def actuate(tau_right: float, tau_left: float) -> tuple[float, float]:
+        applied = held[0] if held else (tau_right, tau_left)
+        held[:] = [(tau_right, tau_left)]
+        return applied
+
+    return actuate
 
 
 def _ssv_values(xml: bytes) -> dict[str, Any]:

@@ -22,7 +22,9 @@ Sampled-data semantics (control period T, control instants t_k = t_start + k T):
 Robustness: pythonfmu turns a Python exception raised from ``do_step`` into fmi2Fatal, so
 ``do_step`` never raises. A non-finite input or torque is logged and the step returns False
 (fmi2Discard) with every state (estimates, odometry, time) unchanged. Invalid parameters are
-refused when initialization ends (fmi2Error, the parameter and its allowed range logged).
+refused when initialization ends: logged as an error naming the parameter and its allowed range,
+then every ``doStep`` is rejected (fmi2Discard) with zero torque out (pythonfmu 0.7 maps a Python
+exception to fmi2Fatal, so fmi2ExitInitializationMode cannot return fmi2Error).
 """
 
 from __future__ import annotations
@@ -146,13 +148,14 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         self._t = start_time
 
     def exit_initialization_mode(self) -> None:
+        self._initialized = True
         try:
             self._build(self._t_start)
         except ValueError as exc:
-            self._error = f"invalid parameters, initialization refused: {exc}"
+            # pythonfmu maps an exception to fmi2Fatal and cannot return fmi2Error from here: the
+            # refusal is logged as an error and every doStep is refused (fmi2Discard).
+            self._error = f"invalid parameters, initialization refused and every doStep rejected: {exc}"
             self.log(self._error, Fmi2Status.error)
-            raise ValueError(self._error) from None  # fmi2ExitInitializationMode returns fmi2Error
-        self._initialized = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._error is not None or not self._initialized:
@@ -195,6 +198,7 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
             self.log(f"doStep at t = {current_time!r} s rejected, state unchanged: {exc}", Fmi2Status.discard)
             return False
         self._t = end
+        self._fresh = False  # inputs set before a step belong to its start, not to the next communication point
         return True
 
     # ---- variable access (value reference = index in VARIABLES) --------------------------------

@@ -159,8 +159,18 @@ def _controller_kinds() -> dict[str, str]:
     return {v.name: v.kind for v in controller_interface.VARIABLES}
 
 
-def write_ssp(path: Path, plant_fmu: Path, controller_fmu: Path, scenario: Scenario, stop_time_s: float | None = None) -> Path:
-    """Write the SSP package to ``path`` (atomically) and return it."""
+def write_ssp(
+    path: Path,
+    plant_fmu: Path,
+    controller_fmu: Path,
+    scenario: Scenario,
+    stop_time_s: float | None = None,
+    controller_overrides: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write the SSP package to ``path`` (atomically) and return it.
+
+    ``controller_overrides`` are controller parameters beyond the scenario (e.g. ``pose_source``).
+    """
     path = Path(path)
     partial = path.with_suffix(".ssp.part")
     with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as ssp:
@@ -168,6 +178,9 @@ def write_ssp(path: Path, plant_fmu: Path, controller_fmu: Path, scenario: Scena
         ssp.write(plant_fmu, "resources/RobotPlant.fmu")
         ssp.write(controller_fmu, "resources/RobotController.fmu")
         ssp.writestr("resources/plant.ssv", parameter_set_xml(plant_parameters(scenario), _plant_kinds()))
-        ssp.writestr("resources/controller.ssv", parameter_set_xml(controller_parameters(scenario), _controller_kinds()))
+        ssp.writestr(
+            "resources/controller.ssv",
+            parameter_set_xml(controller_parameters(scenario) | dict(controller_overrides or {}), _controller_kinds()),
+        )
     partial.replace(path)
     return path

@@ -1,0 +1,204 @@
+"""RobotController.fmu on its own: the modelDescription, the shipped law, sampled-data semantics, state, bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+import zipfile
+from pathlib import Path
+
+import pytest
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2Discard
+from fmpy.validation import validate_fmu
+
+from robot_cosim.controller_interface import OUTPUTS, PARAMETERS, VARIABLES, config_from_parameters, parameters_from_config
+from robot_sim.scenario import scenario_preset
+
+REPO = Path(__file__).resolve().parents[2]
+OUT = [v.name for v in OUTPUTS]
+T = 1e-3
+# The paper's initial state: pose of M, and the wheel speeds of v = 10 m/s, omega = 10 rad/s (R = 0.75 m, r = 0.15 m).
+INPUTS = {"x": 0.1, "y": -0.1, "theta": 0.1, "w_right": (10.0 + 7.5) / 0.15, "w_left": (10.0 - 7.5) / 0.15}
+
+
+def test_validates_clean_with_fmpy(controller_fmu: Path) -> None:
+    assert validate_fmu(str(controller_fmu)) == []
+
+
+def test_model_description_declares_units_feedthrough_and_sampled_outputs(controller_fmu: Path) -> None:
+    md = read_model_description(str(controller_fmu))
+    by_name = {v.name: v for v in md.modelVariables}
+    assert [v.name for v in md.modelVariables] == [v.name for v in VARIABLES]
+    for var in VARIABLES:
+        declared = by_name[var.name]
+        assert declared.description
+        assert declared.unit == var.unit
+    inputs = [v for v in md.modelVariables if v.causality == "input"]
+    assert [v.name for v in inputs] == ["x", "y", "theta", "w_right", "w_left"]
+    assert [u.variable.name for u in md.outputs] == OUT
+    for unknown in md.outputs:
+        assert unknown.variable.variability == "discrete"
+        assert sorted(d.name for d in unknown.dependencies) == sorted(v.name for v in inputs)  # direct feedthrough
+    assert [u.variable.name for u in md.initialUnknowns] == OUT
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert by_name["tau_max_Nm"].start == "INF"
+
+
+def test_ships_the_law_itself(controller_fmu: Path) -> None:
+    """The FMU's resources hold the service's law modules byte for byte (no copy of the equations)."""
+    with zipfile.ZipFile(controller_fmu) as fmu:
+        names = set(fmu.namelist())
+        for source in (REPO / "controller_service" / "law").glob("*.py"):
+            shipped = f"resources/controller_service/law/{source.name}"
+            assert shipped in names
+            assert fmu.read(shipped) == source.read_bytes()
+        assert (
+            fmu.read("resources/controller_service/service/odometry.py")
+            == (REPO / "controller_service" / "service" / "odometry.py").read_bytes()
+        )
+
+
+@pytest.mark.parametrize("kind", ["adaptive", "known-offset", "fierro-lewis"])
+def test_parameters_round_trip_the_law_config(kind: str) -> None:
+    config = scenario_preset("slow-circle", kind).resolved_controller_config()
+    assert config_from_parameters(parameters_from_config(config)) == config
+
+
+def test_outputs_feed_through_at_a_control_instant_and_hold_until_the_next(controller_factory) -> None:
+    c = controller_factory()
+    c.set_inputs(**INPUTS)
+    tau0 = c.get("tau_right", "tau_left")
+    assert tau0 != [0.0, 0.0]
+    c.fmu.doStep(0.0, T / 2)  # the instant t = 0 is run; t = T/2 is between instants
+    assert c.get("tau_right", "tau_left") == tau0
+    c.set_inputs(**(INPUTS | {"x": 0.2}))  # not a control instant: held
+    assert c.get("tau_right", "tau_left") == tau0
+    c.fmu.doStep(T / 2, T / 2)
+    assert c.get("tau_right", "tau_left") == tau0  # t = T, no new sample yet
+    c.set_inputs(**(INPUTS | {"x": 0.2}))
+    assert c.get("tau_right", "tau_left") != tau0  # the sample of t = T
+
+
+@pytest.mark.parametrize("multiple", [2, 5, 10])
+def test_a_step_of_n_periods_equals_n_steps_of_one_period(controller_factory, multiple: int) -> None:
+    one, many = controller_factory(name="one"), controller_factory(name="many")
+    for c in (one, many):
+        c.set_inputs(**INPUTS)
+    for k in range(3):
+        many.fmu.doStep(k * multiple * T, multiple * T)
+        for j in range(multiple):
+            one.fmu.doStep((k * multiple + j) * T, T)
+        assert one.get(*OUT) == many.get(*OUT)
+    assert one.get("phi_hat[1]") != [0.8]  # the estimates moved
+
+
+def run(c, t0: float, steps: int) -> list[list[float]]:
+    """Steps of T with inputs that depend on time (a host feeding a moving robot); the outputs after each sample."""
+    rows = []
+    for k in range(steps):
+        t = t0 + k * T
+        c.set_inputs(**(INPUTS | {"x": 0.1 + 10.0 * t, "theta": 0.1 + 10.0 * t}))
+        rows.append(c.get(*OUT))
+        c.fmu.doStep(t, T)
+    return rows
+
+
+def test_state_round_trip_mid_run_is_bit_identical(controller_factory) -> None:
+    c = controller_factory()
+    run(c, 0.0, 200)
+    state = c.fmu.getFMUstate()
+    first = run(c, 0.2, 100)
+    c.fmu.setFMUstate(state)
+    assert run(c, 0.2, 100) == first
+    # Serialized, restored in another instance.
+    c.fmu.setFMUstate(state)
+    blob = c.fmu.serializeFMUstate(state)
+    c.fmu.freeFMUstate(state)
+    twin = controller_factory(name="twin")
+    restored = twin.fmu.deSerializeFMUstate(blob)
+    twin.fmu.setFMUstate(restored)
+    twin.fmu.freeFMUstate(restored)
+    assert run(twin, 0.2, 100) == first
+
+
+def test_state_round_trip_with_a_pending_sample(controller_factory) -> None:
+    c = controller_factory()
+    run(c, 0.0, 50)
+    c.set_inputs(**INPUTS)
+    pending = c.get(*OUT)
+    state = c.fmu.getFMUstate()
+    c.fmu.doStep(0.05, T)
+    after = run(c, 0.051, 20)
+    c.fmu.setFMUstate(state)
+    assert c.get(*OUT) == pending
+    c.fmu.doStep(0.05, T)
+    assert run(c, 0.051, 20) == after
+
+
+def test_corrupt_serialized_state_is_reported_and_ignored(controller_factory, capsys) -> None:
+    c = controller_factory(logging=True)
+    run(c, 0.0, 10)
+    saved = c.fmu.getFMUstate()
+    good = json.loads(bytes(c.fmu.serializeFMUstate(saved)).decode("utf-8"))
+    before = c.get(*OUT)
+    bad = c.fmu.deSerializeFMUstate(json.dumps(good | {"estimates": [1.0]}).encode("utf-8"))
+    c.fmu.setFMUstate(bad)
+    assert "not a RobotController state" in capsys.readouterr().out
+    assert c.get(*OUT) == before
+    c.fmu.freeFMUstate(bad)
+    c.fmu.freeFMUstate(saved)
+
+
+@pytest.mark.parametrize(
+    ("parameters", "named"),
+    [
+        ({"gains.k1": -1.0}, "k1 = -1.0"),
+        ({"gains.a": 0.0}, "a = 0.0"),
+        ({"control_period": 0.0}, "control_period = 0.0"),
+        ({"geometry.r_m": -0.15}, "r_m = -0.15"),
+        ({"gains.gamma[1,1]": -1.0}, "gamma"),
+        ({"controller": "pid"}, "controller = 'pid'"),
+        ({"reference": "square"}, "reference = 'square'"),
+        ({"pose_source": "gps"}, "pose_source = 'gps'"),
+        ({"controller": "fierro-lewis", "fierro_lewis.kx": -2.0}, "kx = -2.0"),
+        ({"projection.enabled": True, "d_hat0_m": 0.9}, "d_hat0_m = 0.9"),
+    ],
+    ids=["k1", "a", "period", "r", "gamma", "kind", "reference", "pose-source", "fierro-lewis-kx", "projection"],
+)
+def test_bad_parameters_refuse_initialization_naming_the_field(controller_factory, capsys, parameters, named: str) -> None:
+    c = controller_factory(parameters, logging=True, initialize=False)
+    c.initialize()
+    out = capsys.readouterr().out
+    assert f"[ERROR] invalid parameters, initialization refused and every doStep rejected: {named}" in out
+    c.set_inputs(**INPUTS)
+    for t in (0.0, 0.0):  # and stays refused
+        with pytest.raises(FMICallException) as info:
+            c.fmu.doStep(t, T)
+        assert info.value.status == fmi2Discard
+    assert c.get("tau_right", "tau_left") == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("name", ["x", "y", "theta", "w_right", "w_left"])
+@pytest.mark.parametrize("value", [math.nan, math.inf])
+def test_non_finite_input_discards_the_step_with_estimates_unchanged(controller_factory, capsys, name: str, value: float) -> None:
+    c, twin = controller_factory(logging=True), controller_factory(name="twin")
+    run(c, 0.0, 20)
+    run(twin, 0.0, 20)
+    before = c.get(*OUT)
+    c.set_inputs(**(INPUTS | {name: value}))
+    with pytest.raises(FMICallException) as info:
+        c.fmu.doStep(0.02, T)
+    assert info.value.status == fmi2Discard
+    assert c.get(*OUT) == before  # torques, errors and estimates as before the bad sample
+    assert f"{name} = {value!r}" in capsys.readouterr().out
+    # Usable, and continues as if the bad sample never came.
+    assert run(c, 0.02, 10) == run(twin, 0.02, 10)
+
+
+def test_parameters_cannot_change_after_initialization(controller_factory, capsys) -> None:
+    c = controller_factory(logging=True)
+    c.fmu.setReal([c.vr["gains.k1"]], [5.0])
+    assert "cannot be set now" in capsys.readouterr().out
+    assert c.fmu.getReal([c.vr["gains.k1"]]) == [next(p.start for p in PARAMETERS if p.name == "gains.k1")]
