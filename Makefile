@@ -7,8 +7,11 @@ OUT ?= out
 FMU := build/RobotPlant.fmu
 # What the FMU is built from: a change to any of these (and only these) rebuilds it.
 FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*)
+# The controller FMU and the SSP package: the law, the service's odometry, the co-simulation package.
+SSP := build/RobotClosedLoop.ssp
+SSP_INPUTS := $(wildcard controller_service/law/*.py controller_service/service/odometry.py robot_cosim/*.py robot_sim/scenario.py)
 
-.PHONY: setup fmu demo test test-host test-vcan lint bench bench-vcan paper clean
+.PHONY: setup fmu cosim demo test test-host test-vcan lint bench bench-vcan paper clean
 
 $(VENV)/.installed: pyproject.toml tools/ensure-system-deps.sh
 	@tools/ensure-system-deps.sh "$(PYTHON)"
@@ -24,6 +27,12 @@ $(FMU): $(FMU_INPUTS) | $(VENV)/.installed
 
 fmu: $(FMU)
 
+# RobotController.fmu and RobotClosedLoop.ssp (paper circle) next to the plant FMU.
+$(SSP): $(FMU) $(SSP_INPUTS) $(FMU_INPUTS) | $(VENV)/.installed
+	$(VENV)/bin/robot-cosim build -o build --plant $(FMU)
+
+cosim: $(SSP)
+
 demo: fmu
 	$(VENV)/bin/robot-hil run --preset paper-circle --bus virtual --clock lockstep --fmu $(FMU) --out $(OUT)/demo
 
@@ -37,13 +46,13 @@ lint: setup
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
 
-test-host: fmu
+test-host: fmu cosim
 	$(VENV)/bin/pytest -m "not vcan" -p no:cacheprovider
 
 test-vcan: fmu
 	tools/run-vcan-suite.sh
 
-bench: fmu
+bench: fmu cosim
 	$(PY) -m bench
 
 # The HIL's per-cycle cost over vcan against a bare python-can echo, where vcan0 is (natively or in the VM).

@@ -40,9 +40,12 @@ def build_controller_fmu(out_dir: Path) -> Path:
     return build_fmu(out_dir, controller_spec())
 
 
-def build_all(out_dir: Path, scenario: Scenario) -> tuple[Path, Path, Path]:
-    """RobotPlant.fmu, RobotController.fmu and RobotClosedLoop.ssp (holding both, with ``scenario``'s parameters)."""
-    plant = build_fmu(out_dir)
+def build_all(out_dir: Path, scenario: Scenario, plant_fmu: Path | None = None) -> tuple[Path, Path, Path]:
+    """RobotPlant.fmu, RobotController.fmu and RobotClosedLoop.ssp (holding both, with ``scenario``'s parameters).
+
+    ``plant_fmu``: an already built RobotPlant.fmu to package (default: build it into ``out_dir``).
+    """
+    plant = build_fmu(out_dir) if plant_fmu is None else Path(plant_fmu)
     controller = build_controller_fmu(out_dir)
     ssp = write_ssp(Path(out_dir) / SSP_NAME, plant, controller, scenario)
     return plant, controller, ssp

@@ -1,7 +1,8 @@
 """``robot-cosim``: the controller as an FMU and the closed loop as an SSP package.
 
-* ``robot-cosim build [-o DIR] [--scenario NAME] [--controller KIND]`` writes DIR/RobotPlant.fmu,
-  DIR/RobotController.fmu and DIR/RobotClosedLoop.ssp (both FMUs, the scenario's parameters).
+* ``robot-cosim build [-o DIR] [--scenario NAME] [--controller KIND] [--plant FMU]`` writes
+  DIR/RobotPlant.fmu (unless ``--plant`` gives one), DIR/RobotController.fmu and
+  DIR/RobotClosedLoop.ssp (both FMUs, the scenario's parameters).
 * ``robot-cosim run SSP --master libcosim|fmpy [--stop-time-s S] [--out DIR]`` runs the SSP's
   closed loop and writes DIR/metrics.json and DIR/cosim.png.
 """
@@ -37,6 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     b.add_argument("--scenario", choices=sorted(SCENARIO_PRESETS), default="paper-circle", help="parameter set of the SSP")
     b.add_argument("--controller", choices=["adaptive", "known-offset", "fierro-lewis"], default="adaptive")
     b.add_argument("--duration-s", type=_positive_float, help="DefaultExperiment stop time [s] (default: the scenario's)")
+    b.add_argument("--plant", type=Path, help="package this RobotPlant.fmu instead of building one")
     r = sub.add_parser("run", help="run an SSP closed loop with libcosim or fmpy")
     r.add_argument("ssp", type=Path, help="the SSP package (e.g. build/RobotClosedLoop.ssp)")
     r.add_argument("--master", choices=MASTERS, default="libcosim", help="co-simulation master (default: libcosim)")
@@ -49,7 +51,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         scenario = scenario_preset(args.scenario, args.controller)
         if args.duration_s is not None:
             scenario = replace(scenario, duration_s=args.duration_s)
-        for path in build_all(args.out_dir, scenario):
+        if args.plant is not None and not args.plant.is_file():
+            parser.error(f"plant = {str(args.plant)!r} is not a file")
+        for path in build_all(args.out_dir, scenario, args.plant):
             print(path)
         return 0
     if not args.ssp.is_file():

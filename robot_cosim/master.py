@@ -273,6 +273,12 @@ class _FmpyComponent:
         self.fmu.freeInstance()
 
 
+def _pair(connections: tuple[tuple[str, str, str, str], ...], src: str, dst: str) -> tuple[list[str], list[str]]:
+    """The connectors from component ``src`` to component ``dst``: (outputs of src, inputs of dst)."""
+    pairs = [(sc, ec) for s, sc, e, ec in connections if s == src and e == dst]
+    return [sc for sc, _ in pairs], [ec for _, ec in pairs]
+
+
 def run_fmpy(ssp_path: Path, stop_time_s: float | None = None, step_size_s: float | None = None) -> CosimRun:
     """Run the SSP with fmpy's FMU2Slave and this module's fixed-step Gauss-Seidel loop."""
     started = time.perf_counter()
@@ -289,17 +295,13 @@ def run_fmpy(ssp_path: Path, stop_time_s: float | None = None, step_size_s: floa
             # Gauss-Seidel order: components without feedthrough first, then those fed by them, then their inputs.
             first = [c for c in components.values() if not c.feedthrough]
             then = [c for c in components.values() if c.feedthrough]
-            links = {
-                end: [
-                    (components[s], components[s].refs([sc])[0], components[e].refs([ec])[0])
-                    for s, sc, e, ec in system.connections
-                    if e == end
-                ]
-                for end in components
-            }
+            # One (source, target) transfer per pair of components: one fmi2GetReal, one fmi2SetReal.
             transfers = [
-                (components[end], [vr for _, _, vr in links[end]], [(src, vr) for src, vr, _ in links[end]])
-                for end in [c.name for c in then] + [c.name for c in first]
+                (src.fmu, src.refs(outs), dst.fmu, dst.refs(ins))
+                for dst in then + first
+                for src in components.values()
+                for outs, ins in [_pair(system.connections, src.name, dst.name)]
+                if outs
             ]
             plant, controller = components[PLANT], components[CONTROLLER]
             plant_refs, controller_refs = plant.refs(PLANT_OUTPUTS), controller.refs(CONTROLLER_OUTPUTS)
@@ -307,8 +309,8 @@ def run_fmpy(ssp_path: Path, stop_time_s: float | None = None, step_size_s: floa
             controller_rows: list[list[float]] = []
             loop_started = time.perf_counter()
             for k in range(steps + 1):
-                for target, input_refs, sources in transfers:
-                    target.fmu.setReal(input_refs, [src.fmu.getReal([vr])[0] for src, vr in sources])
+                for src, out_refs, dst, in_refs in transfers:
+                    dst.setReal(in_refs, src.getReal(out_refs))
                 plant_rows.append(plant.fmu.getReal(plant_refs))
                 controller_rows.append(controller.fmu.getReal(controller_refs))
                 if k < steps:
