@@ -1,4 +1,4 @@
-"""The variable tables of both FMUs in docs/cosim.md, generated from the interface tables (``python -m robot_cosim.variables_doc``)."""
+"""Variable tables of both FMUs for docs/cosim.md, from the interface tables (``python -m robot_cosim.variables_doc``)."""
 
 from __future__ import annotations
 
@@ -34,9 +34,8 @@ def table(variables: Sequence[Any]) -> str:
     for vr, var in enumerate(variables):
         kind = getattr(var, "kind", "Integer" if var.is_integer else "Real")
         start = _value(var.start) if var.causality == "parameter" else ""
-        rows.append(
-            f"| `{var.name}` | {vr} | {var.causality} | {kind} | {var.unit or ''} | {start} | {_value(var.min)} | {var.description} |"
-        )
+        cells = [f"`{var.name}`", str(vr), var.causality, kind, var.unit or "", start, _value(var.min), var.description]
+        rows.append("| " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
