@@ -51,7 +51,8 @@ class FmuSpec:
     table in value-reference order: objects with ``name``, ``causality``, ``quantity``, ``unit``,
     ``min``, ``max``, ``is_integer``, ``start`` and ``depends_on`` as
     :class:`fmu_plant.interface.FmuVariable`, and optionally ``feedthrough`` (the inputs an output
-    depends on directly, ModelStructure/Outputs).
+    depends on directly, ModelStructure/Outputs). ``generated`` adds files written by the build
+    (path under resources/, text), e.g. a package ``__init__.py`` that exposes only shipped modules.
     """
 
     model_identifier: str
@@ -59,6 +60,7 @@ class FmuSpec:
     resources: tuple[tuple[Path, tuple[str, ...]], ...]
     variables: Sequence[Any]
     quantity_units: Mapping[str, str]
+    generated: tuple[tuple[str, str], ...] = ()
 
 
 PLANT = FmuSpec(MODEL_IDENTIFIER, SLAVE_SCRIPT, ((PACKAGE_DIR, SHIPPED_MODULES),), VARIABLES, QUANTITY_UNITS)
@@ -94,6 +96,10 @@ def build_fmu(out_dir: Path, spec: FmuSpec = PLANT) -> Path:
             for name in modules:
                 (stage / package_dir.name / name).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(package_dir / name, stage / package_dir.name / name)
+        for name, text in spec.generated:
+            (stage / name).parent.mkdir(parents=True, exist_ok=True)
+            (stage / name).write_text(text)
+        packages = sorted({package_dir.name for package_dir, _ in spec.resources} | {Path(n).parts[0] for n, _ in spec.generated})
         raw = tmp_dir / f"{spec.model_identifier}.fmu"
         # A separate process: pythonfmu's builder imports the script and edits sys.path, and a
         # process that has loaded a pythonfmu FMU may have the FMU's (binary-less) pythonfmu copy imported.
@@ -109,7 +115,7 @@ def build_fmu(out_dir: Path, spec: FmuSpec = PLANT) -> Path:
                 str(raw),
                 "--handle-state",
                 "--serialize-state",
-                *(str(stage / package_dir.name) for package_dir, _ in spec.resources),
+                *(str(stage / package) for package in packages),
             ],
             check=True,
             cwd=tmp_dir,

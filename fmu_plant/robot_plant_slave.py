@@ -14,6 +14,7 @@ getters and setters are list look-ups (pythonfmu's defaults go through a lambda 
 
 from __future__ import annotations
 
+import contextlib
 import json
 from typing import Any
 
@@ -164,12 +165,8 @@ class RobotPlant(Fmi2Slave):
 
     def _build_model(self, t_s: float, state: PlantState | None = None) -> None:
         """(Re)build the model from the parameter values; the initial state unless ``state`` is given."""
-        values = self._values
         try:
-            params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS})
-            if state is None:
-                state = PlantState(**{field: values[vr] for vr, field in STATE_FIELDS})
-            self._model = RobotModel(params, state, t_s)
+            self._model = self._model_of_values(t_s, state)
         except (ValueError, TypeError) as exc:
             self._error = f"invalid parameters, every doStep will be rejected: {exc}"
             self.log(self._error, Fmi2Status.error)
@@ -177,15 +174,18 @@ class RobotPlant(Fmi2Slave):
         self._error = None
         self._publish()
 
+    def _model_of_values(self, t_s: float, state: PlantState | None = None) -> RobotModel:
+        """The model of the parameter values (raises ValueError/TypeError if they are invalid)."""
+        values = self._values
+        params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS})
+        if state is None:
+            state = PlantState(**{field: values[vr] for vr, field in STATE_FIELDS})
+        return RobotModel(params, state, t_s)
+
     def _publish_start(self) -> None:
         """Outputs of the current parameter values (before initialization ends; unchanged if they are invalid)."""
-        values = self._values
-        try:
-            params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS})
-            state = PlantState(**{field: values[vr] for vr, field in STATE_FIELDS})
-            values[_OUT_FIRST:_OUT_END] = RobotModel(params, state).output_values()
-        except (ValueError, TypeError):
-            pass  # reported when initialization ends
+        with contextlib.suppress(ValueError, TypeError):  # invalid values are reported when initialization ends
+            self._values[_OUT_FIRST:_OUT_END] = self._model_of_values(self._start_time).output_values()
 
     def _publish(self) -> None:
         self._values[_OUT_FIRST:_OUT_END] = self._model.output_values()

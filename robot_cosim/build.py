@@ -1,7 +1,8 @@
 """Build RobotController.fmu with the plant's builder (``fmu_plant.build``), and the whole co-simulation set.
 
 The FMU ships the law package ``controller_service/law`` itself (every module of it), the
-service's dead reckoning (``controller_service/service/odometry.py``) and the variable table;
+service's dead reckoning (``controller_service/service/odometry.py``, with the protocol's
+``can_protocol/angles.py`` it imports, behind an ``__init__`` exposing only that) and the variable table;
 pythonfmu packaging, the modelDescription post-processing and the binary are the plant's.
 """
 
@@ -19,6 +20,16 @@ SERVICE_DIR = PACKAGE_DIR.parent / "controller_service"
 MODEL_IDENTIFIER = "RobotController"
 
 
+PROTOCOL_DIR = PACKAGE_DIR.parent / "can_protocol"
+PROTOCOL_INIT = '''"""The protocol's angle helpers only (can_protocol/angles.py, standard library), which the shipped
+controller_service/service/odometry.py imports; the full package needs python-can and cantools."""
+
+from can_protocol.angles import unwrap_angle, wrap_angle
+
+__all__ = ["unwrap_angle", "wrap_angle"]
+'''
+
+
 def _law_modules() -> tuple[str, ...]:
     law = sorted(f"law/{p.name}" for p in (SERVICE_DIR / "law").glob("*.py"))
     return ("__init__.py", *law, "service/__init__.py", "service/odometry.py")
@@ -29,9 +40,14 @@ def controller_spec() -> FmuSpec:
     return FmuSpec(
         model_identifier=MODEL_IDENTIFIER,
         slave_script=PACKAGE_DIR / "robot_controller_slave.py",
-        resources=((SERVICE_DIR, _law_modules()), (PACKAGE_DIR, ("__init__.py", "controller_interface.py"))),
+        resources=(
+            (SERVICE_DIR, _law_modules()),
+            (PROTOCOL_DIR, ("angles.py",)),
+            (PACKAGE_DIR, ("__init__.py", "controller_interface.py")),
+        ),
         variables=controller_interface.VARIABLES,
         quantity_units=controller_interface.QUANTITY_UNITS,
+        generated=(("can_protocol/__init__.py", PROTOCOL_INIT),),
     )
 
 

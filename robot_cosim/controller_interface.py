@@ -6,12 +6,14 @@ this order, so pythonfmu gives variable ``i`` the value reference ``i``; the bui
 
 Parameter names are the law's config fields (``gains.k1`` is ``AdaptiveConfig.gains.k1``), so a
 refusal from the law's validation names the FMU parameter. Vectors and Gamma are structured
-arrays, 1-based (``phi_hat0[1]`` is phi_hat(0)_1 = m).
+arrays indexed from 0 as in the law's field paths (``phi_hat0[0]`` is phi_hat(0)_1 = m; Gamma is
+``gains.gamma[i,j]`` for i <= j, symmetric).
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -26,6 +28,7 @@ from controller_service.law import (
     Projection,
     controller_config,
 )
+from controller_service.law.validation import ValidationError, check_choice
 
 QUANTITY_UNITS: dict[str, str] = {
     "Length": "m",
@@ -40,8 +43,8 @@ QUANTITY_UNITS: dict[str, str] = {
 }
 """Physical quantities of the variables and their SI unit (FMI unit names)."""
 
-POSE_SOURCES = ("measured", "odometry")
-"""``pose_source``: the pose inputs (a localization unit), or dead reckoning of the wheel speeds."""
+POSE_SOURCES = ("frames", "odometry")
+"""``pose.source``: the pose inputs (a localization unit), or dead reckoning of the wheel speeds."""
 
 
 @dataclass(frozen=True)
@@ -81,16 +84,16 @@ _PROJECTION_DEFAULTS = Projection()
 
 INPUTS: tuple[ControllerVariable, ...] = (
     ControllerVariable(
-        "x", "input", "Length", "Measured x of the mass center M (world frame); unused with pose_source = odometry"
+        "x", "input", "Length", "Measured x of the mass center M (world frame); unused with pose.source = odometry"
     ),
     ControllerVariable(
-        "y", "input", "Length", "Measured y of the mass center M (world frame); unused with pose_source = odometry"
+        "y", "input", "Length", "Measured y of the mass center M (world frame); unused with pose.source = odometry"
     ),
     ControllerVariable(
-        "theta", "input", "Angle", "Measured heading, not wrapped (continuous); unused with pose_source = odometry"
+        "theta", "input", "Angle", "Measured heading, not wrapped (continuous); unused with pose.source = odometry"
     ),
-    ControllerVariable("w_right", "input", "AngularVelocity", "Measured right wheel speed (the drive's encoder)"),
-    ControllerVariable("w_left", "input", "AngularVelocity", "Measured left wheel speed (the drive's encoder)"),
+    ControllerVariable("wheel_speed_right", "input", "AngularVelocity", "Measured right wheel speed (the drive's encoder)"),
+    ControllerVariable("wheel_speed_left", "input", "AngularVelocity", "Measured left wheel speed (the drive's encoder)"),
 )
 _INPUT_NAMES = tuple(v.name for v in INPUTS)
 
@@ -104,24 +107,24 @@ _PARAMETER_ROWS: tuple[tuple[str, str | None, str, Any, dict[str, Any]], ...] = 
         {"kind": "String"},
     ),
     (
-        "control_period",
+        "control_period_s",
         "Time",
         "Control period T: the law updates at t = k T and holds its torque in between (> 0)",
         1e-3,
         {"min": 0.0},
     ),
     (
-        "pose_source",
+        "pose.source",
         None,
-        "Pose of M: measured (inputs x, y, theta) or odometry (dead reckoning of the wheel speeds)",
-        "measured",
+        "Pose of M (the service's pose.source): frames (the inputs x, y, theta) or odometry (dead reckoning)",
+        "frames",
         {"kind": "String"},
     ),
     ("reference", None, f"Reference preset: {', '.join(sorted(REFERENCE_PRESETS))}", "paper-circle", {"kind": "String"}),
-    ("reference_x0", "Length", "x of the reference's mass center M_r at t = 0", 0.0, {}),
-    ("reference_y0", "Length", "y of the reference's mass center M_r at t = 0", 0.0, {}),
-    ("reference_theta0", "Angle", "Heading of the reference at t = 0", 0.0, {}),
-    ("reference_d", "Length", "Offset d of the reference robot (7) (the plant's d, as in the paper)", 0.25, {}),
+    ("reference_pose0[0]", "Length", "x of the reference's mass center M_r at t = 0", 0.0, {}),
+    ("reference_pose0[1]", "Length", "y of the reference's mass center M_r at t = 0", 0.0, {}),
+    ("reference_pose0[2]", "Angle", "Heading of the reference at t = 0", 0.0, {}),
+    ("reference_d_m", "Length", "Offset d of the reference robot (7) (the plant's d, as in the paper)", 0.25, {}),
     ("geometry.r_m", "Length", "Wheel radius r (> 0)", _ADAPTIVE.geometry.r_m, {"min": 0.0}),
     ("geometry.R_m", "Length", "Half track R, wheel to axle center C (> 0)", _ADAPTIVE.geometry.R_m, {"min": 0.0}),
     ("gains.k1", None, "k1 of the virtual control (21) [1/s] (> 0)", _ADAPTIVE.gains.k1, {"min": 0.0}),
@@ -131,7 +134,7 @@ _PARAMETER_ROWS: tuple[tuple[str, str | None, str, Any, dict[str, Any]], ...] = 
     ("gains.a", None, "a of the d_hat adaptation (29), larger = slower (> 0)", _ADAPTIVE.gains.a, {"min": 0.0}),
     *(
         (
-            f"gains.gamma[{i + 1},{j + 1}]",
+            f"gains.gamma[{i},{j}]",
             None,
             f"Gamma_{i + 1}{j + 1} of the phi_hat adaptation (28) (symmetric positive definite)",
             _ADAPTIVE.gains.gamma[i][j],
@@ -141,9 +144,9 @@ _PARAMETER_ROWS: tuple[tuple[str, str | None, str, Any, dict[str, Any]], ...] = 
         for j in range(i, 3)
     ),
     ("d_hat0_m", "Length", "Initial estimate d_hat(0) of the offset d", _ADAPTIVE.d_hat0_m, {}),
-    ("phi_hat0[1]", "Mass", "Initial estimate of phi_1 = m", _ADAPTIVE.phi_hat0[0], {}),
-    ("phi_hat0[2]", "MomentOfInertia", "Initial estimate of phi_2 = I", _ADAPTIVE.phi_hat0[1], {}),
-    ("phi_hat0[3]", "MomentOfInertia", "Initial estimate of phi_3 = m d^2", _ADAPTIVE.phi_hat0[2], {}),
+    ("phi_hat0[0]", "Mass", "Initial estimate of phi_1 = m", _ADAPTIVE.phi_hat0[0], {}),
+    ("phi_hat0[1]", "MomentOfInertia", "Initial estimate of phi_2 = I", _ADAPTIVE.phi_hat0[1], {}),
+    ("phi_hat0[2]", "MomentOfInertia", "Initial estimate of phi_3 = m d^2", _ADAPTIVE.phi_hat0[2], {}),
     ("robust.N_force_N", "Force", "Bound N of the robust term of (27), forward channel (>= 0; 0 = off)", 0.0, {"min": 0.0}),
     ("robust.N_moment_Nm", "Torque", "Bound N of the robust term of (27), yaw channel (>= 0; 0 = off)", 0.0, {"min": 0.0}),
     ("robust.boundary_layer_v_mps", "Velocity", "Boundary layer of sgn(eta1) (>= 0; 0 = sgn)", 0.0, {"min": 0.0}),
@@ -154,7 +157,7 @@ _PARAMETER_ROWS: tuple[tuple[str, str | None, str, Any, dict[str, Any]], ...] = 
     ("projection.d_max_m", "Length", "Upper bound of d_hat", _PROJECTION_DEFAULTS.d_max_m, {}),
     *(
         (
-            f"projection.phi_{side}[{i + 1}]",
+            f"projection.phi_{side}[{i}]",
             q,
             f"{'Lower' if side == 'min' else 'Upper'} bound of phi_hat_{i + 1}",
             getattr(_PROJECTION_DEFAULTS, f"phi_{side}")[i],
@@ -174,20 +177,20 @@ _PARAMETER_ROWS: tuple[tuple[str, str | None, str, Any, dict[str, Any]], ...] = 
     ("fierro_lewis.k4_v", None, "Velocity-loop gain on v [1/s] (> 0)", _FIERRO.k4_v, {"min": 0.0}),
     ("fierro_lewis.k4_w", None, "Velocity-loop gain on omega [1/s] (> 0)", _FIERRO.k4_w, {"min": 0.0}),
     (
-        "odometry.initial_axle_x_m",
+        "pose.initial_axle_x_m",
         "Length",
-        "Initial x of the axle center C for dead reckoning (pose_source = odometry)",
+        "Initial x of the axle center C for dead reckoning (pose.source = odometry)",
         0.0,
         {},
     ),
     (
-        "odometry.initial_axle_y_m",
+        "pose.initial_axle_y_m",
         "Length",
-        "Initial y of the axle center C for dead reckoning (pose_source = odometry)",
+        "Initial y of the axle center C for dead reckoning (pose.source = odometry)",
         0.0,
         {},
     ),
-    ("odometry.initial_theta_rad", "Angle", "Initial heading for dead reckoning (pose_source = odometry)", 0.0, {}),
+    ("pose.initial_theta_rad", "Angle", "Initial heading for dead reckoning (pose.source = odometry)", 0.0, {}),
 )
 
 PARAMETERS: tuple[ControllerVariable, ...] = tuple(
@@ -212,9 +215,9 @@ OUTPUTS: tuple[ControllerVariable, ...] = (
     _output("eta1", "Velocity", "Velocity error eta1 = v - v_c of (17) at the last control instant"),
     _output("eta2", "AngularVelocity", "Velocity error eta2 = omega - omega_c of (17) at the last control instant"),
     _output("d_hat", "Length", "Estimate d_hat of d (29) used at the last control instant"),
-    _output("phi_hat[1]", "Mass", "Estimate of phi_1 = m (28) used at the last control instant"),
-    _output("phi_hat[2]", "MomentOfInertia", "Estimate of phi_2 = I (28) used at the last control instant"),
-    _output("phi_hat[3]", "MomentOfInertia", "Estimate of phi_3 = m d^2 (28) used at the last control instant"),
+    _output("phi_hat[0]", "Mass", "Estimate of phi_1 = m (28) used at the last control instant"),
+    _output("phi_hat[1]", "MomentOfInertia", "Estimate of phi_2 = I (28) used at the last control instant"),
+    _output("phi_hat[2]", "MomentOfInertia", "Estimate of phi_3 = m d^2 (28) used at the last control instant"),
 )
 
 VARIABLES: tuple[ControllerVariable, ...] = INPUTS + OUTPUTS + PARAMETERS
@@ -227,11 +230,11 @@ PARAMETER_VRS: tuple[int, ...] = tuple(VR[v.name] for v in PARAMETERS)
 
 
 def _vector(values: Mapping[str, Any], name: str) -> list[float]:
-    return [values[f"{name}[{i}]"] for i in (1, 2, 3)]
+    return [values[f"{name}[{i}]"] for i in range(3)]
 
 
 def _adaptive_dict(values: Mapping[str, Any]) -> dict[str, Any]:
-    gamma = [[values[f"gains.gamma[{min(i, j)},{max(i, j)}]"] for j in (1, 2, 3)] for i in (1, 2, 3)]
+    gamma = [[values[f"gains.gamma[{min(i, j)},{max(i, j)}]"] for j in range(3)] for i in range(3)]
     out: dict[str, Any] = {
         "geometry": {"r_m": values["geometry.r_m"], "R_m": values["geometry.R_m"]},
         "gains": {**{k: values[f"gains.{k}"] for k in ("k1", "k2", "k3", "k4", "a")}, "gamma": gamma},
@@ -256,22 +259,42 @@ def _adaptive_dict(values: Mapping[str, Any]) -> dict[str, Any]:
 def config_from_parameters(values: Mapping[str, Any]) -> ControllerConfig:
     """The law's config from the FMU parameter values (by name).
 
-    Raises ValueError naming the parameter and the allowed range (the law's own validation).
+    Raises ValidationError naming the FMU parameter (the law's own validation, its field path
+    translated to the parameter's name) and the allowed range.
     """
     kind = values["controller"]
-    if kind not in CONFIG_TYPES:
-        raise ValueError(f"controller = {kind!r} is out of range: allowed {sorted(CONFIG_TYPES)}")
+    check_choice("controller", kind, sorted(CONFIG_TYPES))
     if kind == "fierro-lewis":
         data: dict[str, Any] = {
             "geometry": {"r_m": values["geometry.r_m"], "R_m": values["geometry.R_m"]},
-            **{k: values[f"fierro_lewis.{k}"] for k in ("m_kg", "I_kgm2", "d_m", "kx", "ky", "kth", "k4_v", "k4_w")},
+            **{k: values[f"fierro_lewis.{k}"] for k in _FIERRO_FIELDS},
             "tau_max_Nm": values["tau_max_Nm"],
         }
     elif kind == "known-offset":
         data = {"law": _adaptive_dict(values), "d_m": values["known_offset.d_m"]}
     else:
         data = _adaptive_dict(values)
-    return controller_config(kind, data)
+    try:
+        return controller_config(kind, data)
+    except ValidationError as error:
+        raise ValidationError(parameter_name(kind, error.field), error.value, error.allowed) from None
+
+
+_GAMMA_ENTRY = re.compile(r"\[(\d)\]\[(\d)\]$")
+_FIERRO_FIELDS = ("m_kg", "I_kgm2", "d_m", "kx", "ky", "kth", "k4_v", "k4_w")
+
+
+def parameter_name(kind: str, field: str) -> str:
+    """The FMU parameter a field path of the ``kind``'s config is set by (``law.gains.k1`` -> ``gains.k1``)."""
+    entry = _GAMMA_ENTRY.search(field)
+    if entry is not None:  # the law's gamma[i][j] is the symmetric entry gamma[min, max]
+        i, j = sorted((int(entry[1]), int(entry[2])))
+        field = f"{field[: entry.start()]}[{i},{j}]"
+    if kind == "known-offset":
+        return "known_offset.d_m" if field == "d_m" else field.removeprefix("law.")
+    if kind == "fierro-lewis" and field.split("[")[0] in _FIERRO_FIELDS:
+        return f"fierro_lewis.{field}"
+    return field
 
 
 def parameters_from_config(config: ControllerConfig) -> dict[str, Any]:
@@ -281,7 +304,7 @@ def parameters_from_config(config: ControllerConfig) -> dict[str, Any]:
     if isinstance(config, FierroLewisConfig):
         values["controller"] = "fierro-lewis"
         values["geometry.r_m"], values["geometry.R_m"] = config.geometry.r_m, config.geometry.R_m
-        for k in ("m_kg", "I_kgm2", "d_m", "kx", "ky", "kth", "k4_v", "k4_w"):
+        for k in _FIERRO_FIELDS:
             values[f"fierro_lewis.{k}"] = getattr(config, k)
         values["tau_max_Nm"] = config.tau_max_Nm
         return values
@@ -294,8 +317,8 @@ def parameters_from_config(config: ControllerConfig) -> dict[str, Any]:
         values[f"gains.{k}"] = getattr(law.gains, k)
     for i in range(3):
         for j in range(i, 3):
-            values[f"gains.gamma[{i + 1},{j + 1}]"] = law.gains.gamma[i][j]
-        values[f"phi_hat0[{i + 1}]"] = law.phi_hat0[i]
+            values[f"gains.gamma[{i},{j}]"] = law.gains.gamma[i][j]
+        values[f"phi_hat0[{i}]"] = law.phi_hat0[i]
     values["d_hat0_m"] = law.d_hat0_m
     for k in ("N_force_N", "N_moment_Nm", "boundary_layer_v_mps", "boundary_layer_w_radps"):
         values[f"robust.{k}"] = getattr(law.robust, k)
@@ -306,6 +329,6 @@ def parameters_from_config(config: ControllerConfig) -> dict[str, Any]:
         p = law.projection
         values["projection.d_min_m"], values["projection.d_max_m"] = p.d_min_m, p.d_max_m
         for i in range(3):
-            values[f"projection.phi_min[{i + 1}]"] = p.phi_min[i]
-            values[f"projection.phi_max[{i + 1}]"] = p.phi_max[i]
+            values[f"projection.phi_min[{i}]"] = p.phi_min[i]
+            values[f"projection.phi_max[{i}]"] = p.phi_max[i]
     return values

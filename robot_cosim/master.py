@@ -46,9 +46,9 @@ CONTROLLER_OUTPUTS = (
     "eta1",
     "eta2",
     "d_hat",
+    "phi_hat[0]",
     "phi_hat[1]",
     "phi_hat[2]",
-    "phi_hat[3]",
 )
 
 
@@ -153,8 +153,8 @@ def _reference_of(system: SspSystem) -> Any:
     p = system.components[CONTROLLER].parameters
     return make_reference(
         p.get("reference", "paper-circle"),
-        p.get("reference_d", 0.25),
-        (p.get("reference_x0", 0.0), p.get("reference_y0", 0.0), p.get("reference_theta0", 0.0)),
+        p.get("reference_d_m", 0.25),
+        (p.get("reference_pose0[0]", 0.0), p.get("reference_pose0[1]", 0.0), p.get("reference_pose0[2]", 0.0)),
     )
 
 
@@ -177,7 +177,7 @@ def build_trace(
 
 
 def _run_plan(system: SspSystem, stop_time_s: float | None, step_size_s: float | None) -> tuple[float, float, int]:
-    h = step_size_s or system.step_size_s or system.components[CONTROLLER].parameters.get("control_period", 1e-3)
+    h = step_size_s or system.step_size_s or system.components[CONTROLLER].parameters.get("control_period_s", 1e-3)
     stop = stop_time_s if stop_time_s is not None else system.stop_time_s
     if stop is None:
         raise ValueError("stop time: the SSP has no DefaultExperiment stopTime; give one")

@@ -48,6 +48,7 @@ from controller_service.law import (
     make_controller,
     make_reference,
 )
+from controller_service.law.validation import check_choice, check_real
 from controller_service.service.odometry import Pose, PoseEstimator
 from robot_cosim.controller_interface import INPUT_VRS, OUTPUT_VRS, POSE_SOURCES, VARIABLES, VR, config_from_parameters
 
@@ -291,18 +292,20 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         estimates: tuple[float, float, float, float] | None = None,
         odometry: PoseEstimator | None = None,
     ) -> None:
-        """(Re)build law, reference and odometry from the parameters (raises ValueError naming a bad one)."""
+        """(Re)build law, reference and odometry from the parameters (raises ValidationError naming a bad one)."""
         values = self._parameters()
-        period = values["control_period"]
-        if isinstance(period, bool) or not isinstance(period, (int, float)) or not (period > 0.0 and math.isfinite(period)):
-            raise ValueError(f"control_period = {period!r} is out of range: allowed finite > 0 s")
-        if values["pose_source"] not in POSE_SOURCES:
-            raise ValueError(f"pose_source = {values['pose_source']!r} is out of range: allowed {list(POSE_SOURCES)}")
+        period = check_real("control_period_s", values["control_period_s"], 0.0, lo_open=True)
+        check_choice("pose.source", values["pose.source"], POSE_SOURCES)
+        for name in ("reference_d_m", "reference_pose0[0]", "reference_pose0[1]", "reference_pose0[2]"):
+            check_real(name, values[name])
+        if values["pose.source"] == "odometry":
+            for name in ("pose.initial_axle_x_m", "pose.initial_axle_y_m", "pose.initial_theta_rad"):
+                check_real(name, values[name])
         config = config_from_parameters(values)
         reference = make_reference(
             values["reference"],
-            values["reference_d"],
-            (values["reference_x0"], values["reference_y0"], values["reference_theta0"]),
+            values["reference_d_m"],
+            (values["reference_pose0[0]"], values["reference_pose0[1]"], values["reference_pose0[2]"]),
         )
         self._kind = values["controller"]
         self._config = config
@@ -310,11 +313,9 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         self._reference = reference
         self._law = law_with_estimates(self._kind, config, estimates)
         self._estimates = law_estimates(self._law)
-        if values["pose_source"] == "odometry":
+        if values["pose.source"] == "odometry":
             if odometry is None:
-                axle = Pose(
-                    values["odometry.initial_axle_x_m"], values["odometry.initial_axle_y_m"], values["odometry.initial_theta_rad"]
-                )
+                axle = Pose(values["pose.initial_axle_x_m"], values["pose.initial_axle_y_m"], values["pose.initial_theta_rad"])
                 odometry = PoseEstimator("odometry", math.inf, axle, reference.sample(t_start).theta_rad)
             self._estimator_k = odometry
             self._estimator = copy.copy(odometry)
@@ -336,7 +337,11 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         v = self._values
         wr, wl = v[_IN_WR], v[_IN_WL]
         x, y, th = v[_IN_X], v[_IN_Y], v[_IN_THETA]
-        names = ("w_right", "w_left") if self._estimator is not None else ("x", "y", "theta", "w_right", "w_left")
+        names = (
+            ("wheel_speed_right", "wheel_speed_left")
+            if self._estimator is not None
+            else ("x", "y", "theta", "wheel_speed_right", "wheel_speed_left")
+        )
         bad = [n for n in names if not math.isfinite(v[VR[n]])]
         if bad:
             raise ValueError(f"non-finite input(s) {', '.join(f'{n} = {v[VR[n]]!r}' for n in bad)}")

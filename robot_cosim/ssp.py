@@ -45,8 +45,8 @@ CONNECTIONS: tuple[tuple[str, str, str, str], ...] = (
     (PLANT, "x", CONTROLLER, "x"),
     (PLANT, "y", CONTROLLER, "y"),
     (PLANT, "theta", CONTROLLER, "theta"),
-    (PLANT, "w_right", CONTROLLER, "w_right"),
-    (PLANT, "w_left", CONTROLLER, "w_left"),
+    (PLANT, "wheel_speed_right", CONTROLLER, "wheel_speed_right"),
+    (PLANT, "wheel_speed_left", CONTROLLER, "wheel_speed_left"),
 )
 """(start element, start connector, end element, end connector): torques to the plant, its outputs to the controller."""
 
@@ -62,12 +62,14 @@ def controller_parameters(scenario: Scenario) -> dict[str, Any]:
     values = controller_interface.parameters_from_config(scenario.resolved_controller_config())
     x0, y0, th0 = scenario.reference_pose0 or (0.0, 0.0, 0.0)
     values.update(
-        control_period=scenario.control_period_s,
-        reference=scenario.reference,
-        reference_x0=x0,
-        reference_y0=y0,
-        reference_theta0=th0,
-        reference_d=scenario.plant.d_m if scenario.reference_d_m is None else scenario.reference_d_m,
+        {
+            "control_period_s": scenario.control_period_s,
+            "reference": scenario.reference,
+            "reference_pose0[0]": x0,
+            "reference_pose0[1]": y0,
+            "reference_pose0[2]": th0,
+            "reference_d_m": scenario.plant.d_m if scenario.reference_d_m is None else scenario.reference_d_m,
+        }
     )
     return values
 
@@ -169,7 +171,7 @@ def write_ssp(
 ) -> Path:
     """Write the SSP package to ``path`` (atomically) and return it.
 
-    ``controller_overrides`` are controller parameters beyond the scenario (e.g. ``pose_source``).
+    ``controller_overrides`` are controller parameters beyond the scenario (e.g. ``pose.source``).
     """
     path = Path(path)
     partial = path.with_suffix(".ssp.part")

@@ -32,13 +32,13 @@ class PlantOutputs(NamedTuple):
     theta_rad: float
     v_mps: float
     w_radps: float
-    w_right_radps: float
-    w_left_radps: float
+    wheel_speed_right_radps: float
+    wheel_speed_left_radps: float
     phi_right_rad: float
     phi_left_rad: float
 
 
-_OUTPUT_NAMES = ("x", "y", "theta", "v", "omega", "w_right", "w_left", "phi_right", "phi_left")
+_OUTPUT_NAMES = ("x", "y", "theta", "v", "omega", "wheel_speed_right", "wheel_speed_left", "phi_right", "phi_left")
 
 
 def _check(function: str, status: int) -> None:
@@ -94,7 +94,7 @@ class FmuPlant:
         reals: dict[str, float] = {}
         integers: dict[str, int] = {}
         for var in VARIABLES:
-            if var.causality != "parameter":
+            if var.causality != "parameter" or var.field is None:
                 continue
             source = initial if var.field in PlantState.__dataclass_fields__ else params
             value = getattr(source, var.field)
@@ -127,7 +127,7 @@ class FmuPlant:
         if self._fmu is not None:
             self._fmu.terminate()
             self._fmu.freeInstance()
-            self._fmu = None  # type: ignore[assignment]
+            self._fmu = None
             shutil.rmtree(self._unzip, ignore_errors=True)
 
     def __enter__(self) -> FmuPlant:

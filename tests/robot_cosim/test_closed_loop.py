@@ -57,13 +57,13 @@ def test_fmpy_closed_loop_is_the_in_process_simulation(ssp_for, preset: str, con
 
 
 def test_fmpy_closed_loop_with_odometry_is_the_service_dead_reckoning(ssp_for) -> None:
-    """pose_source = odometry: the FMU integrates the wheel speeds with the service's PoseEstimator."""
+    """pose.source = odometry: the FMU integrates the wheel speeds with the service's PoseEstimator."""
     scenario = dataclasses.replace(scenario_preset("slow-circle", "known-offset"), duration_s=1.0)
     d = scenario.resolved_controller_config().d_m  # type: ignore[union-attr]
     start = scenario.initial_state
     axle = axle_center(Pose(start.x_m, start.y_m, start.theta_rad), d)
-    overrides = {"pose_source": "odometry", "odometry.initial_axle_x_m": axle.x_m, "odometry.initial_axle_y_m": axle.y_m}
-    overrides["odometry.initial_theta_rad"] = axle.theta_rad
+    overrides = {"pose.source": "odometry", "pose.initial_axle_x_m": axle.x_m, "pose.initial_axle_y_m": axle.y_m}
+    overrides["pose.initial_theta_rad"] = axle.theta_rad
     cosim = run_fmpy(ssp_for(scenario, overrides))
     estimator = PoseEstimator("odometry", math.inf, axle, scenario.make_reference().sample(0.0).theta_rad)
 

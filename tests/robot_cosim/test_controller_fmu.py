@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 OUT = [v.name for v in OUTPUTS]
 T = 1e-3
 # The paper's initial state: pose of M, and the wheel speeds of v = 10 m/s, omega = 10 rad/s (R = 0.75 m, r = 0.15 m).
-INPUTS = {"x": 0.1, "y": -0.1, "theta": 0.1, "w_right": (10.0 + 7.5) / 0.15, "w_left": (10.0 - 7.5) / 0.15}
+INPUTS = {"x": 0.1, "y": -0.1, "theta": 0.1, "wheel_speed_right": (10.0 + 7.5) / 0.15, "wheel_speed_left": (10.0 - 7.5) / 0.15}
 
 
 def test_validates_clean_with_fmpy(controller_fmu: Path) -> None:
@@ -36,7 +36,7 @@ def test_model_description_declares_units_feedthrough_and_sampled_outputs(contro
         assert declared.description
         assert declared.unit == var.unit
     inputs = [v for v in md.modelVariables if v.causality == "input"]
-    assert [v.name for v in inputs] == ["x", "y", "theta", "w_right", "w_left"]
+    assert [v.name for v in inputs] == ["x", "y", "theta", "wheel_speed_right", "wheel_speed_left"]
     assert [u.variable.name for u in md.outputs] == OUT
     for unknown in md.outputs:
         assert unknown.variable.variability == "discrete"
@@ -47,17 +47,13 @@ def test_model_description_declares_units_feedthrough_and_sampled_outputs(contro
 
 
 def test_ships_the_law_itself(controller_fmu: Path) -> None:
-    """The FMU's resources hold the service's law modules byte for byte (no copy of the equations)."""
+    """The FMU's resources hold the service's law modules (and the odometry with the protocol's angle
+    helpers it imports) byte for byte: no copy of the equations."""
+    shipped = [*(REPO / "controller_service" / "law").glob("*.py")]
+    shipped += [REPO / "controller_service" / "service" / "odometry.py", REPO / "can_protocol" / "angles.py"]
     with zipfile.ZipFile(controller_fmu) as fmu:
-        names = set(fmu.namelist())
-        for source in (REPO / "controller_service" / "law").glob("*.py"):
-            shipped = f"resources/controller_service/law/{source.name}"
-            assert shipped in names
-            assert fmu.read(shipped) == source.read_bytes()
-        assert (
-            fmu.read("resources/controller_service/service/odometry.py")
-            == (REPO / "controller_service" / "service" / "odometry.py").read_bytes()
-        )
+        for source in shipped:
+            assert fmu.read(f"resources/{source.relative_to(REPO)}") == source.read_bytes(), source
 
 
 @pytest.mark.parametrize("kind", ["adaptive", "known-offset", "fierro-lewis"])
@@ -91,7 +87,7 @@ def test_a_step_of_n_periods_equals_n_steps_of_one_period(controller_factory, mu
         for j in range(multiple):
             one.fmu.doStep((k * multiple + j) * T, T)
         assert one.get(*OUT) == many.get(*OUT)
-    assert one.get("phi_hat[1]") != [0.8]  # the estimates moved
+    assert one.get("phi_hat[0]") != [0.8]  # the estimates moved
 
 
 def run(c, t0: float, steps: int) -> list[list[float]]:
@@ -154,18 +150,33 @@ def test_corrupt_serialized_state_is_reported_and_ignored(controller_factory, ca
 @pytest.mark.parametrize(
     ("parameters", "named"),
     [
-        ({"gains.k1": -1.0}, "k1 = -1.0"),
-        ({"gains.a": 0.0}, "a = 0.0"),
-        ({"control_period": 0.0}, "control_period = 0.0"),
-        ({"geometry.r_m": -0.15}, "r_m = -0.15"),
-        ({"gains.gamma[1,1]": -1.0}, "gamma"),
+        ({"gains.k1": -1.0}, "gains.k1 = -1.0"),
+        ({"gains.a": 0.0}, "gains.a = 0.0"),
+        ({"control_period_s": 0.0}, "control_period_s = 0.0"),
+        ({"geometry.r_m": -0.15}, "geometry.r_m = -0.15"),
+        ({"gains.gamma[0,0]": -1.0}, "gains.gamma = "),
+        ({"gains.gamma[0,1]": math.nan}, "gains.gamma[0,1] = nan"),
         ({"controller": "pid"}, "controller = 'pid'"),
         ({"reference": "square"}, "reference = 'square'"),
-        ({"pose_source": "gps"}, "pose_source = 'gps'"),
-        ({"controller": "fierro-lewis", "fierro_lewis.kx": -2.0}, "kx = -2.0"),
+        ({"pose.source": "gps"}, "pose.source = 'gps'"),
+        ({"controller": "fierro-lewis", "fierro_lewis.kx": -2.0}, "fierro_lewis.kx = -2.0"),
+        ({"controller": "known-offset", "gains.k3": -2.0}, "gains.k3 = -2.0"),
         ({"projection.enabled": True, "d_hat0_m": 0.9}, "d_hat0_m = 0.9"),
     ],
-    ids=["k1", "a", "period", "r", "gamma", "kind", "reference", "pose-source", "fierro-lewis-kx", "projection"],
+    ids=[
+        "k1",
+        "a",
+        "period",
+        "r",
+        "gamma",
+        "gamma-nan",
+        "kind",
+        "reference",
+        "pose-source",
+        "fierro-lewis-kx",
+        "known-offset-k3",
+        "projection",
+    ],
 )
 def test_bad_parameters_refuse_initialization_naming_the_field(controller_factory, capsys, parameters, named: str) -> None:
     c = controller_factory(parameters, logging=True, initialize=False)
@@ -180,7 +191,7 @@ def test_bad_parameters_refuse_initialization_naming_the_field(controller_factor
     assert c.get("tau_right", "tau_left") == [0.0, 0.0]
 
 
-@pytest.mark.parametrize("name", ["x", "y", "theta", "w_right", "w_left"])
+@pytest.mark.parametrize("name", ["x", "y", "theta", "wheel_speed_right", "wheel_speed_left"])
 @pytest.mark.parametrize("value", [math.nan, math.inf])
 def test_non_finite_input_discards_the_step_with_estimates_unchanged(controller_factory, capsys, name: str, value: float) -> None:
     c, twin = controller_factory(logging=True), controller_factory(name="twin")

@@ -70,5 +70,5 @@ def test_parameter_sets_and_default_experiment_are_the_scenario(ssp_for, scenari
     values = {v.name: v.start for v in controller_interface.PARAMETERS} | controller
     assert controller_interface.config_from_parameters(values) == scenario.resolved_controller_config()
     assert controller["reference"] == "slow-circle"
-    assert controller["control_period"] == scenario.control_period_s
+    assert controller["control_period_s"] == scenario.control_period_s
     assert (system.start_time_s, system.stop_time_s, system.step_size_s) == (0.0, 12.5, scenario.control_period_s)

@@ -10,4 +10,4 @@ DOC = Path(__file__).resolve().parents[2] / "docs" / "cosim.md"
 
 
 def test_docs_list_the_variables_of_both_fmus() -> None:
-    assert section() in DOC.read_text(), "regenerate with: python -m robot_cosim.variables_doc"
+    assert section() in DOC.read_text(), "regenerate: python -m robot_cosim.variables_doc --write docs/cosim.md"
