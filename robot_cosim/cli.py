@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+import zipfile
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+
+from fmpy.fmi1 import FMICallException
 
 from robot_cosim.build import build_all
 from robot_cosim.master import MASTERS, run
@@ -58,7 +61,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if not args.ssp.is_file():
         parser.error(f"ssp = {str(args.ssp)!r} is not a file (build it with `robot-cosim build`)")
-    result = run(args.ssp, args.master, args.stop_time_s, args.step_size_s)
+    try:
+        result = run(args.ssp, args.master, args.stop_time_s, args.step_size_s)
+    except (ValueError, KeyError, zipfile.BadZipFile) as exc:
+        parser.error(f"{args.ssp}: {exc}")
+    except (RuntimeError, FMICallException) as exc:
+        print(f"robot-cosim: the co-simulation of {args.ssp} failed: {exc}", file=sys.stderr)
+        return 1
     metrics = write_outputs(result, args.ssp, args.out, plots=not args.no_plot)
     print(summary(metrics, args.out, plots=not args.no_plot))
     return 0

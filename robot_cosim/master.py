@@ -161,28 +161,43 @@ def _reference_of(system: SspSystem) -> Any:
 def build_trace(
     system: SspSystem, t0: float, h: float, plant_rows: list[list[float]], controller_rows: list[list[float]]
 ) -> Trace:
-    """A Trace from the plant's (x, y, theta, v, omega) and the controller's outputs at control instants t0 + k h."""
+    """A Trace of the control instants t0 + k T from the rows of the communication points t0 + n h.
+
+    ``plant_rows[n]`` are the plant's (x, y, theta, v, omega) at t0 + n h, ``controller_rows[n]``
+    the controller's outputs sampled at t0 + n h (or held, between control instants). T is a
+    multiple of h (see :func:`_run_plan`), so every control instant is a communication point.
+    """
+    period = _control_period(system)
+    stride = round(period / h)
     reference = _reference_of(system)
-    n = len(controller_rows)
-    times = [t0 + k * h for k in range(n)]
+    n = len(controller_rows[::stride])
+    times = [t0 + k * period for k in range(n)]
     nan = math.nan
     outputs = [
         ControlOutput(c[0], c[1], c[2], c[3], c[4], c[5], c[6], nan, nan, c[7], (c[8], c[9], c[10]), nan, nan)
-        for c in controller_rows
+        for c in controller_rows[::stride]
     ]
+    measurements = [Measurement(*row) for row in plant_rows[::stride][:n]]
     kind = str(system.components[CONTROLLER].parameters.get("controller", "adaptive"))
-    return Trace.from_samples(
-        kind, times, [Measurement(*row) for row in plant_rows[:n]], [reference.sample(t) for t in times], outputs
-    )
+    return Trace.from_samples(kind, times, measurements, [reference.sample(t) for t in times], outputs)
+
+
+def _control_period(system: SspSystem) -> float:
+    return float(system.components[CONTROLLER].parameters.get("control_period_s", 1e-3))
 
 
 def _run_plan(system: SspSystem, stop_time_s: float | None, step_size_s: float | None) -> tuple[float, float, int]:
-    h = step_size_s or system.step_size_s or system.components[CONTROLLER].parameters.get("control_period_s", 1e-3)
+    """(start time, communication step, number of steps); the step divides the control period."""
+    period = _control_period(system)
+    h = step_size_s or system.step_size_s or period
     stop = stop_time_s if stop_time_s is not None else system.stop_time_s
     if stop is None:
         raise ValueError("stop time: the SSP has no DefaultExperiment stopTime; give one")
     if not (h > 0.0 and math.isfinite(h)):
         raise ValueError(f"step size = {h!r} s is out of range: allowed finite > 0")
+    ratio = period / h
+    if not (ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) <= 1e-9 * ratio):
+        raise ValueError(f"step size = {h!r} s is out of range: allowed the control period {period!r} s divided by an integer")
     t0 = system.start_time_s
     return t0, h, round((stop - t0) / h)
 

@@ -26,6 +26,7 @@ def run_metrics(run: CosimRun, ssp_path: Path) -> dict[str, Any]:
         "ssp": str(ssp_path),
         "master": run.master,
         "controller": run.trace.controller,
+        "control_period_s": float(run.trace.t_s[1] - run.trace.t_s[0]) if len(run.trace.t_s) > 1 else None,
         "step_size_s": run.step_size_s,
         "loop_delay_steps": 1 if run.master == "libcosim" else 0,
         "control_instants": len(run.trace.t_s),

@@ -44,3 +44,28 @@ def test_run_refuses_a_missing_file(tmp_path: Path, capsys) -> None:
     with pytest.raises(SystemExit):
         main(["run", str(tmp_path / "nope.ssp")])
     assert "is not a file" in capsys.readouterr().err
+
+
+def test_run_refuses_a_file_that_is_not_an_ssp(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.ssp"
+    bad.write_text("not a zip")
+    with pytest.raises(SystemExit):
+        main(["run", str(bad), "--master", "fmpy"])
+    assert "bad.ssp: File is not a zip file" in capsys.readouterr().err
+
+
+def test_run_reports_a_failed_co_simulation(built: Path, tmp_path: Path, capsys) -> None:
+    """A controller with invalid parameters refuses every step: the run fails with a message, not a traceback."""
+    from robot_cosim.ssp import write_ssp
+    from robot_sim.scenario import scenario_preset
+
+    ssp = write_ssp(
+        tmp_path / "bad.ssp",
+        built / "RobotPlant.fmu",
+        built / "RobotController.fmu",
+        scenario_preset("paper-circle"),
+        0.01,
+        {"gains.k1": -1.0},
+    )
+    assert main(["run", str(ssp), "--master", "libcosim", "--out", str(tmp_path / "out")]) == 1
+    assert "failed" in capsys.readouterr().err

@@ -56,6 +56,22 @@ def test_fmpy_closed_loop_is_the_in_process_simulation(ssp_for, preset: str, con
     assert_same_loop(cosim.trace, simulate(scenario))
 
 
+def test_communication_steps_shorter_than_the_control_period_hold_the_torque(ssp_for) -> None:
+    """Control period 2 ms, master step 1 ms: the controller updates every other step, the plant
+    integrates under the held torque; the loop is the in-process one at 2 ms."""
+    scenario = dataclasses.replace(scenario_preset("paper-circle"), duration_s=0.5, control_period_s=2e-3)
+    cosim = run_fmpy(ssp_for(scenario), step_size_s=1e-3)
+    assert len(cosim.trace.t_s) == 251
+    assert_same_loop(cosim.trace, simulate(scenario))
+
+
+@pytest.mark.parametrize("step_size_s", [1.5e-3, 4e-3])
+def test_a_step_that_does_not_divide_the_control_period_is_refused(ssp_for, step_size_s: float) -> None:
+    scenario = dataclasses.replace(scenario_preset("paper-circle"), duration_s=0.1, control_period_s=2e-3)
+    with pytest.raises(ValueError, match=r"control period 0\.002 s divided by an integer"):
+        run_fmpy(ssp_for(scenario), step_size_s=step_size_s)
+
+
 def test_fmpy_closed_loop_with_odometry_is_the_service_dead_reckoning(ssp_for) -> None:
     """pose.source = odometry: the FMU integrates the wheel speeds with the service's PoseEstimator."""
     scenario = dataclasses.replace(scenario_preset("slow-circle", "known-offset"), duration_s=1.0)
