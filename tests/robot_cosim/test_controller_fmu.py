@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import zipfile
 from pathlib import Path
@@ -10,7 +9,7 @@ from pathlib import Path
 import pytest
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import fmi2Discard
+from fmpy.fmi2 import fmi2Discard, fmi2Error
 from fmpy.validation import validate_fmu
 
 from robot_cosim.controller_interface import OUTPUTS, PARAMETERS, VARIABLES, config_from_parameters, parameters_from_config
@@ -133,20 +132,6 @@ def test_state_round_trip_with_a_pending_sample(controller_factory) -> None:
     assert run(c, 0.051, 20) == after
 
 
-def test_corrupt_serialized_state_is_reported_and_ignored(controller_factory, capsys) -> None:
-    c = controller_factory(logging=True)
-    run(c, 0.0, 10)
-    saved = c.fmu.getFMUstate()
-    good = json.loads(bytes(c.fmu.serializeFMUstate(saved)).decode("utf-8"))
-    before = c.get(*OUT)
-    bad = c.fmu.deSerializeFMUstate(json.dumps(good | {"estimates": [1.0]}).encode("utf-8"))
-    c.fmu.setFMUstate(bad)
-    assert "not a RobotController state" in capsys.readouterr().out
-    assert c.get(*OUT) == before
-    c.fmu.freeFMUstate(bad)
-    c.fmu.freeFMUstate(saved)
-
-
 @pytest.mark.parametrize(
     ("parameters", "named"),
     [
@@ -209,7 +194,13 @@ def test_non_finite_input_discards_the_step_with_estimates_unchanged(controller_
 
 
 def test_parameters_cannot_change_after_initialization(controller_factory, capsys) -> None:
+    """Refused and reported, nothing changed: a logged warning from pythonfmu's binary, fmi2Error
+    from a binary that checks the FMI state machine itself (issue 11's)."""
     c = controller_factory(logging=True)
-    c.fmu.setReal([c.vr["gains.k1"]], [5.0])
-    assert "cannot be set now" in capsys.readouterr().out
+    try:
+        c.fmu.setReal([c.vr["gains.k1"]], [5.0])
+    except FMICallException as error:
+        assert error.status == fmi2Error
+    else:
+        assert "cannot be set now" in capsys.readouterr().out
     assert c.fmu.getReal([c.vr["gains.k1"]]) == [next(p.start for p in PARAMETERS if p.name == "gains.k1")]

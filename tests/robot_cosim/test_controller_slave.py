@@ -1,0 +1,70 @@
+"""The RobotController slave class in process (no FMI binary): what it does with a state it did not write."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from robot_cosim.controller_interface import OUTPUT_VRS, VR
+from robot_cosim.robot_controller_slave import RobotController
+
+INPUTS = {"x": 0.1, "y": -0.1, "theta": 0.1, "wheel_speed_right": 116.0, "wheel_speed_left": 16.0}
+
+
+def slave(**parameters: Any) -> RobotController:
+    s = RobotController(instance_name="in-process")
+    s.setup_experiment(0.0, None, None)
+    s.set_real([VR[k] for k in parameters], list(parameters.values()))
+    s.exit_initialization_mode()
+    return s
+
+
+def run(s: RobotController, t0: float, steps: int) -> list[list[float]]:
+    rows = []
+    for k in range(steps):
+        s.set_real([VR[k] for k in INPUTS], list(INPUTS.values()))
+        rows.append(s.get_real(list(OUTPUT_VRS)))
+        assert s.do_step(t0 + k * 1e-3, 1e-3)
+    return rows
+
+
+CORRUPTIONS = {
+    "not-a-dict": lambda good: [good],
+    "key-missing": lambda good: {k: v for k, v in good.items() if k != "estimates"},
+    "estimates-short": lambda good: good | {"estimates": [1.0]},
+    "estimates-text": lambda good: good | {"estimates": ["a", 1.0, 1.0, 1.0]},
+    "values-short": lambda good: good | {"values": good["values"][:3]},
+    "time-text": lambda good: good | {"t_s": "soon"},
+    "bad-parameter": lambda good: good | {"values": [-1.0 if i == VR["gains.k1"] else v for i, v in enumerate(good["values"])]},
+    "odometry-without-pose": lambda good: (
+        good
+        | {
+            "values": [("odometry" if i == VR["pose.source"] else v) for i, v in enumerate(good["values"])],
+            "odometry": [None, 0.0, None],
+        }
+    ),
+}
+
+
+@pytest.mark.parametrize("corrupt", CORRUPTIONS.values(), ids=CORRUPTIONS.keys())
+def test_a_corrupt_state_is_reported_and_ignored(corrupt) -> None:
+    s, twin = slave(), slave()
+    run(s, 0.0, 30)
+    run(twin, 0.0, 30)
+    good = s._get_fmu_state()
+    before = s.get_real(list(OUTPUT_VRS))
+    s.log_queue.clear()
+    s._set_fmu_state(corrupt(good))
+    assert any("not a RobotController state" in m.msg for m in s.log_queue)
+    assert s.get_real(list(OUTPUT_VRS)) == before
+    assert run(s, 0.03, 10) == run(twin, 0.03, 10)  # as if nothing happened
+
+
+def test_state_bytes_round_trip_and_garbage_is_none() -> None:
+    s = slave(**{"tau_max_Nm": math.inf})
+    run(s, 0.0, 5)
+    state = s._get_fmu_state()
+    assert RobotController._fmu_state_from_bytes(RobotController._fmu_state_to_bytes(state)) == state
+    assert RobotController._fmu_state_from_bytes(b"\xff not json") is None
