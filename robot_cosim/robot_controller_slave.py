@@ -32,6 +32,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+from dataclasses import replace
 from typing import Any
 
 from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
@@ -65,7 +66,7 @@ _INSTANT_TOLERANCE = 1e-6
 """A communication point within this fraction of T of a control instant is that instant."""
 MAX_INSTANTS_PER_STEP = 1_000_000
 """Most control instants one doStep may run (a longer step is refused with fmi2Discard)."""
-_STATE_KEYS = ("values", "t_s", "t_start_s", "k", "estimates", "odometry", "fresh", "initialized")
+_STATE_KEYS = ("values", "t_s", "t_start_s", "k", "estimates", "odometry", "pose_d_m", "fresh", "initialized")
 
 
 def law_estimates(law: TrackingController) -> tuple[float, float, float, float] | None:
@@ -88,8 +89,6 @@ def law_with_estimates(
 
 
 def _with_phi(config: AdaptiveConfig, phi: list[float], d_hat: float | None = None) -> AdaptiveConfig:
-    from dataclasses import replace
-
     return replace(config, phi_hat0=(phi[0], phi[1], phi[2]), d_hat0_m=config.d_hat0_m if d_hat is None else d_hat)
 
 
@@ -119,6 +118,9 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         self._law: TrackingController | None = None
         self._reference: Reference | None = None
         self._period = 1e-3
+        self._r_m = self._R_m = 0.0
+        self._pose_d_m = 0.0
+        """d_hat that places M from the dead-reckoned axle center: the previous instant's, as the service does."""
         self._k = 0
         """Index of the current or next control instant t_k = t_start + k T (the next one not yet run)."""
         self._estimates: tuple[float, float, float, float] | None = None
@@ -178,21 +180,14 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
                 Fmi2Status.discard,
             )
             return False
-        undo = (
-            self._k,
-            self._estimates,
-            copy.copy(self._estimator_k),
-            self._values[_OUT_FIRST:_OUT_END],
-            self._sample,
-            self._fresh,
-        )
+        undo = (self._k, self._estimates, copy.copy(self._estimator_k), self._pose_d_m, self._values[_OUT_FIRST:_OUT_END])
         try:
             for i in range(instants):
                 if i > 0 or self._sample is None or self._fresh:
                     self._take_sample()
                 self._commit()
         except ValueError as exc:
-            self._k, self._estimates, self._estimator_k, outputs, _, _ = undo
+            self._k, self._estimates, self._estimator_k, self._pose_d_m, outputs = undo
             self._values[_OUT_FIRST:_OUT_END] = outputs
             self._rewind()
             self._fresh = True  # the next doStep samples again, from whatever the host sets
@@ -237,6 +232,7 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
             "k": self._k,
             "estimates": None if self._estimates is None else list(self._estimates),
             "odometry": _estimator_to_list(self._estimator_k),
+            "pose_d_m": self._pose_d_m,
             "fresh": self._fresh or self._sample is not None,
             "initialized": self._initialized,
         }
@@ -257,7 +253,7 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
             saved_values, self._values = self._values, values
             try:
                 if initialized:
-                    self._build(t_start, estimates, _estimator_from_list(state["odometry"]))
+                    self._build(t_start, estimates, _estimator_from_list(state["odometry"]), float(state["pose_d_m"]))
             except ValueError:
                 self._values = saved_values
                 raise
@@ -291,6 +287,7 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         t_start: float,
         estimates: tuple[float, float, float, float] | None = None,
         odometry: PoseEstimator | None = None,
+        pose_d_m: float | None = None,
     ) -> None:
         """(Re)build law, reference and odometry from the parameters (raises ValidationError naming a bad one)."""
         values = self._parameters()
@@ -309,10 +306,15 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         )
         self._kind = values["controller"]
         self._config = config
+        geometry = config.law.geometry if isinstance(config, KnownOffsetConfig) else config.geometry
+        self._r_m, self._R_m = geometry.r_m, geometry.R_m
         self._period = float(period)
         self._reference = reference
         self._law = law_with_estimates(self._kind, config, estimates)
         self._estimates = law_estimates(self._law)
+        if pose_d_m is None:  # the service starts from d_hat(0) (the known d of a law without an estimate)
+            pose_d_m = config.d_m if self._estimates is None else self._estimates[0]  # type: ignore[union-attr]
+        self._pose_d_m = pose_d_m
         if values["pose.source"] == "odometry":
             if odometry is None:
                 axle = Pose(values["pose.initial_axle_x_m"], values["pose.initial_axle_y_m"], values["pose.initial_theta_rad"])
@@ -345,12 +347,9 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         bad = [n for n in names if not math.isfinite(v[VR[n]])]
         if bad:
             raise ValueError(f"non-finite input(s) {', '.join(f'{n} = {v[VR[n]]!r}' for n in bad)}")
-        geometry = getattr(self._config, "geometry", None) or self._config.law.geometry  # type: ignore[union-attr]
-        r, R = geometry.r_m, geometry.R_m
-        meas = Measurement.from_wheel_speeds(x, y, th, wr, wl, r, R)
+        meas = Measurement.from_wheel_speeds(x, y, th, wr, wl, self._r_m, self._R_m)
         if self._estimator is not None:
-            d_hat = self._law.d_hat if self._estimates is not None else self._config.d_m  # type: ignore[union-attr]
-            pose = self._estimator.advance(meas.v_mps, meas.w_radps, self._period, d_hat)
+            pose = self._estimator.advance(meas.v_mps, meas.w_radps, self._period, self._pose_d_m)
             if pose is None:
                 raise ValueError("odometry has no pose")
             meas = Measurement(pose.x_m, pose.y_m, pose.theta_rad, meas.v_mps, meas.w_radps)
@@ -383,6 +382,8 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
     def _commit(self) -> None:
         """Instant k is done: the law's estimates are those of instant k + 1."""
         self._k += 1
+        if self._sample is not None:
+            self._pose_d_m = self._sample.d_hat
         self._estimates = law_estimates(self._law)  # type: ignore[arg-type]
         self._estimator_k = copy.copy(self._estimator)
         self._sample = None

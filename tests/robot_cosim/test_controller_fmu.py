@@ -204,3 +204,28 @@ def test_parameters_cannot_change_after_initialization(controller_factory, capsy
     else:
         assert "cannot be set now" in capsys.readouterr().out
     assert c.fmu.getReal([c.vr["gains.k1"]]) == [next(p.start for p in PARAMETERS if p.name == "gains.k1")]
+
+
+def test_odometry_places_m_with_the_previous_instants_d_hat_as_the_service(controller_factory) -> None:
+    """pose.source = odometry: the service's PoseEstimator integrates the wheel speeds, and M is placed
+    with the d_hat of the previous law update (d_hat(0) at first), as controller_service's loop does."""
+    from controller_service.law import Measurement, make_controller, make_reference
+    from controller_service.service.odometry import Pose, PoseEstimator
+
+    axle = {"pose.initial_axle_x_m": 0.05, "pose.initial_axle_y_m": -0.1, "pose.initial_theta_rad": 0.1}
+    c = controller_factory({"pose.source": "odometry", **axle})
+    law, reference = make_controller("adaptive"), make_reference("paper-circle", 0.25, (0.0, 0.0, 0.0))
+    estimator = PoseEstimator("odometry", math.inf, Pose(0.05, -0.1, 0.1), reference.sample(0.0).theta_rad)
+    d_hat, moved = 0.2, False
+    for k in range(50):
+        speeds = {"wheel_speed_right": 110.0 + 0.5 * k, "wheel_speed_left": 20.0 - 0.2 * k}  # omega != omega_r: d_hat moves
+        c.set_inputs(x=math.nan, y=math.nan, theta=math.nan, **speeds)  # the pose inputs are unused
+        got = c.get(*OUT)
+        c.fmu.doStep(k * T, T)
+        meas = Measurement.from_wheel_speeds(0.0, 0.0, 0.0, speeds["wheel_speed_right"], speeds["wheel_speed_left"], 0.15, 0.75)
+        pose = estimator.advance(meas.v_mps, meas.w_radps, T, d_hat)
+        out = law.update(reference.sample(k * T), meas._replace(x_m=pose.x_m, y_m=pose.y_m, theta_rad=pose.theta_rad), T)
+        moved |= k > 0 and d_hat != out.d_hat
+        d_hat = out.d_hat
+        assert got == [out.tau_right_Nm, out.tau_left_Nm, out.e1, out.e2, out.e3, out.eta1, out.eta2, out.d_hat, *out.phi_hat]
+    assert moved  # the previous and the current d_hat differ, so the test tells them apart
