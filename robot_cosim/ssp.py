@@ -8,6 +8,8 @@ Layout of the package (a zip)::
     resources/plant.ssv          parameter set of the plant (the scenario's robot and initial state)
     resources/controller.ssv     parameter set of the controller (law, gains, estimates, reference, period)
 
+Both parameter sets are named after the scenario (``paper-circle`` for the paper's Section 4).
+
 SSP 1.0 (namespaces ``http://ssp-standard.org/SSP1/...``), the version libcosim and OMSimulator
 read. The DefaultExperiment carries the control period as libcosim's fixed-step base step
 (an ``com.opensimulationplatform`` annotation, ignored by other tools).
@@ -31,7 +33,6 @@ SSP_NAME = "RobotClosedLoop.ssp"
 SSD = "SystemStructure.ssd"
 PLANT = "plant"
 CONTROLLER = "controller"
-PARAMETER_SET = "paper"
 _NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -89,9 +90,9 @@ def _typed(value: Any, kind: str | None = None) -> tuple[str, str]:
     return "Real", repr(float(value))
 
 
-def parameter_set_xml(values: Mapping[str, Any], kinds: Mapping[str, str]) -> bytes:
-    """An .ssv ParameterSet; infinite values (the FMUs' "off") are left to the FMU's start value."""
-    root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": PARAMETER_SET})
+def parameter_set_xml(name: str, values: Mapping[str, Any], kinds: Mapping[str, str]) -> bytes:
+    """An .ssv ParameterSet ``name``; infinite values (the FMUs' "off") are left to the FMU's start value."""
+    root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": name})
     params = ET.SubElement(root, _q("ssv", "Parameters"))
     for name, value in values.items():
         if isinstance(value, float) and math.isinf(value):
@@ -179,10 +180,12 @@ def write_ssp(
         ssp.writestr(SSD, system_structure_xml(scenario, scenario.duration_s if stop_time_s is None else stop_time_s))
         ssp.write(plant_fmu, "resources/RobotPlant.fmu")
         ssp.write(controller_fmu, "resources/RobotController.fmu")
-        ssp.writestr("resources/plant.ssv", parameter_set_xml(plant_parameters(scenario), _plant_kinds()))
+        ssp.writestr("resources/plant.ssv", parameter_set_xml(scenario.name, plant_parameters(scenario), _plant_kinds()))
         ssp.writestr(
             "resources/controller.ssv",
-            parameter_set_xml(controller_parameters(scenario) | dict(controller_overrides or {}), _controller_kinds()),
+            parameter_set_xml(
+                scenario.name, controller_parameters(scenario) | dict(controller_overrides or {}), _controller_kinds()
+            ),
         )
     partial.replace(path)
     return path

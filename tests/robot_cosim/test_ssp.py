@@ -51,6 +51,7 @@ def test_valid_against_the_ssp_1_0_schemas(ssp_for, scenario, member: str, schem
         document = etree.fromstring(ssp.read(member))
     assert xsd.validate(document), xsd.error_log
     assert document.get("version") == "1.0"
+    assert document.get("name") == ("RobotClosedLoop" if member == SSD else scenario.name)
 
 
 def test_connections_close_the_loop(ssp_for, scenario) -> None:
