@@ -229,3 +229,13 @@ def test_odometry_places_m_with_the_previous_instants_d_hat_as_the_service(contr
         d_hat = out.d_hat
         assert got == [out.tau_right_Nm, out.tau_left_Nm, out.e1, out.e2, out.e3, out.eta1, out.eta2, out.d_hat, *out.phi_hat]
     assert moved  # the previous and the current d_hat differ, so the test tells them apart
+
+
+def test_reset_starts_over(controller_factory) -> None:
+    c, fresh = controller_factory(), controller_factory(name="fresh")
+    run(c, 0.0, 30)
+    c.fmu.reset()
+    c.fmu.setupExperiment(startTime=0.0)
+    c.fmu.enterInitializationMode()
+    c.fmu.exitInitializationMode()
+    assert run(c, 0.0, 30) == run(fresh, 0.0, 30)
