@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 OUT ?= out
 FMU := build/RobotPlant.fmu
 # What the FMU is built from: a change to any of these (and only these) rebuilds it.
-FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*)
+FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*.c fmu_plant/native/fmi2/*.h)
 # The controller FMU and the SSP package: the law, the service's odometry, the co-simulation package.
 SSP := build/RobotClosedLoop.ssp
 SSP_INPUTS := $(wildcard controller_service/law/*.py controller_service/service/odometry.py robot_cosim/*.py robot_sim/scenario.py)

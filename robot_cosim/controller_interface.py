@@ -26,9 +26,11 @@ from controller_service.law import (
     FierroLewisConfig,
     KnownOffsetConfig,
     Projection,
+    Reference,
     controller_config,
+    make_reference,
 )
-from controller_service.law.validation import ValidationError, check_choice
+from controller_service.law.validation import ValidationError, check_choice, check_real
 
 QUANTITY_UNITS: dict[str, str] = {
     "Length": "m",
@@ -297,10 +299,44 @@ def parameter_name(kind: str, field: str) -> str:
     return field
 
 
+@dataclass(frozen=True)
+class ControllerSetup:
+    """What the parameters make: the law's kind and config, the reference, the control period."""
+
+    kind: str
+    config: ControllerConfig
+    reference: Reference
+    control_period_s: float
+
+
+def controller_setup(values: Mapping[str, Any]) -> ControllerSetup:
+    """Validate every parameter value (by name) and build what they make.
+
+    Raises ValidationError naming the FMU parameter and its allowed range: the slave refuses
+    initialization with it, and a master refuses an SSP with it before any FMU starts.
+    """
+    period = check_real("control_period_s", values["control_period_s"], 0.0, lo_open=True)
+    check_choice("pose.source", values["pose.source"], POSE_SOURCES)
+    for name in ("reference_d_m", "reference_pose0[0]", "reference_pose0[1]", "reference_pose0[2]"):
+        check_real(name, values[name])
+    if values["pose.source"] == "odometry":
+        for name in ("pose.initial_axle_x_m", "pose.initial_axle_y_m", "pose.initial_theta_rad"):
+            check_real(name, values[name])
+    config = config_from_parameters(values)
+    pose0 = (values["reference_pose0[0]"], values["reference_pose0[1]"], values["reference_pose0[2]"])
+    reference = make_reference(values["reference"], values["reference_d_m"], pose0)
+    return ControllerSetup(values["controller"], config, reference, float(period))
+
+
+def start_values() -> dict[str, Any]:
+    """Every parameter's start value, by name."""
+    return {v.name: v.start for v in PARAMETERS}
+
+
 def parameters_from_config(config: ControllerConfig) -> dict[str, Any]:
     """FMU parameter values (by name) that give ``config``: the inverse of :func:`config_from_parameters`
     on the config's own fields (the ones of the other kinds keep their start values)."""
-    values: dict[str, Any] = {v.name: v.start for v in PARAMETERS}
+    values = start_values()
     if isinstance(config, FierroLewisConfig):
         values["controller"] = "fierro-lewis"
         values["geometry.r_m"], values["geometry.R_m"] = config.geometry.r_m, config.geometry.R_m

@@ -29,7 +29,11 @@ from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree as ET
 
-from controller_service.law import ControlOutput, Measurement, make_reference
+from controller_service.law import ControlOutput, Measurement
+from fmu_plant import interface as plant_interface
+from fmu_plant.model import PlantParams, PlantState
+from robot_cosim import controller_interface
+from robot_cosim.controller_interface import ControllerSetup
 from robot_cosim.ssp import CONTROLLER, PLANT, SSD
 from robot_sim.simulation import Trace
 
@@ -149,13 +153,32 @@ def read_ssp(path: Path) -> SspSystem:
     return SspSystem(components, connections, start, None if stop is None else float(stop), step)
 
 
-def _reference_of(system: SspSystem) -> Any:
-    p = system.components[CONTROLLER].parameters
-    return make_reference(
-        p.get("reference", "paper-circle"),
-        p.get("reference_d_m", 0.25),
-        (p.get("reference_pose0[0]", 0.0), p.get("reference_pose0[1]", 0.0), p.get("reference_pose0[2]", 0.0)),
-    )
+def check_parameters(system: SspSystem) -> ControllerSetup:
+    """Refuse an SSP whose parameter sets the FMUs would refuse, before any FMU starts (ValueError
+    naming the component and the parameter); the controller's setup (law, reference, period)."""
+    for name in (PLANT, CONTROLLER):
+        if name not in system.components:
+            raise ValueError(f"component {name!r} is missing (components: {sorted(system.components)})")
+    plant = system.components[PLANT].parameters
+    field_of = {v.name: v.field for v in plant_interface.VARIABLES if v.field is not None}
+    unknown = sorted(set(plant) - set(field_of))
+    if unknown:
+        raise ValueError(f"plant: unknown parameter(s) {unknown}")
+    fields: dict[str, Any] = {v.field: v.start for v in plant_interface.VARIABLES if v.field is not None}
+    fields |= {field_of[k]: v for k, v in plant.items()}
+    try:
+        PlantParams(**{k: v for k, v in fields.items() if k in PlantParams.__dataclass_fields__})
+        PlantState(**{k: v for k, v in fields.items() if k in PlantState.__dataclass_fields__})
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"plant: {error}") from None
+    controller = system.components[CONTROLLER].parameters
+    unknown = sorted(set(controller) - set(controller_interface.start_values()))
+    if unknown:
+        raise ValueError(f"controller: unknown parameter(s) {unknown}")
+    try:
+        return controller_interface.controller_setup(controller_interface.start_values() | controller)
+    except ValueError as error:
+        raise ValueError(f"controller: {error}") from None
 
 
 def build_trace(
@@ -169,7 +192,7 @@ def build_trace(
     """
     period = _control_period(system)
     stride = round(period / h)
-    reference = _reference_of(system)
+    reference = check_parameters(system).reference
     n = len(controller_rows[::stride])
     times = [t0 + k * period for k in range(n)]
     nan = math.nan
@@ -183,7 +206,7 @@ def build_trace(
 
 
 def _control_period(system: SspSystem) -> float:
-    return float(system.components[CONTROLLER].parameters.get("control_period_s", 1e-3))
+    return check_parameters(system).control_period_s
 
 
 def _run_plan(system: SspSystem, stop_time_s: float | None, step_size_s: float | None) -> tuple[float, float, int]:

@@ -19,12 +19,11 @@ Sampled-data semantics (control period T, control instants t_k = t_start + k T):
   a Jacobi host (outputs read right after each step, as libcosim's fixed-step algorithm does)
   applies each torque one communication step late.
 
-Robustness: pythonfmu turns a Python exception raised from ``do_step`` into fmi2Fatal, so
-``do_step`` never raises. A non-finite input or torque is logged and the step returns False
-(fmi2Discard) with every state (estimates, odometry, time) unchanged. Invalid parameters are
-refused when initialization ends: logged as an error naming the parameter and its allowed range,
-then every ``doStep`` is rejected (fmi2Discard) with zero torque out (pythonfmu 0.7 maps a Python
-exception to fmi2Fatal, so fmi2ExitInitializationMode cannot return fmi2Error).
+Robustness: ``do_step`` never raises. A non-finite input or torque is logged and the step
+returns False (fmi2Discard) with every state (estimates, odometry, time) unchanged. Invalid
+parameters are refused when initialization ends: ``exit_initialization_mode`` logs the parameter
+and its allowed range and raises, which the project's binary (``fmu_plant/native``) returns as
+fmi2Error; ``do_step`` is refused until then.
 """
 
 from __future__ import annotations
@@ -47,11 +46,10 @@ from controller_service.law import (
     Reference,
     TrackingController,
     make_controller,
-    make_reference,
 )
-from controller_service.law.validation import check_choice, check_real
+from controller_service.law.validation import check, check_choice, check_real
 from controller_service.service.odometry import Pose, PoseEstimator
-from robot_cosim.controller_interface import INPUT_VRS, OUTPUT_VRS, POSE_SOURCES, VARIABLES, VR, config_from_parameters
+from robot_cosim.controller_interface import INPUT_VRS, OUTPUT_VRS, VARIABLES, VR, controller_setup
 
 _KINDS = {"Real": Real, "Boolean": Boolean, "String": String}
 _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output, "parameter": Fmi2Causality.parameter}
@@ -66,6 +64,7 @@ _INSTANT_TOLERANCE = 1e-6
 """A communication point within this fraction of T of a control instant is that instant."""
 MAX_INSTANTS_PER_STEP = 1_000_000
 """Most control instants one doStep may run (a longer step is refused with fmi2Discard)."""
+_PYTHON_TYPES: dict[str, type | tuple[type, ...]] = {"Real": (int, float), "Boolean": bool, "String": str}
 _STATE_KEYS = ("values", "t_s", "t_start_s", "k", "estimates", "odometry", "pose_d_m", "fresh", "initialized")
 
 
@@ -151,14 +150,16 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         self._t = start_time
 
     def exit_initialization_mode(self) -> None:
-        self._initialized = True
+        """Build the law from the parameters; a bad one raises ValidationError naming it, which the
+        project's binary returns as fmi2Error (the instance stays in initialization mode)."""
         try:
             self._build(self._t_start)
         except ValueError as exc:
-            # pythonfmu maps an exception to fmi2Fatal and cannot return fmi2Error from here: the
-            # refusal is logged as an error and every doStep is refused (fmi2Discard).
-            self._error = f"invalid parameters, initialization refused and every doStep rejected: {exc}"
+            self._error = f"invalid parameters, initialization refused: {exc}"
             self.log(self._error, Fmi2Status.error)
+            raise
+        self._error = None
+        self._initialized = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._error is not None or not self._initialized:
@@ -237,44 +238,51 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
             "initialized": self._initialized,
         }
 
-    def _set_fmu_state(self, state: dict[str, Any] | None) -> None:
-        # A malformed state is reported and ignored: an exception here would be fmi2Fatal for the host.
+    def _set_fmu_state(self, state: object) -> None:
+        """Adopt a state of ``_get_fmu_state``: validated completely first, a bad one raises ValueError
+        ("not a RobotController state: ...") with nothing changed (fmi2Error from the project's binary)."""
         try:
             if not (isinstance(state, dict) and set(state) == set(_STATE_KEYS)):
-                raise TypeError("wrong keys")
-            values = list(state["values"])
-            if len(values) != len(VARIABLES):
-                raise ValueError(f"values must be {len(VARIABLES)}")
-            estimates = None if state["estimates"] is None else tuple(float(x) for x in state["estimates"])
-            if estimates is not None and len(estimates) != 4:
-                raise ValueError("estimates must be (d_hat, phi_hat)")
-            t_s, t_start, k = float(state["t_s"]), float(state["t_start_s"]), int(state["k"])
-            initialized = bool(state["initialized"])
-            saved_values, self._values = self._values, values
-            try:
-                if initialized:
-                    self._build(t_start, estimates, _estimator_from_list(state["odometry"]), float(state["pose_d_m"]))
-            except ValueError:
-                self._values = saved_values
-                raise
+                raise ValueError(f"keys must be {sorted(_STATE_KEYS)}")
+            values = state["values"]
+            if not (isinstance(values, list) and len(values) == len(VARIABLES)):
+                raise ValueError(f"'values' must be a list of {len(VARIABLES)} values")
+            for var, value in zip(VARIABLES, values):
+                if not isinstance(value, _PYTHON_TYPES[var.kind]) or (var.kind != "Boolean" and isinstance(value, bool)):
+                    raise ValueError(f"{var.name} = {value!r} is not a {var.kind}")
+            estimates = state["estimates"]
+            if estimates is not None:
+                estimates = tuple(check_real(f"estimates[{i}]", x) for i, x in enumerate(estimates))
+                check("estimates", estimates, len(estimates) == 4, "(d_hat, phi_hat[0..2])")
+            t_s, t_start, pose_d_m = (check_real(k, state[k]) for k in ("t_s", "t_start_s", "pose_d_m"))
+            k = check_real("k", state["k"], 0, integer=True)
+            check_choice("initialized", state["initialized"], (True, False))
+            check_choice("fresh", state["fresh"], (True, False))
+            odometry = _estimator_from_list(state["odometry"])
         except (TypeError, ValueError, KeyError) as error:
-            self.log(f"fmi2SetFMUstate: not a RobotController state ({error}); ignored", Fmi2Status.error)
-            return
+            raise ValueError(f"not a RobotController state: {error}") from None
+        saved, self._values = self._values, list(values)
+        try:
+            if state["initialized"]:
+                self._build(t_start, estimates, odometry, pose_d_m)  # adopts nothing unless all is valid
+        except (TypeError, ValueError) as error:
+            self._values = saved
+            raise ValueError(f"not a RobotController state: {error}") from None
         self._t, self._t_start, self._k = t_s, t_start, k
-        self._initialized = initialized
+        self._initialized = state["initialized"]
         self._error = None
-        self._fresh = bool(state["fresh"])
+        self._fresh = state["fresh"]
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
         return json.dumps(state).encode("utf-8")
 
     @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> dict[str, Any] | None:
+    def _fmu_state_from_bytes(state: bytes) -> dict[str, Any]:
         try:
             decoded: dict[str, Any] = json.loads(state.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
-            return None  # reported by _set_fmu_state: an exception here would be fatal
+        except (UnicodeDecodeError, ValueError) as error:
+            raise ValueError(f"not a RobotController state: not the JSON this FMU writes ({error})") from None
         return decoded
 
     # ---- the sampled-data law ------------------------------------------------------------------
@@ -291,38 +299,24 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
     ) -> None:
         """(Re)build law, reference and odometry from the parameters (raises ValidationError naming a bad one)."""
         values = self._parameters()
-        period = check_real("control_period_s", values["control_period_s"], 0.0, lo_open=True)
-        check_choice("pose.source", values["pose.source"], POSE_SOURCES)
-        for name in ("reference_d_m", "reference_pose0[0]", "reference_pose0[1]", "reference_pose0[2]"):
-            check_real(name, values[name])
-        if values["pose.source"] == "odometry":
-            for name in ("pose.initial_axle_x_m", "pose.initial_axle_y_m", "pose.initial_theta_rad"):
-                check_real(name, values[name])
-        config = config_from_parameters(values)
-        reference = make_reference(
-            values["reference"],
-            values["reference_d_m"],
-            (values["reference_pose0[0]"], values["reference_pose0[1]"], values["reference_pose0[2]"]),
-        )
-        self._kind = values["controller"]
-        self._config = config
+        setup = controller_setup(values)
+        config, reference, period = setup.config, setup.reference, setup.control_period_s
+        kind = values["controller"]
+        law = law_with_estimates(kind, config, estimates)
+        if values["pose.source"] == "odometry" and odometry is None:
+            axle = Pose(values["pose.initial_axle_x_m"], values["pose.initial_axle_y_m"], values["pose.initial_theta_rad"])
+            odometry = PoseEstimator("odometry", math.inf, axle, reference.sample(t_start).theta_rad)
+        # Everything is valid: adopt it.
+        self._kind, self._config, self._reference, self._law = kind, config, reference, law
         geometry = config.law.geometry if isinstance(config, KnownOffsetConfig) else config.geometry
         self._r_m, self._R_m = geometry.r_m, geometry.R_m
         self._period = float(period)
-        self._reference = reference
-        self._law = law_with_estimates(self._kind, config, estimates)
-        self._estimates = law_estimates(self._law)
+        self._estimates = law_estimates(law)
         if pose_d_m is None:  # the service starts from d_hat(0) (the known d of a law without an estimate)
             pose_d_m = config.d_m if self._estimates is None else self._estimates[0]  # type: ignore[union-attr]
         self._pose_d_m = pose_d_m
-        if values["pose.source"] == "odometry":
-            if odometry is None:
-                axle = Pose(values["pose.initial_axle_x_m"], values["pose.initial_axle_y_m"], values["pose.initial_theta_rad"])
-                odometry = PoseEstimator("odometry", math.inf, axle, reference.sample(t_start).theta_rad)
-            self._estimator_k = odometry
-            self._estimator = copy.copy(odometry)
-        else:
-            self._estimator_k = self._estimator = None
+        self._estimator_k = odometry if values["pose.source"] == "odometry" else None
+        self._estimator = copy.copy(self._estimator_k)
         self._sample = None
 
     def _instant_time(self, k: int) -> float:
@@ -420,8 +414,10 @@ def _estimator_from_list(data: list[Any] | None) -> PoseEstimator | None:
     if data is None:
         return None
     axle, hint, last_v = data
-    if axle is None:
-        raise ValueError("odometry state without a pose")
-    estimator = PoseEstimator("odometry", math.inf, Pose(*(float(x) for x in axle)), float(hint))
-    estimator._last_v = None if last_v is None else (float(last_v[0]), float(last_v[1]))
+    check("odometry[0]", axle, isinstance(axle, list) and len(axle) == 3, "the axle pose (x, y, theta)")
+    pose = Pose(*(check_real(f"odometry[0][{i}]", x) for i, x in enumerate(axle)))
+    estimator = PoseEstimator("odometry", math.inf, pose, check_real("odometry[1]", hint))
+    if last_v is not None:
+        check("odometry[2]", last_v, isinstance(last_v, list) and len(last_v) == 2, "(v, omega) or null")
+        estimator._last_v = (check_real("odometry[2][0]", last_v[0]), check_real("odometry[2][1]", last_v[1]))
     return estimator

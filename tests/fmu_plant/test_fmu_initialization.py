@@ -28,8 +28,7 @@ def plant(fmu_path: Path, tmp_path: Path):
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     yield fmu, {v.name: v.valueReference for v in md.modelVariables}, [u.variable.valueReference for u in md.outputs]
-    fmu.terminate()
-    fmu.freeInstance()
+    fmu.freeInstance()  # (fmi2Terminate is for step mode)
 
 
 def test_outputs_in_initialization_mode_are_those_of_the_parameters_set(plant) -> None:

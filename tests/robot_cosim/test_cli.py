@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -13,16 +14,18 @@ from robot_cosim.cli import main
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def built(tmp_path_factory: pytest.TempPathFactory, fmu_path: Path) -> Path:
+    """``robot-cosim build`` with the session's plant FMU (``--plant``; building one is fmu-plant's, tested there)."""
     out = tmp_path_factory.mktemp("cosim-build")
-    subprocess.run(
-        [sys.executable, "-m", "robot_cosim.cli", "build", "-o", str(out), "--duration-s", "0.5"], check=True, capture_output=True
-    )
+    command = [sys.executable, "-m", "robot_cosim.cli", "build", "-o", str(out), "--duration-s", "0.5", "--plant", str(fmu_path)]
+    subprocess.run(command, check=True, capture_output=True)
     return out
 
 
-def test_build_writes_both_fmus_and_the_ssp(built: Path) -> None:
-    assert sorted(p.name for p in built.iterdir()) == ["RobotClosedLoop.ssp", "RobotController.fmu", "RobotPlant.fmu"]
+def test_build_writes_the_controller_fmu_and_the_ssp(built: Path, fmu_path: Path) -> None:
+    assert sorted(p.name for p in built.iterdir()) == ["RobotClosedLoop.ssp", "RobotController.fmu"]
+    with zipfile.ZipFile(built / "RobotClosedLoop.ssp") as ssp:
+        assert ssp.read("resources/RobotPlant.fmu") == fmu_path.read_bytes()
 
 
 @pytest.mark.parametrize("master", ["libcosim", "fmpy"])
@@ -54,18 +57,15 @@ def test_run_refuses_a_file_that_is_not_an_ssp(tmp_path: Path, capsys) -> None:
     assert "bad.ssp: File is not a zip file" in capsys.readouterr().err
 
 
-def test_run_reports_a_failed_co_simulation(built: Path, tmp_path: Path, capsys) -> None:
-    """A controller with invalid parameters refuses every step: the run fails with a message, not a traceback."""
+@pytest.mark.parametrize("master", ["libcosim", "fmpy"])
+def test_run_refuses_bad_parameters_before_any_fmu_starts(built: Path, fmu_path: Path, tmp_path: Path, capsys, master) -> None:
     from robot_cosim.ssp import write_ssp
     from robot_sim.scenario import scenario_preset
 
     ssp = write_ssp(
-        tmp_path / "bad.ssp",
-        built / "RobotPlant.fmu",
-        built / "RobotController.fmu",
-        scenario_preset("paper-circle"),
-        0.01,
-        {"gains.k1": -1.0},
+        tmp_path / "bad.ssp", fmu_path, built / "RobotController.fmu", scenario_preset("paper-circle"), 0.01, {"gains.k1": -1.0}
     )
-    assert main(["run", str(ssp), "--master", "libcosim", "--out", str(tmp_path / "out")]) == 1
-    assert "failed" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", str(ssp), "--master", master, "--out", str(tmp_path / "out")])
+    assert "bad.ssp: controller: gains.k1 = -1.0 is out of range: allowed a finite number > 0" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

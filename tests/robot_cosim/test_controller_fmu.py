@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+import struct
 import zipfile
 from pathlib import Path
 
@@ -118,6 +120,26 @@ def test_state_round_trip_mid_run_is_bit_identical(controller_factory) -> None:
     assert run(twin, 0.2, 100) == first
 
 
+def test_a_corrupt_serialized_state_is_refused(controller_factory) -> None:
+    c, twin = controller_factory(), controller_factory(name="twin")
+    run(c, 0.0, 20)
+    run(twin, 0.0, 20)
+    state = c.fmu.getFMUstate()
+    blob = bytes(c.fmu.serializeFMUstate(state))
+    header, payload = blob[:32], json.loads(blob[32:])
+    payload["estimates"] = ["a", 1.0, 1.0, 1.0]
+    forged = json.dumps(payload).encode()
+    forged = header[:24] + struct.pack("<Q", len(forged)) + forged  # a well-formed header around a bad payload
+    before = c.get(*OUT)
+    for bad in (b"garbage", forged):
+        with pytest.raises(FMICallException) as info:
+            c.fmu.setFMUstate(c.fmu.deSerializeFMUstate(bad))
+        assert info.value.status == fmi2Error
+        assert c.get(*OUT) == before
+    c.fmu.freeFMUstate(state)
+    assert run(c, 0.02, 10) == run(twin, 0.02, 10)
+
+
 def test_state_round_trip_with_a_pending_sample(controller_factory) -> None:
     c = controller_factory()
     run(c, 0.0, 50)
@@ -165,15 +187,13 @@ def test_state_round_trip_with_a_pending_sample(controller_factory) -> None:
 )
 def test_bad_parameters_refuse_initialization_naming_the_field(controller_factory, capsys, parameters, named: str) -> None:
     c = controller_factory(parameters, logging=True, initialize=False)
-    c.initialize()
-    out = capsys.readouterr().out
-    assert f"[ERROR] invalid parameters, initialization refused and every doStep rejected: {named}" in out
-    c.set_inputs(**INPUTS)
-    for t in (0.0, 0.0):  # and stays refused
-        with pytest.raises(FMICallException) as info:
-            c.fmu.doStep(t, T)
-        assert info.value.status == fmi2Discard
-    assert c.get("tau_right", "tau_left") == [0.0, 0.0]
+    with pytest.raises(FMICallException) as info:
+        c.initialize()
+    assert info.value.status == fmi2Error
+    assert f"invalid parameters, initialization refused: {named}" in capsys.readouterr().out
+    with pytest.raises(FMICallException) as info:  # and nothing runs
+        c.fmu.doStep(0.0, T)
+    assert info.value.status == fmi2Error
 
 
 @pytest.mark.parametrize("name", ["x", "y", "theta", "wheel_speed_right", "wheel_speed_left"])
@@ -194,15 +214,11 @@ def test_non_finite_input_discards_the_step_with_estimates_unchanged(controller_
 
 
 def test_parameters_cannot_change_after_initialization(controller_factory, capsys) -> None:
-    """Refused and reported, nothing changed: a logged warning from pythonfmu's binary, fmi2Error
-    from a binary that checks the FMI state machine itself (issue 11's)."""
     c = controller_factory(logging=True)
-    try:
+    with pytest.raises(FMICallException) as info:
         c.fmu.setReal([c.vr["gains.k1"]], [5.0])
-    except FMICallException as error:
-        assert error.status == fmi2Error
-    else:
-        assert "cannot be set now" in capsys.readouterr().out
+    assert info.value.status == fmi2Error
+    assert "gains.k1" in capsys.readouterr().out
     assert c.fmu.getReal([c.vr["gains.k1"]]) == [next(p.start for p in PARAMETERS if p.name == "gains.k1")]
 
 

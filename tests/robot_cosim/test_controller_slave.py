@@ -49,22 +49,22 @@ CORRUPTIONS = {
 
 
 @pytest.mark.parametrize("corrupt", CORRUPTIONS.values(), ids=CORRUPTIONS.keys())
-def test_a_corrupt_state_is_reported_and_ignored(corrupt) -> None:
+def test_a_corrupt_state_is_refused_with_nothing_changed(corrupt) -> None:
     s, twin = slave(), slave()
     run(s, 0.0, 30)
     run(twin, 0.0, 30)
     good = s._get_fmu_state()
     before = s.get_real(list(OUTPUT_VRS))
-    s.log_queue.clear()
-    s._set_fmu_state(corrupt(good))
-    assert any("not a RobotController state" in m.msg for m in s.log_queue)
+    with pytest.raises(ValueError, match="not a RobotController state"):
+        s._set_fmu_state(corrupt(good))
     assert s.get_real(list(OUTPUT_VRS)) == before
     assert run(s, 0.03, 10) == run(twin, 0.03, 10)  # as if nothing happened
 
 
-def test_state_bytes_round_trip_and_garbage_is_none() -> None:
+def test_state_bytes_round_trip_and_garbage_is_refused() -> None:
     s = slave(**{"tau_max_Nm": math.inf})
     run(s, 0.0, 5)
     state = s._get_fmu_state()
     assert RobotController._fmu_state_from_bytes(RobotController._fmu_state_to_bytes(state)) == state
-    assert RobotController._fmu_state_from_bytes(b"\xff not json") is None
+    with pytest.raises(ValueError, match="not a RobotController state"):
+        RobotController._fmu_state_from_bytes(b"\xff not json")

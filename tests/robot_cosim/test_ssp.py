@@ -12,7 +12,7 @@ from lxml import etree
 
 from fmu_plant import interface as plant_interface
 from robot_cosim import controller_interface
-from robot_cosim.master import read_ssp
+from robot_cosim.master import check_parameters, read_ssp
 from robot_cosim.ssp import CONNECTIONS, SSD, controller_parameters, plant_parameters
 from robot_sim.scenario import scenario_preset
 
@@ -73,3 +73,23 @@ def test_parameter_sets_and_default_experiment_are_the_scenario(ssp_for, scenari
     assert controller["reference"] == "slow-circle"
     assert controller["control_period_s"] == scenario.control_period_s
     assert (system.start_time_s, system.stop_time_s, system.step_size_s) == (0.0, 12.5, scenario.control_period_s)
+
+
+@pytest.mark.parametrize(
+    ("component", "parameters", "message"),
+    [
+        ("controller", {"control_period_s": 0.0}, "controller: control_period_s = 0.0 is out of range"),
+        ("controller", {"gains.kk": 1.0}, "controller: unknown parameter(s) ['gains.kk']"),
+        ("plant", {"m": -1.0}, "plant: PlantParams.m_kg = -1.0"),
+        ("plant", {"mass": 1.0}, "plant: unknown parameter(s) ['mass']"),
+    ],
+)
+def test_a_master_refuses_parameters_the_fmus_would_refuse(ssp_for, scenario, component, parameters, message) -> None:
+    system = read_ssp(ssp_for(scenario))
+    comp = system.components[component]
+    bad = dataclasses.replace(
+        system, components={**system.components, component: dataclasses.replace(comp, parameters=comp.parameters | parameters)}
+    )
+    with pytest.raises(ValueError) as info:
+        check_parameters(bad)
+    assert message in str(info.value)
