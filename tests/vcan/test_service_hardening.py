@@ -2,7 +2,7 @@
 
 The service runs as its own process (``controller-service run``) against a scripted drive in this
 process that sends pose and encoder frames in real time and no DriveStatus at all. Rates are low
-(50 Hz) and bounds generous, because Python in the VM is about 18x slower; what is checked is
+(20 Hz) and bounds generous, because Python in the VM is about 18x slower; what is checked is
 which torque answered which feedback (from the service's own frame log: kernel receive times of
 the feedback, send times of the torques), never how fast anything ran.
 """
@@ -37,12 +37,13 @@ from controller_service.service.netlink import link_state
 
 BusFactory = Callable[..., can.BusABC]
 SCRIPT = str(Path(sys.executable).with_name("controller-service"))
-T = 0.02
-MAX_AGE_S = 0.5
+T = 0.05
+MAX_AGE_S = 1.0
+STALL_S = 4.0
 PROTOCOL = CanProtocol()
 TORQUE_ID = PROTOCOL.frame_id(TorqueCommand)
 ENCODER_ID = PROTOCOL.frame_id(EncoderFeedback)
-STEP_TIMEOUT_S = 120.0
+STEP_TIMEOUT_S = 300.0
 
 
 def service_toml(tmp_path: Path, channel: str, name: str = "service") -> Path:
@@ -57,7 +58,7 @@ period_s = {T}
 check_period = false   # real-time frames from a test process in a slow VM: jitter is not the subject
 reference = "slow-circle"
 [safety]
-feedback_timeout_s = 1.0
+feedback_timeout_s = 2.0
 max_feedback_age_s = {MAX_AGE_S}
 recovery_sets = 5
 [logging]
@@ -169,7 +170,7 @@ def answers_with_age(frame_log: Path) -> list[tuple[TorqueCommand, float]]:
 def test_a_stalled_service_never_answers_old_feedback_with_torque(
     tmp_path: Path, vcan_channel: str, open_bus: BusFactory, start_service
 ) -> None:
-    """SIGSTOP for 2 s with a drive that sends no status: the frames queued in the service's socket
+    """SIGSTOP for 4 s with a drive that sends no status: the frames queued in the service's socket
     carry their kernel receive times and are answered with zero; recovery needs fresh sets."""
     log = tmp_path / "frames.log"
     proc = start_service(service_toml(tmp_path, vcan_channel), "--frame-log", str(log))
@@ -179,7 +180,7 @@ def test_a_stalled_service_never_answers_old_feedback_with_torque(
     ) as drive:
         assert wait_for(lambda: sum(t != zero for t in drive.torques()) >= 20), "the service did not start running"
         os.kill(proc.pid, signal.SIGSTOP)
-        time.sleep(2.0)  # about 100 feedback sets queue up in the service's socket
+        time.sleep(STALL_S)  # about 80 feedback sets (160 frames) queue up in the service's socket
         os.kill(proc.pid, signal.SIGCONT)
         answered = len(drive.torques())
         assert wait_for(lambda: sum(t != zero for t in drive.torques()[answered:]) >= 20), "no recovery after the stall"
@@ -188,12 +189,12 @@ def test_a_stalled_service_never_answers_old_feedback_with_torque(
     assert proc.returncode == 0, err
     stamped = answers_with_age(log)
     old = [(t, age) for t, age in stamped if age > MAX_AGE_S]
-    assert len(old) >= 50, "the stall left no backlog: the test shows nothing"
+    assert len(old) >= 30, "the stall left no backlog: the test shows nothing"
     assert all(t == zero for t, _ in old), (
         f"{sum(t != zero for t, _ in old)} non-zero torques answered feedback older than {MAX_AGE_S} s"
     )
     stopped = {e["event"]: e for e in events(err)}["stopped"]
-    assert stopped["rx"]["stale"] >= 50
+    assert stopped["rx"]["stale"] >= 30
 
 
 def test_two_services_on_one_bus_latch_a_stop_of_their_own(
