@@ -16,6 +16,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import NamedTuple
 
+import fmpy
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2Warning
@@ -63,7 +64,11 @@ class FmuPlant:
             raise ValueError(f"{fmu_path} has no co-simulation interface")
         self._vr = {v.name: v for v in md.modelVariables}
         self._unzip = Path(tempfile.mkdtemp(prefix="robot-plant-"))
-        extract(str(fmu_path), str(self._unzip))
+        # What the FMU needs to run here: its model description, resources and this platform's binary.
+        binaries = f"binaries/{fmpy.platform}/"
+        extract(
+            str(fmu_path), str(self._unzip), include=lambda name: not name.startswith("binaries/") or name.startswith(binaries)
+        )
         self._fmu = FMU2Slave(
             guid=md.guid,
             unzipDirectory=str(self._unzip),
@@ -94,7 +99,7 @@ class FmuPlant:
         reals: dict[str, float] = {}
         integers: dict[str, int] = {}
         for var in VARIABLES:
-            if var.causality != "parameter":
+            if var.causality != "parameter" or var.field is None:
                 continue
             source = initial if var.field in PlantState.__dataclass_fields__ else params
             value = getattr(source, var.field)
@@ -127,7 +132,7 @@ class FmuPlant:
         if self._fmu is not None:
             self._fmu.terminate()
             self._fmu.freeInstance()
-            self._fmu = None  # type: ignore[assignment]
+            self._fmu = None
             shutil.rmtree(self._unzip, ignore_errors=True)
 
     def __enter__(self) -> FmuPlant:
