@@ -11,7 +11,7 @@ FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*.c fmu_plant/native/fm
 SSP := build/RobotClosedLoop.ssp
 SSP_INPUTS := $(wildcard controller_service/law/*.py controller_service/service/odometry.py robot_cosim/*.py robot_sim/scenario.py)
 
-.PHONY: setup fmu cosim demo test test-host test-vcan lint bench bench-vcan paper clean
+.PHONY: setup fmu cosim demo test test-host test-vcan lint bench bench-long bench-vcan paper clean
 
 $(VENV)/.installed: pyproject.toml tools/ensure-system-deps.sh
 	@tools/ensure-system-deps.sh "$(PYTHON)"
@@ -34,7 +34,7 @@ $(SSP): $(FMU) $(SSP_INPUTS) $(FMU_INPUTS) | $(VENV)/.installed
 cosim: $(SSP)
 
 demo: fmu
-	$(VENV)/bin/robot-hil run --preset paper-circle --bus virtual --clock lockstep --fmu $(FMU) --out $(OUT)/demo
+	$(VENV)/bin/robot-hil run --preset paper-circle --bus inprocess --clock lockstep --fmu $(FMU) --out $(OUT)/demo
 
 # Linters and layer contracts, then the host suite, then the vcan suite (natively where vcan0 exists,
 # else in a virtme-ng VM).
@@ -54,6 +54,10 @@ test-vcan: fmu
 
 bench: fmu cosim
 	$(PY) -m bench
+
+# Max RSS of a 1,000 s and a 10,000 s lockstep HIL run (flat memory; about 20 minutes).
+bench-long: fmu
+	$(PY) -m bench.bench_hil --long
 
 # The HIL's per-cycle cost over vcan against a bare python-can echo, where vcan0 is (natively or in the VM).
 bench-vcan: fmu
