@@ -7,8 +7,11 @@ OUT ?= out
 FMU := build/RobotPlant.fmu
 # What the FMU is built from: a change to any of these (and only these) rebuilds it.
 FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*.c fmu_plant/native/fmi2/*.h)
+# The controller FMU and the SSP package: the law, the service's odometry, the co-simulation package.
+SSP := build/RobotClosedLoop.ssp
+SSP_INPUTS := $(wildcard controller_service/law/*.py controller_service/service/odometry.py robot_cosim/*.py robot_sim/scenario.py)
 
-.PHONY: setup fmu demo test test-host test-vcan lint bench bench-vcan paper clean
+.PHONY: setup fmu cosim demo test test-host test-vcan lint bench bench-long bench-vcan paper clean
 
 $(VENV)/.installed: pyproject.toml tools/ensure-system-deps.sh
 	@tools/ensure-system-deps.sh "$(PYTHON)"
@@ -24,8 +27,14 @@ $(FMU): $(FMU_INPUTS) | $(VENV)/.installed
 
 fmu: $(FMU)
 
+# RobotController.fmu and RobotClosedLoop.ssp (paper circle) next to the plant FMU.
+$(SSP): $(FMU) $(SSP_INPUTS) $(FMU_INPUTS) | $(VENV)/.installed
+	$(VENV)/bin/robot-cosim build -o build --plant $(FMU)
+
+cosim: $(SSP)
+
 demo: fmu
-	$(VENV)/bin/robot-hil run --preset paper-circle --bus virtual --clock lockstep --fmu $(FMU) --out $(OUT)/demo
+	$(VENV)/bin/robot-hil run --preset paper-circle --bus inprocess --clock lockstep --fmu $(FMU) --out $(OUT)/demo
 
 # Linters and layer contracts, then the host suite, then the vcan suite (natively where vcan0 exists,
 # else in a virtme-ng VM).
@@ -37,14 +46,18 @@ lint: setup
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports --no-logo
 
-test-host: fmu
+test-host: fmu cosim
 	$(VENV)/bin/pytest -m "not vcan" -p no:cacheprovider
 
 test-vcan: fmu
 	tools/run-vcan-suite.sh
 
-bench: fmu
+bench: fmu cosim
 	$(PY) -m bench
+
+# Max RSS of a 1,000 s and a 10,000 s lockstep HIL run (flat memory; about 20 minutes).
+bench-long: fmu
+	$(PY) -m bench.bench_hil --long
 
 # The HIL's per-cycle cost over vcan against a bare python-can echo, where vcan0 is (natively or in the VM).
 bench-vcan: fmu

@@ -9,7 +9,9 @@ Each control cycle k the drive emulator
    long it listens being up to the clock (``robot_hil.clocks``);
 3. applies it the way a real drive would: zero torque when no valid command came within
    ``cmd_timeout_s`` (the watchdog; status FAULT with CMD_TIMEOUT), each wheel limited to
-   ``tau_max_Nm`` (TORQUE_LIMITED);
+   ``tau_max_Nm`` (TORQUE_LIMITED); torque frames from two senders (their alive counters
+   interleave: ``INTERLEAVED_LIMIT`` out-of-sequence frames within ``INTERLEAVED_WINDOW_CYCLES``)
+   latch zero torque with INTERLEAVED_COMMANDS, as a drive must not follow two controllers;
 4. steps the FMU from t_k to t_k + T.
 
 Optional measurement and wire effects, all seeded: encoder quantization (``encoder_cpr``
@@ -20,6 +22,7 @@ transport delay of ``delay_periods`` control periods on every frame it sends.
 
 from __future__ import annotations
 
+import json
 import math
 import random
 import threading
@@ -39,6 +42,7 @@ from can_protocol import (
     DriveFault,
     DriveState,
     DriveStatus,
+    E2EStatus,
     EncoderFeedback,
     Message,
     PoseMeasurement,
@@ -48,6 +52,13 @@ from controller_service.law.validation import ValidationError, check, check_real
 from fmu_plant.model import PlantParams, PlantState
 from robot_hil.clocks import Clock
 from robot_hil.fmu import FmuPlant, PlantOutputs
+from robot_sim.table import MemoryRowWriter, NpyRowWriter, NpyTable, RowTable, RowWriter, chunks
+
+INTERLEAVED_LIMIT = 3
+"""Out-of-sequence torque frames (good CRC, counter REPEATED or WRONGSEQUENCE) that mean two senders ..."""
+INTERLEAVED_WINDOW_CYCLES = 10
+"""... when they come within this many cycles (one source with loss or one duplicate does not reach it)."""
+_OUT_OF_SEQUENCE = frozenset({E2EStatus.REPEATED, E2EStatus.WRONGSEQUENCE})
 
 TRACE_COLUMNS: tuple[str, ...] = (
     "t_s",
@@ -115,9 +126,10 @@ class DriveConfig:
 
 @dataclass(frozen=True)
 class DriveTrace:
-    """What the drives saw and did, one row per cycle (columns: TRACE_COLUMNS)."""
+    """What the drives saw and did, one row per cycle (columns: TRACE_COLUMNS) in ``table``
+    (in memory, or the .npy file the run streamed its rows to)."""
 
-    rows: np.ndarray
+    table: RowTable
     frames_sent: Counter[str]
     frames_lost: Counter[str]
     frames_received: Counter[str]
@@ -125,39 +137,41 @@ class DriveTrace:
     wall_s: float
     overruns: int
 
+    def __len__(self) -> int:
+        """Cycles run."""
+        return len(self.table)
+
+    @property
+    def rows(self) -> np.ndarray:
+        """Every row, in memory (short runs and tests; long runs read ``table`` in chunks)."""
+        return self.table.read(0, len(self.table))
+
     def column(self, name: str) -> np.ndarray:
         return self.rows[:, TRACE_COLUMNS.index(name)]
 
     def save(self, path: Path) -> None:
-        """Write the trace as .npz (rows, columns and counters), for a parent process to read."""
-        np.savez(
-            path,
-            rows=self.rows,
-            columns=np.array(TRACE_COLUMNS),
-            counters=np.array(
-                [repr({k: dict(getattr(self, k)) for k in ("frames_sent", "frames_lost", "frames_received", "rejected")})]
-            ),
-            wall_s=self.wall_s,
-            overruns=self.overruns,
-        )
+        """Write the rows to ``path`` (.npy; unless they are streamed there already) and the counters
+        next to it (``path`` with suffix .json), for a parent process to read (``load``)."""
+        if not (isinstance(self.table, NpyTable) and self.table.path.resolve() == Path(path).resolve()):
+            writer = NpyRowWriter(path, TRACE_COLUMNS)
+            for _, rows in chunks(self.table):
+                writer.append_rows(rows)
+            writer.close()
+        counters = {k: dict(getattr(self, k)) for k in ("frames_sent", "frames_lost", "frames_received", "rejected")}
+        Path(path).with_suffix(".json").write_text(json.dumps({**counters, "wall_s": self.wall_s, "overruns": self.overruns}))
 
     @classmethod
     def load(cls, path: Path) -> DriveTrace:
-        import ast
-
-        with np.load(path) as z:
-            if tuple(z["columns"]) != TRACE_COLUMNS:
-                raise ValueError(f"{path}: columns {tuple(z['columns'])} differ from {TRACE_COLUMNS}")
-            counters = ast.literal_eval(str(z["counters"][0]))
-            return cls(
-                rows=z["rows"],
-                frames_sent=Counter(counters["frames_sent"]),
-                frames_lost=Counter(counters["frames_lost"]),
-                frames_received=Counter(counters["frames_received"]),
-                rejected=Counter(counters["rejected"]),
-                wall_s=float(z["wall_s"]),
-                overruns=int(z["overruns"]),
-            )
+        meta = json.loads(Path(path).with_suffix(".json").read_text())
+        return cls(
+            table=NpyTable(path, TRACE_COLUMNS),
+            frames_sent=Counter(meta["frames_sent"]),
+            frames_lost=Counter(meta["frames_lost"]),
+            frames_received=Counter(meta["frames_received"]),
+            rejected=Counter(meta["rejected"]),
+            wall_s=float(meta["wall_s"]),
+            overruns=int(meta["overruns"]),
+        )
 
 
 class DriveEmulator:
@@ -188,6 +202,10 @@ class DriveEmulator:
         self._t_cmd_s: float | None = None
         self._t_answer: float | None = None
         self._e2e_error = False
+        self._out_of_sequence: deque[int] = deque(maxlen=INTERLEAVED_LIMIT)
+        """Cycles of the latest out-of-sequence torque frames."""
+        self.interleaved = False
+        """Latched: torque frames from more than one sender were seen."""
         self._k = 0
         self._sent: Counter[str] = Counter()
         self._lost: Counter[str] = Counter()
@@ -247,6 +265,8 @@ class DriveEmulator:
         value = decoded.value
         if value is None:
             self._e2e_error = True
+            if decoded.message_type is TorqueCommand and decoded.status in _OUT_OF_SEQUENCE:
+                self._on_out_of_sequence()
             return False
         kind = type(value).__name__
         self._received[kind] += 1
@@ -260,6 +280,12 @@ class DriveEmulator:
         self._cmd = value
         self._t_cmd_s = self.clock.now_s(self._k, self.config.control_period_s)
         return True
+
+    def _on_out_of_sequence(self) -> None:
+        seen = self._out_of_sequence
+        seen.append(self._k)
+        if len(seen) == INTERLEAVED_LIMIT and self._k - seen[0] < INTERLEAVED_WINDOW_CYCLES:
+            self.interleaved = True
 
     # -- the drive ------------------------------------------------------------------------
     def _measure(self, out: PlantOutputs) -> tuple[float, float]:
@@ -287,6 +313,8 @@ class DriveEmulator:
         """Watchdog and torque limits: (tau_right, tau_left, state, fault_flags) for this step."""
         flags = DriveFault.E2E_ERROR if self._e2e_error else 0
         self._e2e_error = False
+        if self.interleaved:
+            return 0.0, 0.0, DriveState.FAULT, flags | DriveFault.INTERLEAVED_COMMANDS
         if self._t_cmd_s is None:
             return 0.0, 0.0, DriveState.READY, flags
         # The tolerance keeps k*T - j*T == timeout (lockstep time) from tripping on rounding.
@@ -324,14 +352,20 @@ class DriveEmulator:
         n_cycles: int,
         stop: threading.Event | None = None,
         on_cycle: Callable[[int], None] | None = None,
+        rows: RowWriter | None = None,
     ) -> DriveTrace:
-        """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace."""
+        """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace.
+
+        ``rows``: where the trace rows go (e.g. ``NpyRowWriter``, streamed to disk); default in memory."""
         cfg = self.config
         T = cfg.control_period_s
         status_every = max(1, round(cfg.status_period_s / T))
         clock = self.clock
         listen = self._listen
-        rows: list[tuple[float, ...]] = []
+        if rows is None:
+            rows = MemoryRowWriter(TRACE_COLUMNS)
+        elif rows.columns != TRACE_COLUMNS:
+            raise ValueError(f"rows columns {rows.columns} differ from the drive trace's {TRACE_COLUMNS}")
         status: tuple[int, int] | None = None
         clock.start()
         wall0 = time.perf_counter()
@@ -373,7 +407,7 @@ class DriveEmulator:
             wall = time.perf_counter() - wall0
             self._plant.close()
         return DriveTrace(
-            rows=np.array(rows, dtype=float).reshape(-1, len(TRACE_COLUMNS)),
+            table=rows.close(),
             frames_sent=self._sent,
             frames_lost=self._lost,
             frames_received=self._received,
