@@ -27,6 +27,7 @@ import math
 import queue
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
@@ -42,6 +43,7 @@ from robot_hil.config import RigConfig, service_config_dict
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator, DriveTrace
 from robot_hil.in_process import CONTROLLER_WAIT_S, private_channel, service_logger
 from robot_hil.processes import ProcessRig
+from robot_sim.table import MemoryRowWriter, RowTable
 
 SOAK_FILE = "soak.jsonl"
 LATCHED = ("SUPERVISOR", "NON_FINITE_OUTPUT")
@@ -116,6 +118,32 @@ def verdict(intervals: list[Interval], settle_s: float, threshold: float) -> dic
     }
 
 
+class WatchdogRows:
+    """A RowWriter for the drive's trace that keeps no row: it only counts the watchdog cycles
+    (CMD_TIMEOUT) since ``cycles`` was last cleared, so an hour's memory stays flat."""
+
+    columns = TRACE_COLUMNS
+
+    def __init__(self) -> None:
+        self.cycles = 0
+        self._rows = 0
+
+    def append(self, row: Sequence[float]) -> None:
+        self._rows += 1
+        if int(row[_FLAGS]) & DriveFault.CMD_TIMEOUT:
+            self.cycles += 1
+
+    @property
+    def buffered_rows(self) -> int:
+        return 0
+
+    def __len__(self) -> int:
+        return self._rows
+
+    def close(self) -> RowTable:
+        return MemoryRowWriter(TRACE_COLUMNS).close()
+
+
 class _Report:
     """Prints each interval and appends it to soak.jsonl."""
 
@@ -148,11 +176,7 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
     controller = sc.make_controller()
     loop = ControlLoop(config, service_bus, controller, sc.make_reference(), protocol=protocol, logger=service_logger())
     report = _Report(out_dir / SOAK_FILE, stream)
-    watchdog = [0]
-
-    def on_row(row: tuple[float, ...]) -> None:
-        if int(row[_FLAGS]) & DriveFault.CMD_TIMEOUT:
-            watchdog[0] += 1
+    watchdog = WatchdogRows()
 
     every = max(1, round(interval_s / T))
     wall0 = time.monotonic()
@@ -182,7 +206,7 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
                 posture_error_peak=sup.posture_error_peak,
                 posture_error=sup.posture_error,
                 saturation_share=saturated / updates if updates else 0.0,
-                watchdog_cycles=watchdog[0],
+                watchdog_cycles=watchdog.cycles,
                 overruns=clock.overruns - marks["overruns"],
                 transitions=loop.transition_count - marks["transitions"],
                 frozen_updates=loop.application.frozen_updates - marks["frozen"],
@@ -195,7 +219,7 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
             )
         )
         sup.posture_error_peak = 0.0
-        watchdog[0] = 0
+        watchdog.cycles = 0
         marks.update(
             updates=loop.updates,
             saturated=sup.saturated_updates,
@@ -211,7 +235,7 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
         reporter.start()
         service.start()
         drive.wait_for_controller(CONTROLLER_WAIT_S)
-        drive.run(cfg.n_cycles, on_cycle=on_cycle, on_row=on_row)
+        drive.run(cfg.n_cycles, on_cycle=on_cycle, rows=watchdog)
     finally:
         stop.set()
         service.join()

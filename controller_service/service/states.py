@@ -22,8 +22,17 @@ from dataclasses import dataclass
 from can_protocol.messages import ControllerState, StopReason
 
 # A non-finite law output or a supervisor stop means the law's states may be poisoned (recovery:
-# an operator restarts the service); OPERATOR is the shutdown.
-LATCHING_REASONS = frozenset({StopReason.NON_FINITE_OUTPUT, StopReason.SUPERVISOR, StopReason.OPERATOR})
+# an operator restarts the service); OPERATOR is the shutdown. Another controller on the bus, or a
+# frame log that must not fail, need an operator as well.
+LATCHING_REASONS = frozenset(
+    {
+        StopReason.NON_FINITE_OUTPUT,
+        StopReason.SUPERVISOR,
+        StopReason.OPERATOR,
+        StopReason.SECOND_CONTROLLER,
+        StopReason.FRAME_LOG,
+    }
+)
 
 
 @dataclass(frozen=True)

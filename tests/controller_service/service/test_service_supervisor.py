@@ -72,7 +72,7 @@ class Rig:
         self.clock = Clock()
         self.reference = make_reference("slow-circle", SMALL.plant.d_m)
         self.law = Recorder(make_controller("adaptive", self.config.controller))
-        self.loop = ControlLoop(self.config, self.bus, self.law, self.reference, clock=self.clock)
+        self.loop = ControlLoop(self.config, self.bus, self.law, self.reference, clock=self.clock, wall_clock=self.clock)
         self.sender = CanProtocol().sender()
         self.receiver = CanProtocol().receiver()
         self.t_plant = 0  # periods of plant time fed so far
@@ -87,12 +87,12 @@ class Rig:
             w_r = (s.v_mps + R_M * s.w_radps) / r_M if coast else 0.0
             w_l = (s.v_mps - R_M * s.w_radps) / r_M if coast else 0.0
             for value in (PoseMeasurement(s.x_m + offset_m, s.y_m, s.theta_rad), EncoderFeedback(w_r, w_l)):
-                self.loop.handle(self.sender.encode(value))
+                self.loop.handle(self.sender.encode(value, self.clock.t_s))
             self.t_plant += 1
             self.clock.t_s += T
 
     def status(self, state: int, flags: int = 0) -> None:
-        self.loop.handle(self.sender.encode(DriveStatus(state, flags)))
+        self.loop.handle(self.sender.encode(DriveStatus(state, flags), self.clock.t_s))
 
     def sent(self, kind: type) -> list[Any]:
         out = []
