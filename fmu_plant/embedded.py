@@ -225,5 +225,12 @@ def content_digest(entries: dict[str, bytes]) -> str:
 
 
 def zip_entry(name: str, data: bytes) -> tuple[zipfile.ZipInfo, bytes]:
-    """An FMU archive entry: fixed date, mode 0755 for binaries and 0644 for everything else."""
-    return _entry(name, 0o755 if name.startswith("binaries/") else 0o644), data
+    """An FMU archive entry: fixed date, mode 0755 for binaries and 0644 for everything else.
+
+    A zip inside the FMU (the standard library) is stored as it is: its entries are compressed
+    already, and an importer then extracts it by copying.
+    """
+    info = _entry(name, 0o755 if name.startswith("binaries/") else 0o644)
+    if name.endswith(".zip"):
+        info.compress_type = zipfile.ZIP_STORED
+    return info, data
