@@ -15,13 +15,11 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
-from robot_hil.drive_emulator import DriveConfig
+from robot_hil.drive_emulator import DEFAULT_CMD_TIMEOUT_S, DriveConfig
 from robot_sim.scenario import Scenario
 
 FROM_SCENARIO = frozenset({"control_period_s"})
 """DriveConfig fields that the scenario sets, never a flag."""
-CMD_TIMEOUT_PERIODS = 2.0
-"""The default command watchdog, in control periods: zero torque from the third period without a command."""
 POSE_RATE_HZ = 100.0
 """The default pose frame rate: the protocol's design (docs/can-protocol.md), odometry in between."""
 
@@ -48,7 +46,7 @@ class DriveOption:
 
 
 DRIVE_OPTIONS: tuple[DriveOption, ...] = (
-    DriveOption("cmd_timeout_s", f"command watchdog [s] (default: {CMD_TIMEOUT_PERIODS:g} control periods)"),
+    DriveOption("cmd_timeout_s", f"command watchdog [s] (default {DEFAULT_CMD_TIMEOUT_S:g}, as real drives set theirs)"),
     DriveOption("tau_max_Nm", "drive torque limit per wheel [N.m] (default inf: off)"),
     DriveOption(
         "pose_every_n_cycles",
@@ -74,15 +72,11 @@ def check_declared() -> None:
 
 
 def default_drive_config(scenario: Scenario, **overrides: Any) -> DriveConfig:
-    """Drive settings for ``scenario``: its control period, a watchdog of CMD_TIMEOUT_PERIODS periods,
-    a pose frame at POSE_RATE_HZ (every cycle at that rate or slower), DriveConfig's defaults
-    otherwise, then ``overrides`` (DriveConfig fields)."""
+    """Drive settings for ``scenario``: its control period, the real drives' watchdog
+    (``DEFAULT_CMD_TIMEOUT_S``, DriveConfig's default), a pose frame at POSE_RATE_HZ (every cycle at
+    that rate or slower), DriveConfig's defaults otherwise, then ``overrides`` (DriveConfig fields)."""
     T = scenario.control_period_s
-    defaults = {
-        "control_period_s": T,
-        "cmd_timeout_s": CMD_TIMEOUT_PERIODS * T,
-        "pose_every_n_cycles": max(1, round(1.0 / (POSE_RATE_HZ * T))),
-    }
+    defaults = {"control_period_s": T, "pose_every_n_cycles": max(1, round(1.0 / (POSE_RATE_HZ * T)))}
     return DriveConfig(**{**defaults, **overrides})
 
 

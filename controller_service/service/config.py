@@ -13,6 +13,7 @@ TOML (a FIFO would block the start, ``/dev/zero`` would be read until memory run
 
 from __future__ import annotations
 
+import math
 import os
 import stat
 import tomllib
@@ -26,7 +27,7 @@ from typing import Any, ClassVar, Literal
 from can_protocol import CanProtocol, FrameReceiver, ProtocolError
 from can_protocol.e2e import MAX_DELTA_COUNTER_LIMIT
 from controller_service.law import CONFIG_TYPES, controller_config
-from controller_service.law.params import AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
+from controller_service.law.params import PROJECTION_OFF, AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
 from controller_service.law.reference import REFERENCE_PRESETS
 from controller_service.law.validation import (
     ValidationError,
@@ -161,6 +162,9 @@ class ControlConfig(_Section):
     law updates since the first RUNNING update (paused in SAFE_STOP, resumed on recovery).
     The reference preset is placed with M_r(0) at (reference_x0_m, reference_y0_m) heading
     reference_theta0_rad, for a reference robot of mass-center offset reference_d_m (see (7)).
+    After a SAFE_STOP the reference resumes (``resume_reference``) at the sample nearest the
+    robot's posture among those the stop spanned ("nearest", see ``service.resume``) or at the
+    sample after the last update ("pause").
     Feedback frames spaced by more than ``(1 + period_tolerance) T`` or less than
     ``(1 - period_tolerance) T`` count as period violations when ``check_period`` is set (turn it
     off for lockstep simulation, where frames come as fast as the simulator runs).
@@ -177,6 +181,7 @@ class ControlConfig(_Section):
     reference_y0_m: float = 0.0
     reference_theta0_rad: float = 0.0
     heartbeat_period_s: float = 0.1
+    resume_reference: Literal["nearest", "pause"] = "nearest"
 
     def _check(self) -> None:
         _in_range("period_s", self.period_s, 0.0, 1.0, lo_open=True)
@@ -239,6 +244,33 @@ class SafetyConfig(_Section):
 
 
 @dataclass(frozen=True)
+class SupervisorConfig(_Section):
+    """The adaptation supervisor (``controller_service.service.supervisor``; docs/adaptation.md):
+    when it latches a SUPERVISOR stop (recovery: an operator restarts the service), and whether the
+    adaptation freezes while the drive reports that it does not apply the commanded torque."""
+
+    NAME: ClassVar[str] = "supervisor"
+    enabled: bool = True
+    freeze_on_drive_status: bool = True
+    saturation_window_s: float = 1.0
+    max_saturated_share: float = 0.5
+    bounds_hold_s: float = 5.0
+    error_window_s: float = 1.0
+    growth_windows: int = 5
+    growth_floor: float = 0.05
+    max_posture_error: float = math.inf
+
+    def _check(self) -> None:
+        _in_range("saturation_window_s", self.saturation_window_s, 0.0, 3600.0, lo_open=True)
+        _in_range("max_saturated_share", self.max_saturated_share, 0.0, 1.0)
+        _in_range("bounds_hold_s", self.bounds_hold_s, 0.0, 3600.0, lo_open=True)
+        _in_range("error_window_s", self.error_window_s, 0.0, 3600.0, lo_open=True)
+        _in_range("growth_windows", self.growth_windows, 2, 1000)
+        _in_range("growth_floor", self.growth_floor, 0.0, 1e6)
+        check_real("max_posture_error", self.max_posture_error, 0.0, lo_open=True, allow_inf=True)
+
+
+@dataclass(frozen=True)
 class LoggingConfig(_Section):
     """Log format and level, status-line interval (0 = off), optional log of every frame."""
 
@@ -275,19 +307,34 @@ class ServiceConfig:
     pose: PoseConfig = field(default_factory=PoseConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
 
     SECTIONS: ClassVar[dict[str, type[_Section]]] = {
-        s.NAME: s for s in (BusConfig, ProtocolConfig, ControlConfig, PoseConfig, SafetyConfig, LoggingConfig)
+        s.NAME: s for s in (BusConfig, ProtocolConfig, ControlConfig, PoseConfig, SafetyConfig, LoggingConfig, SupervisorConfig)
     }
 
     def __post_init__(self) -> None:
         check_choice("controller.kind", self.controller_kind, CONFIG_TYPES)
         expected = CONFIG_TYPES[self.controller_kind]
         check("controller", self.controller, isinstance(self.controller, expected), f"a {expected.__name__}")
+        law = self.law
+        check(
+            "controller.projection",
+            PROJECTION_OFF,
+            law is None or law.projection is not None,
+            "bounds of the estimates: the service never adapts unbounded (docs/adaptation.md)",
+        )
         period_s = self.control.period_s
         for key in ("feedback_timeout_s", "max_feedback_age_s"):
             value = getattr(self.safety, key)
             check(f"safety.{key}", value, value >= period_s, f">= control.period_s = {period_s}")
+
+    @property
+    def law(self) -> AdaptiveConfig | None:
+        """The adaptive law's config (its own, or the one of the known-offset law); None for Fierro-Lewis."""
+        if isinstance(self.controller, KnownOffsetConfig):
+            return self.controller.law
+        return self.controller if isinstance(self.controller, AdaptiveConfig) else None
 
     @property
     def geometry(self) -> RobotGeometry:
