@@ -71,17 +71,26 @@ class FmuPlant:
             instanceName="drive",
         )
         self._fmu.instantiate()
-        self._fmu.setupExperiment(startTime=0.0)
-        self._fmu.enterInitializationMode()
-        self._apply_start_values(params, PlantState() if initial is None else initial)
-        self._fmu.exitInitializationMode()
-        self.t_s = 0.0
+        self._initialize(params, initial)
         self._in_vr = (c_uint * 2)(*self._refs(("tau_right", "tau_left")))
         self._in_val = (c_double * 2)()
         self._out_vr = (c_uint * len(_OUTPUT_NAMES))(*self._refs(_OUTPUT_NAMES))
         self._out_val = (c_double * len(_OUTPUT_NAMES))()
         dll = self._fmu.dll  # its functions carry the argtypes fmpy set when it loaded them
         self._set_real, self._do_step, self._get_real = dll.fmi2SetReal, dll.fmi2DoStep, dll.fmi2GetReal
+
+    def _initialize(self, params: PlantParams, initial: PlantState | None) -> None:
+        self._fmu.setupExperiment(startTime=0.0)
+        self._fmu.enterInitializationMode()
+        self._apply_start_values(params, PlantState() if initial is None else initial)
+        self._fmu.exitInitializationMode()
+        self.t_s = 0.0
+
+    def reset(self, params: PlantParams, initial: PlantState | None = None) -> None:
+        """Back to t = 0 with new parameters and initial state (fmi2Reset, then initialisation again):
+        one instance serves many runs without unpacking and loading the FMU again."""
+        self._fmu.reset()
+        self._initialize(params, initial)
 
     def _refs(self, names: tuple[str, ...]) -> list[int]:
         missing = [n for n in names if n not in self._vr]

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import chain
+from typing import Protocol
 
 import numpy as np
 
@@ -99,11 +100,35 @@ class Trace:
         )
 
 
+class PlantPose(Protocol):
+    """What the loop reads of a plant's state: the pose of M [m, m, rad] and V = (v, w) [m/s, rad/s]."""
+
+    @property
+    def x_m(self) -> float: ...
+    @property
+    def y_m(self) -> float: ...
+    @property
+    def theta_rad(self) -> float: ...
+    @property
+    def v_mps(self) -> float: ...
+    @property
+    def w_radps(self) -> float: ...
+
+
+class Plant(Protocol):
+    """A plant the loop can drive: ``fmu_plant.model.RobotModel``, or the plant FMU behind an adapter."""
+
+    @property
+    def state(self) -> PlantPose: ...
+    def do_step(self, dt_s: float, tau_right_Nm: float, tau_left_Nm: float) -> PlantPose: ...
+
+
 def simulate(
     scenario: Scenario,
     *,
     measure: Callable[[Measurement], Measurement] | None = None,
     actuate: Callable[[float, float], tuple[float, float]] | None = None,
+    plant: Plant | None = None,
 ) -> Trace:
     """Run ``scenario`` from t = 0 to ``duration_s``; rows at t_k = k T for k = 0 .. round(duration / T).
 
@@ -111,12 +136,14 @@ def simulate(
     quantization of the CAN frames; the trace records what the law saw. ``actuate`` maps the
     law's torques (tau_right, tau_left) [N.m] to those applied to the plant, e.g. the torque
     frame's quantization; the trace records the law's. None (the default) is the identity.
-    The last row's torque is computed but not applied. Raises ValueError if the plant or the law
-    reports a non-finite value.
+    The last row's torque is computed but not applied. ``plant`` (default: the in-process
+    ``RobotModel`` of the scenario's plant and initial state) must already hold that plant and state,
+    e.g. the plant FMU. Raises ValueError if the plant or the law reports a non-finite value.
     """
     dt = scenario.control_period_s
     steps = round(scenario.duration_s / dt)
-    plant = RobotModel(scenario.plant, scenario.initial_state)
+    if plant is None:
+        plant = RobotModel(scenario.plant, scenario.initial_state)
     reference = scenario.make_reference()
     controller = scenario.make_controller()
     times: list[float] = []

@@ -1,0 +1,1 @@
+"""Robustness sweeps and gain tuning over many plants, on Dask."""
