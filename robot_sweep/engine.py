@@ -88,7 +88,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         raise SpecError("--workers", n, "an integer >= 1")
     with (
         LocalCluster(  # type: ignore[no-untyped-call]
-            n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+            n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0"
         ) as cluster,
         Client(cluster) as client,  # type: ignore[no-untyped-call]
     ):
