@@ -21,6 +21,7 @@ from typing import Any
 
 import can
 
+from controller_service.law.presets import CONTROLLER_PRESETS, controller_preset
 from robot_hil.clocks import make_clock
 from robot_hil.drive_emulator import DriveConfig, DriveEmulator
 from robot_hil.rig import (
@@ -94,7 +95,7 @@ def _set_path(doc: dict[str, Any], dotted: str, value: Any, what: str) -> None:
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    """The preset with the duration, rate, plant, initial-state and controller overrides applied
+    """The preset with the duration, rate, plant, initial-state, controller-preset and controller overrides applied
     (through ``Scenario.to_dict``/``from_dict``, so every value is validated as in a scenario file)."""
     data = scenario_preset(args.preset, args.controller).to_dict()
     if args.duration_s is not None:
@@ -105,6 +106,11 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         data["control_period_s"] = 1.0 / args.control_rate_hz
     data["plant"].update(args.plant or ())
     data["initial_state"].update(args.initial or ())
+    if args.controller_preset is not None:
+        if args.controller != "adaptive":
+            raise ValueError(f"--controller-preset needs --controller adaptive (got {args.controller!r})")
+        geometry = data["controller_config"]["geometry"]  # the preset's gains on this scenario's robot
+        data["controller_config"] = {**controller_preset(args.controller_preset).to_dict(), "geometry": geometry}
     for key, value in args.controller_param or ():
         _set_path(data["controller_config"], key, value, "--controller-param")
     return Scenario.from_dict(data)
@@ -166,6 +172,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = run.add_argument_group("scenario")
     s.add_argument("--preset", choices=sorted(SCENARIO_PRESETS), default="paper-circle")
     s.add_argument("--controller", choices=("adaptive", "known-offset", "fierro-lewis"), default="adaptive")
+    s.add_argument(
+        "--controller-preset",
+        choices=sorted(CONTROLLER_PRESETS),
+        help="the adaptive law's gains from a named preset (controller_service.law.presets); --controller-param applies on top",
+    )
     s.add_argument("--duration-s", type=float, help="simulated time [s] (default: the preset's)")
     s.add_argument("--control-rate-hz", type=float, help="control rate [Hz] (default: the preset's, 1000)")
     s.add_argument(

@@ -29,6 +29,7 @@ import numpy as np
 
 from controller_service.law import AdaptiveConfig, AdaptiveGains, KnownOffsetConfig, RobotGeometry
 from controller_service.law.params import IDENTITY3, DHatLaw
+from controller_service.law.presets import CONTROLLER_PRESETS, controller_preset
 from fmu_plant.model import PlantParams, PlantState
 from robot_sim.metrics import PAPER_THRESHOLD, posture_error_norm, tracking_metrics, velocity_error_norm
 from robot_sim.plots import plot_trajectory
@@ -57,6 +58,10 @@ class Reading:
 
     ``phi_hat0``: phi_hat(0) is the printed (0.8, 1.5, 0.3), the true (m, I, m d^2), or zero.
     ``gamma``: Gamma is the identity, or diag(0.8, 1.5, 0.3) (the printed values).
+    ``controller_preset``: "paper" (the printed gains k1 = 2, k2 = 0.5, k3 = 2, k4 = 0.5, a = 1) or
+    another ``controller_service.law.presets`` name, whose gains, Gamma, robust term and projection
+    replace the printed ones (``gamma`` is then ignored, and phi_hat(0) is clipped into the
+    preset's projection box, if any).
     ``reference_start``: the pose of the reference's mass center at t = 0 is the origin with
     heading 0 ("origin"; the robot's printed posture is then its offset), the robot's own pose
     ("robot": zero initial posture error), the pose that makes the paper's errors (8) equal the
@@ -69,10 +74,12 @@ class Reading:
     reference_start: ReferenceStart = "origin"
     d_hat0_m: float = 0.2
     d_hat_law: DHatLaw = "derived"
+    controller_preset: str = "paper"
 
     def label(self) -> str:
+        gains = "" if self.controller_preset == "paper" else f"gains={self.controller_preset} preset, "
         return (
-            f"phi_hat(0)={self.phi_hat0}, Gamma={self.gamma}, reference start={self.reference_start}, "
+            f"{gains}phi_hat(0)={self.phi_hat0}, Gamma={self.gamma}, reference start={self.reference_start}, "
             f"d_hat(0)={self.d_hat0_m:g}, (29) {self.d_hat_law}"
         )
 
@@ -105,6 +112,18 @@ def reading_law(reading: Reading, plant: PlantParams) -> AdaptiveConfig:
     phi_true = (plant.m_kg, plant.I_kgm2, plant.m_kg * plant.d_m**2)
     phi_hat0 = {"printed": PRINTED_PHI, "true": phi_true, "zero": (0.0, 0.0, 0.0)}[reading.phi_hat0]
     gamma = IDENTITY3 if reading.gamma == "identity" else PRINTED_PHI
+    if reading.controller_preset != "paper":
+        preset = controller_preset(reading.controller_preset)
+        box = preset.projection
+        if box is not None:
+            phi_hat0 = tuple(min(max(x, lo), hi) for x, lo, hi in zip(phi_hat0, box.phi_min, box.phi_max))  # type: ignore[assignment]
+        return replace(
+            preset,
+            geometry=RobotGeometry(r_m=plant.r_m, R_m=plant.R_m),
+            d_hat0_m=reading.d_hat0_m,
+            phi_hat0=phi_hat0,
+            d_hat_law=reading.d_hat_law,
+        )
     return AdaptiveConfig(
         geometry=RobotGeometry(r_m=plant.r_m, R_m=plant.R_m),
         gains=AdaptiveGains(k1=2.0, k2=0.5, k3=2.0, k4=0.5, a=1.0, gamma=gamma),
@@ -332,6 +351,7 @@ def _run(args: argparse.Namespace) -> int:
         reference_start=args.reference_start,
         d_hat0_m=args.d_hat0,
         d_hat_law=args.d_hat_law,
+        controller_preset=args.controller_preset,
     )
     report = reproduce(Path(args.out), reading, args.period_s, args.duration_s, sweep=not args.no_sweep)
     print(f"reading: {reading.label()}")
@@ -397,6 +417,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         choices=["derived", "printed"],
         default=DEFAULT_READING.d_hat_law,
         help="(29) as derived (notes item 1) or as printed",
+    )
+    p.add_argument(
+        "--controller-preset",
+        choices=sorted(CONTROLLER_PRESETS),
+        default=DEFAULT_READING.controller_preset,
+        help="gains of both controllers: 'paper' (the printed ones) or a named preset, e.g. 'tuned'",
     )
     p.add_argument("--no-sweep", action="store_true", help="skip the sweep over the readings")
     p.set_defaults(func=_run)

@@ -77,18 +77,17 @@ def draw_samples(spec: SweepSpec, n: int | None = None, seed: int | None = None)
 
 def _set_path(doc: Any, path: str, value: float, key: str) -> None:
     """Set ``doc[a][b]...`` for the dotted ``path`` (numbers index lists); the path must exist."""
-    *parents, leaf = path.split(".")
+    parts = path.split(".")
     node = doc
-    for part in [*parents, leaf]:
+    for depth, part in enumerate(parts):
         ok = (isinstance(node, dict) and part in node) or (isinstance(node, list) and part.isdigit() and int(part) < len(node))
         if not ok:
             raise ValueError(f"{key} = {path!r}: {part!r} is unknown here")
-        if part is not leaf:
-            node = node[int(part)] if isinstance(node, list) else node[part]
-    if isinstance(node, list):
-        node[int(leaf)] = value
-    else:
-        node[leaf] = value
+        index: Any = int(part) if isinstance(node, list) else part
+        if depth == len(parts) - 1:
+            node[index] = value
+        else:
+            node = node[index]
 
 
 def _merge(base: dict[str, Any], overrides: Any, key: str) -> None:

@@ -22,6 +22,7 @@ from can_protocol import CanProtocol, FrameReceiver, ProtocolError
 from can_protocol.e2e import MAX_DELTA_COUNTER_LIMIT
 from controller_service.law import CONFIG_TYPES, controller_config
 from controller_service.law.params import AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
+from controller_service.law.presets import CONTROLLER_PRESETS
 from controller_service.law.reference import REFERENCE_PRESETS
 
 FRAME_LOG_SUFFIXES = (".log", ".asc", ".blf")
@@ -281,6 +282,22 @@ def _law_error(table: Mapping[str, Any], error: Exception) -> ConfigError:
     return ConfigError(path or "controller", value, message)
 
 
+def _merged(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in overrides.items():
+        out[key] = _merged(out[key], value) if isinstance(value, Mapping) and isinstance(out.get(key), Mapping) else value
+    return out
+
+
+def _preset_table(name: object, kind: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``[controller] preset = NAME``: the named preset's config, with the table's other keys on top."""
+    if kind != "adaptive":
+        raise ConfigError("controller.preset", name, "only with kind = 'adaptive' (the presets configure the proposed law)")
+    if name not in CONTROLLER_PRESETS:
+        raise ConfigError("controller.preset", name, "one of " + ", ".join(sorted(CONTROLLER_PRESETS)))
+    return _merged(CONTROLLER_PRESETS[str(name)].to_dict(), overrides)
+
+
 def _lookup(table: Mapping[str, Any], path: str) -> Any:
     value: Any = table
     for part in path.split(".")[1:]:
@@ -338,10 +355,12 @@ class ServiceConfig:
         table = data.get("controller", {})
         if not isinstance(table, Mapping):
             raise ConfigError("controller", table, "a table")
-        law_table = {k: v for k, v in table.items() if k != "kind"}
+        law_table = {k: v for k, v in table.items() if k not in ("kind", "preset")}
         kind = table.get("kind", "adaptive")
         if kind not in CONFIG_TYPES:
             raise ConfigError("controller.kind", kind, "one of " + ", ".join(CONFIG_TYPES))
+        if "preset" in table:
+            law_table = _preset_table(table["preset"], kind, law_table)
         try:
             law_config = controller_config(kind, law_table)
         except (ValueError, TypeError) as error:
