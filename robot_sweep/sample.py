@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import tempfile
 import threading
 import time
 import warnings
@@ -170,6 +171,17 @@ def _fmu_plant(path: str, params: PlantParams, initial: PlantState) -> Any:
     return fmu
 
 
+def _hil_trace(spec: SweepSpec, scenario: Scenario) -> Trace:
+    """The law's trace of a HIL run: the plant FMU as the drives, the service over CAN frames (their
+    quantization included) on a private virtual bus, lockstep at the scenario's rate."""
+    from robot_hil.rig import RigConfig, default_drive_config, run_virtual
+
+    cfg = RigConfig(scenario=scenario, fmu_path=Path(spec.fmu), drive=default_drive_config(scenario))
+    with _FMU_LOCK, tempfile.TemporaryDirectory(prefix="robot-sweep-hil-") as tmp:
+        trace: Trace = run_virtual(cfg, Path(tmp)).controller
+        return trace
+
+
 def _closed_loop(spec: SweepSpec, scenario: Scenario, sensor: SensorModel, link: LinkModel, seed: int) -> Trace:
     rng = np.random.default_rng(seed)
     measure = None
@@ -193,6 +205,8 @@ def _closed_loop(spec: SweepSpec, scenario: Scenario, sensor: SensorModel, link:
 
     if spec.backend == "inprocess":
         return simulate(scenario, measure=measure, actuate=actuate)
+    if spec.backend == "hil":
+        return _hil_trace(spec, scenario)
     with _FMU_LOCK:
         fmu = _fmu_plant(spec.fmu, scenario.plant, scenario.initial_state)
         return simulate(scenario, measure=measure, actuate=actuate, plant=_FmuAdapter(fmu))

@@ -3,7 +3,9 @@
 Sections (every key documented in ``examples/sweep-small.toml`` and docs/sweep.md):
 
 * ``[sweep]``: ``name``, ``samples``, ``seed``, ``sampling`` ("random", "lhs", "sobol"),
-  ``backend`` ("inprocess" or "fmu") and ``fmu`` (the plant FMU for the "fmu" backend);
+  ``backend`` ("inprocess": robot_sim's plant model; "fmu": the plant FMU through fmpy; "hil": the
+  HIL rig, the plant FMU as the drives and the controller service over CAN frames on a private
+  virtual bus, lockstep) and ``fmu`` (the plant FMU of the "fmu" and "hil" backends);
 * ``[scenario]``: ``preset`` (a ``robot_sim`` scenario preset), ``duration_s``, ``control_period_s``;
 * ``[controller]``: ``preset`` (a controller preset) and overrides of the law's config fields
   (nested tables, e.g. ``[controller.gains] k1 = 3``);
@@ -37,9 +39,9 @@ from fmu_plant.model import PlantParams, PlantState
 from robot_sim.scenario import SCENARIO_PRESETS
 
 Sampling = Literal["random", "lhs", "sobol"]
-Backend = Literal["inprocess", "fmu"]
+Backend = Literal["inprocess", "fmu", "hil"]
 SAMPLINGS: tuple[str, ...] = ("random", "lhs", "sobol")
-BACKENDS: tuple[str, ...] = ("inprocess", "fmu")
+BACKENDS: tuple[str, ...] = ("inprocess", "fmu", "hil")
 DISTRIBUTIONS: tuple[str, ...] = ("uniform", "normal", "choice", "fixed")
 MAX_SAMPLES = 10_000_000
 
@@ -305,6 +307,10 @@ class SweepSpec:
         if not isinstance(fmu, str):
             raise SpecError("sweep.fmu", fmu, "a path (string)")
         params = _table("parameters", data.get("parameters", {}))
+        if sweep.get("backend") == "hil":
+            for target in params:
+                if str(target).startswith(("sensor.", "link.")):
+                    raise SpecError(f"parameters.{target}", params[target], "not with backend 'hil' (the drive models its own)")
         spec = cls(
             name=name,
             samples=_integer("sweep.samples", sweep.get("samples", 40), 1, MAX_SAMPLES),
