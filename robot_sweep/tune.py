@@ -11,6 +11,8 @@ The optimizer is scipy's differential evolution (``scipy.optimize.differential_e
 * scipy is already the sweep's dependency (Latin hypercube and Sobol sampling), so nothing is added.
   (Optuna's TPE would do too, but is one more dependency and is sequential-first.)
 
+The best candidate is rounded to 3 significant digits and scored again: that is what is written.
+
 Score of a candidate (lower is better): the ``tune.quantile`` of the settling times over the
 plants (a plant that fails or never settles counts as twice the duration), plus penalties for the
 constraints: 10 x the worst relative excess of the peak wheel torque over ``criteria.tau_bound_Nm``
@@ -139,7 +141,15 @@ def tune(spec: SweepSpec, client: Any, progress: bool = True) -> Candidate:
         callback=report,
         x0=start,
     )
-    return evaluate(spec, plants, _to_values(spec, result.x))
+    return evaluate(spec, plants, rounded(spec, _to_values(spec, result.x)))
+
+
+def rounded(spec: SweepSpec, values: tuple[tuple[str, float], ...], digits: int = 3) -> tuple[tuple[str, float], ...]:
+    """The gains to ``digits`` significant digits (kept within their bounds): what a preset ships."""
+    assert spec.tune is not None
+    return tuple(
+        (path, min(max(float(f"{v:.{digits}g}"), low), high)) for (path, v), (_, low, high) in zip(values, spec.tune.bounds)
+    )
 
 
 def tuned_config(spec: SweepSpec, candidate: Candidate) -> AdaptiveConfig:

@@ -17,9 +17,17 @@ from controller_service.law.params import AdaptiveConfig, AdaptiveGains, Project
 
 CONTROLLER_PRESETS: dict[str, AdaptiveConfig] = {
     "paper": AdaptiveConfig(),
+    # `robot-sweep tune examples/tune-paper.toml --out docs/sweep` (docs/sweep/tuned.toml, its score).
     "tuned": AdaptiveConfig(
-        gains=AdaptiveGains(k1=5.0, k2=5.0, k3=20.0, k4=5.0, a=1.0),
-        robust=RobustTerm(N_force_N=5.0, N_moment_Nm=2.0, boundary_layer_v_mps=0.01, boundary_layer_w_radps=0.01),
+        gains=AdaptiveGains(
+            k1=5.14,
+            k2=4.09,
+            k3=27.9,
+            k4=31.1,
+            a=2.32,
+            gamma=((0.228, 0.0, 0.0), (0.0, 6.98, 0.0), (0.0, 0.0, 0.119)),
+        ),
+        robust=RobustTerm(N_force_N=18.2, N_moment_Nm=0.175, boundary_layer_v_mps=0.0219, boundary_layer_w_radps=0.115),
         projection=Projection(),
     ),
 }
