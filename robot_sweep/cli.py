@@ -57,38 +57,19 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    import tomli_w
-
     from robot_sweep.engine import dask_client
     from robot_sweep.spec import SweepSpec
-    from robot_sweep.tune import tune, tuned_config
+    from robot_sweep.tune import tune, write_preset
 
     spec = SweepSpec.from_toml(args.spec)
     with dask_client(args.scheduler, args.workers) as client:
         best = tune(spec, client, progress=args.progress)
-    config = tuned_config(spec, best)
-    args.out.mkdir(parents=True, exist_ok=True)
-    doc = {
-        "name": args.name,
-        "spec": str(args.spec),
-        "spec_digest": spec.digest,
-        "score": {
-            "score": best.score,
-            "settling_quantile_s": best.settling_quantile_s,
-            "quantile": spec.tune.quantile if spec.tune else 1.0,
-            "worst_peak_tau_Nm": best.worst_peak_tau_Nm,
-            "converged": best.converged,
-            "plants": best.plants,
-        },
-        "gains": dict(best.values),
-        "config": config.to_dict(),
-    }
-    path = args.out / f"{args.name}.toml"
-    path.write_text(tomli_w.dumps(doc))
+    path = write_preset(spec, best, args.name, args.out, source=str(args.spec))
+    quantile = spec.tune.quantile if spec.tune else 1.0
     print(f"tuned preset {args.name!r} -> {path}")
     print(f"  gains: {json.dumps(dict(best.values))}")
     print(
-        f"  on {best.plants} plants: settling q{spec.tune.quantile if spec.tune else 1:g} = {best.settling_quantile_s:.3g} s, "
+        f"  on {best.plants} plants: settling q{quantile:g} = {best.settling_quantile_s:.3g} s, "
         f"converged {best.converged}/{best.plants}, worst peak torque {best.worst_peak_tau_Nm:.3g} N.m, score {best.score:.4g}"
     )
     return EXIT_OK

@@ -26,6 +26,7 @@ import math
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -158,3 +159,28 @@ def tuned_config(spec: SweepSpec, candidate: Candidate) -> AdaptiveConfig:
     config = controller_config("adaptive", scenario.controller_config)
     assert isinstance(config, AdaptiveConfig)
     return config
+
+
+def write_preset(spec: SweepSpec, best: Candidate, name: str, out_dir: Path, source: str) -> Path:
+    """``out_dir/<name>.toml``: the preset's full config with its score, gains and the spec it came from."""
+    import tomli_w
+
+    doc = {
+        "name": name,
+        "spec": source,
+        "spec_digest": spec.digest,
+        "score": {
+            "score": best.score,
+            "settling_quantile_s": best.settling_quantile_s,
+            "quantile": spec.tune.quantile if spec.tune else 1.0,
+            "worst_peak_tau_Nm": best.worst_peak_tau_Nm,
+            "converged": best.converged,
+            "plants": best.plants,
+        },
+        "gains": dict(best.values),
+        "config": tuned_config(spec, best).to_dict(),
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{name}.toml"
+    path.write_text(tomli_w.dumps(doc))
+    return path

@@ -13,12 +13,14 @@ from controller_service.law import AdaptiveConfig
 from controller_service.law.presets import CONTROLLER_PRESETS
 from robot_sweep.sample import draw_samples
 from robot_sweep.spec import SweepSpec
-from robot_sweep.tune import evaluate, tune, tuned_config
+from robot_sweep.tune import evaluate, tune, tuned_config, write_preset
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_the_search_beats_its_start_and_respects_the_torque_bound(client: Any, make_doc: Callable[..., dict[str, Any]]) -> None:
+def test_the_search_beats_its_start_and_writes_a_preset(
+    client: Any, make_doc: Callable[..., dict[str, Any]], tmp_path: Path
+) -> None:
     doc = make_doc()
     doc["controller"] = {"preset": "tuned", "gains": {"k1": 1.0, "k2": 1.0}}  # a slow start
     doc["scenario"]["duration_s"] = 3.0
@@ -40,6 +42,9 @@ def test_the_search_beats_its_start_and_respects_the_torque_bound(client: Any, m
     config = tuned_config(spec, best)
     assert config.gains.k1 == pytest.approx(dict(best.values)["gains.k1"])
     assert config.gains.k3 == CONTROLLER_PRESETS["tuned"].gains.k3  # untouched gains stay
+    written = tomllib.loads(write_preset(spec, best, "mine", tmp_path, source="spec.toml").read_text())
+    assert written["name"] == "mine" and written["score"]["score"] == best.score
+    assert AdaptiveConfig.from_dict(written["config"]) == config
 
 
 def test_the_shipped_tuned_preset_is_the_one_the_tuner_wrote() -> None:
