@@ -23,11 +23,12 @@ import numpy as np
 
 from controller_service.law import Measurement
 from controller_service.law.presets import controller_preset
+from controller_service.law.validation import ValidationError
 from fmu_plant.model import PlantParams, PlantState
 from robot_sim.metrics import tracking_metrics
 from robot_sim.scenario import Scenario, scenario_preset
 from robot_sim.simulation import PlantPose, Trace, simulate
-from robot_sweep.spec import LinkModel, SensorModel, SweepSpec
+from robot_sweep.spec import LinkModel, SensorModel, SpecError, SweepSpec
 
 STATUS_OK, STATUS_ERROR, STATUS_DIVERGED = "ok", "error", "diverged"
 
@@ -130,12 +131,13 @@ def scenario_for(spec: SweepSpec, values: tuple[tuple[str, float], ...], seed: i
 
 
 def nominal_scenario(spec: SweepSpec) -> Scenario:
-    """The scenario with every uncertain quantity at its first draw's kind of value (validates the spec's
-    scenario and controller sections; raises SpecError naming ``controller`` for a bad override)."""
-    from robot_sweep.spec import SpecError
-
+    """The scenario with no uncertain quantity applied: validates the spec's scenario and controller
+    sections (a bad controller override is a SpecError naming ``controller.<its path>``)."""
     try:
         return scenario_for(spec, (), 0)[0]
+    except ValidationError as error:
+        field = error.field.removeprefix("controller_config.")
+        raise SpecError(f"controller.{field}", error.value, error.allowed) from None
     except (ValueError, TypeError) as error:
         raise SpecError("controller", dict(spec.controller_overrides), str(error)) from None
 
@@ -174,11 +176,13 @@ def _fmu_plant(path: str, params: PlantParams, initial: PlantState) -> Any:
 def _hil_trace(spec: SweepSpec, scenario: Scenario) -> Trace:
     """The law's trace of a HIL run: the plant FMU as the drives, the service over CAN frames (their
     quantization included) on a private virtual bus, lockstep at the scenario's rate."""
-    from robot_hil.rig import RigConfig, default_drive_config, run_virtual
+    from robot_hil.config import RigConfig
+    from robot_hil.drive_options import default_drive_config
+    from robot_hil.in_process import run_in_process
 
     cfg = RigConfig(scenario=scenario, fmu_path=Path(spec.fmu), drive=default_drive_config(scenario))
     with _FMU_LOCK, tempfile.TemporaryDirectory(prefix="robot-sweep-hil-") as tmp:
-        trace: Trace = run_virtual(cfg, Path(tmp)).controller
+        trace: Trace = run_in_process(cfg, Path(tmp)).controller
         return trace
 
 

@@ -19,8 +19,9 @@ Sections (every key documented in ``examples/sweep-small.toml`` and docs/sweep.m
 * ``[tune]`` (``robot-sweep tune`` only): ``plants``, ``quantile``, ``generations``, ``population``,
   ``seed`` and ``[tune.bounds]`` ``"<controller path>" = [low, high]``.
 
-A bad entry raises ``SpecError`` (a ValueError) naming the key (``section.key``), the value and
-what is allowed; unknown sections and keys are errors too.
+A bad entry raises ``SpecError`` (``controller_service.law.validation.ValidationError``, the one
+validation error of the project) naming the key (``section.key``), the value and what is allowed;
+unknown sections and keys are errors too.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from controller_service.law.presets import CONTROLLER_PRESETS
+from controller_service.law.validation import ValidationError, check_choice, check_keys, check_real, check_table
 from fmu_plant.model import PlantParams, PlantState
 from robot_sim.scenario import SCENARIO_PRESETS
 
@@ -46,45 +48,30 @@ DISTRIBUTIONS: tuple[str, ...] = ("uniform", "normal", "choice", "fixed")
 MAX_SAMPLES = 10_000_000
 
 
-class SpecError(ValueError):
-    """A bad spec entry: ``key`` (dotted path), the offending ``value``, what is ``allowed``."""
-
-    def __init__(self, key: str, value: object, allowed: str) -> None:
-        self.key, self.value, self.allowed = key, value, allowed
-        super().__init__(f"spec key '{key}' = {value!r} is not allowed: {allowed}")
+SpecError = ValidationError
+"""A bad spec entry: the project's one validation error (``field`` = the dotted key, ``value``, ``allowed``)."""
 
 
 def _number(key: str, value: object, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False) -> float:
     """``value`` as a finite float within [lo, hi] (or (lo, hi]); SpecError naming ``key`` otherwise."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value > lo if lo_open else value >= lo) and value <= hi  # type: ignore[operator]
-    if not ok:
-        raise SpecError(key, value, f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]")
-    return float(value)  # type: ignore[arg-type]
+    return float(check_real(key, value, lo, hi, lo_open=lo_open))
 
 
 def _integer(key: str, value: object, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise SpecError(key, value, f"an integer in [{lo}, {hi}]")
-    return value
+    return int(check_real(key, value, lo, hi, integer=True))
 
 
 def _choice(key: str, value: object, allowed: Sequence[str]) -> str:
-    if value not in allowed:
-        raise SpecError(key, value, "one of " + ", ".join(repr(a) for a in allowed))
+    check_choice(key, value, allowed)
     return str(value)
 
 
 def _table(key: str, value: object) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise SpecError(key, value, "a table")
-    return value
+    return check_table(key, value)
 
 
 def _known_keys(section: str, table: Mapping[str, Any], known: Sequence[str]) -> None:
-    for key in table:
-        if key not in known:
-            raise SpecError(f"{section}.{key}", table[key], f"unknown key; known keys: {', '.join(known)}")
+    check_keys(table, known, section)
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from controller_service.law.presets import CONTROLLER_PRESETS, controller_preset
-from controller_service.service.config import ConfigError, ServiceConfig
+from controller_service.law.validation import ValidationError
+from controller_service.service.config import ServiceConfig
 
 
 def test_the_presets_are_the_same_law_with_positive_gains() -> None:
@@ -35,6 +36,6 @@ def test_the_service_config_takes_a_preset_and_overrides_on_top() -> None:
     ],
 )
 def test_a_bad_preset_entry_names_its_key(table: dict[str, object], key: str) -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ValidationError) as info:
         ServiceConfig.from_dict({"controller": table})
-    assert info.value.key == key
+    assert info.value.field == key

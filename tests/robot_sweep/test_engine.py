@@ -72,7 +72,7 @@ def test_a_results_directory_refuses_another_spec(tmp_path: Path, make_spec: Cal
     ResultStore(tmp_path, make_spec(samples=4)).close()
     with pytest.raises(SpecError) as info:
         ResultStore(tmp_path, make_spec(samples=5))
-    assert info.value.key == "--out"
+    assert info.value.field == "--out"
 
 
 def _cli(*args: str) -> list[str]:

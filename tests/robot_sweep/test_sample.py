@@ -44,4 +44,4 @@ def test_the_hil_backend_refuses_sensor_and_link_models(make_doc: Callable[..., 
 
     with pytest.raises(SpecError) as info:
         SweepSpec.from_dict(make_doc(backend="hil"))
-    assert info.value.key.startswith(("parameters.sensor.", "parameters.link."))
+    assert info.value.field.startswith(("parameters.sensor.", "parameters.link."))

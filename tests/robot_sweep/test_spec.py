@@ -41,7 +41,7 @@ def _set(doc: dict[str, Any], dotted: str, value: Any) -> None:
         ("scenario/duration_s", -1.0, "scenario.duration_s"),
         ("scenario/control_period_s", 0.0, "scenario.control_period_s"),
         ("controller/preset", "fastest", "controller.preset"),
-        ("controller/gains", {"k1": -2.0}, "controller"),
+        ("controller/gains", {"k1": -2.0}, "controller.gains.k1"),
         ("criteria/threshold", 0.0, "criteria.threshold"),
         ("criteria/tau_bound_Nm", math.inf, "criteria.tau_bound_Nm"),
         ("parameters/plant.mass", {"distribution": "fixed", "value": 1.0}, "parameters.plant.mass"),
@@ -56,7 +56,7 @@ def _set(doc: dict[str, Any], dotted: str, value: Any) -> None:
         ("tune/bounds", {}, "tune.bounds"),
         ("tune/bounds", {"gains.k1": [2.0]}, "tune.bounds.gains.k1"),
         ("tune/quantile", 1.5, "tune.quantile"),
-        ("extra/x", 1, ".extra"),
+        ("extra/x", 1, "extra"),
     ],
 )
 def test_a_bad_entry_names_its_key(make_doc: Callable[..., dict[str, Any]], path: str, value: Any, key: str) -> None:
@@ -66,7 +66,7 @@ def test_a_bad_entry_names_its_key(make_doc: Callable[..., dict[str, Any]], path
     _set(doc, path, value)
     with pytest.raises(SpecError) as info:
         SweepSpec.from_dict(doc)
-    assert info.value.key == key
+    assert info.value.field == key
     assert key in str(info.value)
 
 
