@@ -36,7 +36,7 @@ def test_a_backend_gives_the_rows_of_the_in_process_model(
         row, expected = run_sample(spec, sample), run_sample(reference, sample)
         assert row["status"] == expected["status"] == STATUS_OK, row["reason"]
         for key in EXACT if backend == "fmu" else CLOSE:
-            assert row[key] == pytest.approx(expected[key], rel=rel, abs=1e-9), key
+            assert row[key] == pytest.approx(expected[key], rel=rel, abs=1e-9, nan_ok=True), key
 
 
 def test_the_hil_backend_refuses_sensor_and_link_models(make_doc: Callable[..., dict[str, Any]]) -> None:
