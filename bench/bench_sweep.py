@@ -76,7 +76,9 @@ def run() -> list[Row]:
         for b in backends:
             one, two = rates[(b, 1)], rates[(b, 2)]
             label = "in-process plant" if b == "inprocess" else "plant FMU via fmpy"
-            rows.append(Row(f"sweep samples/s, {label}, direct (no dask)", direct[b], "samples/s", note="2 s of paper circle at 1 kHz"))
+            rows.append(
+                Row(f"sweep samples/s, {label}, direct (no dask)", direct[b], "samples/s", note="2 s of paper circle at 1 kHz")
+            )
             rows.append(Row(f"sweep samples/s, {label}, 1 dask worker", one, "samples/s"))
             rows.append(Row(f"sweep samples/s, {label}, 2 dask workers", two, "samples/s"))
             rows.append(
