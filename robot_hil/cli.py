@@ -26,13 +26,14 @@ import can
 
 from controller_service.law.presets import CONTROLLER_PRESETS, controller_preset
 from robot_hil.clocks import make_clock
-from robot_hil.config import RigConfig
-from robot_hil.drive_emulator import DriveEmulator
+from robot_hil.config import IN_PROCESS_INTERFACES, RigConfig
+from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator
 from robot_hil.drive_options import add_drive_options, drive_config_from_args
 from robot_hil.in_process import CONTROLLER_WAIT_S
 from robot_hil.progress import progress_bar
 from robot_hil.rig import run_rig
 from robot_sim.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
+from robot_sim.table import NpyRowWriter
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 DEFAULT_FMU = Path("build/RobotPlant.fmu")
@@ -125,8 +126,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from robot_hil.report import summary, write_outputs
 
     interface = args.interface or args.bus
-    if args.bus != "virtual" and args.interface is None:
-        raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: 'virtual'; else give --interface)")
+    if args.bus not in IN_PROCESS_INTERFACES and args.interface is None:
+        allowed = ", ".join(repr(i) for i in IN_PROCESS_INTERFACES)
+        raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: {allowed}; else give --interface)")
     scenario = scenario_from_args(args)
     cfg = RigConfig(
         scenario=scenario,
@@ -147,6 +149,34 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_soak(args: argparse.Namespace) -> int:
+    """The real-time soak: the closed loop on the wall clock for --duration-s, a report line every
+    --interval-s (robot_hil.soak); exit 0 when it converged and stayed converged, 1 otherwise."""
+    from robot_hil.soak import run_soak
+
+    interface = args.interface or args.bus
+    if args.bus != "virtual" and args.interface is None:
+        raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: 'virtual'; else give --interface)")
+    scenario = scenario_from_args(args)
+    cfg = RigConfig(
+        scenario=scenario,
+        fmu_path=args.fmu,
+        drive=drive_config_from_args(args, scenario),
+        clock="realtime",
+        interface=interface,
+        channel=args.channel,
+    )
+    if not cfg.fmu_path.is_file():
+        raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary = run_soak(cfg, args.out, args.interval_s, sys.stdout, args.settle_s, args.threshold)
+    print(json.dumps({k: v for k, v in summary.items() if k != "failures"}, allow_nan=True))
+    for failure in summary["failures"]:
+        print(f"  FAIL {failure}")
+    print(f"soak: {'converged and stayed converged' if summary['converged'] else 'FAILED'} (see {args.out / 'soak.jsonl'})")
+    return EXIT_OK if summary["converged"] else EXIT_FAILURE
+
+
 def cmd_drive(args: argparse.Namespace) -> int:
     """The drive emulator alone on a real bus, until the scenario ends or SIGTERM/SIGINT; then write --trace."""
     scenario = Scenario.from_dict(json.loads(args.scenario.read_text()))
@@ -161,7 +191,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
         drive = DriveEmulator(args.fmu, scenario.plant, scenario.initial_state, bus, clock, drive_cfg)
         drive.wait_for_controller(args.wait_for_controller_s)
         try:
-            trace = drive.run(n_cycles, stop=stop, on_cycle=tick)
+            trace = drive.run(n_cycles, stop=stop, on_cycle=tick, rows=NpyRowWriter(args.trace, TRACE_COLUMNS))
         finally:
             close_bar()
     trace.save(args.trace)
@@ -201,7 +231,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="controller parameter by dotted path, e.g. gains.k1=3 or d_hat0_m=0.2, repeatable",
     )
     b = run.add_argument_group("bus")
-    b.add_argument("--bus", default="virtual", help="'virtual': both sides in this process (default)")
+    b.add_argument(
+        "--bus",
+        default="inprocess",
+        help="both sides in this process on this bus: 'inprocess' (default, no copies) or python-can's 'virtual'",
+    )
     b.add_argument("-i", "--interface", help="python-can interface (e.g. socketcan): each side its own process")
     b.add_argument("-c", "--channel", help="python-can channel (e.g. vcan0)")
     _add_drive_options(run)
@@ -209,11 +243,27 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-plots", dest="plots", action="store_false", help="do not write the plot")
     run.set_defaults(func=cmd_run)
 
+    soak = sub.add_parser("soak", help="real-time soak with a report every minute", description=cmd_soak.__doc__)
+    k = soak.add_argument_group("scenario and verdict")
+    k.add_argument("--preset", choices=sorted(SCENARIO_PRESETS), default="paper-circle")
+    k.add_argument("--duration-s", type=float, default=3600.0, help="wall (= simulated) time [s] (default 3600)")
+    k.add_argument("--control-rate-hz", type=float, help="control rate [Hz] (default: the preset's, 1000)")
+    k.add_argument("--interval-s", type=float, default=60.0, help="report interval [s] (default 60)")
+    k.add_argument("--settle-s", type=float, default=60.0, help="settling time before the verdict applies [s] (default 60)")
+    k.add_argument("--threshold", type=float, default=0.01, help="posture error bound after settling (default 0.01)")
+    kb = soak.add_argument_group("bus")
+    kb.add_argument("--bus", default="virtual", help="'virtual': both sides in this process (default)")
+    kb.add_argument("-i", "--interface", help="python-can interface (e.g. socketcan): each side its own process")
+    kb.add_argument("-c", "--channel", help="python-can channel (e.g. vcan0)")
+    _add_drive_options(soak)
+    soak.add_argument("--out", type=Path, default=Path("out/soak"), help="output directory (default out/soak)")
+    soak.set_defaults(func=cmd_soak, controller="adaptive", plant=None, initial=None, controller_param=None)
+
     drive = sub.add_parser("drive", help="the drive emulator alone, on a real bus", description=cmd_drive.__doc__)
     drive.add_argument("--scenario", type=Path, required=True, help="scenario JSON (Scenario.to_dict)")
     drive.add_argument("-i", "--interface", required=True, help="python-can interface (e.g. socketcan)")
     drive.add_argument("-c", "--channel", required=True, help="python-can channel (e.g. vcan0)")
-    drive.add_argument("--trace", type=Path, required=True, help="write the drive trace here (.npz)")
+    drive.add_argument("--trace", type=Path, required=True, help="write the drive trace here (.npy, and its counters to .json)")
     drive.add_argument(
         "--wait-for-controller-s",
         type=float,

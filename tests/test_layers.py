@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("can_protocol", "controller_service", "fmu_plant", "robot_hil", "robot_sim")
+PACKAGES = ("can_protocol", "controller_service", "fmu_plant", "robot_hil", "robot_sim", "robot_cosim")
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
 
 
@@ -63,6 +63,9 @@ def test_every_contract_is_kept() -> None:
         ("controller_service/service/cli.py", "import robot_sim.paper", "Deployable layers never import the lab"),
         ("fmu_plant/model.py", "import numpy", "The plant model is standard library only"),
         ("fmu_plant/build.py", "import robot_hil.fmu", "Deployable layers never import the lab"),
+        ("controller_service/law/params.py", "import robot_cosim.ssp", "The law is pure"),
+        ("robot_cosim/robot_controller_slave.py", "import numpy", "The controller FMU ships"),
+        ("robot_cosim/controller_interface.py", "import robot_sim.scenario", "The controller FMU ships"),
     ],
 )
 def test_a_wrong_import_breaks_its_contract(tmp_path: Path, module: str, bad_import: str, contract: str) -> None:

@@ -28,7 +28,7 @@ CONTROLLER_PRESETS: dict[str, AdaptiveConfig] = {
             gamma=((0.228, 0.0, 0.0), (0.0, 6.98, 0.0), (0.0, 0.0, 0.119)),
         ),
         robust=RobustTerm(N_force_N=18.2, N_moment_Nm=0.175, boundary_layer_v_mps=0.0219, boundary_layer_w_radps=0.115),
-        projection=Projection(),
+        projection=Projection(d_min_m=0.0, d_max_m=0.5, phi_min=(0.1, 0.01, 0.0), phi_max=(100.0, 50.0, 25.0)),
     ),
 }
 """Preset name -> config of the proposed ("adaptive") law."""

@@ -13,6 +13,7 @@ TOML (a FIFO would block the start, ``/dev/zero`` would be read until memory run
 
 from __future__ import annotations
 
+import math
 import os
 import stat
 import tomllib
@@ -26,7 +27,7 @@ from typing import Any, ClassVar, Literal
 from can_protocol import CanProtocol, FrameReceiver, ProtocolError
 from can_protocol.e2e import MAX_DELTA_COUNTER_LIMIT
 from controller_service.law import CONFIG_TYPES, controller_config
-from controller_service.law.params import AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
+from controller_service.law.params import PROJECTION_OFF, AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
 from controller_service.law.presets import CONTROLLER_PRESETS
 from controller_service.law.reference import REFERENCE_PRESETS
 from controller_service.law.validation import (
@@ -110,6 +111,7 @@ class BusConfig(_Section):
     interface: str | None = None
     channel: str | None = None
     bitrate: int | None = None
+    receive_filters: bool = True
 
     def _check(self) -> None:
         if self.bitrate is not None:
@@ -161,6 +163,9 @@ class ControlConfig(_Section):
     law updates since the first RUNNING update (paused in SAFE_STOP, resumed on recovery).
     The reference preset is placed with M_r(0) at (reference_x0_m, reference_y0_m) heading
     reference_theta0_rad, for a reference robot of mass-center offset reference_d_m (see (7)).
+    After a SAFE_STOP the reference resumes (``resume_reference``) at the sample nearest the
+    robot's posture among those the stop spanned ("nearest", see ``service.resume``) or at the
+    sample after the last update ("pause").
     Feedback frames spaced by more than ``(1 + period_tolerance) T`` or less than
     ``(1 - period_tolerance) T`` count as period violations when ``check_period`` is set (turn it
     off for lockstep simulation, where frames come as fast as the simulator runs).
@@ -170,16 +175,19 @@ class ControlConfig(_Section):
     period_s: float = 0.001
     check_period: bool = True
     period_tolerance: float = 0.5
+    rate_window_sets: int = 50
     reference: str = "paper-circle"
     reference_d_m: float = 0.25
     reference_x0_m: float = 0.0
     reference_y0_m: float = 0.0
     reference_theta0_rad: float = 0.0
     heartbeat_period_s: float = 0.1
+    resume_reference: Literal["nearest", "pause"] = "nearest"
 
     def _check(self) -> None:
         _in_range("period_s", self.period_s, 0.0, 1.0, lo_open=True)
         _in_range("period_tolerance", self.period_tolerance, 0.0, 10.0, lo_open=True)
+        _in_range("rate_window_sets", self.rate_window_sets, 2, 100_000)
         _in_range("reference_d_m", self.reference_d_m, -10.0, 10.0)
         for name in ("reference_x0_m", "reference_y0_m", "reference_theta0_rad"):
             _in_range(name, getattr(self, name), -1e6, 1e6)
@@ -223,6 +231,7 @@ class SafetyConfig(_Section):
     allow_recovery: bool = True
     recovery_sets: int = 10
     send_timeout_s: float = 0.0002
+    max_feedback_age_s: float = 0.02
 
     def _check(self) -> None:
         _in_range("feedback_timeout_s", self.feedback_timeout_s, 0.0, 60.0, lo_open=True)
@@ -232,6 +241,34 @@ class SafetyConfig(_Section):
         _in_range("max_bus_errors_in_window", self.max_bus_errors_in_window, 0, 1_000_000)
         _in_range("recovery_sets", self.recovery_sets, 1, 1_000_000)
         _in_range("send_timeout_s", self.send_timeout_s, 0.0, 0.1)
+        _in_range("max_feedback_age_s", self.max_feedback_age_s, 0.0, 60.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class SupervisorConfig(_Section):
+    """The adaptation supervisor (``controller_service.service.supervisor``; docs/adaptation.md):
+    when it latches a SUPERVISOR stop (recovery: an operator restarts the service), and whether the
+    adaptation freezes while the drive reports that it does not apply the commanded torque."""
+
+    NAME: ClassVar[str] = "supervisor"
+    enabled: bool = True
+    freeze_on_drive_status: bool = True
+    saturation_window_s: float = 1.0
+    max_saturated_share: float = 0.5
+    bounds_hold_s: float = 5.0
+    error_window_s: float = 1.0
+    growth_windows: int = 5
+    growth_floor: float = 0.05
+    max_posture_error: float = math.inf
+
+    def _check(self) -> None:
+        _in_range("saturation_window_s", self.saturation_window_s, 0.0, 3600.0, lo_open=True)
+        _in_range("max_saturated_share", self.max_saturated_share, 0.0, 1.0)
+        _in_range("bounds_hold_s", self.bounds_hold_s, 0.0, 3600.0, lo_open=True)
+        _in_range("error_window_s", self.error_window_s, 0.0, 3600.0, lo_open=True)
+        _in_range("growth_windows", self.growth_windows, 2, 1000)
+        _in_range("growth_floor", self.growth_floor, 0.0, 1e6)
+        check_real("max_posture_error", self.max_posture_error, 0.0, lo_open=True, allow_inf=True)
 
 
 @dataclass(frozen=True)
@@ -243,6 +280,9 @@ class LoggingConfig(_Section):
     level: Literal["debug", "info", "warning", "error"] = "info"
     status_interval_s: float = 1.0
     frame_log: str | None = None
+    frame_log_max_bytes: int = 0
+    frame_log_flush_interval_s: float = 0.1
+    on_frame_log_failure: Literal["continue", "stop"] = "continue"
 
     def _check(self) -> None:
         if self.status_interval_s != 0.0:
@@ -250,6 +290,10 @@ class LoggingConfig(_Section):
         if self.frame_log is not None:
             ok = "\0" not in self.frame_log and Path(self.frame_log).suffix.lower() in FRAME_LOG_SUFFIXES
             check("frame_log", self.frame_log, ok, "a path ending in " + ", ".join(FRAME_LOG_SUFFIXES))
+        max_bytes = self.frame_log_max_bytes
+        ok = max_bytes == 0 or 4096 <= max_bytes <= 1 << 40
+        check("frame_log_max_bytes", max_bytes, ok, "0 (no rotation) or an integer in [4096, 2**40]")
+        _in_range("frame_log_flush_interval_s", self.frame_log_flush_interval_s, 0.0, 60.0)
 
 
 @dataclass(frozen=True)
@@ -264,22 +308,34 @@ class ServiceConfig:
     pose: PoseConfig = field(default_factory=PoseConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
 
     SECTIONS: ClassVar[dict[str, type[_Section]]] = {
-        s.NAME: s for s in (BusConfig, ProtocolConfig, ControlConfig, PoseConfig, SafetyConfig, LoggingConfig)
+        s.NAME: s for s in (BusConfig, ProtocolConfig, ControlConfig, PoseConfig, SafetyConfig, LoggingConfig, SupervisorConfig)
     }
 
     def __post_init__(self) -> None:
         check_choice("controller.kind", self.controller_kind, CONFIG_TYPES)
         expected = CONFIG_TYPES[self.controller_kind]
         check("controller", self.controller, isinstance(self.controller, expected), f"a {expected.__name__}")
-        timeout_s = self.safety.feedback_timeout_s
+        law = self.law
         check(
-            "safety.feedback_timeout_s",
-            timeout_s,
-            timeout_s >= self.control.period_s,
-            f">= control.period_s = {self.control.period_s}",
+            "controller.projection",
+            PROJECTION_OFF,
+            law is None or law.projection is not None,
+            "bounds of the estimates: the service never adapts unbounded (docs/adaptation.md)",
         )
+        period_s = self.control.period_s
+        for key in ("feedback_timeout_s", "max_feedback_age_s"):
+            value = getattr(self.safety, key)
+            check(f"safety.{key}", value, value >= period_s, f">= control.period_s = {period_s}")
+
+    @property
+    def law(self) -> AdaptiveConfig | None:
+        """The adaptive law's config (its own, or the one of the known-offset law); None for Fierro-Lewis."""
+        if isinstance(self.controller, KnownOffsetConfig):
+            return self.controller.law
+        return self.controller if isinstance(self.controller, AdaptiveConfig) else None
 
     @property
     def geometry(self) -> RobotGeometry:
@@ -337,13 +393,19 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
     except (OSError, ValueError) as error:  # ValueError: a NUL in the path
         raise ValidationError(CONFIG_FILE, name, f"a readable TOML file ({getattr(error, 'strerror', None) or error})") from None
-    with os.fdopen(fd, "rb") as f:
+    try:
         mode = os.fstat(fd).st_mode
         check(CONFIG_FILE, name, stat.S_ISREG(mode), f"a regular file (this is a {_file_kind(mode)})")
-        try:
-            raw = f.read(MAX_CONFIG_BYTES + 1)
-        except OSError as error:
-            raise ValidationError(CONFIG_FILE, name, f"a readable TOML file ({error.strerror})") from None
+        chunks: list[bytes] = []
+        size = 0
+        while size <= MAX_CONFIG_BYTES and (chunk := os.read(fd, MAX_CONFIG_BYTES + 1 - size)):
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as error:
+        raise ValidationError(CONFIG_FILE, name, f"a readable TOML file ({error.strerror})") from None
+    finally:
+        os.close(fd)
+    raw = b"".join(chunks)
     check(CONFIG_FILE, name, len(raw) <= MAX_CONFIG_BYTES, f"a file of at most {MAX_CONFIG_BYTES} bytes")
     try:
         text = raw.decode("utf-8")

@@ -20,17 +20,29 @@ law's update at t_k integrates its adaptation explicitly to the next expected sa
 when that sample comes n periods late, the next update's dt = (1 + n) T makes up the gap, so
 the adaptation time after every update is k T (the sum of the dt passed equals k T). The clock
 pauses in SAFE_STOP and on incomplete sets (zero torque, law not updated, frames lost meanwhile
-not added) and resumes at the next sample with dt = T: the reference waits for a robot that was
-stopped instead of running away from it. A gap longer than ``max_delta_counter`` - 1 frames is
+not added) and resumes with dt = T: with ``control.resume_reference = "pause"`` at the next
+sample (the reference waits for a robot that was stopped), with "nearest" (the default) at the
+sample, among those the stop spanned, nearest the robot's posture (``resume``: a robot that
+coasted through the stop finds the reference where it is). A gap longer than ``max_delta_counter`` - 1 frames is
 a WRONGSEQUENCE (rejected: counters are modulo 15, so its length is unknown) and is not added.
 The same code path serves a real 1 kHz drive and a lockstep simulator.
 
+Receive times (``timing``): every frame is judged by the kernel's receive time ``msg.timestamp``
+(on the wall clock ``wall_clock``), not by when the loop gets to it. Encoder or pose frames older
+than ``safety.max_feedback_age_s`` never produce a torque (STALE_FEEDBACK: a stalled process or
+a loop that cannot keep its period; the frames queued meanwhile do not count toward recovery);
+an encoder frame received too early for its counter jump is a replay (rejected as WRONGTIME,
+E2E state rolled back); a feedback rate outside the tolerance is FEEDBACK_RATE. A torque or
+heartbeat frame on the service's own ids is another controller (SECOND_CONTROLLER, latching).
+
 Timers (``poll``; ``run`` receives with a timeout of the time left until ``deadline_s`` and
-calls ``poll`` once it has passed): stale feedback, heartbeat, status line.
+calls ``poll`` once it has passed): stale feedback, heartbeat, status line, frame-log flush.
 SAFE_STOP reasons: FEEDBACK_TIMEOUT / POSE_TIMEOUT (no valid set within the feedback timeout),
 E2E_ERROR (too many rejected frames in the window), BUS_ERROR (bus-off, error-passive, bus
 errors or failed sends, see ``bus_faults``), DRIVE_FAULT (a drive reports state FAULT),
-NON_FINITE_OUTPUT, OPERATOR (shutdown). In SAFE_STOP the law is not updated (adaptation frozen).
+NON_FINITE_OUTPUT, SUPERVISOR (the law diverges: ``supervisor``), OPERATOR (shutdown). In
+SAFE_STOP the law is not updated (adaptation frozen). In RUNNING the law adapts only while the
+drive applies the commanded torque (``adaptation``); otherwise it updates with dt = 0.
 Besides the one answer per encoder frame, a zero-torque frame goes out when the last torque
 sent was non-zero and no valid set arrived within the feedback timeout, and at shutdown.
 """
@@ -47,29 +59,50 @@ from typing import Any
 
 import can
 
-from can_protocol import CanProtocol, ControllerHeartbeat, DriveStatus, EncoderFeedback, PoseMeasurement, TorqueCommand
+from can_protocol import (
+    CanProtocol,
+    ControllerHeartbeat,
+    Decoded,
+    DriveStatus,
+    E2EStatus,
+    EncoderFeedback,
+    PoseMeasurement,
+    TorqueCommand,
+)
 from can_protocol.messages import ControllerState, DriveFault, DriveState, StopReason
 from controller_service.law import make_controller, make_reference
 from controller_service.law.reference import Reference
 from controller_service.law.types import ControlOutput, Measurement, TrackingController
+from controller_service.service.adaptation import TorqueApplication
 from controller_service.service.bus_faults import BusHealth, ErrorFrame
 from controller_service.service.config import ServiceConfig
+from controller_service.service.frame_log import FrameLog
 from controller_service.service.logs import LOGGER_NAME, log_event
+from controller_service.service.netlink import LinkState
 from controller_service.service.odometry import Pose, PoseEstimator
+from controller_service.service.resume import nearest_sample
 from controller_service.service.states import StateMachine, Transition
 from controller_service.service.stats import LoopTimes, WindowCounter
+from controller_service.service.supervisor import Supervisor
+from controller_service.service.timing import FeedbackTiming
 
 # Upper bound of one blocking receive, so that a stop request is seen within this time.
 MAX_WAIT_S = 0.1
 # Pause between attempts to send the final zero-torque frame when the bus refuses it [s].
 SHUTDOWN_RETRY_S = 0.001
+# Statuses of a frame on one of our ids that does not prove another sender (noise, a bad frame).
+_NOT_A_FRAME_OF_OURS = frozenset({E2EStatus.WRONGCRC, E2EStatus.WRONGDLC})
 
 
 class ControlLoop:
     """The service's loop around one controller and one reference on an injected bus.
 
-    ``clock`` is the monotonic time source of the timers (tests pass a fake one); ``frame_log``
-    receives every frame received and sent (a python-can ``Listener`` such as ``can.Logger``).
+    ``clock`` is the monotonic time source of the timers (tests pass a fake one), ``wall_clock``
+    the time base of the frames' receive timestamps (``time.time`` for SocketCAN and python-can's
+    virtual bus; a replay passes its own); ``frame_log`` receives every frame received and sent (a
+    python-can ``Listener`` such as ``can.Logger``), wrapped so that its failures never stop control
+    (``frame_log.FrameLog``); ``link_state`` gives the interface's own CAN state (``netlink``), which
+    confirms a recovery from bus-off or error-passive that error frames announce.
     """
 
     def __init__(
@@ -81,16 +114,26 @@ class ControlLoop:
         *,
         protocol: CanProtocol | None = None,
         clock: Callable[[], float] = time.monotonic,
-        frame_log: can.Listener | None = None,
+        wall_clock: Callable[[], float] = time.time,
+        frame_log: Callable[[can.Message], object] | None = None,
         logger: logging.Logger | None = None,
+        link_state: Callable[[], LinkState | None] | None = None,
     ) -> None:
         self.config = config
         self.bus = bus
         self.controller = controller
         self.reference = reference
         self.clock = clock
-        self.frame_log = frame_log
+        self.wall_clock = wall_clock
         self.log = logger if logger is not None else logging.getLogger(LOGGER_NAME)
+        logs = config.logging
+        self.frame_log = (
+            None
+            if frame_log is None
+            else FrameLog(
+                frame_log, logs.frame_log_flush_interval_s, logs.on_frame_log_failure, self.log, self._on_frame_log_stop
+            )
+        )
         self.protocol = protocol if protocol is not None else config.protocol.make_protocol()
         self.sender = self.protocol.sender()
         self.receiver = config.protocol.make_receiver(self.protocol)
@@ -108,12 +151,32 @@ class ControlLoop:
         )
         safety = config.safety
         self.state_machine = StateMachine(safety.allow_recovery, safety.recovery_sets, self._on_transition)
-        self.bus_health = BusHealth(safety.bus_error_window_s, safety.max_bus_errors_in_window, safety.stop_on_error_passive)
+        self.bus_health = BusHealth(
+            safety.bus_error_window_s, safety.max_bus_errors_in_window, safety.stop_on_error_passive, link_state
+        )
         self._rejects = WindowCounter(safety.reject_window_s)
+        self._early = WindowCounter(safety.reject_window_s)
+        """Encoder frames refused as too early for their counter (WRONGTIME): a replay or a rate fault."""
         self._drive_fault: str | None = None
         self._send_timeout_s = safety.send_timeout_s
         self._feedback_timeout_s = safety.feedback_timeout_s
         self._check_period = config.control.check_period
+        frame_max = min(s.maximum for s in self.protocol.codec(TorqueCommand).layouts if s.name.startswith("tau_"))
+        law_max = getattr(config.law or config.controller, "tau_max_Nm", math.inf)
+        self.application = TorqueApplication(min(law_max, frame_max), config.supervisor.freeze_on_drive_status)
+        law = config.law
+        self.supervisor = Supervisor(
+            config.supervisor, law.projection if law is not None else None, config.controller_kind == "adaptive", self.period_s
+        )
+        self.timing = FeedbackTiming(
+            self.period_s,
+            config.control.period_tolerance,
+            config.control.rate_window_sets,
+            safety.max_feedback_age_s,
+            config.control.check_period,
+        )
+        self._rate_fault: str | None = None
+        self._own_types = (TorqueCommand, ControllerHeartbeat)
 
         self.k = 0
         """Control periods of reference time so far (law updates plus credited lost frames); the
@@ -131,6 +194,12 @@ class ControlLoop:
         self.loop_times = LoopTimes()
         self._last_stamp: float | None = None
         self._torque_nonzero = False
+        self._resume_nearest = config.control.resume_reference == "nearest"
+        self._stopped_periods = 0
+        """Encoder periods seen while not RUNNING since the last law update (the stop's length)."""
+        self._last_update_s = -math.inf
+        self.transition_count = 0
+        """State changes so far (``state_machine.transitions`` keeps only the latest)."""
 
         now = clock()
         self._last_valid_s = now
@@ -190,13 +259,24 @@ class ControlLoop:
         if decoded is None:
             self.rx["other"] += 1
             return
+        if decoded.message_type in self._own_types and decoded.status not in _NOT_A_FRAME_OF_OURS:
+            self._on_second_controller(decoded, now)
+            return
         value = decoded.value
+        if value is not None and type(value) is EncoderFeedback and not self.timing.plausible(msg.timestamp, decoded.lost):
+            self.receiver.revoke(decoded)  # a replay, a second drive, or feedback faster than 1/T
+            self.rx["rejected"] += 1
+            self._on_early(now)
+            return
         if value is None:
             self.rx["rejected"] += 1
             self._on_rejected(now)
             return
         kind = type(value)
         self.rx[kind.__name__] += 1
+        if kind is not DriveStatus and self.timing.stale(msg.timestamp, self.wall_clock()):
+            self._on_stale(kind, msg.timestamp, now, t0)
+            return
         if kind is EncoderFeedback:
             self._on_encoder(value, decoded.lost, msg.timestamp, now, t0)
         elif kind is PoseMeasurement:
@@ -217,6 +297,9 @@ class ControlLoop:
         ):
             self.period_violations += 1
         self._last_stamp = stamp
+        self._rate_fault = self.timing.accept(stamp, lost)
+        if self._rate_fault is not None and self.state_machine.state is ControllerState.RUNNING:
+            self.state_machine.fault(StopReason.FEEDBACK_RATE, now, self._rate_fault)
         timeout_s = self._feedback_timeout_s
         if self._encoder_seen and now - self._last_encoder_s > timeout_s:
             # Odometry cannot bridge a feedback gap: a pose from before it must not come back as current.
@@ -240,14 +323,23 @@ class ControlLoop:
         sm = self.state_machine
         if sm.state is not ControllerState.RUNNING:
             fault = self.active_fault(now)
+            if self.updates:
+                self._stopped_periods += 1 + lost
             if not sm.on_valid_set(fault is None, now):
                 self._send_torque(0.0, 0.0, now, t0)
                 return
+            if self.updates and self._resume_nearest:  # recovery: see ``resume``
+                # The stop's length: encoder periods seen, or the time since the last update when
+                # frames were lost beyond what the E2E counter can count (with a margin).
+                n = max(self._stopped_periods, math.ceil(1.25 * (now - self._last_update_s) / T))
+                self.k = nearest_sample(self.reference, self.k, n, T, pose.x_m, pose.y_m, pose.theta_rad)
+            self._stopped_periods = 0
         periods = 1 + lost if clock_running else 1
         k = self.k + periods - 1
         meas = Measurement(pose.x_m, pose.y_m, pose.theta_rad, v, w)
+        dt_s = periods * T if self.application.adapt() else 0.0  # frozen while the torque is not applied
         try:
-            out = self.controller.update(self.reference.sample(k * T), meas, periods * T)
+            out = self.controller.update(self.reference.sample(k * T), meas, dt_s)
         except (ValueError, ArithmeticError) as error:  # the laws refuse a non-finite torque by raising
             sm.fault(StopReason.NON_FINITE_OUTPUT, now, f"law refused the update: {error}")
             self._send_torque(0.0, 0.0, now, t0)
@@ -258,10 +350,50 @@ class ControlLoop:
             return
         self.k = k + 1
         self.updates += 1
+        self._last_update_s = now
         self._clock_running = True
         self.last_output = out
         self._d_hat_m = out.d_hat
+        if self.timing.stale(stamp, self.wall_clock()):  # stopped or starved while computing: never send it late
+            self._on_stale(EncoderFeedback, stamp, now, t0)
+            return
+        saturated = self.application.on_command(out.tau_right_Nm, out.tau_left_Nm) or self.application.drive_limited
+        diverging = self.supervisor.check(out, saturated, now)
+        if diverging is not None:
+            sm.fault(StopReason.SUPERVISOR, now, diverging)
+            self._send_torque(0.0, 0.0, now, t0)
+            return
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
+
+    def _on_stale(self, kind: type, stamp: float, now: float, t0: float) -> None:
+        """An encoder or pose frame older than the bound: never used; an encoder frame is answered with zero."""
+        self.rx["stale"] += 1
+        if kind is not EncoderFeedback:
+            return
+        sm = self.state_machine
+        sm.on_incomplete_set()  # the backlog of a stall never counts toward recovery
+        self._clock_running = False
+        self.timing.restart()
+        if sm.state is ControllerState.RUNNING:
+            sm.fault(StopReason.STALE_FEEDBACK, now, f"feedback {self.wall_clock() - stamp:.4g} s old on receipt")
+        self._send_torque(0.0, 0.0, now, t0)
+
+    def _on_second_controller(self, decoded: Decoded[Any], now: float) -> None:
+        """A frame on our own command or heartbeat id that we did not send: another controller."""
+        name = decoded.message_type.__name__ if decoded.message_type is not None else "?"
+        self.rx[f"foreign_{name}"] += 1
+        self.state_machine.fault(StopReason.SECOND_CONTROLLER, now, f"a {name} frame from another sender ({decoded.status.name})")
+
+    def _on_frame_log_stop(self, detail: str) -> None:
+        self.state_machine.fault(StopReason.FRAME_LOG, self.clock(), detail)
+
+    def _on_early(self, now: float) -> None:
+        self._early.add(now)
+        count = self._early.count(now)
+        if count > self.config.safety.max_rejected_in_window:
+            self.state_machine.fault(
+                StopReason.FEEDBACK_RATE, now, f"{count} encoder frames too early in {self._early.window_s} s"
+            )
 
     def _on_rejected(self, now: float) -> None:
         self._rejects.add(now)
@@ -289,6 +421,7 @@ class ControlLoop:
             self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
 
     def _on_drive_status(self, status: DriveStatus, now: float) -> None:
+        self.application.on_drive_status(status)
         if status.state == DriveState.FAULT:
             detail = "drive FAULT flags=" + "|".join(f.name or "" for f in DriveFault if status.fault_flags & f)
             if self._drive_fault != detail:
@@ -307,6 +440,11 @@ class ControlLoop:
             return StopReason.E2E_ERROR, f"{count} rejected frames in {self._rejects.window_s} s"
         if self._drive_fault is not None:
             return StopReason.DRIVE_FAULT, self._drive_fault
+        if self._rate_fault is not None:
+            return StopReason.FEEDBACK_RATE, self._rate_fault
+        early = self._early.count(now)
+        if early > self.config.safety.max_rejected_in_window:
+            return StopReason.FEEDBACK_RATE, f"{early} encoder frames too early in {self._early.window_s} s"
         return None
 
     # ---------------------------------------------------------------- frames out
@@ -339,6 +477,7 @@ class ControlLoop:
         self._send(self.sender.encode(beat), "ControllerHeartbeat", now)
 
     def _on_transition(self, transition: Transition) -> None:
+        self.transition_count += 1
         level = logging.WARNING if transition.new is ControllerState.SAFE_STOP else logging.INFO
         log_event(
             self.log,
@@ -368,14 +507,18 @@ class ControlLoop:
         if now >= self._next_heartbeat_s:
             self._send_heartbeat(now)
             self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.control.heartbeat_period_s, now)
+        if self.frame_log is not None:
+            self.frame_log.flush(now)
         if now >= self._next_status_s:
             log_event(self.log, "status", **self.status(now))
             self.loop_times.reset()
+            self.supervisor.posture_error_peak = 0.0
             self._status_mark = (now, self.tx["TorqueCommand"])
             self._next_status_s += self._status_interval_s
         stale_s = self._last_valid_s + timeout_s
         # A valid set arriving later only moves the stale deadline later: one early poll, no miss.
-        self.deadline_s = min(self._next_heartbeat_s, self._next_status_s, stale_s if stale_s > now else now + timeout_s)
+        flush_s = now + self.config.logging.frame_log_flush_interval_s if self.frame_log is not None else math.inf
+        self.deadline_s = min(self._next_heartbeat_s, self._next_status_s, flush_s, stale_s if stale_s > now else now + timeout_s)
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """State, torque-frame rate, loop time p50/p99 since the last status line, frame counters."""
@@ -396,10 +539,19 @@ class ControlLoop:
             "rejected": self.rejected(),
             "incomplete_sets": self.incomplete_sets,
             "period_violations": self.period_violations,
+            "adaptation_frozen_updates": self.application.frozen_updates,
+            "saturated_updates": self.supervisor.saturated_updates,
+            "posture_error": self.supervisor.posture_error,
+            "posture_error_peak": self.supervisor.posture_error_peak,
+            "transitions": self.transition_count,
+            "d_hat_m": self._d_hat_m,
+            "phi_hat": list(self.last_output.phi_hat) if self.last_output is not None else None,
             "bus": self.bus_health.condition.value,
             "error_frames": dict(self.bus_health.error_frames),
             "tx_failures": dict(self.bus_health.tx_failures),
             "rx_failures": dict(self.bus_health.rx_failures),
+            "frame_log_failures": 0 if self.frame_log is None else self.frame_log.failures,
+            "unconfirmed_bus_recoveries": self.bus_health.unconfirmed,
         }
 
     def rejected(self) -> dict[str, int]:

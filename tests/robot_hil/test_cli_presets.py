@@ -32,7 +32,8 @@ def test_robot_hil_run_takes_a_preset_then_the_controller_params() -> None:
 )
 def test_the_hil_confirms_the_tuned_preset(fmu_path: Path, tmp_path: Path, plant: list[str]) -> None:
     """The FMU as the drives and the service over CAN (frame quantization), 1 kHz, lockstep."""
-    args = ["run", "--controller-preset", "tuned", "--duration-s", "4", "--fmu", str(fmu_path), "--out", str(tmp_path)]
+    args = ["run", "--controller-preset", "tuned", "--duration-s", "4", "--pose-every", "1", "--fmu", str(fmu_path)]
+    args += ["--out", str(tmp_path)]  # a pose frame every cycle: 1 kHz (the drive's default is 100 Hz)
     for assignment in plant:
         args += ["--plant", assignment]
     assert robot_hil([*args, "--no-plots", "--no-progress"]) == 0

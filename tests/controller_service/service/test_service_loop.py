@@ -39,6 +39,7 @@ from controller_service.law import make_controller, make_reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample
 from controller_service.service.bus_faults import ErrorClass
 from controller_service.service.config import ServiceConfig
+from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging
 from controller_service.service.loop import ControlLoop
 from controller_service.service.odometry import Pose, integrate_unicycle, mass_center
@@ -157,7 +158,9 @@ class Twin:
 
 
 def feed(loop: ControlLoop, clock: FakeClock, frames: Iterable[can.Message]) -> None:
+    """Hand ``frames`` to the loop as received now (kernel receive time = the fake clock), run its timers, advance T."""
     for msg in frames:
+        msg.timestamp = clock.t_s
         loop.handle(msg)
     loop.poll()
     clock.advance(T)
@@ -166,7 +169,7 @@ def feed(loop: ControlLoop, clock: FakeClock, frames: Iterable[can.Message]) -> 
 @pytest.fixture
 def rig(buses: tuple[can.BusABC, can.BusABC], clock: FakeClock):
     def build(config: ServiceConfig | None = None, **kwargs: Any) -> tuple[ControlLoop, FakeDrive]:
-        loop = ControlLoop.from_config(config or make_config(), buses[0], clock=clock, **kwargs)
+        loop = ControlLoop.from_config(config or make_config(), buses[0], clock=clock, wall_clock=clock, **kwargs)
         return loop, FakeDrive(buses[1])
 
     return build
@@ -240,7 +243,7 @@ def heartbeats_after_poll(loop: ControlLoop, drive: FakeDrive, clock: FakeClock)
 
 @pytest.mark.parametrize("allow_recovery", [True, False])
 def test_recovery_resumes_law_and_reference_where_they_stopped(rig, clock: FakeClock, allow_recovery: bool) -> None:
-    loop, drive = rig(make_config(safety={"allow_recovery": allow_recovery}))
+    loop, drive = rig(make_config(safety={"allow_recovery": allow_recovery}, control={"resume_reference": "pause"}))
     twin = Twin(loop.config)
     run_sets(loop, drive, clock, twin, range(5))
     clock.advance(0.1)
@@ -291,7 +294,7 @@ def recording_rig(
     buses: tuple[can.BusABC, can.BusABC], clock: FakeClock, config: ServiceConfig
 ) -> tuple[ControlLoop, FakeDrive, Recording]:
     recording = Recording(config)
-    loop = ControlLoop(config, buses[0], recording, recording, clock=clock)
+    loop = ControlLoop(config, buses[0], recording, recording, clock=clock, wall_clock=clock)
     return loop, FakeDrive(buses[1]), recording
 
 
@@ -329,7 +332,7 @@ def test_lost_encoder_frames_advance_the_reference_clock_and_the_adaptation_step
         lose(drive, lost)
         sent += lost
         frames = drive.frames(*script(k))
-        frames[-1].timestamp = sent * T  # the drive's send time: one frame per period
+        clock.t_s = 1000.0 + sent * T  # received at the drive's send time: one frame per period
         sent += 1
         feed(loop, clock, frames)
         answered += [(k, torque, twin.measurement(*script(k))) for torque in drive.torques()]
@@ -345,7 +348,7 @@ def test_lost_encoder_frames_advance_the_reference_clock_and_the_adaptation_step
 
 
 def test_reference_clock_pauses_in_safe_stop_whatever_was_lost_and_runs_again_after_recovery(buses, clock: FakeClock) -> None:
-    config = make_config()
+    config = make_config(control={"resume_reference": "pause"})
     loop, drive, recording = recording_rig(buses, clock, config)
     for k in range(3):
         feed(loop, clock, drive.frames(*script(k)))
@@ -437,6 +440,7 @@ def test_100k_random_frames_never_crash_and_every_accepted_encoder_frame_is_answ
     run_sets(loop, drive, clock, Twin(loop.config), range(3))
     frames = random_frames(100_000, seed=5)
     for i, msg in enumerate(frames):
+        msg.timestamp = clock.t_s
         loop.handle(msg)
         if i % 100 == 0:
             loop.poll()
@@ -445,7 +449,10 @@ def test_100k_random_frames_never_crash_and_every_accepted_encoder_frame_is_answ
     rejected = loop.rejected()
     assert {"WRONGCRC", "WRONGDLC", "WRONGSEQUENCE"} <= set(rejected) <= {"WRONGCRC", "WRONGDLC", "WRONGSEQUENCE", "REPEATED"}
     assert rejected["WRONGCRC"] > 10_000 and rejected["WRONGDLC"] > 10_000
-    assert loop.rx["rejected"] == sum(rejected.values())
+    # Frames on our own ids with a good CRC are another controller's, not rejections (and latch).
+    foreign = loop.rx["foreign_TorqueCommand"] + loop.rx["foreign_ControllerHeartbeat"]
+    assert foreign > 0 and loop.reason is StopReason.SECOND_CONTROLLER
+    assert 0 <= sum(rejected.values()) - loop.rx["rejected"] <= foreign
     assert loop.rx["error_frame"] > 1000 and loop.rx["other"] > 1000
     assert loop.state is ControllerState.SAFE_STOP
     # One answer per accepted encoder frame (random ones with a valid CRC included), plus at most
@@ -508,7 +515,7 @@ class FullQueueBus(can.BusABC):
 
 def test_enobufs_is_a_counted_fault_not_a_crash(clock: FakeClock) -> None:
     with FullQueueBus() as bus:
-        loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 4}), bus, clock=clock)
+        loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 4}), bus, clock=clock, wall_clock=clock)
         sender = CanProtocol().sender()
         for k in range(3):
             feed(loop, clock, set_frames(sender, *script(k)))
@@ -537,7 +544,7 @@ class BusyThenFreeBus(can.BusABC):
 
 def test_shutdown_retries_the_zero_torque_frame_with_its_counter_in_sequence(clock: FakeClock) -> None:
     bus = BusyThenFreeBus(busy=0)
-    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 100}), bus, clock=clock)
+    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 100}), bus, clock=clock, wall_clock=clock)
     sender = CanProtocol().sender()
     for k in range(3):
         feed(loop, clock, set_frames(sender, *script(k)))
@@ -555,7 +562,7 @@ def test_shutdown_retries_the_zero_torque_frame_with_its_counter_in_sequence(clo
 
 def test_shutdown_gives_up_on_a_bus_that_never_takes_the_frame(clock: FakeClock) -> None:
     with FullQueueBus() as bus:
-        loop = ControlLoop.from_config(make_config(), bus, clock=clock)
+        loop = ControlLoop.from_config(make_config(), bus, clock=clock, wall_clock=clock)
         loop.shutdown()  # returns (bounded by feedback_timeout_s of wall time) instead of hanging
     assert loop.tx["TorqueCommand"] == 0 and loop.bus_health.tx_failures["ENOBUFS"] > 0
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.OPERATOR
@@ -575,15 +582,17 @@ def test_drive_fault_stops_and_recovers_when_the_drive_is_enabled(rig, clock: Fa
     assert loop.state is ControllerState.RUNNING
 
 
-def test_period_violations_counted_from_frame_timestamps(rig, clock: FakeClock) -> None:
+def test_period_violations_counted_from_frame_timestamps_and_an_early_frame_is_refused(rig, clock: FakeClock) -> None:
     loop, drive = rig(make_config(control={"check_period": True, "period_tolerance": 0.5}))
-    stamps = [0.0, 0.001, 0.002, 0.005, 0.006, 0.0062, 0.0072]  # one late gap, one early frame
+    stamps = [0.0, 0.001, 0.002, 0.005, 0.006, 0.0062, 0.008]  # one late gap, one early frame
     for k, stamp in enumerate(stamps):
-        frames = drive.frames(*script(k))
-        frames[-1].timestamp = stamp
-        feed(loop, clock, frames)
-    assert loop.period_violations == 2
-    assert loop.k == len(stamps)  # counted, not acted upon
+        clock.t_s = 1000.0 + stamp
+        feed(loop, clock, drive.frames(*script(k)))
+    assert loop.period_violations == 1  # the late gap: counted, not acted upon
+    # 0.2 T after the previous one, claiming a full period: refused (WRONGTIME), not answered, its
+    # counter not taken: the next frame, 2 T later, is accepted as one frame lost (OKSOMELOST).
+    assert loop.rejected() == {"WRONGTIME": 1}
+    assert loop.updates == len(stamps) - 1 and loop.k == len(stamps) and loop.state is ControllerState.RUNNING
 
 
 def test_odometry_source_runs_without_pose_frames(rig, clock: FakeClock) -> None:
@@ -611,12 +620,11 @@ def stop_by_silence(loop: ControlLoop, drive: FakeDrive, clock: FakeClock, gap_s
 
 @pytest.mark.parametrize("stale_pose_waiting", [False, True])
 def test_no_recovery_on_a_pose_from_before_a_feedback_gap(rig, clock: FakeClock, stale_pose_waiting: bool) -> None:
-    loop, drive = rig(make_config(pose={"max_propagation_s": 1.0}))
+    loop, drive = rig(make_config(pose={"max_propagation_s": 1.0}, control={"resume_reference": "pause"}))
     twin = Twin(loop.config)
     run_sets(loop, drive, clock, twin, range(5))
     if stale_pose_waiting:  # a pose frame whose encoder frame never came, then the drive went silent
-        for msg in drive.frames(script(5)[0], 0.0, 0.0)[:1]:
-            loop.handle(msg)
+        feed(loop, clock, drive.frames(script(5)[0], 0.0, 0.0)[:1])
     stop_by_silence(loop, drive, clock)
     for _ in range(10):  # encoder frames resume, no fresh pose: odometry must not resurrect the old pose
         feed(loop, clock, drive.frames(None, 3.0, 3.0))
@@ -741,9 +749,8 @@ def test_a_fault_raised_by_the_transition_to_running_keeps_torque_zero_and_the_l
     """The heartbeat announcing INIT -> RUNNING fails, and that failure stops the loop (BUS_ERROR):
     the set that triggered the transition gets zero torque and no law update."""
     bus = FailingHeartbeatBus()
-    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 0}), bus, clock=clock)
-    for msg in set_frames(CanProtocol().sender(), *script(0)):
-        loop.handle(msg)
+    loop = ControlLoop.from_config(make_config(safety={"max_bus_errors_in_window": 0}), bus, clock=clock, wall_clock=clock)
+    feed(loop, clock, set_frames(CanProtocol().sender(), *script(0)))
     bus.shutdown()
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.BUS_ERROR
     protocol = CanProtocol()
@@ -779,7 +786,7 @@ def test_non_finite_output_stops_for_good_instead_of_crashing_the_loop(buses, cl
     config = make_config()
     c = config.control
     controller = law(good=2)
-    loop = ControlLoop(config, buses[0], controller, make_reference(c.reference, c.reference_d_m), clock=clock)
+    loop = ControlLoop(config, buses[0], controller, make_reference(c.reference, c.reference_d_m), clock=clock, wall_clock=clock)
     drive = FakeDrive(buses[1])
     answers = []
     for k in range(10):
@@ -845,3 +852,196 @@ def test_a_failing_receive_is_a_counted_bus_error_not_the_end_of_the_loop(fail: 
     protocol = CanProtocol()
     torque_id = protocol.frame_id(TorqueCommand)
     assert [m for m in bus.sent if m.arbitration_id == torque_id], "shutdown commands zero torque"
+
+
+# ------------------------------------------------------------------------------------------------
+# Hardening (issue 10, items 1-3 and 5): receive times, replays, a second controller, the rate.
+
+
+def realtime_config(**safety: Any) -> ServiceConfig:
+    """Checks of a real-time run: period and rate checked, the default bound on feedback age."""
+    return make_config(control={"check_period": True}, safety={"max_feedback_age_s": 0.02, **safety})
+
+
+def test_feedback_older_than_the_bound_never_produces_a_torque_and_recovery_needs_fresh_sets(rig, clock: FakeClock) -> None:
+    """A stall of 2 s (SIGSTOP, a GC pause, swap): the frames queued meanwhile arrive at once with their
+    kernel receive times; none of them may be answered with a torque or count toward recovery."""
+    loop, drive = rig(realtime_config())
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(5))
+    received_s = clock.t_s
+    backlog = []
+    for k in range(5, 205):  # 200 sets queued in the socket during the stall, stamped on receipt
+        frames = drive.frames(*script(k))
+        for msg in frames:
+            msg.timestamp = received_s + (k - 5) * T
+        backlog += frames
+    clock.advance(2.0)  # the process runs again
+    for msg in backlog:
+        loop.handle(msg)
+        loop.poll()
+    torques = drive.torques()
+    assert len(torques) >= 200 and all(t == TorqueCommand(0.0, 0.0) for t in torques)
+    # The first timer after the stall sees 2 s without a valid set; stale frames while RUNNING say so.
+    assert loop.state is ControllerState.SAFE_STOP
+    assert loop.reason in (StopReason.FEEDBACK_TIMEOUT, StopReason.STALE_FEEDBACK)
+    assert loop.rx["stale"] == 400 and loop.updates == 5
+    # Fresh sets in real time: recovery after recovery_sets of them, the law resumes where it stopped.
+    for k in range(205, 205 + loop.config.safety.recovery_sets - 1):
+        feed(loop, clock, drive.frames(*script(k)))
+        assert drive.torques() == [TorqueCommand(0.0, 0.0)] and loop.state is ControllerState.SAFE_STOP
+    feed(loop, clock, drive.frames(*script(300)))
+    assert loop.state is ControllerState.RUNNING
+    assert drive.torques() == [twin.update(twin.measurement(*script(300)))[0]]
+
+
+@pytest.mark.parametrize("age_periods", [12, 13, 14, 29])
+def test_a_replayed_encoder_frame_is_refused_and_the_genuine_stream_goes_on(rig, clock: FakeClock, age_periods: int) -> None:
+    """A captured encoder frame replayed between two genuine ones: its counter fits (modulo 15) but
+    it comes too early for it; it is refused (WRONGTIME), unanswered, and the next genuine frame is
+    in sequence, so the reference clock does not move."""
+    loop, drive = rig(realtime_config())
+    twin = Twin(loop.config)
+    captured: list[can.Message] = []
+    for k in range(40):
+        frames = drive.frames(*script(k))
+        captured.append(frames[-1])
+        feed(loop, clock, frames)
+        assert drive.torques() == [twin.update(twin.measurement(*script(k)))[0]]
+    clock.advance(-0.6 * T)  # 0.4 T after the last genuine frame
+    replay = captured[-1 - age_periods]
+    feed(loop, clock, [replay])
+    assert drive.torques() == []
+    assert loop.rejected() == {"WRONGTIME": 1}
+    clock.advance(-0.4 * T)
+    for k in range(40, 45):
+        feed(loop, clock, drive.frames(*script(k)))
+        assert drive.torques() == [twin.update(twin.measurement(*script(k)))[0]], f"set {k}"
+    assert loop.state is ControllerState.RUNNING and loop.k == 45
+
+
+def test_a_second_controller_on_the_bus_latches_both_into_a_stop_of_their_own(clock: FakeClock) -> None:
+    """Two services on one bus: each sees the other's torque frames on its own command id."""
+    channel = f"svc-{uuid.uuid4().hex}"
+    ctl_a, ctl_b, drv = (can.Bus(interface="virtual", channel=channel) for _ in range(3))
+    try:
+        config = realtime_config()
+        loops = [ControlLoop.from_config(config, bus, clock=clock, wall_clock=clock) for bus in (ctl_a, ctl_b)]
+        drive = FakeDrive(drv)
+        for k in range(20):
+            for msg in drive.frames(*script(k)):
+                drv.send(msg)
+            for loop in loops:
+                while (msg := loop.bus.recv(0.0)) is not None:
+                    msg.timestamp = clock.t_s
+                    loop.step(msg)
+            clock.advance(T)
+        for loop in loops:
+            assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.SECOND_CONTROLLER
+            assert loop.rx["foreign_TorqueCommand"] > 0
+        # Latched: good feedback does not bring them back.
+        assert not loops[0].state_machine.can_recover
+    finally:
+        for bus in (ctl_a, ctl_b, drv):
+            bus.shutdown()
+
+
+@pytest.mark.parametrize(("rate", "reason"), [(10.0, StopReason.FEEDBACK_RATE), (0.4, StopReason.FEEDBACK_RATE)])
+def test_feedback_at_the_wrong_rate_is_a_fault_not_a_faster_clock(rig, clock: FakeClock, rate: float, reason: StopReason) -> None:
+    loop, drive = rig(realtime_config(feedback_timeout_s=1.0, max_feedback_age_s=1.0))
+    twin = Twin(loop.config)
+    run_sets(loop, drive, clock, twin, range(3))
+    k_before = loop.k
+    nonzero_after_fault = 0
+    for k in range(3, 3 + 200):
+        frames = drive.frames(*script(k))
+        for msg in frames:
+            msg.timestamp = clock.t_s
+            loop.handle(msg)
+        loop.poll()
+        clock.advance(T / rate)
+        torques = drive.torques()
+        if loop.state is not ControllerState.RUNNING:
+            nonzero_after_fault += sum(t != TorqueCommand(0.0, 0.0) for t in torques)
+    assert loop.state is ControllerState.SAFE_STOP and loop.reason is reason
+    assert nonzero_after_fault == 0
+    assert loop.k - k_before < loop.config.control.rate_window_sets + 2  # the reference did not run 10x
+
+
+# ------------------------------------------------------------------------------------------------
+# The frame log (item 7): its failures never stop control unless configured; rotation by size.
+
+
+class FullDiskWriter:
+    """A frame log writer on a full disk: every write fails with ENOSPC."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def __call__(self, msg: can.Message) -> None:
+        self.calls += 1
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+@pytest.mark.parametrize(("policy", "state"), [("continue", ControllerState.RUNNING), ("stop", ControllerState.SAFE_STOP)])
+def test_a_failing_frame_log_is_counted_and_control_goes_on_or_stops_as_configured(
+    rig, clock: FakeClock, policy: str, state: ControllerState
+) -> None:
+    writer = FullDiskWriter()
+    loop, drive = rig(make_config(logging={"on_frame_log_failure": policy}), frame_log=writer)
+    twin = Twin(loop.config)
+    if policy == "continue":
+        run_sets(loop, drive, clock, twin, range(20))
+    else:
+        for k in range(20):
+            feed(loop, clock, drive.frames(*script(k)))
+        assert all(t == TorqueCommand(0.0, 0.0) for t in drive.torques())
+        assert loop.reason is StopReason.FRAME_LOG and not loop.state_machine.can_recover
+    assert loop.state is state
+    assert loop.frame_log is not None and loop.frame_log.failures == writer.calls > 20
+    assert loop.status()["frame_log_failures"] == writer.calls
+
+
+def test_the_frame_log_rotates_by_size_and_keeps_every_frame(rig, clock: FakeClock, tmp_path: Path) -> None:
+    path = tmp_path / "frames.log"
+    writer = open_writer(str(path), max_bytes=4096)
+    loop, drive = rig(make_config(logging={"frame_log_max_bytes": 4096}), frame_log=writer)
+    for k in range(300):
+        feed(loop, clock, drive.frames(*script(k)))
+    assert loop.frame_log is not None
+    loop.frame_log.stop()
+    files = sorted(tmp_path.glob("frames*.log"))
+    assert len(files) >= 5 and all(f.stat().st_size <= 4096 + 100 for f in files)
+    frames = [m for f in files for m in can.LogReader(str(f))]
+    assert len(frames) == loop.frame_log.written == sum(loop.rx.values()) + sum(loop.tx.values())
+
+
+class StallingController:
+    """The real law, but the process is stopped (SIGSTOP, swap) while it computes."""
+
+    def __init__(self, law: Any, clock: FakeClock, stall_s: float) -> None:
+        self.law, self.clock, self.stall_s = law, clock, stall_s
+        self.name = law.name
+
+    def update(self, ref: ReferenceSample, meas: Measurement, dt_s: float) -> ControlOutput:
+        out = self.law.update(ref, meas, dt_s)
+        self.clock.advance(self.stall_s)
+        return out
+
+    def reset(self) -> None:
+        self.law.reset()
+
+
+def test_a_torque_computed_from_fresh_feedback_is_not_sent_once_it_is_late(buses, clock: FakeClock) -> None:
+    config = realtime_config()
+    c = config.control
+    law = StallingController(make_controller(config.controller_kind, config.controller), clock, stall_s=0.0)
+    loop = ControlLoop(config, buses[0], law, make_reference(c.reference, c.reference_d_m), clock=clock, wall_clock=clock)
+    drive = FakeDrive(buses[1])
+    for k in range(5):
+        feed(loop, clock, drive.frames(*script(k)))
+    assert all(t != TorqueCommand(0.0, 0.0) for t in drive.torques())
+    law.stall_s = 2.0
+    feed(loop, clock, drive.frames(*script(5)))
+    assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+    assert loop.reason is StopReason.STALE_FEEDBACK
