@@ -28,6 +28,7 @@ from can_protocol import CanProtocol, FrameReceiver, ProtocolError
 from can_protocol.e2e import MAX_DELTA_COUNTER_LIMIT
 from controller_service.law import CONFIG_TYPES, controller_config
 from controller_service.law.params import PROJECTION_OFF, AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
+from controller_service.law.presets import CONTROLLER_PRESETS
 from controller_service.law.reference import REFERENCE_PRESETS
 from controller_service.law.validation import (
     ValidationError,
@@ -355,8 +356,11 @@ class ServiceConfig:
         table = check_table("controller", data.get("controller", {}))
         kind = table.get("kind", "adaptive")
         check_choice("controller.kind", kind, CONFIG_TYPES)
+        law_table = {k: v for k, v in table.items() if k not in ("kind", "preset")}
+        if "preset" in table:
+            law_table = _preset_table(table["preset"], kind, law_table)
         try:
-            law_config = controller_config(kind, {k: v for k, v in table.items() if k != "kind"})
+            law_config = controller_config(kind, law_table)
         except ValidationError as error:
             raise error.within("controller") from None
         return cls(controller_kind=kind, controller=law_config, **sections)
@@ -366,6 +370,20 @@ class ServiceConfig:
         """Read and validate a TOML file; a file that is not a small regular UTF-8 TOML file is
         refused as ``--config`` (never blocks on a FIFO nor reads a device without end)."""
         return cls.from_dict(read_toml(path))
+
+
+def _merged(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in overrides.items():
+        out[key] = _merged(out[key], value) if isinstance(value, Mapping) and isinstance(out.get(key), Mapping) else value
+    return out
+
+
+def _preset_table(name: object, kind: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``[controller] preset = NAME``: the named preset's config, with the table's other keys on top."""
+    check("controller.preset", name, kind == "adaptive", "only with kind = 'adaptive' (the presets configure the proposed law)")
+    check_choice("controller.preset", name, sorted(CONTROLLER_PRESETS))
+    return _merged(CONTROLLER_PRESETS[str(name)].to_dict(), overrides)
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
