@@ -253,6 +253,150 @@ class LoggingConfig(_Section):
             raise ConfigError("frame_log", self.frame_log, "a path ending in " + ", ".join(FRAME_LOG_SUFFIXES))
 
 
+DRIVE_PROFILES = ("native", "odrive", "cia402")
+
+
+def _check_sign(key: str, value: int) -> None:
+    if value not in (1, -1):
+        raise ConfigError(key, value, "1 or -1")
+
+
+def _check_node_ids(right: int, left: int, lo: int, hi: int) -> None:
+    _in_range("node_id_right", right, lo, hi)
+    _in_range("node_id_left", left, lo, hi)
+    if right == left:
+        raise ConfigError("node_id_left", left, f"a node id other than node_id_right = {right}")
+
+
+@dataclass(frozen=True)
+class ODriveConfig(_Section):
+    """ODrive CAN Simple: one node (axis) per wheel; see docs/drives.md.
+
+    Wheel torque tau = direction * gear_ratio * motor torque; wheel speed w = direction * 2 pi *
+    motor speed [rev/s] / gear_ratio. ``heartbeat_timeout_s``: a wheel's heartbeat older than
+    this is a DRIVE_FAULT. ``max_pair_skew_s``: the two wheels' estimates pair into one feedback
+    set when they arrive within this time of each other. ``closed_loop_timeout_s``: how long an
+    axis may take to enter CLOSED_LOOP_CONTROL after it was requested. ``rearm_after_s``: in a
+    recoverable SAFE_STOP the idle axes are re-armed (clear errors, closed loop) after this time.
+    """
+
+    NAME: ClassVar[str] = "odrive"
+    node_id_right: int = 0
+    node_id_left: int = 1
+    direction_right: int = 1
+    direction_left: int = -1
+    gear_ratio: float = 1.0
+    heartbeat_timeout_s: float = 0.3
+    max_pair_skew_s: float = 0.0005
+    closed_loop_timeout_s: float = 1.0
+    rearm_after_s: float = 0.5
+    max_speed_radps: float = 200.0
+
+    def _check(self) -> None:
+        _check_node_ids(self.node_id_right, self.node_id_left, 0, 0x3F)
+        _check_sign("direction_right", self.direction_right)
+        _check_sign("direction_left", self.direction_left)
+        _in_range("gear_ratio", self.gear_ratio, 0.0, 1000.0, lo_open=True)
+        _in_range("heartbeat_timeout_s", self.heartbeat_timeout_s, 0.0, 60.0, lo_open=True)
+        _in_range("max_pair_skew_s", self.max_pair_skew_s, 0.0, 1.0)
+        _in_range("closed_loop_timeout_s", self.closed_loop_timeout_s, 0.0, 60.0, lo_open=True)
+        _in_range("rearm_after_s", self.rearm_after_s, 0.0, 3600.0)
+        _in_range("max_speed_radps", self.max_speed_radps, 0.0, 1e5, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Cia402Config(_Section):
+    """CiA 402 drives over CANopen (the ``canopen`` library, extra ``[cia402]``); see docs/drives.md.
+
+    ``eds``: the drives' EDS file (empty: the project's generic CST drive,
+    ``controller_service/service/drives/cia402_drive.eds``). ``rated_torque_mNm``: 0x6076, used
+    when the drive does not answer it by SDO (0: read it, required). Target torque 0x6071 is
+    tau / (direction * gear_ratio) in per-mille of the rated torque. ``velocity_units_per_rev_s``:
+    drive velocity units (0x606C) per motor revolution per second (60 for rpm, the counts per
+    revolution for increments/s). ``sync``: "service" sends SYNC every control period,
+    "external" leaves it to another producer. The master produces its NMT heartbeat (node id
+    ``master_node_id``) every ``master_heartbeat_period_s`` for the drives' consumer (0x1016,
+    ``consumer_time_s``); the drives' own heartbeats older than ``heartbeat_timeout_s`` are a
+    DRIVE_FAULT.
+    """
+
+    NAME: ClassVar[str] = "cia402"
+    node_id_right: int = 1
+    node_id_left: int = 2
+    master_node_id: int = 127
+    eds: str = ""
+    direction_right: int = 1
+    direction_left: int = -1
+    gear_ratio: float = 1.0
+    rated_torque_mNm: int = 0
+    velocity_units_per_rev_s: float = 60.0
+    sync: Literal["service", "external"] = "service"
+    master_heartbeat_period_s: float = 0.01
+    consumer_time_s: float = 0.05
+    drive_heartbeat_period_s: float = 0.1
+    heartbeat_timeout_s: float = 0.35
+    sdo_timeout_s: float = 0.5
+    enable_timeout_s: float = 1.0
+    rearm_after_s: float = 0.5
+    max_speed_radps: float = 200.0
+
+    def _check(self) -> None:
+        _check_node_ids(self.node_id_right, self.node_id_left, 1, 127)
+        _in_range("master_node_id", self.master_node_id, 1, 127)
+        if self.master_node_id in (self.node_id_right, self.node_id_left):
+            raise ConfigError("master_node_id", self.master_node_id, "a node id no drive uses")
+        if self.eds and not Path(self.eds).is_file():
+            raise ConfigError("eds", self.eds, "a readable EDS file, or empty for the shipped one")
+        _check_sign("direction_right", self.direction_right)
+        _check_sign("direction_left", self.direction_left)
+        _in_range("gear_ratio", self.gear_ratio, 0.0, 1000.0, lo_open=True)
+        _in_range("rated_torque_mNm", self.rated_torque_mNm, 0, 0xFFFFFFFF)
+        _in_range("velocity_units_per_rev_s", self.velocity_units_per_rev_s, 0.0, 1e9, lo_open=True)
+        _in_range("master_heartbeat_period_s", self.master_heartbeat_period_s, 0.001, 65.535)
+        _in_range("consumer_time_s", self.consumer_time_s, 0.001, 65.535)
+        if self.consumer_time_s <= self.master_heartbeat_period_s:
+            raise ConfigError(
+                "consumer_time_s", self.consumer_time_s, f"> master_heartbeat_period_s = {self.master_heartbeat_period_s}"
+            )
+        _in_range("drive_heartbeat_period_s", self.drive_heartbeat_period_s, 0.001, 65.535)
+        _in_range("heartbeat_timeout_s", self.heartbeat_timeout_s, 0.0, 60.0, lo_open=True)
+        _in_range("sdo_timeout_s", self.sdo_timeout_s, 0.0, 60.0, lo_open=True)
+        _in_range("enable_timeout_s", self.enable_timeout_s, 0.0, 60.0, lo_open=True)
+        _in_range("rearm_after_s", self.rearm_after_s, 0.0, 3600.0)
+        _in_range("max_speed_radps", self.max_speed_radps, 0.0, 1e5, lo_open=True)
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Which drives the service talks to (``profile``) and each profile's settings (``[drive.<profile>]``)."""
+
+    NAME: ClassVar[str] = "drive"
+    profile: Literal["native", "odrive", "cia402"] = "native"
+    odrive: ODriveConfig = field(default_factory=ODriveConfig)
+    cia402: Cia402Config = field(default_factory=Cia402Config)
+
+    def __post_init__(self) -> None:
+        if self.profile not in DRIVE_PROFILES:
+            raise ConfigError("drive.profile", self.profile, "one of " + ", ".join(map(repr, DRIVE_PROFILES)))
+
+    @classmethod
+    def from_table(cls, table: object) -> DriveConfig:
+        if not isinstance(table, Mapping):
+            raise ConfigError(cls.NAME, table, "a table")
+        subsections: dict[str, type[_Section]] = {"odrive": ODriveConfig, "cia402": Cia402Config}
+        for key in table:
+            if key != "profile" and key not in subsections:
+                raise ConfigError(f"drive.{key}", table[key], "unknown key; known keys: profile, odrive, cia402")
+        parts: dict[str, Any] = {}
+        for key, section in subsections.items():
+            if key in table:
+                try:
+                    parts[key] = section.from_table(table[key])
+                except ConfigError as error:
+                    raise error.within(cls.NAME) from None
+        return cls(profile=table.get("profile", "native"), **parts)
+
+
 _LAW_UNKNOWN = re.compile(r"unknown key\(s\) \[([^\]]*)\]")
 _LAW_FIELD = re.compile(r"^([A-Za-z_]\w*)((?:\[\d+\])*) = ")
 
@@ -300,9 +444,10 @@ class ServiceConfig:
     pose: PoseConfig = field(default_factory=PoseConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
 
-    SECTIONS: ClassVar[dict[str, type[_Section]]] = {
-        s.NAME: s for s in (BusConfig, ProtocolConfig, ControlConfig, PoseConfig, SafetyConfig, LoggingConfig)
+    SECTIONS: ClassVar[dict[str, Any]] = {
+        s.NAME: s for s in (BusConfig, ProtocolConfig, ControlConfig, PoseConfig, SafetyConfig, LoggingConfig, DriveConfig)
     }
 
     def __post_init__(self) -> None:

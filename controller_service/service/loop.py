@@ -42,18 +42,18 @@ import math
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
 
-from can_protocol import CanProtocol, ControllerHeartbeat, DriveStatus, EncoderFeedback, PoseMeasurement, TorqueCommand
-from can_protocol.messages import DriveFault, DriveState
+from can_protocol import CanProtocol, ControllerHeartbeat, EncoderFeedback
 from controller_service.law import make_controller, make_reference
 from controller_service.law.reference import Reference
 from controller_service.law.types import ControlOutput, Measurement, TrackingController
 from controller_service.service.bus_faults import BusHealth, ErrorFrame
 from controller_service.service.config import ServiceConfig
+from controller_service.service.drives import DrivePair, make_drive_pair
 from controller_service.service.logs import LOGGER_NAME, log_event
 from controller_service.service.odometry import Pose, PoseEstimator
 from controller_service.service.states import ControllerState, StateMachine, StopReason, Transition
@@ -80,6 +80,7 @@ class ControlLoop:
         reference: Reference,
         *,
         protocol: CanProtocol | None = None,
+        drives: DrivePair | None = None,
         clock: Callable[[], float] = time.monotonic,
         frame_log: can.Listener | None = None,
         logger: logging.Logger | None = None,
@@ -94,6 +95,8 @@ class ControlLoop:
         self.protocol = protocol if protocol is not None else config.protocol.make_protocol()
         self.sender = self.protocol.sender()
         self.receiver = config.protocol.make_receiver(self.protocol)
+        self.drives = drives if drives is not None else make_drive_pair(config, self.protocol, self.sender, self.receiver)
+        """The drive pair of the configured profile: what the torque frames are, what received frames mean."""
         self.period_s = config.control.period_s
         self._period_tolerance_s = config.control.period_tolerance * self.period_s
         self._r_m = config.geometry.r_m
@@ -110,6 +113,7 @@ class ControlLoop:
         self.state_machine = StateMachine(safety.allow_recovery, safety.recovery_sets, self._on_transition)
         self.bus_health = BusHealth(safety.bus_error_window_s, safety.max_bus_errors_in_window, safety.stop_on_error_passive)
         self._rejects = WindowCounter(safety.reject_window_s)
+        self._reject_reasons: Counter[str] = Counter()
         self._drive_fault: str | None = None
         self._send_timeout_s = safety.send_timeout_s
         self._feedback_timeout_s = safety.feedback_timeout_s
@@ -186,27 +190,26 @@ class ControlLoop:
         if msg.is_error_frame:
             self._on_error_frame(ErrorFrame.from_message(msg), now)
             return
-        decoded = self.receiver.decode(msg)
-        if decoded is None:
+        event = self.drives.decode(msg, now)
+        if event is None:
             self.rx["other"] += 1
             return
-        value = decoded.value
-        if value is None:
+        if event.rejected is not None:
             self.rx["rejected"] += 1
-            self._on_rejected(now)
+            self._on_rejected(now, event.label, event.rejected)
             return
-        kind = type(value)
-        self.rx[kind.__name__] += 1
-        if kind is EncoderFeedback:
-            self._on_encoder(value, decoded.lost, msg.timestamp, now, t0)
-        elif kind is PoseMeasurement:
+        self.rx[event.label] += 1
+        if event.condition is not None:
+            self._on_drive_condition(event.condition.fault, now)
+        if event.feedback is not None:
+            self._on_encoder(event.feedback, event.lost, msg.timestamp, now, t0, event.ready)
+        elif event.pose is not None:
             self._last_pose_s = now
-            self.estimator.on_pose_frame(value)
-        elif kind is DriveStatus:
-            self._on_drive_status(value, now)
+            self.estimator.on_pose_frame(event.pose)
 
-    def _on_encoder(self, feedback: EncoderFeedback, lost: int, stamp: float, now: float, t0: float) -> None:
-        """One accepted encoder frame, ``lost`` frames after the previous accepted one."""
+    def _on_encoder(self, feedback: EncoderFeedback, lost: int, stamp: float, now: float, t0: float, ready: bool = True) -> None:
+        """One accepted feedback set, ``lost`` sets after the previous accepted one; ``ready``
+        False: the drives do not apply torque yet (the set counts as incomplete)."""
         T = self.period_s
         elapsed_s = (1 + lost) * T
         self.lost_frames += lost
@@ -231,7 +234,7 @@ class ControlLoop:
         v = 0.5 * self._r_m * (w_right + w_left)
         w = 0.5 * self._r_m * (w_right - w_left) / self._R_m
         pose = self.estimator.advance(v, w, elapsed_s, self._d_hat_m)
-        if pose is None:
+        if pose is None or not ready:
             self.incomplete_sets += 1
             self.state_machine.on_incomplete_set()
             self._send_torque(0.0, 0.0, now, t0)
@@ -263,7 +266,10 @@ class ControlLoop:
         self._d_hat_m = out.d_hat
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
 
-    def _on_rejected(self, now: float) -> None:
+    def _on_rejected(self, now: float, label: str = "", reason: str = "") -> None:
+        if reason and self._reject_reasons[reason] == 0:
+            log_event(self.log, "frame_rejected", logging.WARNING, frame=label, reason=reason, note="first of its kind; counted")
+        self._reject_reasons[reason] += 1
         self._rejects.add(now)
         count = self._rejects.count(now)
         if count > self.config.safety.max_rejected_in_window:
@@ -288,9 +294,9 @@ class ControlLoop:
         if detail is not None:
             self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
 
-    def _on_drive_status(self, status: DriveStatus, now: float) -> None:
-        if status.state == DriveState.FAULT:
-            detail = "drive FAULT flags=" + "|".join(f.name or "" for f in DriveFault if status.fault_flags & f)
+    def _on_drive_condition(self, detail: str | None, now: float) -> None:
+        """A health report of the drives: ``detail`` None when healthy, else the fault."""
+        if detail is not None:
             if self._drive_fault != detail:
                 self._drive_fault = detail
                 self.state_machine.fault(StopReason.DRIVE_FAULT, now, detail)
@@ -313,11 +319,21 @@ class ControlLoop:
 
     def _send_torque(self, tau_right_Nm: float, tau_left_Nm: float, now: float, t0: float | None = None) -> None:
         self._torque_nonzero = tau_right_Nm != 0.0 or tau_left_Nm != 0.0
-        self._send(self.sender.encode(TorqueCommand(tau_right_Nm, tau_left_Nm)), "TorqueCommand", now)
+        self._send_all(self.drives.torque_frames(tau_right_Nm, tau_left_Nm), "TorqueCommand", now)
         if t0 is not None:
             self.loop_times.add(time.perf_counter() - t0)
 
-    def _send(self, msg: can.Message, kind: str, now: float) -> bool:
+    def _send_all(self, frames: Iterable[can.Message], kind: str, now: float) -> bool:
+        """Send ``frames`` in order (counted once as ``kind`` when all went out); True when all did."""
+        ok, sent_any = True, False
+        for msg in frames:
+            ok = self._send(msg, kind, now, count=False) and ok
+            sent_any = True
+        if ok and sent_any:
+            self.tx[kind] += 1
+        return ok
+
+    def _send(self, msg: can.Message, kind: str, now: float, count: bool = True) -> bool:
         """Send one frame; a failure (ENOBUFS, full queue, bus down) is counted, never raised."""
         try:
             self.bus.send(msg, timeout=self._send_timeout_s)
@@ -327,7 +343,8 @@ class ControlLoop:
             if detail is not None:
                 self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
             return False
-        self.tx[kind] += 1
+        if count:
+            self.tx[kind] += 1
         if self.frame_log is not None:
             msg.timestamp = time.time()
             msg.is_rx = False
@@ -351,6 +368,9 @@ class ControlLoop:
             k=self.k,
         )
         self._send_heartbeat(transition.t_s)
+        self._send_all(
+            self.drives.on_state(transition.new, self.state_machine.can_recover, transition.t_s), "drive", transition.t_s
+        )
 
     # -------------------------------------------------------------------- timers
 
@@ -368,6 +388,8 @@ class ControlLoop:
         if now >= self._next_heartbeat_s:
             self._send_heartbeat(now)
             self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.control.heartbeat_period_s, now)
+        if now >= self.drives.deadline_s:
+            self._send_all(self.drives.poll(now, self.state_machine.state), "drive", now)
         if now >= self._next_status_s:
             log_event(self.log, "status", **self.status(now))
             self.loop_times.reset()
@@ -375,7 +397,9 @@ class ControlLoop:
             self._next_status_s += self._status_interval_s
         stale_s = self._last_valid_s + timeout_s
         # A valid set arriving later only moves the stale deadline later: one early poll, no miss.
-        self.deadline_s = min(self._next_heartbeat_s, self._next_status_s, stale_s if stale_s > now else now + timeout_s)
+        self.deadline_s = min(
+            self._next_heartbeat_s, self._next_status_s, self.drives.deadline_s, stale_s if stale_s > now else now + timeout_s
+        )
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """State, torque-frame rate, loop time p50/p99 since the last status line, frame counters."""
@@ -403,8 +427,9 @@ class ControlLoop:
         }
 
     def rejected(self) -> dict[str, int]:
-        """Rejected frames so far by E2E reason (WRONGCRC, REPEATED, WRONGSEQUENCE, WRONGDLC)."""
-        return {status.name: n for status, n in self.receiver.counts.items() if not status.accepted and n}
+        """Rejected frames so far by reason: E2E (WRONGCRC, REPEATED, WRONGSEQUENCE, WRONGDLC) and the drive profile's."""
+        e2e = {status.name: n for status, n in self.receiver.counts.items() if not status.accepted and n}
+        return {**e2e, **self.drives.rejected}
 
     # ------------------------------------------------------------------ run/stop
 
@@ -417,6 +442,7 @@ class ControlLoop:
         bus, step, clock = self.bus, self.step, self.clock
         log_event(self.log, "started", state=self.state.name, channel=str(bus.channel_info), period_s=self.period_s)
         try:
+            self.start()
             self.poll()
             while not stop_event.is_set():
                 wait_s = min(MAX_WAIT_S, max(0.0, self.deadline_s - clock()))
@@ -430,6 +456,12 @@ class ControlLoop:
         finally:
             self.shutdown()
 
+    def start(self) -> None:
+        """Bring the drives up (the profile's bring-up; may block, e.g. SDO); ``run`` calls it first,
+        a driver of ``step`` calls it once before the first frame. Raises DriveBringUpError."""
+        self.drives.start(self.bus, self.clock())
+        log_event(self.log, "drives_up", profile=self.drives.profile)
+
     def shutdown(self) -> None:
         """Command zero torque, enter SAFE_STOP (OPERATOR) and log the final status.
 
@@ -438,9 +470,10 @@ class ControlLoop:
         """
         now = self.clock()
         self._torque_nonzero = False
-        zero = self.sender.encode(TorqueCommand(0.0, 0.0))
         give_up_s = time.monotonic() + self._feedback_timeout_s
-        while not self._send(zero, "TorqueCommand", self.clock()) and time.monotonic() < give_up_s:
-            time.sleep(SHUTDOWN_RETRY_S)
+        for frame in self.drives.torque_frames(0.0, 0.0):
+            while not self._send(frame, "TorqueCommand", self.clock()) and time.monotonic() < give_up_s:
+                time.sleep(SHUTDOWN_RETRY_S)
+        self._send_all(self.drives.stop_frames(), "drive", self.clock())
         self.state_machine.fault(StopReason.OPERATOR, now, "shutdown")
         log_event(self.log, "stopped", **self.status(now))

@@ -20,9 +20,18 @@ def test_example_file_parses_and_sets_every_section() -> None:
     text = EXAMPLE.read_text()
     for section in (*ServiceConfig.SECTIONS, "controller"):
         assert f"[{section}]" in text
-    for name, section in ServiceConfig.SECTIONS.items():
-        for key in (f.name for f in dataclasses.fields(section)):
-            assert f"{key} =" in text, f"{name}.{key} is not documented in {EXAMPLE.name}"
+    defaults = ServiceConfig()
+    for name in ServiceConfig.SECTIONS:
+        section = getattr(defaults, name)
+        for f in dataclasses.fields(section):
+            value = getattr(section, f.name)
+            if dataclasses.is_dataclass(value):  # a sub-table, e.g. [drive.odrive]
+                assert f"[{name}.{f.name}]" in text
+                keys = [(f"{name}.{f.name}.{g.name}", g.name) for g in dataclasses.fields(value)]
+            else:
+                keys = [(f"{name}.{f.name}", f.name)]
+            for dotted, key in keys:
+                assert f"{key} =" in text, f"{dotted} is not documented in {EXAMPLE.name}"
     assert config.bus.interface == "socketcan"
 
 

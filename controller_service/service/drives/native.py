@@ -1,0 +1,58 @@
+"""The ``native`` profile: the project's own DBC protocol (can_protocol, E2E profile 1), the default."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import can
+
+from can_protocol import (
+    CanProtocol,
+    DriveFault,
+    DriveState,
+    DriveStatus,
+    EncoderFeedback,
+    FrameReceiver,
+    PoseMeasurement,
+    TorqueCommand,
+)
+from can_protocol.protocol import FrameSender
+from controller_service.service.drives.base import HEALTHY, DriveCondition, DriveEvent, DrivePair
+
+
+def status_condition(status: DriveStatus) -> DriveCondition:
+    """A DriveStatus as a condition: state FAULT is a fault named by its flags."""
+    if status.state != DriveState.FAULT:
+        return HEALTHY
+    return DriveCondition("drive FAULT flags=" + "|".join(f.name or "" for f in DriveFault if status.fault_flags & f))
+
+
+class NativePair(DrivePair):
+    """Both wheels in one TorqueCommand frame, both speeds in one EncoderFeedback frame (E2E-checked)."""
+
+    profile = "native"
+
+    def __init__(self, protocol: CanProtocol, sender: FrameSender, receiver: FrameReceiver) -> None:
+        super().__init__()
+        self._sender = sender
+        self._receiver = receiver
+        self._torque_id = protocol.frame_id(TorqueCommand)
+
+    def decode(self, msg: can.Message, now: float) -> DriveEvent | None:
+        decoded = self._receiver.decode(msg)
+        if decoded is None:
+            return None
+        value = decoded.value
+        if value is None:
+            return DriveEvent("rejected", rejected=decoded.status.name)  # counted by the receiver
+        label = type(value).__name__
+        if type(value) is EncoderFeedback:
+            return DriveEvent(label, feedback=value, lost=decoded.lost)
+        if type(value) is DriveStatus:
+            return DriveEvent(label, condition=status_condition(value))
+        if type(value) is PoseMeasurement:
+            return DriveEvent(label, pose=value)
+        return DriveEvent(label)
+
+    def torque_frames(self, tau_right_Nm: float, tau_left_Nm: float) -> Sequence[can.Message]:
+        return (self._sender.encode(TorqueCommand(tau_right_Nm, tau_left_Nm)),)
