@@ -23,6 +23,7 @@ import can
 
 from robot_hil.clocks import make_clock
 from robot_hil.drive_emulator import DriveConfig, DriveEmulator
+from robot_hil.emulated_drives import DRIVE_PROFILES, make_emulated_pair
 from robot_hil.rig import (
     CONTROLLER_WAIT_S,
     RigConfig,
@@ -57,6 +58,12 @@ def _add_drive_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--loss", type=float, default=0.0, help="probability that a frame to or from the drive is lost")
     g.add_argument("--delay-periods", type=int, default=0, help="transport delay of the drive's frames [periods]")
     g.add_argument("--seed", type=int, default=0, help="seed of noise and loss")
+    g.add_argument(
+        "--drive-profile",
+        choices=DRIVE_PROFILES,
+        default="native",
+        help="the protocol of the drives: native (the project's), odrive (CAN Simple), cia402 (CANopen; docs/drives.md)",
+    )
     g.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     g.add_argument(
         "--lockstep-wait-s", type=float, default=1.0, help="lockstep: wall time to wait for the answer to a feedback frame [s]"
@@ -127,6 +134,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         lockstep_wait_s=args.lockstep_wait_s,
         interface=interface,
         channel=args.channel,
+        drive_profile=args.drive_profile,
     )
     if not cfg.fmu_path.is_file():
         raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
@@ -148,7 +156,8 @@ def cmd_drive(args: argparse.Namespace) -> int:
     n_cycles = round(scenario.duration_s / scenario.control_period_s)
     tick, close_bar = progress_bar(n_cycles, args.progress and n_cycles >= 5000)
     with can.Bus(interface=args.interface, channel=args.channel) as bus:
-        drive = DriveEmulator(args.fmu, scenario.plant, scenario.initial_state, bus, clock, drive_cfg)
+        pair = make_emulated_pair(args.drive_profile, drive_cfg)
+        drive = DriveEmulator(args.fmu, scenario.plant, scenario.initial_state, bus, clock, drive_cfg, pair=pair)
         drive.wait_for_controller(args.wait_for_controller_s)
         try:
             trace = drive.run(n_cycles, stop=stop, on_cycle=tick)

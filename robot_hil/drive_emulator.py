@@ -33,18 +33,10 @@ import can
 import numpy as np
 from fmpy.fmi1 import FMICallException
 
-from can_protocol import (
-    CanProtocol,
-    ControllerHeartbeat,
-    DriveFault,
-    DriveState,
-    DriveStatus,
-    EncoderFeedback,
-    PoseMeasurement,
-    TorqueCommand,
-)
+from can_protocol import CanProtocol, ControllerHeartbeat, DriveFault, DriveState, PoseMeasurement
 from fmu_plant.model import PlantParams, PlantState
 from robot_hil.clocks import Clock
+from robot_hil.emulated_drives import Applied, EmulatedPair, NativePair
 from robot_hil.fmu import FmuPlant, PlantOutputs
 
 TRACE_COLUMNS: tuple[str, ...] = (
@@ -178,26 +170,26 @@ class DriveEmulator:
         clock: Clock,
         config: DriveConfig,
         protocol: CanProtocol | None = None,
+        pair: EmulatedPair | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
         self._bus = bus
         protocol = protocol if protocol is not None else CanProtocol()
-        self._sender = protocol.sender()
-        self._receiver = protocol.receiver()
+        self._sender = protocol.sender()  # the localization unit's pose frames, whatever the drives speak
+        self._receiver = protocol.receiver()  # the controller's heartbeat
+        self.pair = pair if pair is not None else NativePair(config.cmd_timeout_s, config.tau_limit_Nm, protocol)
+        """The protocol the drives speak (robot_hil.emulated_drives)."""
+        self.pair.reply = bus
         self._plant = FmuPlant(fmu_path, params, initial)
         self._rng_noise = random.Random(f"{config.seed}:noise")
         self._rng_loss = random.Random(f"{config.seed}:loss")
         self._rad_per_count = 2.0 * math.pi / config.encoder_cpr if config.encoder_cpr else 0.0
         self._delayed: deque[tuple[int, str, can.Message]] = deque()
-        self._cmd: TorqueCommand = TorqueCommand(0.0, 0.0)
-        self._t_cmd_s: float | None = None
         self._t_answer: float | None = None
-        self._e2e_error = False
         self._k = 0
         self._sent: Counter[str] = Counter()
         self._lost: Counter[str] = Counter()
-        self._received: Counter[str] = Counter()
         self._counts_prev: tuple[int, int] | None = None
 
     # -- the wire -------------------------------------------------------------------------
@@ -205,9 +197,8 @@ class DriveEmulator:
         p = self.config.loss_probability
         return p > 0.0 and self._rng_loss.random() < p
 
-    def _transmit(self, kind: str, value: object, k: int) -> bool:
-        """Encode and send one frame (after the transport delay); True when it is on the bus now."""
-        msg = self._sender.encode(value)
+    def _transmit(self, kind: str, msg: can.Message, k: int) -> bool:
+        """Send one frame (after the transport delay); True when it is on the bus now."""
         if self._lose():
             self._lost[kind] += 1
             return False
@@ -246,26 +237,16 @@ class DriveEmulator:
                 return
 
     def _handle(self, msg: can.Message) -> bool:
-        """One received frame; True when it was a torque command (valid, or lost on the wire)."""
-        decoded = self._receiver.decode(msg)
-        if decoded is None:
-            return False
-        value = decoded.value
-        if value is None:
-            self._e2e_error = True
-            return False
-        kind = type(value).__name__
-        self._received[kind] += 1
-        if not isinstance(value, TorqueCommand):
-            return False
-        if self._t_answer is None:
-            self._t_answer = time.perf_counter()
-        if self._lose():
-            self._lost[kind] += 1
-            return True
-        self._cmd = value
-        self._t_cmd_s = self.clock.now_s(self._k, self.config.control_period_s)
-        return True
+        """One received frame; True when it completed a torque command (valid, or lost on the wire)."""
+        command = self.pair.is_command(msg)
+        if command:
+            if self._t_answer is None:
+                self._t_answer = time.perf_counter()
+            if self._lose():  # it reached the drive's receiver, then the wire lost it
+                self.pair.received[self.pair.command_name] += 1
+                self._lost[self.pair.command_name] += 1
+                return True
+        return self.pair.handle(msg, self.clock.now_s(self._k, self.config.control_period_s)) == "command"
 
     # -- the drive ------------------------------------------------------------------------
     def _measure(self, out: PlantOutputs) -> tuple[float, float]:
@@ -286,22 +267,6 @@ class DriveEmulator:
             w_l += self._rng_noise.gauss(0.0, std)
         return w_r, w_l
 
-    def _applied_torque(self, now_s: float) -> tuple[float, float, int, int]:
-        """Watchdog and torque limits: (tau_right, tau_left, state, fault_flags) for this step."""
-        flags = DriveFault.E2E_ERROR if self._e2e_error else 0
-        self._e2e_error = False
-        if self._t_cmd_s is None:
-            return 0.0, 0.0, DriveState.READY, flags
-        # The tolerance keeps k*T - j*T == timeout (lockstep time) from tripping on rounding.
-        if now_s - self._t_cmd_s > self.config.cmd_timeout_s + 1e-9:
-            return 0.0, 0.0, DriveState.FAULT, flags | DriveFault.CMD_TIMEOUT
-        lim = self.config.tau_limit_Nm
-        tau_r = min(max(self._cmd.tau_right_Nm, -lim), lim)
-        tau_l = min(max(self._cmd.tau_left_Nm, -lim), lim)
-        if tau_r != self._cmd.tau_right_Nm or tau_l != self._cmd.tau_left_Nm:
-            flags |= DriveFault.TORQUE_LIMITED
-        return tau_r, tau_l, DriveState.ENABLED, flags
-
     @property
     def sim_time_s(self) -> float:
         """Simulated time of the current cycle, k T [s]."""
@@ -317,6 +282,7 @@ class DriveEmulator:
             msg = self._bus.recv(left)
             if msg is None:
                 break
+            self.pair.handle(msg, self.clock.now_s(0, self.config.control_period_s))  # the drives' bring-up
             decoded = self._receiver.decode(msg)
             if decoded is not None and decoded.message_type is ControllerHeartbeat:
                 return
@@ -334,6 +300,7 @@ class DriveEmulator:
         status_every = max(1, round(cfg.status_period_s / T))
         clock = self.clock
         listen = self._listen
+        pair = self.pair
         rows: list[tuple[float, ...]] = []
         status: tuple[int, int] | None = None
         clock.start()
@@ -347,24 +314,30 @@ class DriveEmulator:
                 w_r, w_l = self._measure(out)
                 released = self._release_delayed(k)
                 if k % cfg.pose_every_n_cycles == 0:
-                    self._transmit("PoseMeasurement", PoseMeasurement(out.x_m, out.y_m, out.theta_rad), k)
+                    self._transmit("PoseMeasurement", self._sender.encode(PoseMeasurement(out.x_m, out.y_m, out.theta_rad)), k)
                 self._t_answer = None
                 t_sent = time.perf_counter()
-                sent = self._transmit("EncoderFeedback", EncoderFeedback(w_r, w_l), k)
-                clock.before_step(listen, k, T, sent or "EncoderFeedback" in released)
-                tau_r, tau_l, state, flags = self._applied_torque(clock.now_s(k, T))
+                sent = False
+                for kind, frame in pair.feedback(w_r, w_l, out.phi_right_rad, out.phi_left_rad):
+                    sent = self._transmit(kind, frame, k) or sent
+                clock.before_step(listen, k, T, sent or bool(released & pair.feedback_names))
+                now_s = clock.now_s(k, T)
+                applied = pair.applied(now_s)
                 failed = False
                 try:
-                    self._plant.step(T, tau_r, tau_l)
+                    self._plant.step(T, applied.tau_right_Nm, applied.tau_left_Nm)
                 except (ValueError, FMICallException):  # the FMU refused the step: a drive fault, not a crash
                     failed = True
-                    tau_r, tau_l, state, flags = 0.0, 0.0, DriveState.FAULT, flags | DriveFault.PLANT_ERROR
-                if (state, flags) != status or k % status_every == 0:
-                    self._transmit("DriveStatus", DriveStatus(state, flags), k)
-                    status = (state, flags)
+                    applied = Applied(0.0, 0.0, DriveState.FAULT, applied.flags | DriveFault.PLANT_ERROR)
+                    for kind, frame in pair.on_plant_fault():
+                        self._transmit(kind, frame, k)
+                tau_r, tau_l, state, flags = applied.tau_right_Nm, applied.tau_left_Nm, applied.state, applied.flags
+                for kind, frame in pair.status(applied, (state, flags) != status, k % status_every == 0, now_s):
+                    self._transmit(kind, frame, k)
+                status = (state, flags)
                 clock.after_step(listen, k, T)
                 latency = math.nan if self._t_answer is None else self._t_answer - t_sent
-                cmd = self._cmd
+                cmd = pair.command
                 rows.append((k * T, *out[:7], w_r, w_l, cmd.tau_right_Nm, cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency))
                 if failed:
                     break
@@ -377,8 +350,8 @@ class DriveEmulator:
             rows=np.array(rows, dtype=float).reshape(-1, len(TRACE_COLUMNS)),
             frames_sent=self._sent,
             frames_lost=self._lost,
-            frames_received=self._received,
-            rejected=Counter({s.name: n for s, n in self._receiver.counts.items() if not s.accepted}),
+            frames_received=self.pair.received,
+            rejected=Counter(self.pair.rejected),
             wall_s=wall,
             overruns=getattr(clock, "overruns", 0),
         )

@@ -57,6 +57,7 @@ from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 from robot_hil.clocks import Clock, LockstepClock, make_clock
 from robot_hil.drive_emulator import DriveConfig, DriveEmulator, DriveTrace
+from robot_hil.emulated_drives import DRIVE_PROFILES, make_emulated_pair, service_drive_table
 from robot_sim.scenario import Scenario
 from robot_sim.simulation import Trace
 
@@ -80,6 +81,8 @@ class RigConfig:
     """Lockstep: wall time [s] the drive waits for the answer to a feedback frame."""
     interface: str = "virtual"
     """python-can interface; "virtual" runs both sides in this process."""
+    drive_profile: str = "native"
+    """The protocol the drives speak and the service talks: "native", "odrive" or "cia402"."""
     channel: str | None = None
     """python-can channel (e.g. "vcan0"); None on the virtual bus (a private channel is made)."""
     feedback_timeout_s: float | None = None
@@ -96,6 +99,8 @@ class RigConfig:
                 f"drive.control_period_s = {self.drive.control_period_s!r} differs from the scenario's "
                 f"control_period_s = {self.scenario.control_period_s!r}"
             )
+        if self.drive_profile not in DRIVE_PROFILES:
+            raise ValueError(f"drive_profile = {self.drive_profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
         if self.interface != "virtual" and not self.channel:
             raise ValueError(f"channel = {self.channel!r}: a channel is needed for interface {self.interface!r}")
 
@@ -136,6 +141,7 @@ def service_config_dict(cfg: RigConfig) -> dict[str, Any]:
         "pose": {"source": "frames", "max_propagation_s": max(0.1, 5.0 * cfg.drive.pose_every_n_cycles * T)},
         "safety": {"feedback_timeout_s": max(timeout, T)},
         "logging": {"level": "warning", "status_interval_s": 0.0},
+        "drive": service_drive_table(cfg.drive_profile, cfg.drive, cfg.clock),
     }
     if cfg.interface != "virtual":
         doc["bus"] = {"interface": cfg.interface, "channel": cfg.channel}
@@ -305,7 +311,8 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False, service_t
     drive_bus = can.Bus(interface="virtual", channel=channel)
     # ``loop`` is bound below, before the drive runs and the clock calls ``serve``.
     clock = cfg.make_clock() if service_thread else LockstepClock(cfg.lockstep_wait_s, serve=lambda: serve_pending(loop))
-    drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol)
+    pair = make_emulated_pair(cfg.drive_profile, cfg.drive, protocol)
+    drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol, pair)
     # Lockstep: the service's timers (feedback timeout, heartbeat) run on simulated time, so that a
     # stall of this machine cannot change the run; real time: the wall clock, as on a robot.
     service_clock = (lambda: drive.sim_time_s) if cfg.clock == "lockstep" else time.monotonic
@@ -339,8 +346,13 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False, service_t
             os.sched_setaffinity(0, {min(affinity)})
             service.start()
         else:
-            loop.poll()  # its first heartbeat
+            # The drives' bring-up (which may wait for answers, e.g. SDO) and the first heartbeat,
+            # while this thread's drive answers.
+            starting = threading.Thread(target=lambda: (loop.start(), loop.poll()), name="bring-up", daemon=True)
+            starting.start()
         drive.wait_for_controller(CONTROLLER_WAIT_S)
+        if not service_thread:
+            starting.join()
         trace = drive.run(cfg.n_cycles, on_cycle=tick)
         if not service_thread:
             serve_pending(loop)  # the last cycle's status frame
@@ -422,6 +434,8 @@ def drive_command(cfg: RigConfig, scenario_path: Path, trace_path: Path, progres
         str(d.delay_periods),
         "--seed",
         str(d.seed),
+        "--drive-profile",
+        cfg.drive_profile,
     ]
     if not progress:
         args.append("--no-progress")

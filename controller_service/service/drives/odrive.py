@@ -1,0 +1,201 @@
+"""The ``odrive`` profile: two ODrive axes (one node per wheel) over CAN Simple.
+
+Bring-up (``start``, no answer awaited; the heartbeat shows the result): Clear_Errors,
+Set_Controller_Mode (TORQUE_CONTROL, PASSTHROUGH), Set_Input_Torque 0, Set_Axis_State
+CLOSED_LOOP_CONTROL, per axis. Cyclic: one Set_Input_Torque per axis per torque set (it also
+feeds the axis watchdog). Feedback: each axis's Get_Encoder_Estimates, streamed by the drive at
+its configured rate; the two wheels' estimates make one feedback set when the second arrives
+within ``max_pair_skew_s`` of the first (by frame timestamp): a wheel's estimate superseded by a
+newer one of the same wheel before its partner came is dropped (counted ``unpaired``). Sets are
+not ``ready`` (zero torque, no law update) until both heartbeats show CLOSED_LOOP_CONTROL.
+
+Health: the heartbeat's axis error non-zero, an axis out of closed loop once it was in it (or
+not in it within ``closed_loop_timeout_s`` of the request), or a heartbeat older than
+``heartbeat_timeout_s`` is a fault. On SAFE_STOP: zero torque, then IDLE. In a recoverable
+SAFE_STOP the axes are re-armed (Clear_Errors, CLOSED_LOOP_CONTROL) ``rearm_after_s`` after the
+stop while their heartbeats show no error other than WATCHDOG_TIMER_EXPIRED (caused by the
+controller itself); the loop's recovery then counts valid sets as usual.
+
+The protocol has no integrity protection beyond the CAN CRC, so every frame is checked for
+length, finiteness and plausibility (``max_speed_radps``); a refused frame is counted with its
+reason and dropped. Estimates or heartbeats from a node that is not one of the two wheels are
+counted as ``unexpected node``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import can
+
+from can_protocol import EncoderFeedback, FrameReceiver
+from can_protocol.messages import ControllerState
+from controller_service.service.config import ODriveConfig
+from controller_service.service.drives import odrive_can as od
+from controller_service.service.drives.base import HEALTHY, DriveCondition, DriveEvent, DrivePair, localization_event
+
+WHEELS = ("right", "left")
+_SELF_INFLICTED = od.ODriveError.WATCHDOG_TIMER_EXPIRED
+_DRIVE_TO_HOST = (od.Cmd.HEARTBEAT, od.Cmd.GET_ENCODER_ESTIMATES)
+
+
+class _Axis:
+    """What the pair knows of one wheel's axis."""
+
+    def __init__(self, wheel: str, node_id: int, direction: int, gear_ratio: float) -> None:
+        self.wheel = wheel
+        self.node_id = node_id
+        self.torque_scale = direction / gear_ratio  # motor torque per wheel torque
+        self.speed_scale = direction * 2.0 * math.pi / gear_ratio  # wheel rad/s per motor rev/s
+        self.beat: od.Heartbeat | None = None
+        self.beat_s = -math.inf
+        self.closed_loop_since_arming = False
+        self.speed: float | None = None
+        """The latest estimate not yet paired [rad/s at the wheel], and its timestamp."""
+        self.speed_stamp = 0.0
+
+    def name(self) -> str:
+        return f"{self.wheel} wheel (node {self.node_id})"
+
+
+class ODrivePair(DrivePair):
+    profile = "odrive"
+
+    def __init__(self, config: ODriveConfig, localization: FrameReceiver) -> None:
+        super().__init__()
+        self.config = config
+        self._localization = localization
+        self._axes = (
+            _Axis("right", config.node_id_right, config.direction_right, config.gear_ratio),
+            _Axis("left", config.node_id_left, config.direction_left, config.gear_ratio),
+        )
+        self._routes: dict[int, tuple[_Axis, od.Cmd]] = {}
+        for axis in self._axes:
+            for cmd in _DRIVE_TO_HOST:
+                self._routes[od.frame_id(axis.node_id, cmd)] = (axis, cmd)
+        self._armed = False
+        self._armed_s = -math.inf
+        self._stopped_s: float | None = None
+        self._can_recover = False
+        self.unpaired = 0
+
+    # -- bring-up and arming --------------------------------------------------------------
+    def _arm_frames(self, now: float) -> list[can.Message]:
+        self._armed, self._armed_s, self._stopped_s = True, now, None
+        frames: list[can.Message] = []
+        for axis in self._axes:
+            axis.closed_loop_since_arming = False
+            frames += [
+                od.clear_errors(axis.node_id),
+                od.set_controller_mode(axis.node_id, od.ControlMode.TORQUE_CONTROL, od.InputMode.PASSTHROUGH),
+                od.set_input_torque(axis.node_id, 0.0),
+                od.set_axis_state(axis.node_id, od.AxisState.CLOSED_LOOP_CONTROL),
+            ]
+        return frames
+
+    def start(self, bus: can.BusABC, now: float) -> None:
+        for frame in self._arm_frames(now):
+            bus.send(frame)
+
+    def on_state(self, new: ControllerState, can_recover: bool, now: float) -> Sequence[can.Message]:
+        if new is not ControllerState.SAFE_STOP:
+            return ()
+        self._armed, self._stopped_s, self._can_recover = False, now, can_recover
+        self.deadline_s = now + self.config.rearm_after_s if can_recover else math.inf
+        return [*self.torque_frames(0.0, 0.0), *(od.set_axis_state(a.node_id, od.AxisState.IDLE) for a in self._axes)]
+
+    def poll(self, now: float, state: ControllerState) -> Sequence[can.Message]:
+        if state is not ControllerState.SAFE_STOP or self._armed or not self._can_recover:
+            self.deadline_s = math.inf
+            return ()
+        errors = [a.beat.axis_error & ~_SELF_INFLICTED for a in self._axes if a.beat is not None]
+        if len(errors) < len(self._axes) or any(errors):
+            self.deadline_s = now + self.config.rearm_after_s
+            return ()
+        self.deadline_s = math.inf
+        return self._arm_frames(now)
+
+    def stop_frames(self) -> Sequence[can.Message]:
+        self._armed = False
+        return [od.set_axis_state(a.node_id, od.AxisState.IDLE) for a in self._axes]
+
+    # -- frames out -----------------------------------------------------------------------
+    def torque_frames(self, tau_right_Nm: float, tau_left_Nm: float) -> Sequence[can.Message]:
+        right, left = self._axes
+        return (
+            od.set_input_torque(right.node_id, tau_right_Nm * right.torque_scale),
+            od.set_input_torque(left.node_id, tau_left_Nm * left.torque_scale),
+        )
+
+    # -- frames in ------------------------------------------------------------------------
+    def decode(self, msg: can.Message, now: float) -> DriveEvent | None:
+        if msg.is_extended_id or msg.is_error_frame:
+            return None
+        route = self._routes.get(msg.arbitration_id)
+        if route is None:
+            native = localization_event(self._localization, msg)
+            if native is not None:
+                return native
+            node, cmd = od.split_id(msg.arbitration_id)
+            if cmd in _DRIVE_TO_HOST and not msg.is_remote_frame:
+                return self.reject(f"odrive.{od.Cmd(cmd).name}", f"unexpected node {node}")
+            return None
+        axis, cmd = route
+        label = f"odrive.{cmd.name}"
+        if msg.is_remote_frame:
+            return DriveEvent(label + " (RTR)")
+        data = msg.data
+        if len(data) != od.LENGTHS[cmd] or msg.dlc != od.LENGTHS[cmd]:
+            return self.reject(label, f"wrong length {len(data)} (expected {od.LENGTHS[cmd]})")
+        if cmd is od.Cmd.HEARTBEAT:
+            return self._on_heartbeat(axis, od.decode_heartbeat(data), now, label)
+        return self._on_estimates(axis, data, msg.timestamp, now, label)
+
+    def _on_heartbeat(self, axis: _Axis, beat: od.Heartbeat, now: float, label: str) -> DriveEvent:
+        axis.beat, axis.beat_s = beat, now
+        if beat.axis_state == od.AxisState.CLOSED_LOOP_CONTROL and self._armed:
+            axis.closed_loop_since_arming = True
+        return DriveEvent(label, condition=self._condition(now))
+
+    def _axis_fault(self, axis: _Axis, now: float) -> str | None:
+        beat = axis.beat
+        if now - axis.beat_s > self.config.heartbeat_timeout_s:
+            return f"odrive {axis.name()}: no heartbeat for {now - axis.beat_s:.3g} s" if beat is not None else None
+        assert beat is not None
+        state = od.AxisState(beat.axis_state).name if beat.axis_state in od.AxisState._value2member_map_ else beat.axis_state
+        if beat.axis_error:
+            return f"odrive {axis.name()}: axis error {beat.axis_error:#x} ({od.error_names(beat.axis_error)}), state {state}"
+        if self._armed and beat.axis_state != od.AxisState.CLOSED_LOOP_CONTROL:
+            late = now - self._armed_s > self.config.closed_loop_timeout_s
+            if axis.closed_loop_since_arming or late:
+                return f"odrive {axis.name()}: left closed loop (state {state})"
+        return None
+
+    def _condition(self, now: float) -> DriveCondition:
+        faults = [f for a in self._axes if (f := self._axis_fault(a, now)) is not None]
+        return DriveCondition("; ".join(faults)) if faults else HEALTHY
+
+    def _on_estimates(self, axis: _Axis, data: bytes | bytearray, stamp: float, now: float, label: str) -> DriveEvent:
+        _, vel_rev_s = od.decode_encoder_estimates(data)
+        speed = vel_rev_s * axis.speed_scale
+        if not math.isfinite(speed) or abs(speed) > self.config.max_speed_radps:
+            return self.reject(label, "implausible velocity estimate")
+        if axis.speed is not None:
+            self.unpaired += 1  # superseded before its partner came
+        axis.speed, axis.speed_stamp = speed, stamp
+        right, left = self._axes
+        if right.speed is None or left.speed is None:
+            return DriveEvent(label)
+        other = left if axis is right else right
+        if stamp - other.speed_stamp > self.config.max_pair_skew_s:
+            self.unpaired += 1
+            other.speed = None
+            return DriveEvent(label)
+        feedback = EncoderFeedback(right.speed, left.speed)
+        right.speed = left.speed = None
+        condition = self._condition(now)
+        ready = self._armed and all(
+            a.beat is not None and a.beat.axis_state == od.AxisState.CLOSED_LOOP_CONTROL for a in self._axes
+        )
+        return DriveEvent(label, feedback=feedback, ready=ready, condition=condition)

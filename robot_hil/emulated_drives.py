@@ -1,0 +1,318 @@
+"""The protocols the emulated drive pair speaks: one interface, a profile per protocol.
+
+The drive emulator (``robot_hil.drive_emulator``) owns the plant FMU, the cycle, the clock and
+the wire effects (loss, delay); a profile turns the plant's wheel speeds into the frames its
+drives send, takes the torque frames its drives receive, and says what torque the drives apply
+(their watchdog, their state machine). The profiles mirror the service's
+(``controller_service.service.drives``): ``native``, ``odrive`` (here) and ``cia402``
+(``robot_hil.emulated_cia402``, on canopen's LocalNode).
+
+The trace keeps one vocabulary for all: ``DriveState`` (READY, ENABLED, FAULT) and ``DriveFault``
+flags, CMD_TIMEOUT for any watchdog (command timeout, ODrive watchdog, CiA 402 heartbeat consumer).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections import Counter
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import can
+
+from can_protocol import CanProtocol, DriveFault, DriveState, DriveStatus, EncoderFeedback, TorqueCommand
+from controller_service.service.drives import odrive_can as od
+
+if TYPE_CHECKING:
+    from robot_hil.drive_emulator import DriveConfig
+
+Frames = list[tuple[str, can.Message]]
+"""Frames to send, each with the name it is counted under."""
+
+DRIVE_PROFILES = ("native", "odrive", "cia402")
+CONSUMER_TIME_MIN_S = 0.25
+"""The shortest CiA 402 heartbeat consumer time the rig configures [s]: the consumer runs on wall
+time even in lockstep, where a slow machine (a VM) may delay the service's heartbeat."""
+
+
+@dataclass(frozen=True)
+class Applied:
+    """The torque the drives apply over the next step [N·m at the wheel], their state and flags."""
+
+    tau_right_Nm: float
+    tau_left_Nm: float
+    state: int
+    flags: int
+
+
+def limit(tau_right_Nm: float, tau_left_Nm: float, limit_Nm: float, state: int, flags: int) -> Applied:
+    """Each wheel clamped to ±limit_Nm (TORQUE_LIMITED when it bit)."""
+    tau_r = min(max(tau_right_Nm, -limit_Nm), limit_Nm)
+    tau_l = min(max(tau_left_Nm, -limit_Nm), limit_Nm)
+    if tau_r != tau_right_Nm or tau_l != tau_left_Nm:
+        flags |= DriveFault.TORQUE_LIMITED
+    return Applied(tau_r, tau_l, state, flags)
+
+
+class EmulatedPair(ABC):
+    """One protocol of the emulated drive pair (both wheels)."""
+
+    profile: str = ""
+    command_name: str = ""
+    """What a torque frame is counted as."""
+    feedback_names: frozenset[str] = frozenset()
+    """What the feedback frames are counted as (a delayed one still triggers an answer)."""
+
+    def __init__(self, cmd_timeout_s: float, tau_limit_Nm: float) -> None:
+        self.cmd_timeout_s = cmd_timeout_s
+        self.tau_limit_Nm = tau_limit_Nm
+        self.received: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self.command = TorqueCommand(0.0, 0.0)
+        """The latest torque set-points received [N·m at the wheel] (the trace's cmd columns)."""
+
+    @abstractmethod
+    def is_command(self, msg: can.Message) -> bool:
+        """True for a frame that carries torque set-points to these drives (the wire may lose it)."""
+
+    @abstractmethod
+    def handle(self, msg: can.Message, now_s: float) -> str | None:
+        """One received frame at drive time ``now_s``: "command" when it completed this cycle's torque
+        command, "controller" when it shows the controller is up, else None. Sends any answer itself
+        (e.g. SDO) through ``reply``."""
+
+    @abstractmethod
+    def feedback(self, w_right_radps: float, w_left_radps: float, phi_right_rad: float, phi_left_rad: float) -> Frames:
+        """The frames that carry the measured wheel speeds [rad/s] and angles [rad] (the controller's trigger)."""
+
+    @abstractmethod
+    def applied(self, now_s: float) -> Applied:
+        """What the drives apply over the next step (watchdog, state machine, limits)."""
+
+    @abstractmethod
+    def status(self, applied: Applied, changed: bool, periodic: bool, now_s: float) -> Frames:
+        """Status frames for this cycle: ``changed`` when state or flags changed, ``periodic`` at the status period."""
+
+    def on_plant_fault(self) -> Frames:
+        """Frames to send when the plant refused a step (the drives' fault report)."""
+        return []
+
+    reply: can.BusABC | None = None
+    """The bus answers go to directly (bring-up protocols); set by the emulator."""
+
+
+class NativePair(EmulatedPair):
+    """The project's own protocol: TorqueCommand in, EncoderFeedback and DriveStatus out (E2E)."""
+
+    profile = "native"
+    command_name = "TorqueCommand"
+    feedback_names = frozenset({"EncoderFeedback"})
+
+    def __init__(self, cmd_timeout_s: float, tau_limit_Nm: float, protocol: CanProtocol) -> None:
+        super().__init__(cmd_timeout_s, tau_limit_Nm)
+        self._sender = protocol.sender()
+        self._receiver = protocol.receiver()
+        self._torque_id = protocol.frame_id(TorqueCommand)
+        self._t_cmd_s: float | None = None
+        self._e2e_error = False
+
+    def is_command(self, msg: can.Message) -> bool:
+        return msg.arbitration_id == self._torque_id and not msg.is_extended_id
+
+    def handle(self, msg: can.Message, now_s: float) -> str | None:
+        decoded = self._receiver.decode(msg)
+        if decoded is None:
+            return None
+        value = decoded.value
+        if value is None:
+            self._e2e_error = True
+            self.rejected[decoded.status.name] += 1
+            return None
+        self.received[type(value).__name__] += 1
+        if isinstance(value, TorqueCommand):
+            self.command, self._t_cmd_s = value, now_s
+            return "command"
+        return "controller" if type(value).__name__ == "ControllerHeartbeat" else None
+
+    def feedback(self, w_right_radps: float, w_left_radps: float, phi_right_rad: float, phi_left_rad: float) -> Frames:
+        return [("EncoderFeedback", self._sender.encode(EncoderFeedback(w_right_radps, w_left_radps)))]
+
+    def applied(self, now_s: float) -> Applied:
+        flags = DriveFault.E2E_ERROR if self._e2e_error else 0
+        self._e2e_error = False
+        if self._t_cmd_s is None:
+            return Applied(0.0, 0.0, DriveState.READY, flags)
+        # The tolerance keeps k*T - j*T == timeout (lockstep time) from tripping on rounding.
+        if now_s - self._t_cmd_s > self.cmd_timeout_s + 1e-9:
+            return Applied(0.0, 0.0, DriveState.FAULT, flags | DriveFault.CMD_TIMEOUT)
+        return limit(self.command.tau_right_Nm, self.command.tau_left_Nm, self.tau_limit_Nm, DriveState.ENABLED, flags)
+
+    def status(self, applied: Applied, changed: bool, periodic: bool, now_s: float) -> Frames:
+        if not (changed or periodic):
+            return []
+        return [("DriveStatus", self._sender.encode(DriveStatus(applied.state, applied.flags)))]
+
+    def on_plant_fault(self) -> Frames:
+        return []  # the status frame of that cycle carries PLANT_ERROR
+
+
+@dataclass
+class _Axis:
+    """One emulated ODrive axis."""
+
+    node_id: int
+    direction: int
+    state: int = od.AxisState.IDLE
+    error: int = 0
+    control_mode: int = od.ControlMode.POSITION_CONTROL
+    input_mode: int = od.InputMode.PASSTHROUGH
+    input_torque_Nm: float = 0.0
+    fed_s: float = -math.inf
+    """Drive time of the latest frame addressed to this axis (feeds the watchdog)."""
+    torque_fresh: bool = False
+
+
+class ODrivePair(EmulatedPair):
+    """Two ODrive axes (CAN Simple): bring-up by Set_Controller_Mode/Set_Axis_State, Set_Input_Torque
+    per axis, Get_Encoder_Estimates per axis each cycle, a heartbeat per axis at ``heartbeat_period_s``
+    and on every change, and the axis watchdog (``cmd_timeout_s``: any frame addressed to the axis
+    feeds it; on expiry WATCHDOG_TIMER_EXPIRED and IDLE). An axis applies torque only in
+    CLOSED_LOOP_CONTROL with TORQUE_CONTROL; ``gear_ratio`` motor turns per wheel turn."""
+
+    profile = "odrive"
+    command_name = "Set_Input_Torque"
+    feedback_names = frozenset({"Get_Encoder_Estimates"})
+
+    def __init__(
+        self,
+        cmd_timeout_s: float,
+        tau_limit_Nm: float,
+        node_ids: tuple[int, int] = (0, 1),
+        directions: tuple[int, int] = (1, -1),
+        gear_ratio: float = 1.0,
+        heartbeat_period_s: float = 0.1,
+    ) -> None:
+        super().__init__(cmd_timeout_s, tau_limit_Nm)
+        self.gear_ratio = gear_ratio
+        self.heartbeat_period_s = heartbeat_period_s
+        self.axes = (_Axis(node_ids[0], directions[0]), _Axis(node_ids[1], directions[1]))
+        self._by_node = {a.node_id: a for a in self.axes}
+        self._last_beat_s = -math.inf
+        self._beats: tuple[tuple[int, int], ...] = ()
+        self._torque_ids = {od.frame_id(a.node_id, od.Cmd.SET_INPUT_TORQUE) for a in self.axes}
+
+    def is_command(self, msg: can.Message) -> bool:
+        return msg.arbitration_id in self._torque_ids and not msg.is_extended_id
+
+    def handle(self, msg: can.Message, now_s: float) -> str | None:
+        if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            return None
+        node, cmd = od.split_id(msg.arbitration_id)
+        axis = self._by_node.get(node)
+        if axis is None:
+            return None
+        axis.fed_s = now_s
+        data = msg.data
+        try:
+            name = od.Cmd(cmd).name
+        except ValueError:
+            return None
+        if cmd in od.LENGTHS and len(data) != od.LENGTHS[od.Cmd(cmd)]:
+            self.rejected[f"{name} wrong length"] += 1
+            return None
+        self.received[name] += 1
+        if cmd == od.Cmd.SET_INPUT_TORQUE:
+            axis.input_torque_Nm = od.decode_f32(data)
+            axis.torque_fresh = True
+            self.command = TorqueCommand(*(a.input_torque_Nm * a.direction * self.gear_ratio for a in self.axes))
+            if all(a.torque_fresh for a in self.axes):
+                for a in self.axes:
+                    a.torque_fresh = False
+                return "command"
+        elif cmd == od.Cmd.SET_AXIS_STATE:
+            requested = od.decode_u32(data)
+            if requested == od.AxisState.IDLE:
+                axis.state = od.AxisState.IDLE
+            elif requested == od.AxisState.CLOSED_LOOP_CONTROL and axis.error == 0:
+                axis.state = od.AxisState.CLOSED_LOOP_CONTROL
+            return "controller"
+        elif cmd == od.Cmd.SET_CONTROLLER_MODE:
+            axis.control_mode, axis.input_mode = od.decode_u32_u32(data)
+        elif cmd == od.Cmd.CLEAR_ERRORS:
+            axis.error = 0
+        return None
+
+    def feedback(self, w_right_radps: float, w_left_radps: float, phi_right_rad: float, phi_left_rad: float) -> Frames:
+        frames: Frames = []
+        for axis, w, phi in zip(self.axes, (w_right_radps, w_left_radps), (phi_right_rad, phi_left_rad)):
+            scale = axis.direction * self.gear_ratio / (2.0 * math.pi)  # motor rev per wheel rad
+            frames.append(("Get_Encoder_Estimates", od.encoder_estimates(axis.node_id, phi * scale, w * scale)))
+        return frames
+
+    def applied(self, now_s: float) -> Applied:
+        flags = 0
+        for axis in self.axes:
+            if axis.state == od.AxisState.CLOSED_LOOP_CONTROL and now_s - axis.fed_s > self.cmd_timeout_s + 1e-9:
+                axis.error |= od.ODriveError.WATCHDOG_TIMER_EXPIRED
+                axis.state = od.AxisState.IDLE
+            if axis.error & od.ODriveError.WATCHDOG_TIMER_EXPIRED:
+                flags |= DriveFault.CMD_TIMEOUT
+        torques = [
+            a.input_torque_Nm * a.direction * self.gear_ratio
+            if a.state == od.AxisState.CLOSED_LOOP_CONTROL and a.control_mode == od.ControlMode.TORQUE_CONTROL
+            else 0.0
+            for a in self.axes
+        ]
+        if any(a.error for a in self.axes):
+            state = DriveState.FAULT
+        elif all(a.state == od.AxisState.CLOSED_LOOP_CONTROL for a in self.axes):
+            state = DriveState.ENABLED
+        else:
+            state = DriveState.READY
+        return limit(torques[0], torques[1], self.tau_limit_Nm, state, flags)
+
+    def status(self, applied: Applied, changed: bool, periodic: bool, now_s: float) -> Frames:
+        beats = tuple((a.error, a.state) for a in self.axes)
+        if beats == self._beats and now_s - self._last_beat_s < self.heartbeat_period_s - 1e-9:
+            return []
+        self._beats, self._last_beat_s = beats, now_s
+        return [("Heartbeat", od.heartbeat(a.node_id, od.Heartbeat(a.error, a.state, 0, False))) for a in self.axes]
+
+    def on_plant_fault(self) -> Frames:
+        for axis in self.axes:
+            axis.error |= od.ODriveError.SYSTEM_LEVEL
+            axis.state = od.AxisState.IDLE
+        return []
+
+
+def make_emulated_pair(profile: str, config: DriveConfig, protocol: CanProtocol | None = None) -> EmulatedPair:
+    """The emulated drives of ``profile`` with the settings of ``config`` (watchdog, torque limit),
+    at the node ids the service's defaults expect (``service_drive_table``)."""
+    if profile == "odrive":
+        return ODrivePair(config.cmd_timeout_s, config.tau_limit_Nm)
+    if profile == "cia402":
+        from robot_hil.emulated_cia402 import Cia402Pair
+
+        return Cia402Pair(config.cmd_timeout_s, config.tau_limit_Nm, config.control_period_s)
+    if profile == "native":
+        return NativePair(config.cmd_timeout_s, config.tau_limit_Nm, protocol if protocol is not None else CanProtocol())
+    raise ValueError(f"drive_profile = {profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
+
+
+def service_drive_table(profile: str, config: DriveConfig, clock: str) -> dict[str, Any]:
+    """The service's ``[drive]`` table that matches the emulated drives of ``profile``.
+
+    CiA 402: in lockstep the emulator is the SYNC producer (each cycle starts with its SYNC), so
+    the service's ``sync`` is "external"; in real time the service produces SYNC. The drives'
+    heartbeat consumer time is the emulator's watchdog (``cmd_timeout_s``), written by the service.
+    """
+    table: dict[str, Any] = {"profile": profile}
+    if profile == "cia402":
+        hb = min(0.01, config.cmd_timeout_s / 4.0)
+        table["cia402"] = {
+            "sync": "external" if clock == "lockstep" else "service",
+            "master_heartbeat_period_s": hb,
+            "consumer_time_s": max(config.cmd_timeout_s, CONSUMER_TIME_MIN_S),
+        }
+    return table
