@@ -180,7 +180,7 @@ class DriveEmulator:
         self._receiver = protocol.receiver()  # the controller's heartbeat
         self.pair = pair if pair is not None else NativePair(config.cmd_timeout_s, config.tau_limit_Nm, protocol)
         """The protocol the drives speak (robot_hil.emulated_drives)."""
-        self.pair.reply = bus
+        self.pair.attach(bus)
         self._plant = FmuPlant(fmu_path, params, initial)
         self._rng_noise = random.Random(f"{config.seed}:noise")
         self._rng_loss = random.Random(f"{config.seed}:loss")
@@ -348,7 +348,7 @@ class DriveEmulator:
             self._plant.close()
         return DriveTrace(
             rows=np.array(rows, dtype=float).reshape(-1, len(TRACE_COLUMNS)),
-            frames_sent=self._sent,
+            frames_sent=self._sent + self.pair.sent,
             frames_lost=self._lost,
             frames_received=self.pair.received,
             rejected=Counter(self.pair.rejected),

@@ -69,6 +69,10 @@ class EmulatedPair(ABC):
         self.tau_limit_Nm = tau_limit_Nm
         self.received: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
+        self.sent: Counter[str] = Counter()
+        """Frames the profile sent itself (answers, frames on events), besides those the emulator sends."""
+        self.reply: can.BusABC | None = None
+        """The bus answers go to directly (``attach``)."""
         self.command = TorqueCommand(0.0, 0.0)
         """The latest torque set-points received [N·m at the wheel] (the trace's cmd columns)."""
 
@@ -79,8 +83,7 @@ class EmulatedPair(ABC):
     @abstractmethod
     def handle(self, msg: can.Message, now_s: float) -> str | None:
         """One received frame at drive time ``now_s``: "command" when it completed this cycle's torque
-        command, "controller" when it shows the controller is up, else None. Sends any answer itself
-        (e.g. SDO) through ``reply``."""
+        command, else None. Sends any answer (e.g. SDO) itself through ``reply``."""
 
     @abstractmethod
     def feedback(self, w_right_radps: float, w_left_radps: float, phi_right_rad: float, phi_left_rad: float) -> Frames:
@@ -98,8 +101,9 @@ class EmulatedPair(ABC):
         """Frames to send when the plant refused a step (the drives' fault report)."""
         return []
 
-    reply: can.BusABC | None = None
-    """The bus answers go to directly (bring-up protocols); set by the emulator."""
+    def attach(self, bus: can.BusABC) -> None:
+        """The bus the drives are on (the emulator's)."""
+        self.reply = bus
 
 
 class NativePair(EmulatedPair):
@@ -133,7 +137,7 @@ class NativePair(EmulatedPair):
         if isinstance(value, TorqueCommand):
             self.command, self._t_cmd_s = value, now_s
             return "command"
-        return "controller" if type(value).__name__ == "ControllerHeartbeat" else None
+        return None
 
     def feedback(self, w_right_radps: float, w_left_radps: float, phi_right_rad: float, phi_left_rad: float) -> Frames:
         return [("EncoderFeedback", self._sender.encode(EncoderFeedback(w_right_radps, w_left_radps)))]
@@ -236,7 +240,6 @@ class ODrivePair(EmulatedPair):
                 axis.state = od.AxisState.IDLE
             elif requested == od.AxisState.CLOSED_LOOP_CONTROL and axis.error == 0:
                 axis.state = od.AxisState.CLOSED_LOOP_CONTROL
-            return "controller"
         elif cmd == od.Cmd.SET_CONTROLLER_MODE:
             axis.control_mode, axis.input_mode = od.decode_u32_u32(data)
         elif cmd == od.Cmd.CLEAR_ERRORS:
@@ -300,12 +303,14 @@ def make_emulated_pair(profile: str, config: DriveConfig, protocol: CanProtocol 
     raise ValueError(f"drive_profile = {profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
 
 
-def service_drive_table(profile: str, config: DriveConfig, clock: str) -> dict[str, Any]:
+def service_drive_table(profile: str, config: DriveConfig, clock: str, feedback_timeout_s: float) -> dict[str, Any]:
     """The service's ``[drive]`` table that matches the emulated drives of ``profile``.
 
     CiA 402: in lockstep the emulator is the SYNC producer (each cycle starts with its SYNC), so
     the service's ``sync`` is "external"; in real time the service produces SYNC. The drives'
-    heartbeat consumer time is the emulator's watchdog (``cmd_timeout_s``), written by the service.
+    heartbeat consumer time is the emulator's watchdog (``cmd_timeout_s``, at least
+    CONSUMER_TIME_MIN_S), written by the service. The drives' heartbeats follow drive time, which in
+    lockstep is not the service's wall clock: their timeout is then the feedback timeout.
     """
     table: dict[str, Any] = {"profile": profile}
     if profile == "cia402":
@@ -314,5 +319,8 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str) -> dict[s
             "sync": "external" if clock == "lockstep" else "service",
             "master_heartbeat_period_s": hb,
             "consumer_time_s": max(config.cmd_timeout_s, CONSUMER_TIME_MIN_S),
+            "heartbeat_timeout_s": max(0.35, feedback_timeout_s) if clock == "lockstep" else 0.35,
         }
+    elif profile == "odrive" and clock == "lockstep":
+        table["odrive"] = {"heartbeat_timeout_s": max(0.3, feedback_timeout_s)}
     return table

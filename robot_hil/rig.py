@@ -141,7 +141,7 @@ def service_config_dict(cfg: RigConfig) -> dict[str, Any]:
         "pose": {"source": "frames", "max_propagation_s": max(0.1, 5.0 * cfg.drive.pose_every_n_cycles * T)},
         "safety": {"feedback_timeout_s": max(timeout, T)},
         "logging": {"level": "warning", "status_interval_s": 0.0},
-        "drive": service_drive_table(cfg.drive_profile, cfg.drive, cfg.clock),
+        "drive": service_drive_table(cfg.drive_profile, cfg.drive, cfg.clock, max(timeout, T)),
     }
     if cfg.interface != "virtual":
         doc["bus"] = {"interface": cfg.interface, "channel": cfg.channel}
@@ -348,7 +348,11 @@ def run_virtual(cfg: RigConfig, out_dir: Path, progress: bool = False, service_t
         else:
             # The drives' bring-up (which may wait for answers, e.g. SDO) and the first heartbeat,
             # while this thread's drive answers.
-            starting = threading.Thread(target=lambda: (loop.start(), loop.poll()), name="bring-up", daemon=True)
+            def bring_up() -> None:
+                loop.start()
+                loop.poll()
+
+            starting = threading.Thread(target=bring_up, name="bring-up", daemon=True)
             starting.start()
         drive.wait_for_controller(CONTROLLER_WAIT_S)
         if not service_thread:

@@ -459,7 +459,7 @@ class ControlLoop:
     def start(self) -> None:
         """Bring the drives up (the profile's bring-up; may block, e.g. SDO); ``run`` calls it first,
         a driver of ``step`` calls it once before the first frame. Raises DriveBringUpError."""
-        self.drives.start(self.bus, self.clock())
+        self.drives.start(self.bus, self.clock(), self.frame_log)
         log_event(self.log, "drives_up", profile=self.drives.profile)
 
     def shutdown(self) -> None:

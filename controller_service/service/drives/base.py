@@ -78,8 +78,9 @@ class DrivePair(ABC):
         self.rejected: Counter[str] = Counter()
         """Refused frames by reason, over the run."""
 
-    def start(self, bus: can.BusABC, now: float) -> None:  # noqa: B027 - most profiles need no blocking bring-up
-        """Bring the drives up before the loop's first turn (``bus`` is the loop's own)."""
+    def start(self, bus: can.BusABC, now: float, frame_log: can.Listener | None = None) -> None:  # noqa: B027
+        """Bring the drives up before the loop's first turn (``bus`` is the loop's own); frames sent
+        here are for ``frame_log`` too, and so are frames received here when the pair reads the bus."""
 
     @abstractmethod
     def decode(self, msg: can.Message, now: float) -> DriveEvent | None:

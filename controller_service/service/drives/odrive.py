@@ -94,9 +94,11 @@ class ODrivePair(DrivePair):
             ]
         return frames
 
-    def start(self, bus: can.BusABC, now: float) -> None:
+    def start(self, bus: can.BusABC, now: float, frame_log: can.Listener | None = None) -> None:
         for frame in self._arm_frames(now):
             bus.send(frame)
+            if frame_log is not None:
+                frame_log(frame)
 
     def on_state(self, new: ControllerState, can_recover: bool, now: float) -> Sequence[can.Message]:
         if new is not ControllerState.SAFE_STOP:

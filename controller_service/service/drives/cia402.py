@@ -1,0 +1,321 @@
+"""The ``cia402`` profile: two CiA 402 drives (one node per wheel) in cyclic synchronous torque.
+
+Built on the ``canopen`` library (extra ``[cia402]``; imported only when this profile is
+selected): its ``BaseNode402`` nodes, SDO client, PDO maps, EMCY and heartbeat consumers and
+the CiA 402 state table (``State402``). The library's receive thread runs only during bring-up;
+afterwards the loop hands every frame of the drives to ``Network.notify`` itself, so reception
+stays in the loop's one thread.
+
+Bring-up (``start``, by SDO, CiA 301 §7.2 / CiA 402 §8): NMT pre-operational; producer heartbeat
+0x1017 and the heartbeat consumer 0x1016 watching this master; 0x6502 must offer CST (bit 9);
+rated torque 0x6076 read (or configured); modes of operation 0x6060 = 10 (CST), checked on 0x6061;
+interpolation period 0x60C2 = the control period; RPDO1 {0x6040 controlword, 0x6071 target
+torque} synchronous (transmission type 1), TPDO1 {0x6041 statusword, 0x606C velocity actual} and
+TPDO2 {0x6064 position actual} sent on every SYNC (type 1), the other PDOs disabled; NMT start.
+
+Cyclic: SYNC (by this service each control period, or by an external producer); both drives'
+TPDO1 after a SYNC make one feedback set; each torque set is one RPDO1 per drive, target torque in
+per mille of the rated torque (CiA 402 §6.9.2) with the controlword that steps the drive's state
+machine towards OPERATION ENABLED (``State402.TRANSITIONTABLE``, one transition per cycle), or,
+in SAFE_STOP, quick stop then disable voltage. Sets are not ``ready`` until both statuswords show
+OPERATION ENABLED. Health: an EMCY (error code and register in the detail), the statusword's fault
+bit, a drive out of NMT OPERATIONAL or its heartbeat older than ``heartbeat_timeout_s``, or not
+OPERATION ENABLED within ``enable_timeout_s`` of the request. In a recoverable SAFE_STOP the drives
+are re-armed ``rearm_after_s`` after the stop: fault reset (controlword bit 7, an edge), then
+the state machine up again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from importlib import resources
+
+import can
+import canopen
+from canopen.profiles.p402 import OperationMode, State402
+
+from can_protocol import EncoderFeedback, FrameReceiver
+from can_protocol.messages import ControllerState
+from controller_service.service.config import Cia402Config
+from controller_service.service.drives.base import (
+    HEALTHY,
+    DriveBringUpError,
+    DriveCondition,
+    DriveEvent,
+    DrivePair,
+    localization_event,
+)
+
+SYNC_ID = 0x080
+NMT_OPERATIONAL = 0x05
+CST_SUPPORTED = 0x0200
+"""0x6502 bit 9: cyclic synchronous torque mode supported."""
+FAULT_RESET = 0x0080
+STATUS_FAULT = 0x0008
+INT16_MAX = 0x7FFF
+
+
+def shipped_eds() -> str:
+    """Path of the project's generic CST drive EDS."""
+    return str(resources.files("controller_service.service.drives").joinpath("cia402_drive.eds"))
+
+
+def drive_state(statusword: int) -> str:
+    """The CiA 402 state the statusword shows (``State402.SW_MASK``)."""
+    for state, (mask, value) in State402.SW_MASK.items():
+        if statusword & mask == value:
+            return state
+    return "NOT READY TO SWITCH ON"
+
+
+def next_controlword(state: str, target: str, previous: int) -> int:
+    """The controlword for one step from ``state`` towards ``target`` (``State402`` transitions).
+
+    Fault reset is the rising edge of bit 7, so after a controlword with it comes one without.
+    """
+    if state == "FAULT":
+        return 0x0000 if previous & FAULT_RESET else FAULT_RESET
+    if state == target:
+        return State402.CW_COMMANDS_CODE.get(target, 0x0000)
+    direct = State402.TRANSITIONTABLE.get((state, target))
+    if direct is not None:
+        return direct
+    if target == "SWITCH ON DISABLED" and state == "OPERATION ENABLED":
+        return State402.CW_QUICK_STOP  # quick stop first, then disable voltage (transitions 11, 12)
+    step = State402.next_state_indirect(state)  # type: ignore[no-untyped-call]
+    return State402.TRANSITIONTABLE.get((state, step), previous) if step else previous
+
+
+class _LoggedNetwork(canopen.Network):
+    """A canopen Network whose sent frames (the bring-up's SDO and NMT) also go to the frame log."""
+
+    frame_log: can.Listener | None = None
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        super().send_message(can_id, data, remote)
+        if self.frame_log is not None:
+            self.frame_log(can.Message(arbitration_id=can_id, is_extended_id=can_id > 0x7FF, data=data, is_rx=False))
+
+
+class _Drive:
+    """One wheel's CiA 402 node and what the pair knows of it."""
+
+    def __init__(self, wheel: str, node_id: int, node: canopen.BaseNode402, direction: int, gear_ratio: float) -> None:
+        self.wheel, self.node_id, self.node = wheel, node_id, node
+        self.direction, self.gear_ratio = direction, gear_ratio
+        self.rated_Nm = 0.0
+        self.statusword = 0
+        self.speed: float | None = None
+        self.velocity_scale = 0.0
+        self.controlword = 0
+        self.heartbeat_s = -math.inf
+
+    def name(self) -> str:
+        return f"{self.wheel} wheel (node {self.node_id})"
+
+
+class Cia402Pair(DrivePair):
+    profile = "cia402"
+
+    def __init__(self, config: Cia402Config, period_s: float, localization: FrameReceiver) -> None:
+        super().__init__()
+        self.config = config
+        self.period_s = period_s
+        self._localization = localization
+        eds = config.eds or shipped_eds()
+        self.network = _LoggedNetwork()
+        self._drives = tuple(
+            _Drive(wheel, node_id, canopen.BaseNode402(node_id, eds), direction, config.gear_ratio)  # type: ignore[no-untyped-call]
+            for wheel, node_id, direction in (
+                ("right", config.node_id_right, config.direction_right),
+                ("left", config.node_id_left, config.direction_left),
+            )
+        )
+        for d in self._drives:
+            self.network.add_node(d.node)
+            d.velocity_scale = d.direction * 2.0 * math.pi / (config.velocity_units_per_rev_s * config.gear_ratio)
+        self._own_kinds = {"TPDO1": 0x180, "TPDO2": 0x280, "EMCY": 0x080, "Heartbeat": 0x700}
+        """COB-ID bases of what a drive sends (CiA 301 predefined connection set)."""
+        self._ids = {base + d.node_id: (d, kind) for d in self._drives for kind, base in self._own_kinds.items()}
+        self._armed = False
+        self._armed_s = -math.inf
+        self._can_recover = False
+        self._rearm_s = math.inf
+        self._next_sync_s = math.inf
+        self._next_heartbeat_s = math.inf
+        self.unpaired = 0
+
+    # -- bring-up ---------------------------------------------------------------------------
+    def start(self, bus: can.BusABC, now: float, frame_log: can.Listener | None = None) -> None:
+        cfg = self.config
+        self.network.bus = bus
+        self.network.frame_log = frame_log
+        listeners = [*self.network.listeners, *([frame_log] if frame_log is not None else [])]
+        self.network.notifier = can.Notifier(bus, listeners, 0.05)
+        try:
+            for d in self._drives:
+                self._bring_up(d, cfg)
+        except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as error:
+            raise DriveBringUpError(f"cia402 bring-up: {error}") from None
+        finally:
+            self.network.notifier.stop(1.0)
+            self.network.notifier = None
+        self._armed, self._armed_s = True, now
+        self._next_heartbeat_s = now
+        self._next_sync_s = now if cfg.sync == "service" else math.inf
+        self.deadline_s = now
+
+    def _bring_up(self, d: _Drive, cfg: Cia402Config) -> None:
+        node = d.node
+        node.sdo.RESPONSE_TIMEOUT = cfg.sdo_timeout_s
+        node.nmt.state = "PRE-OPERATIONAL"
+        if not node.sdo[0x6502].raw & CST_SUPPORTED:
+            raise DriveBringUpError(f"cia402 {d.name()}: 0x6502 says cyclic synchronous torque is not supported")
+        node.sdo[0x1017].raw = round(cfg.drive_heartbeat_period_s * 1000)
+        node.sdo[0x1016][1].raw = cfg.master_node_id << 16 | round(cfg.consumer_time_s * 1000)
+        rated = cfg.rated_torque_mNm or int(node.sdo[0x6076].raw)
+        if rated <= 0:
+            raise DriveBringUpError(f"cia402 {d.name()}: rated torque 0x6076 = {rated} mN·m")
+        d.rated_Nm = rated / 1000.0
+        node.sdo[0x6060].raw = OperationMode.CYCLIC_SYNCHRONOUS_TORQUE
+        shown = node.sdo[0x6061].raw
+        if shown != OperationMode.CYCLIC_SYNCHRONOUS_TORQUE:
+            raise DriveBringUpError(f"cia402 {d.name()}: mode of operation display 0x6061 = {shown}, not 10 (CST)")
+        period_100us = round(self.period_s * 1e4)
+        if period_100us <= 255:
+            node.sdo[0x60C2][1].raw, node.sdo[0x60C2][2].raw = period_100us, -4
+        else:
+            node.sdo[0x60C2][1].raw, node.sdo[0x60C2][2].raw = min(round(self.period_s * 1e3), 255), -3
+        self._map(node.rpdo[1], (0x6040, 0x6071))
+        self._map(node.tpdo[1], (0x6041, 0x606C))
+        self._map(node.tpdo[2], (0x6064,))
+        unused = [node.rpdo[n] for n in (2, 3, 4) if n in node.rpdo] + [node.tpdo[n] for n in (3, 4) if n in node.tpdo]
+        for pdo in unused:
+            pdo.cob_id, pdo.enabled = pdo.predefined_cob_id, False
+            pdo.clear()
+            pdo.save()
+        node.nmt.state = "OPERATIONAL"
+
+    @staticmethod
+    def _map(pdo: canopen.pdo.PdoMap, objects: tuple[int, ...]) -> None:
+        pdo.clear()
+        for index in objects:
+            pdo.add_variable(index)
+        pdo.cob_id, pdo.trans_type, pdo.enabled = pdo.predefined_cob_id, 1, True
+        pdo.save()
+
+    # -- timers and states ----------------------------------------------------------------
+    def poll(self, now: float, state: ControllerState) -> Sequence[can.Message]:
+        frames: list[can.Message] = []
+        if now >= self._next_sync_s:
+            frames.append(can.Message(arbitration_id=SYNC_ID, is_extended_id=False, dlc=0, data=b""))
+            self._next_sync_s = max(self._next_sync_s + self.period_s, now)
+        if now >= self._next_heartbeat_s:
+            frames.append(self._master_heartbeat())
+            self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.master_heartbeat_period_s, now)
+        if now >= self._rearm_s and state is ControllerState.SAFE_STOP and self._can_recover:
+            self._armed, self._armed_s, self._rearm_s = True, now, math.inf
+        self.deadline_s = min(self._next_sync_s, self._next_heartbeat_s, self._rearm_s)
+        return frames
+
+    def _master_heartbeat(self) -> can.Message:
+        return can.Message(arbitration_id=0x700 + self.config.master_node_id, is_extended_id=False, data=bytes([NMT_OPERATIONAL]))
+
+    def on_state(self, new: ControllerState, can_recover: bool, now: float) -> Sequence[can.Message]:
+        if new is not ControllerState.SAFE_STOP:
+            return ()
+        self._armed, self._can_recover = False, can_recover
+        self._rearm_s = now + self.config.rearm_after_s if can_recover else math.inf
+        self.deadline_s = min(self.deadline_s, self._rearm_s)
+        return self.torque_frames(0.0, 0.0)
+
+    def stop_frames(self) -> Sequence[can.Message]:
+        self._armed = False
+        return self.torque_frames(0.0, 0.0)
+
+    # -- frames out -----------------------------------------------------------------------
+    def torque_frames(self, tau_right_Nm: float, tau_left_Nm: float) -> Sequence[can.Message]:
+        target = "OPERATION ENABLED" if self._armed else "SWITCH ON DISABLED"
+        frames = []
+        for d, tau in zip(self._drives, (tau_right_Nm, tau_left_Nm)):
+            rpdo = d.node.rpdo[1]
+            d.controlword = next_controlword(drive_state(d.statusword), target, d.controlword)
+            per_mille = round(tau / (d.direction * d.gear_ratio * d.rated_Nm) * 1000.0) if d.rated_Nm else 0
+            rpdo[0].raw = d.controlword
+            rpdo[1].raw = max(-INT16_MAX, min(INT16_MAX, per_mille))
+            frames.append(can.Message(arbitration_id=rpdo.cob_id, is_extended_id=False, data=bytes(rpdo.data)))
+        return frames
+
+    # -- frames in ------------------------------------------------------------------------
+    def decode(self, msg: can.Message, now: float) -> DriveEvent | None:
+        if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            return None
+        route = self._ids.get(msg.arbitration_id)
+        if route is None:
+            native = localization_event(self._localization, msg)
+            if native is not None:
+                return native
+            for kind, base in self._own_kinds.items():
+                if 1 <= msg.arbitration_id - base <= 127 and msg.arbitration_id != SYNC_ID:
+                    return self.reject(f"cia402.{kind}", f"unexpected node {msg.arbitration_id - base}")
+            return None
+        d, kind = route
+        label = f"cia402.{kind}"
+        data = bytes(msg.data)
+        if kind in ("TPDO1", "TPDO2"):
+            expected = d.node.tpdo[1 if kind == "TPDO1" else 2].length // 8
+            if len(data) != expected:
+                return self.reject(label, f"wrong PDO length {len(data)} (expected {expected})")
+        elif kind == "EMCY" and len(data) != 8:
+            return self.reject(label, f"wrong EMCY length {len(data)} (expected 8)")
+        elif kind == "Heartbeat" and len(data) != 1:
+            return self.reject(label, f"wrong heartbeat length {len(data)} (expected 1)")
+        self.network.notify(msg.arbitration_id, bytearray(data), msg.timestamp)
+        if kind == "Heartbeat":
+            d.heartbeat_s = now
+            return DriveEvent(label, condition=self._condition(now))
+        if kind == "EMCY":
+            return DriveEvent(label, condition=self._condition(now))
+        if kind == "TPDO2":
+            return DriveEvent(label)
+        tpdo = d.node.tpdo[1]
+        d.statusword = int(tpdo[0].raw)
+        speed = int(tpdo[1].raw) * d.velocity_scale
+        if abs(speed) > self.config.max_speed_radps:
+            return self.reject(label, "implausible velocity actual value")
+        if d.speed is not None:
+            self.unpaired += 1
+        d.speed = speed
+        right, left = self._drives
+        if right.speed is None or left.speed is None:
+            return DriveEvent(label)
+        feedback = EncoderFeedback(right.speed, left.speed)
+        right.speed = left.speed = None
+        ready = self._armed and all(drive_state(x.statusword) == "OPERATION ENABLED" for x in self._drives)
+        return DriveEvent(label, feedback=feedback, ready=ready, condition=self._condition(now))
+
+    def _drive_fault(self, d: _Drive, now: float) -> str | None:
+        active = d.node.emcy.active
+        if active:
+            e = active[-1]
+            return f"cia402 {d.name()}: EMCY {e.code:#06x} ({e.get_desc() or 'no description'}), error register {e.register:#04x}"
+        if d.statusword & STATUS_FAULT and drive_state(d.statusword) in ("FAULT", "FAULT REACTION ACTIVE"):
+            return f"cia402 {d.name()}: statusword {d.statusword:#06x} shows FAULT"
+        if now - d.heartbeat_s > self.config.heartbeat_timeout_s and d.heartbeat_s > -math.inf:
+            return f"cia402 {d.name()}: no heartbeat for {now - d.heartbeat_s:.3g} s"
+        nmt = d.node.nmt.state
+        if d.heartbeat_s > -math.inf and nmt != "OPERATIONAL":
+            return f"cia402 {d.name()}: NMT state {nmt}"
+        if self._armed and now - self._armed_s > self.config.enable_timeout_s:
+            state = drive_state(d.statusword)
+            if state != "OPERATION ENABLED":
+                return f"cia402 {d.name()}: {state}, not OPERATION ENABLED {self.config.enable_timeout_s} s after the request"
+        return None
+
+    def _condition(self, now: float) -> DriveCondition:
+        faults = [f for d in self._drives if (f := self._drive_fault(d, now)) is not None]
+        return DriveCondition("; ".join(faults)) if faults else HEALTHY
+
+
+__all__ = ["Cia402Pair", "drive_state", "next_controlword", "shipped_eds"]
