@@ -126,8 +126,8 @@ class ODrivePair(DrivePair):
     def torque_frames(self, tau_right_Nm: float, tau_left_Nm: float) -> Sequence[can.Message]:
         right, left = self._axes
         return (
-            od.set_input_torque(right.node_id, tau_right_Nm * right.torque_scale),
-            od.set_input_torque(left.node_id, tau_left_Nm * left.torque_scale),
+            od.set_input_torque(right.node_id, tau_right_Nm * right.torque_scale + 0.0),  # + 0.0: no -0.0 on the wire
+            od.set_input_torque(left.node_id, tau_left_Nm * left.torque_scale + 0.0),
         )
 
     # -- frames in ------------------------------------------------------------------------
