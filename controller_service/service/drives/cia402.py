@@ -72,9 +72,12 @@ def drive_state(statusword: int) -> str:
 def next_controlword(state: str, target: str, previous: int) -> int:
     """The controlword for one step from ``state`` towards ``target`` (``State402`` transitions).
 
-    Fault reset is the rising edge of bit 7, so after a controlword with it comes one without.
+    Fault reset is the rising edge of bit 7, so after a controlword with it comes one without; it
+    is sent only on the way to OPERATION ENABLED (re-arming), never to leave a fault standing still.
     """
     if state == "FAULT":
+        if target != "OPERATION ENABLED":
+            return State402.CW_DISABLE_VOLTAGE
         return 0x0000 if previous & FAULT_RESET else FAULT_RESET
     if state == target:
         return State402.CW_COMMANDS_CODE.get(target, 0x0000)
@@ -145,6 +148,12 @@ class Cia402Pair(DrivePair):
         self._next_sync_s = math.inf
         self._next_heartbeat_s = math.inf
         self.unpaired = 0
+
+    @property
+    def rated_torques_Nm(self) -> tuple[float, float]:
+        """Rated torque 0x6076 of the right and left drive [N·m] (0 before bring-up)."""
+        right, left = self._drives
+        return right.rated_Nm, left.rated_Nm
 
     # -- bring-up ---------------------------------------------------------------------------
     def start(self, bus: can.BusABC, now: float, frame_log: can.Listener | None = None) -> None:
