@@ -110,7 +110,7 @@ class Cia402Pair(EmulatedPair):
     def __init__(
         self,
         cmd_timeout_s: float,
-        tau_limit_Nm: float,
+        tau_max_Nm: float,
         period_s: float,
         node_ids: tuple[int, int] = (1, 2),
         directions: tuple[int, int] = (1, -1),
@@ -119,7 +119,7 @@ class Cia402Pair(EmulatedPair):
         sync_producer: bool = True,
         eds: str | None = None,
     ) -> None:
-        super().__init__(cmd_timeout_s, tau_limit_Nm)
+        super().__init__(cmd_timeout_s, tau_max_Nm)
         self.period_s = period_s
         self.gear_ratio = gear_ratio
         self.velocity_units_per_rev_s = velocity_units_per_rev_s
@@ -240,8 +240,10 @@ class Cia402Pair(EmulatedPair):
                 frames.append((f"TPDO{number}", frame))
         return frames
 
-    def feedback(self, w_right_radps: float, w_left_radps: float, phi_right_rad: float, phi_left_rad: float) -> Frames:
-        self._sample = (w_right_radps, w_left_radps, phi_right_rad, phi_left_rad)
+    def feedback(
+        self, wheel_speed_right_radps: float, wheel_speed_left_radps: float, phi_right_rad: float, phi_left_rad: float
+    ) -> Frames:
+        self._sample = (wheel_speed_right_radps, wheel_speed_left_radps, phi_right_rad, phi_left_rad)
         if not self.sync_producer:
             return []
         return [("SYNC", can.Message(arbitration_id=SYNC_ID, is_extended_id=False, dlc=0, data=b"")), *self._tpdos()]
@@ -263,7 +265,7 @@ class Cia402Pair(EmulatedPair):
             state = DriveState.FAULT
         else:
             state = DriveState.ENABLED if all(enabled) else DriveState.READY
-        return limit(torques[0], torques[1], self.tau_limit_Nm, state, flags)
+        return limit(torques[0], torques[1], self.tau_max_Nm, state, flags)
 
     def _fault(self, d: _Drive, code: int, register: int) -> None:
         d.state, d.fault_code = "FAULT", code

@@ -64,9 +64,9 @@ class EmulatedPair(ABC):
     feedback_names: frozenset[str] = frozenset()
     """What the feedback frames are counted as (a delayed one still triggers an answer)."""
 
-    def __init__(self, cmd_timeout_s: float, tau_limit_Nm: float) -> None:
+    def __init__(self, cmd_timeout_s: float, tau_max_Nm: float) -> None:
         self.cmd_timeout_s = cmd_timeout_s
-        self.tau_limit_Nm = tau_limit_Nm
+        self.tau_max_Nm = tau_max_Nm
         self.received: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
         self.sent: Counter[str] = Counter()
@@ -86,7 +86,9 @@ class EmulatedPair(ABC):
         command, else None. Sends any answer (e.g. SDO) itself through ``reply``."""
 
     @abstractmethod
-    def feedback(self, w_right_radps: float, w_left_radps: float, phi_right_rad: float, phi_left_rad: float) -> Frames:
+    def feedback(
+        self, wheel_speed_right_radps: float, wheel_speed_left_radps: float, phi_right_rad: float, phi_left_rad: float
+    ) -> Frames:
         """The frames that carry the measured wheel speeds [rad/s] and angles [rad] (the controller's trigger)."""
 
     @abstractmethod
@@ -113,8 +115,8 @@ class NativePair(EmulatedPair):
     command_name = "TorqueCommand"
     feedback_names = frozenset({"EncoderFeedback"})
 
-    def __init__(self, cmd_timeout_s: float, tau_limit_Nm: float, protocol: CanProtocol) -> None:
-        super().__init__(cmd_timeout_s, tau_limit_Nm)
+    def __init__(self, cmd_timeout_s: float, tau_max_Nm: float, protocol: CanProtocol) -> None:
+        super().__init__(cmd_timeout_s, tau_max_Nm)
         self._sender = protocol.sender()
         self._receiver = protocol.receiver()
         self._torque_id = protocol.frame_id(TorqueCommand)
@@ -139,8 +141,10 @@ class NativePair(EmulatedPair):
             return "command"
         return None
 
-    def feedback(self, w_right_radps: float, w_left_radps: float, phi_right_rad: float, phi_left_rad: float) -> Frames:
-        return [("EncoderFeedback", self._sender.encode(EncoderFeedback(w_right_radps, w_left_radps)))]
+    def feedback(
+        self, wheel_speed_right_radps: float, wheel_speed_left_radps: float, phi_right_rad: float, phi_left_rad: float
+    ) -> Frames:
+        return [("EncoderFeedback", self._sender.encode(EncoderFeedback(wheel_speed_right_radps, wheel_speed_left_radps)))]
 
     def applied(self, now_s: float) -> Applied:
         flags = DriveFault.E2E_ERROR if self._e2e_error else 0
@@ -150,7 +154,7 @@ class NativePair(EmulatedPair):
         # The tolerance keeps k*T - j*T == timeout (lockstep time) from tripping on rounding.
         if now_s - self._t_cmd_s > self.cmd_timeout_s + 1e-9:
             return Applied(0.0, 0.0, DriveState.FAULT, flags | DriveFault.CMD_TIMEOUT)
-        return limit(self.command.tau_right_Nm, self.command.tau_left_Nm, self.tau_limit_Nm, DriveState.ENABLED, flags)
+        return limit(self.command.tau_right_Nm, self.command.tau_left_Nm, self.tau_max_Nm, DriveState.ENABLED, flags)
 
     def status(self, applied: Applied, changed: bool, periodic: bool, now_s: float) -> Frames:
         if not (changed or periodic):
@@ -191,13 +195,13 @@ class ODrivePair(EmulatedPair):
     def __init__(
         self,
         cmd_timeout_s: float,
-        tau_limit_Nm: float,
+        tau_max_Nm: float,
         node_ids: tuple[int, int] = (0, 1),
         directions: tuple[int, int] = (1, -1),
         gear_ratio: float = 1.0,
         heartbeat_period_s: float = 0.1,
     ) -> None:
-        super().__init__(cmd_timeout_s, tau_limit_Nm)
+        super().__init__(cmd_timeout_s, tau_max_Nm)
         self.gear_ratio = gear_ratio
         self.heartbeat_period_s = heartbeat_period_s
         self.axes = (_Axis(node_ids[0], directions[0]), _Axis(node_ids[1], directions[1]))
@@ -246,9 +250,11 @@ class ODrivePair(EmulatedPair):
             axis.error = 0
         return None
 
-    def feedback(self, w_right_radps: float, w_left_radps: float, phi_right_rad: float, phi_left_rad: float) -> Frames:
+    def feedback(
+        self, wheel_speed_right_radps: float, wheel_speed_left_radps: float, phi_right_rad: float, phi_left_rad: float
+    ) -> Frames:
         frames: Frames = []
-        for axis, w, phi in zip(self.axes, (w_right_radps, w_left_radps), (phi_right_rad, phi_left_rad)):
+        for axis, w, phi in zip(self.axes, (wheel_speed_right_radps, wheel_speed_left_radps), (phi_right_rad, phi_left_rad)):
             scale = axis.direction * self.gear_ratio / (2.0 * math.pi)  # motor rev per wheel rad
             frames.append(("Get_Encoder_Estimates", od.encoder_estimates(axis.node_id, phi * scale, w * scale)))
         return frames
@@ -273,7 +279,7 @@ class ODrivePair(EmulatedPair):
             state = DriveState.ENABLED
         else:
             state = DriveState.READY
-        return limit(torques[0], torques[1], self.tau_limit_Nm, state, flags)
+        return limit(torques[0], torques[1], self.tau_max_Nm, state, flags)
 
     def status(self, applied: Applied, changed: bool, periodic: bool, now_s: float) -> Frames:
         beats = tuple((a.error, a.state) for a in self.axes)
@@ -293,13 +299,13 @@ def make_emulated_pair(profile: str, config: DriveConfig, protocol: CanProtocol 
     """The emulated drives of ``profile`` with the settings of ``config`` (watchdog, torque limit),
     at the node ids the service's defaults expect (``service_drive_table``)."""
     if profile == "odrive":
-        return ODrivePair(config.cmd_timeout_s, config.tau_limit_Nm)
+        return ODrivePair(config.cmd_timeout_s, config.tau_max_Nm)
     if profile == "cia402":
         from robot_hil.emulated_cia402 import Cia402Pair
 
-        return Cia402Pair(config.cmd_timeout_s, config.tau_limit_Nm, config.control_period_s)
+        return Cia402Pair(config.cmd_timeout_s, config.tau_max_Nm, config.control_period_s)
     if profile == "native":
-        return NativePair(config.cmd_timeout_s, config.tau_limit_Nm, protocol if protocol is not None else CanProtocol())
+        return NativePair(config.cmd_timeout_s, config.tau_max_Nm, protocol if protocol is not None else CanProtocol())
     raise ValueError(f"drive_profile = {profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
 
 

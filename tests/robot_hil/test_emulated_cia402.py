@@ -113,7 +113,7 @@ def bench() -> Iterator[Any]:
         service_bus = can.Bus(interface="virtual", channel=channel)
         drive_bus = can.Bus(interface="virtual", channel=channel)
         made.extend((service_bus, drive_bus))
-        emulator = Cia402Pair(cmd_timeout_s=0.25, tau_limit_Nm=float("inf"), period_s=T, sync_producer=True)
+        emulator = Cia402Pair(cmd_timeout_s=0.25, tau_max_Nm=float("inf"), period_s=T, sync_producer=True)
         emulator.attach(drive_bus)
         loop = ControlLoop.from_config(service_config(**cia402), service_bus, clock=FakeClock())
         b = Bench(loop, emulator, service_bus, drive_bus)

@@ -63,11 +63,12 @@ class Axes:
             od.heartbeat(LEFT, od.Heartbeat(error_left, state, 0, False)),
         )
 
-    def estimates(self, w_right_radps: float = 3.0, w_left_radps: float = 3.0) -> None:
+    def estimates(self, wheel_speed_right_radps: float = 3.0, wheel_speed_left_radps: float = 3.0) -> None:
         """One set: each wheel's Get_Encoder_Estimates (motor side: gear 2, left mirrored)."""
         to_motor = 2.0 / (2.0 * math.pi)
         self.deliver(
-            od.encoder_estimates(RIGHT, 0.0, w_right_radps * to_motor), od.encoder_estimates(LEFT, 0.0, -w_left_radps * to_motor)
+            od.encoder_estimates(RIGHT, 0.0, wheel_speed_right_radps * to_motor),
+            od.encoder_estimates(LEFT, 0.0, -wheel_speed_left_radps * to_motor),
         )
         self.clock.t_s += T
 
