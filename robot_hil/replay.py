@@ -11,7 +11,7 @@ from collections.abc import Iterable
 
 import can
 
-from can_protocol import CanProtocol, ControllerHeartbeat, FrameReceiver, TorqueCommand
+from can_protocol import CanProtocol, ControllerHeartbeat
 from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 from robot_hil.in_process import private_channel, service_logger
@@ -32,15 +32,10 @@ def replay_controller(
     own computation).
     """
     protocol = CanProtocol() if config.protocol.base_id is None else CanProtocol(base_id=config.protocol.base_id)
-    own_ids = {protocol.frame_id(TorqueCommand), protocol.frame_id(ControllerHeartbeat)}
-    logged_rx, replayed_rx = protocol.receiver(), protocol.receiver()
-    logged: list[TorqueCommand] = []
-    replayed: list[TorqueCommand] = []
-
-    def torques(msg: can.Message, receiver: FrameReceiver, into: list[TorqueCommand]) -> None:
-        decoded = receiver.decode(msg)
-        if decoded is not None and isinstance(decoded.value, TorqueCommand):
-            into.append(decoded.value)
+    logged: list[float] = []
+    replayed: list[float] = []
+    frames = list(frames)
+    own_heartbeat = protocol.frame_id(ControllerHeartbeat)
 
     controller, reference = recording(scenario.make_controller(), scenario.make_reference())
     now = [0.0]
@@ -49,20 +44,20 @@ def replay_controller(
     tap = can.Bus(interface="virtual", channel=channel)
     try:
         loop = ControlLoop(config, sink, controller, reference, protocol=protocol, clock=lambda: now[0], logger=service_logger())
+        drives = loop.drives
+        now[0] = frames[0].timestamp if frames else 0.0
+        drives.replay_start(frames, now[0])
         for msg in frames:
-            if msg.arbitration_id in own_ids and not msg.is_error_frame:
-                torques(msg, logged_rx, logged)
+            if drives.is_own(msg) or msg.arbitration_id == own_heartbeat:
+                logged.extend(drives.torque_values(msg) or ())
                 continue
             now[0] = msg.timestamp
             loop.step(None)
             loop.step(msg)
             while (sent := tap.recv(0.0)) is not None:
-                torques(sent, replayed_rx, replayed)
+                replayed.extend(drives.torque_values(sent) or ())
     finally:
         tap.shutdown()
         sink.shutdown()
-    mismatch = max(
-        (max(abs(a.tau_right_Nm - b.tau_right_Nm), abs(a.tau_left_Nm - b.tau_left_Nm)) for a, b in zip(replayed, logged)),
-        default=0.0,
-    )
+    mismatch = max((abs(a - b) for a, b in zip(replayed, logged)), default=0.0)
     return controller.trace(), loop, mismatch

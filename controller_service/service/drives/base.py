@@ -82,6 +82,18 @@ class DrivePair(ABC):
         """Bring the drives up before the loop's first turn (``bus`` is the loop's own); frames sent
         here are for ``frame_log`` too, and so are frames received here when the pair reads the bus."""
 
+    def replay_start(self, logged: Sequence[can.Message], now: float) -> None:  # noqa: B027 - nothing to take for most
+        """Take the state a bring-up left, as the frame log ``logged`` shows it, sending nothing
+        (replaying a log through a second loop)."""
+
+    @abstractmethod
+    def is_own(self, msg: can.Message) -> bool:
+        """True for a frame this pair sends (what a replay of a log must not feed back in)."""
+
+    @abstractmethod
+    def torque_values(self, msg: can.Message) -> list[float] | None:
+        """The wheel torques [N·m] a torque frame of this pair carries, in wheel order; None for other frames."""
+
     @abstractmethod
     def decode(self, msg: can.Message, now: float) -> DriveEvent | None:
         """The meaning of one received frame; None when it is not this pair's (nor a pose frame)."""

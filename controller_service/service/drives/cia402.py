@@ -28,6 +28,7 @@ the state machine up again.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from importlib import resources
 
@@ -98,7 +99,10 @@ class _LoggedNetwork(canopen.Network):
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         super().send_message(can_id, data, remote)
         if self.frame_log is not None:
-            self.frame_log(can.Message(arbitration_id=can_id, is_extended_id=can_id > 0x7FF, data=data, is_rx=False))
+            sent = can.Message(
+                timestamp=time.time(), arbitration_id=can_id, is_extended_id=can_id > 0x7FF, data=data, is_rx=False
+            )
+            self.frame_log(sent)
 
 
 class _Drive:
@@ -170,10 +174,51 @@ class Cia402Pair(DrivePair):
         finally:
             self.network.notifier.stop(1.0)
             self.network.notifier = None
+        self._after_start(now)
+
+    def replay_start(self, logged: Sequence[can.Message], now: float) -> None:
+        """The rated torques from the log's SDO upload responses of 0x6076 (or the config), the PDO
+        maps as ``start`` writes them, armed; the SYNC and heartbeat timers as after ``start``."""
+        for d in self._drives:
+            d.rated_Nm = self.config.rated_torque_mNm / 1000.0
+            for msg in logged:
+                data = bytes(msg.data)
+                if (
+                    msg.arbitration_id == 0x580 + d.node_id
+                    and len(data) == 8
+                    and data[0] == 0x43
+                    and data[1:4] == b"\x76\x60\x00"
+                ):
+                    d.rated_Nm = d.rated_Nm or int.from_bytes(data[4:8], "little") / 1000.0
+            node = d.node
+            for pdo, objects in ((node.rpdo[1], (0x6040, 0x6071)), (node.tpdo[1], (0x6041, 0x606C)), (node.tpdo[2], (0x6064,))):
+                pdo.clear()
+                for index in objects:
+                    pdo.add_variable(index)
+                pdo.cob_id, pdo.trans_type, pdo.enabled = pdo.predefined_cob_id, 1, True
+                pdo.subscribe()
+        self._after_start(now)
+
+    def _after_start(self, now: float) -> None:
         self._armed, self._armed_s = True, now
         self._next_heartbeat_s = now
-        self._next_sync_s = now if cfg.sync == "service" else math.inf
+        self._next_sync_s = now if self.config.sync == "service" else math.inf
         self.deadline_s = now
+
+    def is_own(self, msg: can.Message) -> bool:
+        can_id = msg.arbitration_id
+        ours = {d.node_id for d in self._drives}
+        return not msg.is_extended_id and (
+            can_id in (0x000, SYNC_ID, 0x700 + self.config.master_node_id) or can_id - 0x200 in ours or can_id - 0x600 in ours
+        )
+
+    def torque_values(self, msg: can.Message) -> list[float] | None:
+        for d in self._drives:
+            rpdo = d.node.rpdo[1]
+            if msg.arbitration_id == rpdo.cob_id and not msg.is_extended_id and len(msg.data) == rpdo.length // 8:
+                per_mille = int.from_bytes(bytes(msg.data)[2:4], "little", signed=True)
+                return [per_mille / 1000.0 * d.rated_Nm * d.direction * d.gear_ratio]
+        return None
 
     def _bring_up(self, d: _Drive, cfg: Cia402Config) -> None:
         node = d.node

@@ -8,6 +8,7 @@ import can
 
 from can_protocol import (
     CanProtocol,
+    ControllerHeartbeat,
     DriveFault,
     DriveState,
     DriveStatus,
@@ -37,6 +38,17 @@ class NativePair(DrivePair):
         self._sender = sender
         self._receiver = receiver
         self._torque_id = protocol.frame_id(TorqueCommand)
+        self._torque_codec = protocol.codec(TorqueCommand)
+        self._own_ids = {self._torque_id, protocol.frame_id(ControllerHeartbeat)}
+
+    def is_own(self, msg: can.Message) -> bool:
+        return msg.arbitration_id in self._own_ids and not msg.is_extended_id and not msg.is_error_frame
+
+    def torque_values(self, msg: can.Message) -> list[float] | None:
+        if msg.arbitration_id != self._torque_id or msg.is_extended_id:
+            return None
+        values = self._torque_codec.decode_checked(bytes(msg.data)) if len(msg.data) == self._torque_codec.length else None
+        return list(values) if values is not None else None
 
     def decode(self, msg: can.Message, now: float) -> DriveEvent | None:
         decoded = self._receiver.decode(msg)

@@ -38,6 +38,7 @@ from controller_service.service.drives.base import HEALTHY, DriveCondition, Driv
 WHEELS = ("right", "left")
 _SELF_INFLICTED = od.ODriveError.WATCHDOG_TIMER_EXPIRED
 _DRIVE_TO_HOST = (od.Cmd.HEARTBEAT, od.Cmd.GET_ENCODER_ESTIMATES)
+_HOST_TO_DRIVE = (od.Cmd.CLEAR_ERRORS, od.Cmd.SET_CONTROLLER_MODE, od.Cmd.SET_INPUT_TORQUE, od.Cmd.SET_AXIS_STATE)
 
 
 class _Axis:
@@ -93,6 +94,22 @@ class ODrivePair(DrivePair):
                 od.set_axis_state(axis.node_id, od.AxisState.CLOSED_LOOP_CONTROL),
             ]
         return frames
+
+    def replay_start(self, logged: Sequence[can.Message], now: float) -> None:
+        self._arm_frames(now)
+
+    def is_own(self, msg: can.Message) -> bool:
+        node, cmd = od.split_id(msg.arbitration_id)
+        return not msg.is_extended_id and cmd in _HOST_TO_DRIVE and any(a.node_id == node for a in self._axes)
+
+    def torque_values(self, msg: can.Message) -> list[float] | None:
+        node, cmd = od.split_id(msg.arbitration_id)
+        if msg.is_extended_id or cmd != od.Cmd.SET_INPUT_TORQUE or len(msg.data) != 4:
+            return None
+        for axis in self._axes:
+            if axis.node_id == node:
+                return [od.decode_f32(msg.data) / axis.torque_scale]
+        return None
 
     def start(self, bus: can.BusABC, now: float, frame_log: can.Listener | None = None) -> None:
         for frame in self._arm_frames(now):
