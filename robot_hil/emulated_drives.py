@@ -317,6 +317,7 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str, feedback_
     heartbeat consumer time is the emulator's watchdog (``cmd_timeout_s``, at least
     CONSUMER_TIME_MIN_S), written by the service. The drives' heartbeats follow drive time, which in
     lockstep is not the service's wall clock: their timeout is then the feedback timeout.
+    ODrive: the same for its heartbeats, and the pairing of the two wheels' estimates.
     """
     table: dict[str, Any] = {"profile": profile}
     if profile == "cia402":
@@ -327,6 +328,14 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str, feedback_
             "consumer_time_s": max(config.cmd_timeout_s, CONSUMER_TIME_MIN_S),
             "heartbeat_timeout_s": max(0.35, feedback_timeout_s) if clock == "lockstep" else 0.35,
         }
-    elif profile == "odrive" and clock == "lockstep":
-        table["odrive"] = {"heartbeat_timeout_s": max(0.3, feedback_timeout_s)}
+    elif profile == "odrive":
+        # The two estimates of a cycle go out back to back; the service pairs them by frame
+        # timestamp (wall time). In lockstep a stall of the machine between the two must not
+        # split a pair, and the heartbeats follow simulated time.
+        T = config.control_period_s
+        lockstep = clock == "lockstep"
+        table["odrive"] = {
+            "max_pair_skew_s": 1.0 if lockstep else 0.5 * T,
+            "heartbeat_timeout_s": max(0.3, feedback_timeout_s) if lockstep else 0.3,
+        }
     return table

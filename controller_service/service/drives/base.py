@@ -82,9 +82,10 @@ class DrivePair(ABC):
         """Bring the drives up before the loop's first turn (``bus`` is the loop's own); frames sent
         here are for ``frame_log`` too, and so are frames received here when the pair reads the bus."""
 
-    def replay_start(self, logged: Sequence[can.Message], now: float) -> None:  # noqa: B027 - nothing to take for most
+    def replay_start(self, logged: Sequence[can.Message], now: float) -> Sequence[can.Message]:
         """Take the state a bring-up left, as the frame log ``logged`` shows it, sending nothing
-        (replaying a log through a second loop)."""
+        (replaying a log through a second loop); returns the frames ``start`` would have sent."""
+        return ()
 
     @abstractmethod
     def is_own(self, msg: can.Message) -> bool:

@@ -91,6 +91,19 @@ def next_controlword(state: str, target: str, previous: int) -> int:
     return State402.TRANSITIONTABLE.get((state, step), previous) if step else previous
 
 
+class _Tap(can.Listener):
+    """Forwards received frames to the frame log; the bring-up's notifier stopping must not close it."""
+
+    def __init__(self, frame_log: can.Listener) -> None:
+        self._frame_log = frame_log
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._frame_log(msg)
+
+    def stop(self) -> None:
+        """The frame log is the loop's: it stops it."""
+
+
 class _LoggedNetwork(canopen.Network):
     """A canopen Network whose sent frames (the bring-up's SDO and NMT) also go to the frame log."""
 
@@ -164,7 +177,7 @@ class Cia402Pair(DrivePair):
         cfg = self.config
         self.network.bus = bus
         self.network.frame_log = frame_log
-        listeners = [*self.network.listeners, *([frame_log] if frame_log is not None else [])]
+        listeners = [*self.network.listeners, *([_Tap(frame_log)] if frame_log is not None else [])]
         self.network.notifier = can.Notifier(bus, listeners, 0.05)
         try:
             for d in self._drives:
@@ -176,7 +189,7 @@ class Cia402Pair(DrivePair):
             self.network.notifier = None
         self._after_start(now)
 
-    def replay_start(self, logged: Sequence[can.Message], now: float) -> None:
+    def replay_start(self, logged: Sequence[can.Message], now: float) -> Sequence[can.Message]:
         """The rated torques from the log's SDO upload responses of 0x6076 (or the config), the PDO
         maps as ``start`` writes them, armed; the SYNC and heartbeat timers as after ``start``."""
         for d in self._drives:
@@ -198,6 +211,7 @@ class Cia402Pair(DrivePair):
                 pdo.cob_id, pdo.trans_type, pdo.enabled = pdo.predefined_cob_id, 1, True
                 pdo.subscribe()
         self._after_start(now)
+        return ()
 
     def _after_start(self, now: float) -> None:
         self._armed, self._armed_s = True, now

@@ -95,8 +95,8 @@ class ODrivePair(DrivePair):
             ]
         return frames
 
-    def replay_start(self, logged: Sequence[can.Message], now: float) -> None:
-        self._arm_frames(now)
+    def replay_start(self, logged: Sequence[can.Message], now: float) -> Sequence[can.Message]:
+        return self._arm_frames(now)
 
     def is_own(self, msg: can.Message) -> bool:
         node, cmd = od.split_id(msg.arbitration_id)
@@ -120,8 +120,11 @@ class ODrivePair(DrivePair):
     def on_state(self, new: ControllerState, can_recover: bool, now: float) -> Sequence[can.Message]:
         if new is not ControllerState.SAFE_STOP:
             return ()
+        was_armed = self._armed
         self._armed, self._stopped_s, self._can_recover = False, now, can_recover
         self.deadline_s = now + self.config.rearm_after_s if can_recover else math.inf
+        if not was_armed:  # idle already (stopped before, or shut down)
+            return ()
         return [*self.torque_frames(0.0, 0.0), *(od.set_axis_state(a.node_id, od.AxisState.IDLE) for a in self._axes)]
 
     def poll(self, now: float, state: ControllerState) -> Sequence[can.Message]:

@@ -1,0 +1,108 @@
+"""Each drive profile closed over the virtual bus (one process, lockstep) against the plant FMU:
+the same scenario converges like the in-process simulation, the log replays to the service's own
+torques, and the log reads back with the profile's tool (cantools + the ODrive DBC; canopen).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+import can
+import pytest
+
+from controller_service.service.config import ServiceConfig
+from controller_service.service.drives import odrive_can as od
+from robot_hil.canopen_log import read_log
+from robot_hil.config import RigConfig, service_config_dict
+from robot_hil.drive_options import default_drive_config
+from robot_hil.frame_log import FRAME_LOG
+from robot_hil.in_process import run_in_process
+from robot_hil.replay import replay_controller
+from robot_hil.result import RigResult
+from robot_sim.metrics import posture_error_norm, tracking_metrics
+from robot_sim.scenario import scenario_preset
+from robot_sim.simulation import simulate
+
+SCENARIO = replace(scenario_preset("slow-circle"), duration_s=6.0, control_period_s=0.01)
+PROFILES = ("native", "odrive", "cia402")
+BRING_UP_CYCLES = {"native": 0, "odrive": 1, "cia402": 3}
+"""Cycles before the first law update: ODrive's first heartbeat, CiA 402's 0x06 -> 0x07 -> 0x0F."""
+
+
+def profile_rig(fmu_path: Path, profile: str) -> RigConfig:
+    return RigConfig(SCENARIO, fmu_path, default_drive_config(SCENARIO), drive_profile=profile)
+
+
+@pytest.fixture(scope="module")
+def runs(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory):
+    """``runs(profile)``: the run of that profile (once per module) and its output directory."""
+    done: dict[str, tuple[RigResult, Path]] = {}
+
+    def run(profile: str) -> tuple[RigResult, Path]:
+        if profile not in done:
+            out = tmp_path_factory.mktemp(f"hil-{profile}")
+            done[profile] = run_in_process(profile_rig(fmu_path, profile), out), out
+        return done[profile]
+
+    return run
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_every_profile_converges_like_the_simulation(runs, profile: str) -> None:
+    result, _ = runs(profile)
+    e = posture_error_norm(result.controller)
+    assert e[-1] < 0.35 * e[0]
+    n = round(SCENARIO.duration_s / SCENARIO.control_period_s)
+    assert len(result.controller.t_s) == n - BRING_UP_CYCLES[profile]
+    hil = tracking_metrics(result.controller)["iae_posture"]
+    sim = tracking_metrics(simulate(SCENARIO))["iae_posture"]
+    assert hil == pytest.approx(sim, rel=0.10)
+    assert [t["new"] for t in result.service_transitions] == ["RUNNING", "SAFE_STOP"]
+    assert result.service_rejected == {} and dict(result.drive.rejected) == {}
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_the_log_replays_to_the_services_own_torques(runs, profile: str) -> None:
+    result, out = runs(profile)
+    config = ServiceConfig.from_dict(service_config_dict(result.config))
+    replayed, loop, mismatch = replay_controller(can.LogReader(str(out / FRAME_LOG)), config, SCENARIO)
+    assert mismatch == 0.0
+    assert len(replayed.t_s) == len(result.controller.t_s) and loop.rejected() == {}
+
+
+def test_an_odrive_log_decodes_with_cantools_and_the_dbc(runs) -> None:
+    result, out = runs("odrive")
+    dbc = Path(od.__file__).with_name("odrive_cansimple.dbc")
+    with (out / FRAME_LOG).open() as stdin:
+        done = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)],
+            stdin=stdin,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=300,
+        )
+    names = Counter(line.split("::")[1].split("(")[0].strip() for line in done.stdout.splitlines() if "::" in line)
+    n = len(result.drive.rows)
+    assert names["Axis0_Get_Encoder_Estimates"] == names["Axis1_Get_Encoder_Estimates"] == n
+    assert names["Axis0_Set_Input_Torque"] == names["Axis1_Set_Input_Torque"] >= n
+    assert names["Axis0_Set_Axis_State"] == 2 and names["Axis0_Set_Controller_Mode"] == 1  # closed loop, then idle at shutdown
+    assert names["Axis0_Heartbeat"] >= round(SCENARIO.duration_s / 0.1)
+    assert any("Axis_State: CLOSED_LOOP_CONTROL" in line for line in done.stdout.splitlines())
+
+
+def test_a_cia402_log_reads_as_canopen(runs) -> None:
+    result, out = runs("cia402")
+    frames = list(read_log(can.LogReader(str(out / FRAME_LOG))))
+    services = Counter(f.service for f in frames)
+    n = len(result.drive.rows)
+    assert services["SYNC"] == n and services["TPDO1"] == services["TPDO2"] == 2 * n
+    assert services["RPDO1"] >= 2 * n and services["SDO request"] == services["SDO response"] > 20
+    assert services["not CANopen"] == 0
+    assert [f.content for f in frames if f.service == "NMT"] == ["PRE-OPERATIONAL", "OPERATIONAL"] * 2
+    enabled = [f for f in frames if f.service == "TPDO1" and "Statusword=551" in f.content]  # 0x0227
+    assert len(enabled) >= 2 * (n - 3)
