@@ -80,7 +80,7 @@ class CanopenReader:
         node = self.nodes.get(node_id)
         if node is not None:
             for kind, maps in (("TPDO", node.tpdo), ("RPDO", node.rpdo)):
-                for number, pdo in maps.map.items():
+                for number, pdo in (maps.map or {}).items():
                     if pdo.cob_id == can_id and len(data) == pdo.length // 8:
                         pdo.data = bytearray(data)
                         values = ", ".join(f"{var.name}={var.raw}" for var in pdo.map)

@@ -46,8 +46,8 @@ def replay_controller(
         loop = ControlLoop(config, sink, controller, reference, protocol=protocol, clock=lambda: now[0], logger=service_logger())
         drives = loop.drives
         now[0] = frames[0].timestamp if frames else 0.0
-        for sent in drives.replay_start(frames, now[0]):
-            replayed.extend(drives.torque_values(sent) or ())
+        for started in drives.replay_start(frames, now[0]):
+            replayed.extend(drives.torque_values(started) or ())
         for msg in frames:
             if drives.is_own(msg) or msg.arbitration_id == own_heartbeat:
                 logged.extend(drives.torque_values(msg) or ())
