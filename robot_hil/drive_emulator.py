@@ -88,6 +88,10 @@ class DriveConfig:
     """Transport delay of every frame the drive sends, in control periods (>= 0)."""
     seed: int = 0
     """Seed of the noise and of the frame loss (>= 0)."""
+    fault_at_s: float = math.inf
+    """Fault injection: at this drive time [s] the drives report a hardware fault (over-current, in
+    their protocol: DriveStatus flag, ODrive axis error, CiA 402 EMCY 0x2310) and apply no torque
+    until it is reset (>= 0; inf = never)."""
 
     def __post_init__(self) -> None:
         try:
@@ -100,6 +104,7 @@ class DriveConfig:
             check("encoder_cpr", cpr, type(cpr) is int and (cpr == 0 or cpr >= 4), "0 (off) or an integer >= 4")
             check_real("speed_noise_std_radps", self.speed_noise_std_radps, 0.0)
             check_real("loss_probability", self.loss_probability, 0.0, 1.0, hi_open=True)
+            check_real("fault_at_s", self.fault_at_s, 0.0, allow_inf=True)
         except ValidationError as error:
             raise error.within(type(self).__name__) from None
 
@@ -297,6 +302,7 @@ class DriveEmulator:
         clock = self.clock
         listen = self._listen
         pair = self.pair
+        injected = False
         rows: list[tuple[float, ...]] = []
         status: tuple[int, int] | None = None
         clock.start()
@@ -318,6 +324,10 @@ class DriveEmulator:
                     sent = self._transmit(kind, frame, k) or sent
                 clock.before_step(listen, k, T, sent or bool(released & pair.feedback_names))
                 now_s = clock.now_s(k, T)
+                if now_s >= cfg.fault_at_s and not injected:
+                    injected = True
+                    for kind, frame in pair.inject_fault():
+                        self._transmit(kind, frame, k)
                 applied = pair.applied(now_s)
                 failed = False
                 try:

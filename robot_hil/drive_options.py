@@ -55,6 +55,7 @@ DRIVE_OPTIONS: tuple[DriveOption, ...] = (
     DriveOption("loss_probability", "probability that a frame to or from the drive is lost (default 0)", aliases=("--loss",)),
     DriveOption("delay_periods", "transport delay of the drive's frames [periods] (default 0)"),
     DriveOption("seed", "seed of noise and loss (default 0)"),
+    DriveOption("fault_at_s", "inject a drive hardware fault (over-current) at this drive time [s] (default inf: never)"),
 )
 
 

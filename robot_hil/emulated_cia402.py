@@ -30,13 +30,15 @@ import can
 import canopen
 
 from can_protocol import DriveFault, DriveState, TorqueCommand
-from controller_service.service.drives.cia402 import SYNC_ID, drive_state, shipped_eds
+from controller_service.service.drives.cia402 import EMCY_HEARTBEAT_LOST, SYNC_ID, drive_state, shipped_eds
 from robot_hil.emulated_drives import Applied, EmulatedPair, Frames, limit
 
-EMCY_HEARTBEAT = 0x8130
+EMCY_HEARTBEAT = EMCY_HEARTBEAT_LOST
 """CiA 301 emergency code: life guard or heartbeat error."""
 EMCY_DEVICE_HARDWARE = 0x5000
-ERROR_REGISTER_GENERIC, ERROR_REGISTER_COMMUNICATION = 0x01, 0x10
+EMCY_OVERCURRENT = 0x2310
+"""CiA 402 emergency code: continuous over-current."""
+ERROR_REGISTER_GENERIC, ERROR_REGISTER_CURRENT, ERROR_REGISTER_COMMUNICATION = 0x01, 0x02, 0x10
 CST = 10
 NMT_STATE_CODES = {"OPERATIONAL": 0x05, "STOPPED": 0x04, "PRE-OPERATIONAL": 0x7F}
 # Statuswords of the states (CiA 402 §6.3.1, bit 9 "remote" set).
@@ -287,6 +289,13 @@ class Cia402Pair(EmulatedPair):
                     ("Heartbeat", can.Message(arbitration_id=0x700 + d.node_id, is_extended_id=False, data=bytes([state])))
                 )
         return frames
+
+    def inject_fault(self) -> Frames:
+        """The right drive: EMCY 0x2310 (continuous over-current), FAULT (fault reset clears it)."""
+        right = self.drives[0]
+        if right.state != "FAULT":
+            self._fault(right, EMCY_OVERCURRENT, ERROR_REGISTER_GENERIC | ERROR_REGISTER_CURRENT)
+        return []
 
     def on_plant_fault(self) -> Frames:
         for d in self.drives:

@@ -103,6 +103,10 @@ class EmulatedPair(ABC):
         """Frames to send when the plant refused a step (the drives' fault report)."""
         return []
 
+    @abstractmethod
+    def inject_fault(self) -> Frames:
+        """A hardware fault (over-current) from now on, latched until the protocol resets it; the frames that report it."""
+
     def attach(self, bus: can.BusABC) -> None:
         """The bus the drives are on (the emulator's)."""
         self.reply = bus
@@ -122,6 +126,7 @@ class NativePair(EmulatedPair):
         self._torque_id = protocol.frame_id(TorqueCommand)
         self._t_cmd_s: float | None = None
         self._e2e_error = False
+        self._overcurrent = False
 
     def is_command(self, msg: can.Message) -> bool:
         return msg.arbitration_id == self._torque_id and not msg.is_extended_id
@@ -149,6 +154,8 @@ class NativePair(EmulatedPair):
     def applied(self, now_s: float) -> Applied:
         flags = DriveFault.E2E_ERROR if self._e2e_error else 0
         self._e2e_error = False
+        if self._overcurrent:
+            return Applied(0.0, 0.0, DriveState.FAULT, flags | DriveFault.OVERCURRENT)
         if self._t_cmd_s is None:
             return Applied(0.0, 0.0, DriveState.READY, flags)
         # The tolerance keeps k*T - j*T == timeout (lockstep time) from tripping on rounding.
@@ -163,6 +170,10 @@ class NativePair(EmulatedPair):
 
     def on_plant_fault(self) -> Frames:
         return []  # the status frame of that cycle carries PLANT_ERROR
+
+    def inject_fault(self) -> Frames:
+        self._overcurrent = True  # the native drive has no reset command: latched for the run
+        return []
 
 
 @dataclass
@@ -289,10 +300,18 @@ class ODrivePair(EmulatedPair):
         return [("Heartbeat", od.heartbeat(a.node_id, od.Heartbeat(a.error, a.state, 0, False))) for a in self.axes]
 
     def on_plant_fault(self) -> Frames:
-        for axis in self.axes:
-            axis.error |= od.ODriveError.SYSTEM_LEVEL
-            axis.state = od.AxisState.IDLE
+        self._disarm(od.ODriveError.SYSTEM_LEVEL)
         return []
+
+    def inject_fault(self) -> Frames:
+        """Both axes: CURRENT_LIMIT_VIOLATION, IDLE (Clear_Errors resets it)."""
+        self._disarm(od.ODriveError.CURRENT_LIMIT_VIOLATION)
+        return []  # the next heartbeat (on the change) reports it
+
+    def _disarm(self, error: int) -> None:
+        for axis in self.axes:
+            axis.error |= error
+            axis.state = od.AxisState.IDLE
 
 
 def make_emulated_pair(profile: str, config: DriveConfig, protocol: CanProtocol | None = None) -> EmulatedPair:

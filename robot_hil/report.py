@@ -70,6 +70,7 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
                 "encoder_cpr": cfg.drive.encoder_cpr,
                 "speed_noise_std_radps": cfg.drive.speed_noise_std_radps,
                 "seed": cfg.drive.seed,
+                "fault_at_s": cfg.drive.fault_at_s if math.isfinite(cfg.drive.fault_at_s) else None,
             },
         },
         "loop_latency_us": {

@@ -106,3 +106,28 @@ def test_a_cia402_log_reads_as_canopen(runs) -> None:
     assert [f.content for f in frames if f.service == "NMT"] == ["PRE-OPERATIONAL", "OPERATIONAL"] * 2
     enabled = [f for f in frames if f.service == "TPDO1" and "Statusword=551" in f.content]  # 0x0227
     assert len(enabled) >= 2 * (n - 3)
+
+
+@pytest.mark.parametrize(
+    ("profile", "detail"),
+    [
+        ("native", "drive FAULT flags=OVERCURRENT"),
+        ("odrive", "axis error 0x1000 (CURRENT_LIMIT_VIOLATION)"),
+        ("cia402", "EMCY 0x2310"),
+    ],
+)
+def test_a_drive_fault_is_a_safe_stop_with_the_drives_reason(fmu_path: Path, tmp_path: Path, profile: str, detail: str) -> None:
+    """Fault injection at 2 s: the drives report over-current in their protocol; the service stops
+    (DRIVE_FAULT, the protocol's reason in the detail), commands zero torque and stays stopped
+    (a fault the drive does not clear is not re-armed)."""
+    cfg = replace(profile_rig(fmu_path, profile), drive=default_drive_config(SCENARIO, fault_at_s=2.0))
+    result = run_in_process(cfg, tmp_path)
+    stops = [t for t in result.service_transitions if t["new"] == "SAFE_STOP"]
+    assert stops[0]["reason"] == "DRIVE_FAULT" and detail in stops[0]["detail"]
+    assert [t["new"] for t in result.service_transitions] == ["RUNNING", "SAFE_STOP", "SAFE_STOP"]  # then the shutdown
+    t = result.drive.column("t_s")
+    applied = result.drive.rows[:, [12, 13]]
+    # The faulted drive applies nothing from then on; a healthy one of the pair until the service's zero.
+    assert not applied[t >= 2.0 + SCENARIO.control_period_s].any()
+    commanded = result.drive.rows[:, [10, 11]]
+    assert not commanded[t >= 2.1].any()  # and the service commands zero from the next sets on

@@ -194,9 +194,11 @@ def test_an_emcy_is_a_drive_fault_with_its_code_then_quick_stop_and_disable(benc
 
 
 def test_recovery_resets_the_fault_and_re_enables(bench) -> None:
+    """A fault the master caused (its heartbeat lost, EMCY 0x8130) is reset and the drives re-enabled;
+    one the drive reports on its own (over-current) is not (test_drive_profiles)."""
     b = bench(rearm_after_s=0.05)
     operation_enabled(b)
-    b.emulator._fault(b.emulator.drives[1], 0x5000, 0x01)
+    b.emulator._fault(b.emulator.drives[1], EMCY_HEARTBEAT, 0x11)
     b.drain_drive()
     while (frame := b.service_bus.recv(0.05)) is not None:
         b.deliver(frame)

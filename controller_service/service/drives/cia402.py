@@ -21,8 +21,10 @@ in SAFE_STOP, quick stop then disable voltage. Sets are not ``ready`` until both
 OPERATION ENABLED. Health: an EMCY (error code and register in the detail), the statusword's fault
 bit, a drive out of NMT OPERATIONAL or its heartbeat older than ``heartbeat_timeout_s``, or not
 OPERATION ENABLED within ``enable_timeout_s`` of the request. In a recoverable SAFE_STOP the drives
-are re-armed ``rearm_after_s`` after the stop: fault reset (controlword bit 7, an edge), then
-the state machine up again.
+are re-armed ``rearm_after_s`` after the stop, once no EMCY is active but the heartbeat
+consumer's (0x8130, which this master caused): fault reset (controlword bit 7, an edge), then the
+state machine up again. A fault the drive reports and does not clear (e.g. over-current) is left
+for an operator, as on the ODrive.
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ NMT_OPERATIONAL = 0x05
 CST_SUPPORTED = 0x0200
 """0x6502 bit 9: cyclic synchronous torque mode supported."""
 FAULT_RESET = 0x0080
+EMCY_HEARTBEAT_LOST = 0x8130
+"""CiA 301 emergency code of a heartbeat consumer that lost its producer (here: the drive lost this master)."""
 STATUS_FAULT = 0x0008
 INT16_MAX = 0x7FFF
 
@@ -283,9 +287,20 @@ class Cia402Pair(DrivePair):
             frames.append(self._master_heartbeat())
             self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.master_heartbeat_period_s, now)
         if now >= self._rearm_s and state is ControllerState.SAFE_STOP and self._can_recover:
-            self._armed, self._armed_s, self._rearm_s = True, now, math.inf
+            if self._drive_reported_fault() is None:
+                self._armed, self._armed_s, self._rearm_s = True, now, math.inf
+            else:  # a fault the drive reports and has not cleared: an operator's matter; look again later
+                self._rearm_s = now + self.config.rearm_after_s
         self.deadline_s = min(self._next_sync_s, self._next_heartbeat_s, self._rearm_s)
         return frames
+
+    def _drive_reported_fault(self) -> str | None:
+        """An active EMCY other than the heartbeat consumer's (0x8130, caused by this master), if any."""
+        for d in self._drives:
+            active = [e for e in d.node.emcy.active if e.code != EMCY_HEARTBEAT_LOST]
+            if active:
+                return f"{d.name()}: EMCY {active[-1].code:#06x}"
+        return None
 
     def _master_heartbeat(self) -> can.Message:
         return can.Message(arbitration_id=0x700 + self.config.master_node_id, is_extended_id=False, data=bytes([NMT_OPERATIONAL]))
