@@ -31,6 +31,8 @@ Frames = list[tuple[str, can.Message]]
 """Frames to send, each with the name it is counted under."""
 
 DRIVE_PROFILES = ("native", "odrive", "cia402")
+MASTER_HEARTBEAT_S = 0.01
+"""The CiA 402 master heartbeat period the rig configures [s] (a common 10 ms)."""
 CONSUMER_TIME_MIN_S = 0.25
 """The shortest CiA 402 heartbeat consumer time the rig configures [s]: the consumer runs on wall
 time even in lockstep, where a slow machine (a VM) may delay the service's heartbeat."""
@@ -340,7 +342,7 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str, feedback_
     """
     table: dict[str, Any] = {"profile": profile}
     if profile == "cia402":
-        hb = min(0.01, config.cmd_timeout_s / 4.0)
+        hb = MASTER_HEARTBEAT_S
         table["cia402"] = {
             "sync": "external" if clock == "lockstep" else "service",
             "master_heartbeat_period_s": hb,
