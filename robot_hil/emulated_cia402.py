@@ -6,7 +6,7 @@ master's bring-up, its NMT slave follows NMT commands and produces the heartbeat
 EMCY producer sends the emergencies. The rest is this module's, because the library does not do
 it for a LocalNode: the PDO maps are re-read from the object dictionary when the master starts
 the node (the master maps them by SDO), the 402 state machine runs on the controlword of each
-RPDO (CiA 402 §6.3), the TPDOs (statusword, velocity actual, position actual) go out on every
+RPDO (CiA 402-2 device control: the drive state machine), the TPDOs (statusword, velocity actual, position actual) go out on every
 SYNC, and the heartbeat consumer (0x1016, written by the master) watches the master: no
 heartbeat within the consumer time is a fault (EMCY 0x8130, state FAULT, zero torque).
 
@@ -41,7 +41,7 @@ EMCY_OVERCURRENT = 0x2310
 ERROR_REGISTER_GENERIC, ERROR_REGISTER_CURRENT, ERROR_REGISTER_COMMUNICATION = 0x01, 0x02, 0x10
 CST = 10
 NMT_STATE_CODES = {"OPERATIONAL": 0x05, "STOPPED": 0x04, "PRE-OPERATIONAL": 0x7F}
-# Statuswords of the states (CiA 402 §6.3.1, bit 9 "remote" set).
+# Statuswords of the states (CiA 402-2 statusword 0x6041 state bits, bit 9 "remote" set).
 STATUSWORD = {
     "SWITCH ON DISABLED": 0x0240,
     "READY TO SWITCH ON": 0x0221,
@@ -53,7 +53,7 @@ STATUSWORD = {
 
 
 def next_state(state: str, controlword: int, previous: int) -> str:
-    """The device's state after a controlword (CiA 402 device control commands, §6.3.2)."""
+    """The device's state after a controlword (CiA 402-2 device control commands of the controlword 0x6040)."""
     if state == "FAULT":
         return "SWITCH ON DISABLED" if controlword & 0x80 and not previous & 0x80 else state
     if controlword & 0x80 or not controlword & 0x02:  # fault reset outside FAULT / disable voltage

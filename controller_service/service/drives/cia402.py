@@ -6,7 +6,7 @@ the CiA 402 state table (``State402``). The library's receive thread runs only d
 afterwards the loop hands every frame of the drives to ``Network.notify`` itself, so reception
 stays in the loop's one thread.
 
-Bring-up (``start``, by SDO, CiA 301 §7.2 / CiA 402 §8): NMT pre-operational; producer heartbeat
+Bring-up (``start``, CiA 301 NMT and SDO, PDO parameters): NMT pre-operational; producer heartbeat
 0x1017 and the heartbeat consumer 0x1016 watching this master; 0x6502 must offer CST (bit 9);
 rated torque 0x6076 read (or configured); modes of operation 0x6060 = 10 (CST), checked on 0x6061;
 interpolation period 0x60C2 = the control period; RPDO1 {0x6040 controlword, 0x6071 target
@@ -15,7 +15,7 @@ TPDO2 {0x6064 position actual} sent on every SYNC (type 1), the other PDOs disab
 
 Cyclic: SYNC (by this service each control period, or by an external producer); both drives'
 TPDO1 after a SYNC make one feedback set; each torque set is one RPDO1 per drive, target torque in
-per mille of the rated torque (CiA 402 §6.9.2) with the controlword that steps the drive's state
+per mille of the rated torque (CiA 402-2, cyclic synchronous torque mode) with the controlword that steps the drive's state
 machine towards OPERATION ENABLED (``State402.TRANSITIONTABLE``, one transition per cycle), or,
 in SAFE_STOP, quick stop then disable voltage. Sets are not ``ready`` until both statuswords show
 OPERATION ENABLED. Health: an EMCY (error code and register in the detail), the statusword's fault
