@@ -52,8 +52,9 @@ TRIGGER = {"native": 0, "odrive": 1, "cia402": 2}
 """Index, in the emulated pair's feedback frames, of the frame that completes a set."""
 
 
-def _bus_load(profile: str, rate_hz: int) -> tuple[float, float]:
-    """(bus load [%] at BITRATE, frames per control period) of one lockstep run of ``profile``."""
+def _bus_load(profile: str, rate_hz: int) -> tuple[float, float, float]:
+    """(bus load [%] at BITRATE, frames per control period, load without CiA 402's TPDO2 [%]) of one
+    lockstep run of ``profile`` (the last: what ``position_pdo = false`` leaves, from the same frames)."""
     scenario = replace(scenario_preset("slow-circle"), duration_s=SIM_S, control_period_s=1.0 / rate_hz)
     cfg = RigConfig(scenario, FMU, default_drive_config(scenario), drive_profile=profile)
     pose_id = CanProtocol().frame_id(PoseMeasurement)
@@ -67,7 +68,8 @@ def _bus_load(profile: str, rate_hz: int) -> tuple[float, float]:
     kept = [m for m, k in zip(frames, cycle_of) if k >= skip]
     seconds = (n_cycles - skip) / rate_hz
     bits = sum(frame_bits_worst_case(len(m.data)) for m in kept)
-    return 100.0 * bits / seconds / BITRATE, len(kept) / (n_cycles - skip)
+    tpdo2 = sum(frame_bits_worst_case(len(m.data)) for m in kept if profile == "cia402" and 0x281 <= m.arbitration_id <= 0x2FF)
+    return 100.0 * bits / seconds / BITRATE, len(kept) / (n_cycles - skip), 100.0 * (bits - tpdo2) / seconds / BITRATE
 
 
 def _cycle_index(frames: list[can.Message], profile: str) -> list[int]:
@@ -199,7 +201,7 @@ def _latency_rows(profile: str, logger: logging.Logger) -> list[Row]:
 def run() -> list[Row]:
     rows = []
     for profile, rate in itertools.product(DRIVE_PROFILES, RATES_HZ):
-        load, per_cycle = _bus_load(profile, rate)
+        load, per_cycle, without_position = _bus_load(profile, rate)
         target = "<= 50 %" if rate == 1000 else ""
         rows.append(
             Row(
@@ -211,6 +213,17 @@ def run() -> list[Row]:
                 f"worst-case stuffing, {per_cycle:.2f} frames/cycle, no pose frames",
             )
         )
+        if profile == "cia402":
+            rows.append(
+                Row(
+                    f"drives cia402 without TPDO2 (position_pdo = false): bus load at {rate} Hz",
+                    without_position,
+                    "%",
+                    target,
+                    without_position <= 50.0 if target else None,
+                    "same run, the position PDOs left out",
+                )
+            )
     quiet = logging.Logger("bench.drives")
     quiet.disabled = True
     for profile in DRIVE_PROFILES:

@@ -31,6 +31,8 @@ Frames = list[tuple[str, can.Message]]
 """Frames to send, each with the name it is counted under."""
 
 DRIVE_PROFILES = ("native", "odrive", "cia402")
+SDO_TIMEOUT_S = 2.0
+"""The rig's SDO timeout [s]: the emulated drives answer from a Python process that a loaded machine or a VM may stall."""
 MASTER_HEARTBEAT_S = 0.01
 """The CiA 402 master heartbeat period the rig configures [s] (a common 10 ms)."""
 CONSUMER_TIME_MIN_S = 0.25
@@ -346,6 +348,7 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str, feedback_
         table["cia402"] = {
             "sync": "external" if clock == "lockstep" else "service",
             "master_heartbeat_period_s": hb,
+            "sdo_timeout_s": SDO_TIMEOUT_S,
             "consumer_time_s": max(config.cmd_timeout_s, CONSUMER_TIME_MIN_S),
             "heartbeat_timeout_s": max(0.35, feedback_timeout_s) if clock == "lockstep" else 0.35,
         }

@@ -309,7 +309,8 @@ class Cia402Config(_Section):
     when the drive does not answer it by SDO (0: read it, required). Target torque 0x6071 is
     tau / (direction * gear_ratio) in per-mille of the rated torque. ``velocity_units_per_rev_s``:
     drive velocity units (0x606C) per motor revolution per second (60 for rpm, the counts per
-    revolution for increments/s). ``sync``: "service" sends SYNC every control period,
+    revolution for increments/s). ``position_pdo``: map position actual 0x6064 to TPDO2 (the law
+    does not use it; off saves two frames per cycle). ``sync``: "service" sends SYNC every control period,
     "external" leaves it to another producer. The master produces its NMT heartbeat (node id
     ``master_node_id``) every ``master_heartbeat_period_s`` for the drives' consumer (0x1016,
     ``consumer_time_s``); the drives' own heartbeats older than ``heartbeat_timeout_s`` are a
@@ -326,6 +327,7 @@ class Cia402Config(_Section):
     gear_ratio: float = 1.0
     rated_torque_mNm: int = 0
     velocity_units_per_rev_s: float = 60.0
+    position_pdo: bool = True
     sync: Literal["service", "external"] = "service"
     master_heartbeat_period_s: float = 0.01
     consumer_time_s: float = 0.05

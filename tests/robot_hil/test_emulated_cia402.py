@@ -45,7 +45,10 @@ def service_config(**cia402: Any) -> ServiceConfig:
             "pose": {"source": "odometry", "initial_axle_x_m": -0.2, "initial_axle_y_m": 0.05},
             "logging": {"status_interval_s": 0},
             "safety": {"feedback_timeout_s": 0.5, "recovery_sets": 3},
-            "drive": {"profile": "cia402", "cia402": {"sync": "external", "heartbeat_timeout_s": 10.0, **cia402}},
+            "drive": {
+                "profile": "cia402",
+                "cia402": {"sync": "external", "heartbeat_timeout_s": 10.0, "sdo_timeout_s": 5.0, **cia402},
+            },
         }
     )
 

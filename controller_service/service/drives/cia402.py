@@ -208,7 +208,10 @@ class Cia402Pair(DrivePair):
                 ):
                     d.rated_Nm = d.rated_Nm or int.from_bytes(data[4:8], "little") / 1000.0
             node = d.node
-            for pdo, objects in ((node.rpdo[1], (0x6040, 0x6071)), (node.tpdo[1], (0x6041, 0x606C)), (node.tpdo[2], (0x6064,))):
+            maps = [(node.rpdo[1], (0x6040, 0x6071)), (node.tpdo[1], (0x6041, 0x606C))]
+            if self.config.position_pdo:
+                maps.append((node.tpdo[2], (0x6064,)))
+            for pdo, objects in maps:
                 pdo.clear()
                 for index in objects:
                     pdo.add_variable(index)
@@ -261,8 +264,11 @@ class Cia402Pair(DrivePair):
             node.sdo[0x60C2][1].raw, node.sdo[0x60C2][2].raw = min(round(self.period_s * 1e3), 255), -3
         self._map(node.rpdo[1], (0x6040, 0x6071))
         self._map(node.tpdo[1], (0x6041, 0x606C))
-        self._map(node.tpdo[2], (0x6064,))
-        unused = [node.rpdo[n] for n in (2, 3, 4) if n in node.rpdo] + [node.tpdo[n] for n in (3, 4) if n in node.tpdo]
+        position = (2,) if cfg.position_pdo else ()
+        if cfg.position_pdo:
+            self._map(node.tpdo[2], (0x6064,))
+        unused = [node.rpdo[n] for n in (2, 3, 4) if n in node.rpdo]
+        unused += [node.tpdo[n] for n in (2, 3, 4) if n in node.tpdo and n not in position]
         for pdo in unused:
             pdo.cob_id, pdo.enabled = pdo.predefined_cob_id, False
             pdo.clear()
