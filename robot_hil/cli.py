@@ -171,6 +171,18 @@ def cmd_drive(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_canopen_log(args: argparse.Namespace) -> int:
+    """Print every frame of a candump log read as CANopen by the canopen library (PDOs through the
+    EDS's PDO maps, EMCY descriptions, NMT states, SDO by object name)."""
+    from robot_hil.canopen_log import read_log
+
+    if not args.log.is_file():
+        raise ValueError(f"log = {str(args.log)!r} is not a file")
+    for frame in read_log(can.LogReader(str(args.log)), args.nodes, args.eds):
+        print(frame)
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="robot-hil", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -220,6 +232,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_drive_options(drive)
     drive.set_defaults(func=cmd_drive)
+
+    log = sub.add_parser("canopen-log", help="print a CiA 402 run's candump log as CANopen", description=cmd_canopen_log.__doc__)
+    log.add_argument("log", type=Path, help="candump log (.log), e.g. a run's frames.log")
+    log.add_argument("--nodes", type=int, nargs="+", default=[1, 2], help="the drives' node ids (default 1 2)")
+    log.add_argument("--eds", help="the drives' EDS (default: the shipped generic CST drive)")
+    log.set_defaults(func=cmd_canopen_log)
     return parser
 
 

@@ -17,6 +17,7 @@ import pytest
 from controller_service.service.config import ServiceConfig
 from controller_service.service.drives import odrive_can as od
 from robot_hil.canopen_log import read_log
+from robot_hil.cli import main as cli_main
 from robot_hil.config import RigConfig, service_config_dict
 from robot_hil.drive_options import default_drive_config
 from robot_hil.frame_log import FRAME_LOG
@@ -95,8 +96,11 @@ def test_an_odrive_log_decodes_with_cantools_and_the_dbc(runs) -> None:
     assert any("Axis_State: CLOSED_LOOP_CONTROL" in line for line in done.stdout.splitlines())
 
 
-def test_a_cia402_log_reads_as_canopen(runs) -> None:
+def test_a_cia402_log_reads_as_canopen(runs, capsys: pytest.CaptureFixture[str]) -> None:
     result, out = runs("cia402")
+    assert cli_main(["canopen-log", str(out / FRAME_LOG)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert any("EMCY" not in line and "RPDO1 node 2: Controlword=15, Target torque=" in line for line in printed)
     frames = list(read_log(can.LogReader(str(out / FRAME_LOG))))
     services = Counter(f.service for f in frames)
     n = len(result.drive.rows)
