@@ -160,7 +160,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
     n_cycles = round(scenario.duration_s / scenario.control_period_s)
     tick, close_bar = progress_bar(n_cycles, args.progress and n_cycles >= 5000)
     with can.Bus(interface=args.interface, channel=args.channel) as bus:
-        pair = make_emulated_pair(args.drive_profile, drive_cfg)
+        pair = make_emulated_pair(args.drive_profile, drive_cfg, clock=args.clock)
         drive = DriveEmulator(args.fmu, scenario.plant, scenario.initial_state, bus, clock, drive_cfg, pair=pair)
         drive.wait_for_controller(args.wait_for_controller_s)
         try:

@@ -318,15 +318,18 @@ class ODrivePair(EmulatedPair):
             axis.state = od.AxisState.IDLE
 
 
-def make_emulated_pair(profile: str, config: DriveConfig, protocol: CanProtocol | None = None) -> EmulatedPair:
+def make_emulated_pair(
+    profile: str, config: DriveConfig, protocol: CanProtocol | None = None, clock: str = "lockstep"
+) -> EmulatedPair:
     """The emulated drives of ``profile`` with the settings of ``config`` (watchdog, torque limit),
-    at the node ids the service's defaults expect (``service_drive_table``)."""
+    at the node ids the service's defaults expect (``service_drive_table``); CiA 402: the SYNC
+    producer in lockstep, SYNC-driven (the service's) in real time."""
     if profile == "odrive":
         return ODrivePair(config.cmd_timeout_s, config.tau_max_Nm)
     if profile == "cia402":
         from robot_hil.emulated_cia402 import Cia402Pair
 
-        return Cia402Pair(config.cmd_timeout_s, config.tau_max_Nm, config.control_period_s)
+        return Cia402Pair(config.cmd_timeout_s, config.tau_max_Nm, config.control_period_s, sync_producer=clock == "lockstep")
     if profile == "native":
         return NativePair(config.cmd_timeout_s, config.tau_max_Nm, protocol if protocol is not None else CanProtocol())
     raise ValueError(f"drive_profile = {profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
