@@ -21,6 +21,7 @@ import can
 
 from controller_service.law.validation import ValidationError
 from controller_service.service.config import ServiceConfig
+from controller_service.service.drives import DriveBringUpError
 from controller_service.service.logs import configure_logging, log_event
 from controller_service.service.loop import ControlLoop
 
@@ -110,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         loop = ControlLoop.from_config(config, bus, frame_log=frame_log, logger=log)
         _sd_notify("READY=1")
         loop.run(stop)
-    except OSError as error:
+    except (OSError, DriveBringUpError) as error:  # the frame log, or the drives' bring-up (e.g. no SDO answer)
         log_event(log, "failed", logging.ERROR, error=str(error))
         return EXIT_FAILURE
     finally:

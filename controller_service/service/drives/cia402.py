@@ -162,6 +162,7 @@ class Cia402Pair(DrivePair):
         self._own_kinds = {"TPDO1": 0x180, "TPDO2": 0x280, "EMCY": 0x080, "Heartbeat": 0x700}
         """COB-ID bases of what a drive sends (CiA 301 predefined connection set)."""
         self._ids = {base + d.node_id: (d, kind) for d in self._drives for kind, base in self._own_kinds.items()}
+        self._started = False
         self._armed = False
         self._armed_s = -math.inf
         self._can_recover = False
@@ -221,6 +222,7 @@ class Cia402Pair(DrivePair):
         return ()
 
     def _after_start(self, now: float) -> None:
+        self._started = True
         self._armed, self._armed_s = True, now
         self._next_heartbeat_s = now
         self._next_sync_s = now if self.config.sync == "service" else math.inf
@@ -325,6 +327,8 @@ class Cia402Pair(DrivePair):
 
     # -- frames out -----------------------------------------------------------------------
     def torque_frames(self, tau_right_Nm: float, tau_left_Nm: float) -> Sequence[can.Message]:
+        if not self._started:
+            return ()  # no RPDO mapped yet (bring-up failed or not done): nothing the drives would take
         target = "OPERATION ENABLED" if self._armed else "SWITCH ON DISABLED"
         frames = []
         for d, tau in zip(self._drives, (tau_right_Nm, tau_left_Nm)):

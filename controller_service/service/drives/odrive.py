@@ -33,7 +33,14 @@ from can_protocol import EncoderFeedback, FrameReceiver
 from can_protocol.messages import ControllerState
 from controller_service.service.config import ODriveConfig
 from controller_service.service.drives import odrive_can as od
-from controller_service.service.drives.base import HEALTHY, DriveCondition, DriveEvent, DrivePair, localization_event
+from controller_service.service.drives.base import (
+    HEALTHY,
+    DriveBringUpError,
+    DriveCondition,
+    DriveEvent,
+    DrivePair,
+    localization_event,
+)
 
 WHEELS = ("right", "left")
 _SELF_INFLICTED = od.ODriveError.WATCHDOG_TIMER_EXPIRED
@@ -113,7 +120,10 @@ class ODrivePair(DrivePair):
 
     def start(self, bus: can.BusABC, now: float, frame_log: can.Listener | None = None) -> None:
         for frame in self._arm_frames(now):
-            bus.send(frame)
+            try:
+                bus.send(frame)
+            except can.CanError as error:
+                raise DriveBringUpError(f"odrive bring-up: sending {frame.arbitration_id:#05x} failed: {error}") from None
             if frame_log is not None:
                 frame_log(frame)
 
