@@ -283,3 +283,34 @@ def test_controlwords_walk_both_state_machines_to_the_target() -> None:
                 cw = next_controlword(state, target, cw)
                 state = next_state(state, cw, 0 if cw & 0x80 else cw)
             assert state == (start if start == "FAULT" and target != "OPERATION ENABLED" else target), (start, target)
+
+
+def test_the_service_produces_sync_every_period_and_its_heartbeat(bench) -> None:
+    b = bench(sync="service", master_heartbeat_period_s=0.02)
+    b.emulator.sync_producer = False  # the drives answer the service's SYNC
+    b.drain_drive()
+    sent: list[can.Message] = []
+    for _ in range(10):
+        b.loop.poll()
+        while (msg := b.drive_bus.recv(0.0)) is not None:
+            sent.append(msg)
+            if msg.arbitration_id == 0x080:
+                b.emulator.handle(msg, b.clock.t_s)  # answered with TPDOs on the spot
+        b.clock.t_s += T
+    syncs = [m for m in sent if m.arbitration_id == 0x080]
+    beats = [m for m in sent if m.arbitration_id == 0x77F]
+    assert len(syncs) == 10 and all(m.dlc == 0 for m in syncs)
+    assert len(beats) == 5 and all(bytes(m.data) == b"\x05" for m in beats)  # OPERATIONAL, every 20 ms
+    answers = []
+    while (msg := b.service_bus.recv(0.0)) is not None:
+        answers.append(msg.arbitration_id)
+    assert answers.count(0x181) == answers.count(0x182) == 10  # TPDO1 of each drive on each SYNC
+
+
+def test_without_the_position_pdo_only_tpdo1_goes_out(bench) -> None:
+    b = bench(position_pdo=False)
+    for d in b.emulator.drives:
+        assert not d.node.tpdo[2].enabled
+    kinds = [kind for kind, _ in b.emulator.feedback(1.0, 1.0, 0.0, 0.0)]
+    assert kinds == ["SYNC", "TPDO1", "TPDO1"]
+    operation_enabled(b)
