@@ -88,7 +88,7 @@ def service_config_dict(cfg: RigConfig) -> dict[str, Any]:
         "pose": {"source": "frames", "max_propagation_s": max(0.1, 5.0 * cfg.drive.pose_every_n_cycles * T)},
         "safety": {"feedback_timeout_s": max(timeout, T)},
         "logging": {"level": "warning", "status_interval_s": 0.0},
-        "drive": service_drive_table(cfg.drive_profile, cfg.drive, cfg.clock, max(timeout, T)),
+        "drive": service_drive_table(cfg.drive_profile, cfg.drive, cfg.clock),
     }
     if not cfg.in_process:
         doc["bus"] = {"interface": cfg.interface, "channel": cfg.channel}

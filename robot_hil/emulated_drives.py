@@ -31,6 +31,8 @@ Frames = list[tuple[str, can.Message]]
 """Frames to send, each with the name it is counted under."""
 
 DRIVE_PROFILES = ("native", "odrive", "cia402")
+LOCKSTEP_HEARTBEAT_TIMEOUT_S = 60.0
+"""The service's drive-heartbeat timeout in lockstep [s] (the largest allowed): see ``service_drive_table``."""
 SDO_TIMEOUT_S = 2.0
 """The rig's SDO timeout [s]: the emulated drives answer from a Python process that a loaded machine or a VM may stall."""
 MASTER_HEARTBEAT_S = 0.01
@@ -335,14 +337,15 @@ def make_emulated_pair(
     raise ValueError(f"drive_profile = {profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
 
 
-def service_drive_table(profile: str, config: DriveConfig, clock: str, feedback_timeout_s: float) -> dict[str, Any]:
+def service_drive_table(profile: str, config: DriveConfig, clock: str) -> dict[str, Any]:
     """The service's ``[drive]`` table that matches the emulated drives of ``profile``.
 
     CiA 402: in lockstep the emulator is the SYNC producer (each cycle starts with its SYNC), so
     the service's ``sync`` is "external"; in real time the service produces SYNC. The drives'
     heartbeat consumer time is the emulator's watchdog (``cmd_timeout_s``, at least
     CONSUMER_TIME_MIN_S), written by the service. The drives' heartbeats follow drive time, which in
-    lockstep is not the service's wall clock: their timeout is then the feedback timeout.
+    lockstep is not the service's wall clock (a slow VM spaces them by seconds): their age is then
+    not checked (LOCKSTEP_HEARTBEAT_TIMEOUT_S); a heartbeat's content (errors, states) still is.
     ODrive: the same for its heartbeats, and the pairing of the two wheels' estimates.
     """
     table: dict[str, Any] = {"profile": profile}
@@ -353,7 +356,7 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str, feedback_
             "master_heartbeat_period_s": hb,
             "sdo_timeout_s": SDO_TIMEOUT_S,
             "consumer_time_s": max(config.cmd_timeout_s, CONSUMER_TIME_MIN_S),
-            "heartbeat_timeout_s": max(0.35, feedback_timeout_s) if clock == "lockstep" else 0.35,
+            "heartbeat_timeout_s": LOCKSTEP_HEARTBEAT_TIMEOUT_S if clock == "lockstep" else 0.35,
         }
     elif profile == "odrive":
         # The two estimates of a cycle go out back to back; the service pairs them by frame
@@ -363,6 +366,6 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str, feedback_
         lockstep = clock == "lockstep"
         table["odrive"] = {
             "max_pair_skew_s": 1.0 if lockstep else 0.5 * T,
-            "heartbeat_timeout_s": max(0.3, feedback_timeout_s) if lockstep else 0.3,
+            "heartbeat_timeout_s": LOCKSTEP_HEARTBEAT_TIMEOUT_S if lockstep else 0.3,
         }
     return table

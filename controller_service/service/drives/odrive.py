@@ -7,7 +7,8 @@ feeds the axis watchdog). Feedback: each axis's Get_Encoder_Estimates, streamed 
 its configured rate; the two wheels' estimates make one feedback set when the second arrives
 within ``max_pair_skew_s`` of the first (by frame timestamp): a wheel's estimate superseded by a
 newer one of the same wheel before its partner came is dropped (counted ``unpaired``). Sets are
-not ``ready`` (zero torque, no law update) until both heartbeats show CLOSED_LOOP_CONTROL.
+not ``ready`` (zero torque, no law update) until both heartbeats show CLOSED_LOOP_CONTROL; an armed
+axis whose heartbeat shows it idle without error (it booted after the bring-up) is asked again.
 
 Health: the heartbeat's axis error non-zero, an axis out of closed loop once it was in it (or
 not in it within ``closed_loop_timeout_s`` of the request), or a heartbeat older than
@@ -59,6 +60,9 @@ class _Axis:
         self.beat: od.Heartbeat | None = None
         self.beat_s = -math.inf
         self.closed_loop_since_arming = False
+        self.idle_since_arming_s: float | None = None
+        """When a heartbeat first showed the axis idle (no error) after arming: the request is repeated."""
+        self.repeat_request = False
         self.speed: float | None = None
         """The latest estimate not yet paired [rad/s at the wheel], and its timestamp."""
         self.speed_stamp = 0.0
@@ -94,6 +98,8 @@ class ODrivePair(DrivePair):
         frames: list[can.Message] = []
         for axis in self._axes:
             axis.closed_loop_since_arming = False
+            axis.idle_since_arming_s = None
+            axis.repeat_request = False
             frames += [
                 od.clear_errors(axis.node_id),
                 od.set_controller_mode(axis.node_id, od.ControlMode.TORQUE_CONTROL, od.InputMode.PASSTHROUGH),
@@ -138,7 +144,9 @@ class ODrivePair(DrivePair):
         return [*self.torque_frames(0.0, 0.0), *(od.set_axis_state(a.node_id, od.AxisState.IDLE) for a in self._axes)]
 
     def poll(self, now: float, state: ControllerState) -> Sequence[can.Message]:
-        if state is not ControllerState.SAFE_STOP or self._armed or not self._can_recover:
+        if self._armed:
+            return self._repeat_requests()
+        if state is not ControllerState.SAFE_STOP or not self._can_recover:
             self.deadline_s = math.inf
             return ()
         errors = [a.beat.axis_error & ~_SELF_INFLICTED for a in self._axes if a.beat is not None]
@@ -147,6 +155,21 @@ class ODrivePair(DrivePair):
             return ()
         self.deadline_s = math.inf
         return self._arm_frames(now)
+
+    def _repeat_requests(self) -> list[can.Message]:
+        """CLOSED_LOOP_CONTROL again for an armed axis whose heartbeat shows it idle without error (it
+        booted after the bring-up, or missed the request)."""
+        self.deadline_s = math.inf
+        frames: list[can.Message] = []
+        for axis in self._axes:
+            if axis.repeat_request:
+                axis.repeat_request = False
+                frames += [
+                    od.set_controller_mode(axis.node_id, od.ControlMode.TORQUE_CONTROL, od.InputMode.PASSTHROUGH),
+                    od.set_input_torque(axis.node_id, 0.0),
+                    od.set_axis_state(axis.node_id, od.AxisState.CLOSED_LOOP_CONTROL),
+                ]
+        return frames
 
     def stop_frames(self) -> Sequence[can.Message]:
         self._armed = False
@@ -188,6 +211,11 @@ class ODrivePair(DrivePair):
         axis.beat, axis.beat_s = beat, now
         if beat.axis_state == od.AxisState.CLOSED_LOOP_CONTROL and self._armed:
             axis.closed_loop_since_arming = True
+        elif self._armed and not axis.closed_loop_since_arming and beat.axis_state == od.AxisState.IDLE and not beat.axis_error:
+            if axis.idle_since_arming_s is None:
+                axis.idle_since_arming_s = now
+            axis.repeat_request = True
+            self.deadline_s = now
         return DriveEvent(label, condition=self._condition(now))
 
     def _axis_fault(self, axis: _Axis, now: float) -> str | None:
@@ -199,9 +227,13 @@ class ODrivePair(DrivePair):
         if beat.axis_error:
             return f"odrive {axis.name()}: axis error {beat.axis_error:#x} ({od.error_names(beat.axis_error)}), state {state}"
         if self._armed and beat.axis_state != od.AxisState.CLOSED_LOOP_CONTROL:
-            late = now - self._armed_s > self.config.closed_loop_timeout_s
-            if axis.closed_loop_since_arming or late:
+            if axis.closed_loop_since_arming:
                 return f"odrive {axis.name()}: left closed loop (state {state})"
+            # Counted from the request, or from the first heartbeat after it (a drive that booted late).
+            since = max(self._armed_s, axis.idle_since_arming_s if axis.idle_since_arming_s is not None else -math.inf)
+            if now - since > self.config.closed_loop_timeout_s:
+                timeout_s = self.config.closed_loop_timeout_s
+                return f"odrive {axis.name()}: not in closed loop {timeout_s} s after the request (state {state})"
         return None
 
     def _condition(self, now: float) -> DriveCondition:

@@ -234,3 +234,24 @@ def test_a_bad_frame_is_counted_with_its_reason_and_never_drives_a_torque(axes, 
     assert a.loop.rejected() == {reason: 1}
     assert a.loop.updates == updates and a.torques() == []
     assert a.loop.state is ControllerState.RUNNING
+
+
+def test_an_axis_that_booted_after_the_bring_up_is_asked_again(axes) -> None:
+    a = axes(closed_loop_timeout_s=0.5)
+    a.sent()
+    a.clock.t_s += 2.0  # the drives come up long after the service
+    a.beats(od.AxisState.IDLE)  # idle, no error: it never saw the bring-up
+    again = [(n, c) for n, c, _ in a.sent()]
+    assert again == [
+        (n, c) for n in (RIGHT, LEFT) for c in (od.Cmd.SET_CONTROLLER_MODE, od.Cmd.SET_INPUT_TORQUE, od.Cmd.SET_AXIS_STATE)
+    ]
+    assert a.loop.state is ControllerState.INIT  # not a fault: the timeout counts from this heartbeat
+    a.beats()
+    a.estimates()
+    assert a.loop.state is ControllerState.RUNNING
+    b = axes(closed_loop_timeout_s=0.5)
+    b.beats(od.AxisState.IDLE)
+    b.clock.t_s += 0.6
+    b.beats(od.AxisState.IDLE)  # still idle after the timeout: a fault
+    assert b.loop.reason is StopReason.DRIVE_FAULT
+    assert "not in closed loop 0.5 s after the request" in b.loop.state_machine.transitions[-1].detail
