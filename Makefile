@@ -6,9 +6,9 @@ PY := $(VENV)/bin/python
 OUT ?= out
 FMU := build/RobotPlant.fmu
 # What the FMU is built from: a change to any of these (and only these) rebuilds it.
-FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*)
+FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*.c fmu_plant/native/fmi2/*.h)
 
-.PHONY: setup fmu demo test test-host test-vcan lint bench bench-vcan paper clean
+.PHONY: setup fmu demo test test-host test-vcan lint bench bench-long bench-vcan paper clean
 
 $(VENV)/.installed: pyproject.toml tools/ensure-system-deps.sh
 	@tools/ensure-system-deps.sh "$(PYTHON)"
@@ -25,7 +25,7 @@ $(FMU): $(FMU_INPUTS) | $(VENV)/.installed
 fmu: $(FMU)
 
 demo: fmu
-	$(VENV)/bin/robot-hil run --preset paper-circle --bus virtual --clock lockstep --fmu $(FMU) --out $(OUT)/demo
+	$(VENV)/bin/robot-hil run --preset paper-circle --bus inprocess --clock lockstep --fmu $(FMU) --out $(OUT)/demo
 
 # Linters and layer contracts, then the host suite, then the vcan suite (natively where vcan0 exists,
 # else in a virtme-ng VM).
@@ -45,6 +45,10 @@ test-vcan: fmu
 
 bench: fmu
 	$(PY) -m bench
+
+# Max RSS of a 1,000 s and a 10,000 s lockstep HIL run (flat memory; about 20 minutes).
+bench-long: fmu
+	$(PY) -m bench.bench_hil --long
 
 # The HIL's per-cycle cost over vcan against a bare python-can echo, where vcan0 is (natively or in the VM).
 bench-vcan: fmu

@@ -5,12 +5,14 @@ Each control cycle k the drive emulator
 1. reads the FMU outputs at t_k and publishes a pose frame (every ``pose_every_n_cycles``
    cycles, like a localization unit at its own rate) and then an encoder feedback frame (the
    controller's trigger), with a drive status frame at a low rate and on every change;
-2. takes the latest valid torque command (protocol receiver with the E2E checks), where and how
-   long it listens being up to the clock (``robot_hil.clocks``);
-3. applies it the way a real drive would: zero torque when no valid command came within
-   ``cmd_timeout_s`` (the watchdog; status FAULT with CMD_TIMEOUT), each wheel limited to
-   ``tau_max_Nm`` (TORQUE_LIMITED);
+2. takes the latest valid torque command, where and how long it listens being up to the clock
+   (``robot_hil.clocks``);
+3. applies it the way a real drive would (watchdog, limits, its state machine);
 4. steps the FMU from t_k to t_k + T.
+
+What the frames are and what the drives do with them is the drive pair's, the protocol they speak
+(``robot_hil.emulated_drives``: native, ODrive; ``robot_hil.emulated_cia402``): the feedback frames
+(the controller's trigger), the torque frames, the status frames, the watchdog and the limits.
 
 Optional measurement and wire effects, all seeded: encoder quantization (``encoder_cpr``
 counts per wheel revolution; the speed is the count difference over one period), Gaussian
@@ -20,6 +22,7 @@ transport delay of ``delay_periods`` control periods on every frame it sends.
 
 from __future__ import annotations
 
+import json
 import math
 import random
 import threading
@@ -39,6 +42,7 @@ from fmu_plant.model import PlantParams, PlantState
 from robot_hil.clocks import Clock
 from robot_hil.emulated_drives import Applied, EmulatedPair, NativePair
 from robot_hil.fmu import FmuPlant, PlantOutputs
+from robot_sim.table import MemoryRowWriter, NpyRowWriter, NpyTable, RowTable, RowWriter, chunks
 
 TRACE_COLUMNS: tuple[str, ...] = (
     "t_s",
@@ -111,9 +115,10 @@ class DriveConfig:
 
 @dataclass(frozen=True)
 class DriveTrace:
-    """What the drives saw and did, one row per cycle (columns: TRACE_COLUMNS)."""
+    """What the drives saw and did, one row per cycle (columns: TRACE_COLUMNS) in ``table``
+    (in memory, or the .npy file the run streamed its rows to)."""
 
-    rows: np.ndarray
+    table: RowTable
     frames_sent: Counter[str]
     frames_lost: Counter[str]
     frames_received: Counter[str]
@@ -121,39 +126,41 @@ class DriveTrace:
     wall_s: float
     overruns: int
 
+    def __len__(self) -> int:
+        """Cycles run."""
+        return len(self.table)
+
+    @property
+    def rows(self) -> np.ndarray:
+        """Every row, in memory (short runs and tests; long runs read ``table`` in chunks)."""
+        return self.table.read(0, len(self.table))
+
     def column(self, name: str) -> np.ndarray:
         return self.rows[:, TRACE_COLUMNS.index(name)]
 
     def save(self, path: Path) -> None:
-        """Write the trace as .npz (rows, columns and counters), for a parent process to read."""
-        np.savez(
-            path,
-            rows=self.rows,
-            columns=np.array(TRACE_COLUMNS),
-            counters=np.array(
-                [repr({k: dict(getattr(self, k)) for k in ("frames_sent", "frames_lost", "frames_received", "rejected")})]
-            ),
-            wall_s=self.wall_s,
-            overruns=self.overruns,
-        )
+        """Write the rows to ``path`` (.npy; unless they are streamed there already) and the counters
+        next to it (``path`` with suffix .json), for a parent process to read (``load``)."""
+        if not (isinstance(self.table, NpyTable) and self.table.path.resolve() == Path(path).resolve()):
+            writer = NpyRowWriter(path, TRACE_COLUMNS)
+            for _, rows in chunks(self.table):
+                writer.append_rows(rows)
+            writer.close()
+        counters = {k: dict(getattr(self, k)) for k in ("frames_sent", "frames_lost", "frames_received", "rejected")}
+        Path(path).with_suffix(".json").write_text(json.dumps({**counters, "wall_s": self.wall_s, "overruns": self.overruns}))
 
     @classmethod
     def load(cls, path: Path) -> DriveTrace:
-        import ast
-
-        with np.load(path) as z:
-            if tuple(z["columns"]) != TRACE_COLUMNS:
-                raise ValueError(f"{path}: columns {tuple(z['columns'])} differ from {TRACE_COLUMNS}")
-            counters = ast.literal_eval(str(z["counters"][0]))
-            return cls(
-                rows=z["rows"],
-                frames_sent=Counter(counters["frames_sent"]),
-                frames_lost=Counter(counters["frames_lost"]),
-                frames_received=Counter(counters["frames_received"]),
-                rejected=Counter(counters["rejected"]),
-                wall_s=float(z["wall_s"]),
-                overruns=int(z["overruns"]),
-            )
+        meta = json.loads(Path(path).with_suffix(".json").read_text())
+        return cls(
+            table=NpyTable(path, TRACE_COLUMNS),
+            frames_sent=Counter(meta["frames_sent"]),
+            frames_lost=Counter(meta["frames_lost"]),
+            frames_received=Counter(meta["frames_received"]),
+            rejected=Counter(meta["rejected"]),
+            wall_s=float(meta["wall_s"]),
+            overruns=int(meta["overruns"]),
+        )
 
 
 class DriveEmulator:
@@ -176,7 +183,9 @@ class DriveEmulator:
         protocol = protocol if protocol is not None else CanProtocol()
         self._sender = protocol.sender()  # the localization unit's pose frames, whatever the drives speak
         self._receiver = protocol.receiver()  # the controller's heartbeat
-        self.pair = pair if pair is not None else NativePair(config.cmd_timeout_s, config.tau_max_Nm, protocol)
+        self.pair = (
+            pair if pair is not None else NativePair(config.cmd_timeout_s, config.tau_max_Nm, protocol, config.control_period_s)
+        )
         """The protocol the drives speak (robot_hil.emulated_drives)."""
         self.pair.attach(bus)
         self._plant = FmuPlant(fmu_path, params, initial)
@@ -246,6 +255,11 @@ class DriveEmulator:
                 return True
         return self.pair.handle(msg, self.clock.now_s(self._k, self.config.control_period_s)) == "command"
 
+    @property
+    def interleaved(self) -> bool:
+        """Latched: torque frames from more than one sender were seen (the native drives' check)."""
+        return bool(getattr(self.pair, "interleaved", False))
+
     # -- the drive ------------------------------------------------------------------------
     def _measure(self, out: PlantOutputs) -> tuple[float, float]:
         """Wheel speeds as the encoders report them [rad/s]."""
@@ -294,8 +308,11 @@ class DriveEmulator:
         n_cycles: int,
         stop: threading.Event | None = None,
         on_cycle: Callable[[int], None] | None = None,
+        rows: RowWriter | None = None,
     ) -> DriveTrace:
-        """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace."""
+        """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace.
+
+        ``rows``: where the trace rows go (e.g. ``NpyRowWriter``, streamed to disk); default in memory."""
         cfg = self.config
         T = cfg.control_period_s
         status_every = max(1, round(cfg.status_period_s / T))
@@ -303,7 +320,10 @@ class DriveEmulator:
         listen = self._listen
         pair = self.pair
         injected = False
-        rows: list[tuple[float, ...]] = []
+        if rows is None:
+            rows = MemoryRowWriter(TRACE_COLUMNS)
+        elif rows.columns != TRACE_COLUMNS:
+            raise ValueError(f"rows columns {rows.columns} differ from the drive trace's {TRACE_COLUMNS}")
         status: tuple[int, int] | None = None
         clock.start()
         wall0 = time.perf_counter()
@@ -355,7 +375,7 @@ class DriveEmulator:
             wall = time.perf_counter() - wall0
             self._plant.close()
         return DriveTrace(
-            rows=np.array(rows, dtype=float).reshape(-1, len(TRACE_COLUMNS)),
+            table=rows.close(),
             frames_sent=self._sent + self.pair.sent,
             frames_lost=self._lost,
             frames_received=self.pair.received,

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import can
 
-from can_protocol import CanProtocol, DriveFault, DriveState, DriveStatus, EncoderFeedback, TorqueCommand
+from can_protocol import CanProtocol, DriveFault, DriveState, DriveStatus, E2EStatus, EncoderFeedback, TorqueCommand
 from controller_service.service.drives import odrive_can as od
 
 if TYPE_CHECKING:
@@ -31,6 +31,11 @@ Frames = list[tuple[str, can.Message]]
 """Frames to send, each with the name it is counted under."""
 
 DRIVE_PROFILES = ("native", "odrive", "cia402")
+INTERLEAVED_LIMIT = 3
+"""Out-of-sequence torque frames (good CRC, counter REPEATED or WRONGSEQUENCE) that mean two senders ..."""
+INTERLEAVED_WINDOW_CYCLES = 10
+"""... when they come within this many control periods (one source with loss or one duplicate does not reach it)."""
+_OUT_OF_SEQUENCE = frozenset({E2EStatus.REPEATED, E2EStatus.WRONGSEQUENCE})
 LOCKSTEP_HEARTBEAT_TIMEOUT_S = 60.0
 """The service's drive-heartbeat timeout in lockstep [s] (the largest allowed): see ``service_drive_table``."""
 SDO_TIMEOUT_S = 2.0
@@ -119,14 +124,24 @@ class EmulatedPair(ABC):
 
 
 class NativePair(EmulatedPair):
-    """The project's own protocol: TorqueCommand in, EncoderFeedback and DriveStatus out (E2E)."""
+    """The project's own protocol: TorqueCommand in, EncoderFeedback and DriveStatus out (E2E).
+
+    Torque frames from two senders (their alive counters interleave: ``INTERLEAVED_LIMIT``
+    out-of-sequence frames within ``INTERLEAVED_WINDOW_CYCLES`` periods) latch zero torque with
+    INTERLEAVED_COMMANDS, as a drive must not follow two controllers.
+    """
 
     profile = "native"
     command_name = "TorqueCommand"
     feedback_names = frozenset({"EncoderFeedback"})
 
-    def __init__(self, cmd_timeout_s: float, tau_max_Nm: float, protocol: CanProtocol) -> None:
+    def __init__(self, cmd_timeout_s: float, tau_max_Nm: float, protocol: CanProtocol, period_s: float) -> None:
         super().__init__(cmd_timeout_s, tau_max_Nm)
+        self._interleave_window_s = INTERLEAVED_WINDOW_CYCLES * period_s
+        self._out_of_sequence: deque[float] = deque(maxlen=INTERLEAVED_LIMIT)
+        """Drive times of the latest out-of-sequence torque frames."""
+        self.interleaved = False
+        """Latched: torque frames from more than one sender were seen."""
         self._sender = protocol.sender()
         self._receiver = protocol.receiver()
         self._torque_id = protocol.frame_id(TorqueCommand)
@@ -145,6 +160,8 @@ class NativePair(EmulatedPair):
         if value is None:
             self._e2e_error = True
             self.rejected[decoded.status.name] += 1
+            if decoded.message_type is TorqueCommand and decoded.status in _OUT_OF_SEQUENCE:
+                self._on_out_of_sequence(now_s)
             return None
         self.received[type(value).__name__] += 1
         if isinstance(value, TorqueCommand):
@@ -157,9 +174,17 @@ class NativePair(EmulatedPair):
     ) -> Frames:
         return [("EncoderFeedback", self._sender.encode(EncoderFeedback(wheel_speed_right_radps, wheel_speed_left_radps)))]
 
+    def _on_out_of_sequence(self, now_s: float) -> None:
+        seen = self._out_of_sequence
+        seen.append(now_s)
+        if len(seen) == INTERLEAVED_LIMIT and now_s - seen[0] < self._interleave_window_s - 1e-9:
+            self.interleaved = True
+
     def applied(self, now_s: float) -> Applied:
         flags = DriveFault.E2E_ERROR if self._e2e_error else 0
         self._e2e_error = False
+        if self.interleaved:
+            return Applied(0.0, 0.0, DriveState.FAULT, flags | DriveFault.INTERLEAVED_COMMANDS)
         if self._overcurrent:
             return Applied(0.0, 0.0, DriveState.FAULT, flags | DriveFault.OVERCURRENT)
         if self._t_cmd_s is None:
@@ -333,7 +358,9 @@ def make_emulated_pair(
 
         return Cia402Pair(config.cmd_timeout_s, config.tau_max_Nm, config.control_period_s, sync_producer=clock == "lockstep")
     if profile == "native":
-        return NativePair(config.cmd_timeout_s, config.tau_max_Nm, protocol if protocol is not None else CanProtocol())
+        return NativePair(
+            config.cmd_timeout_s, config.tau_max_Nm, protocol if protocol is not None else CanProtocol(), config.control_period_s
+        )
     raise ValueError(f"drive_profile = {profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
 
 

@@ -55,10 +55,10 @@ def runs(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory):
 @pytest.mark.parametrize("profile", PROFILES)
 def test_every_profile_converges_like_the_simulation(runs, profile: str) -> None:
     result, _ = runs(profile)
-    e = posture_error_norm(result.controller)
+    e = posture_error_norm(result.controller.load())
     assert e[-1] < 0.35 * e[0]
     n = round(SCENARIO.duration_s / SCENARIO.control_period_s)
-    assert len(result.controller.t_s) == n - BRING_UP_CYCLES[profile]
+    assert len(result.controller) == n - BRING_UP_CYCLES[profile]
     hil = tracking_metrics(result.controller)["iae_posture"]
     sim = tracking_metrics(simulate(SCENARIO))["iae_posture"]
     assert hil == pytest.approx(sim, rel=0.10)
@@ -72,7 +72,7 @@ def test_the_log_replays_to_the_services_own_torques(runs, profile: str) -> None
     config = ServiceConfig.from_dict(service_config_dict(result.config))
     replayed, loop, mismatch = replay_controller(can.LogReader(str(out / FRAME_LOG)), config, SCENARIO)
     assert mismatch == 0.0
-    assert len(replayed.t_s) == len(result.controller.t_s) and loop.rejected() == {}
+    assert len(replayed) == len(result.controller) and loop.rejected() == {}
 
 
 def test_an_odrive_log_decodes_with_cantools_and_the_dbc(runs) -> None:

@@ -118,7 +118,8 @@ def bench() -> Iterator[Any]:
         made.extend((service_bus, drive_bus))
         emulator = Cia402Pair(cmd_timeout_s=0.25, tau_max_Nm=float("inf"), period_s=T, sync_producer=True)
         emulator.attach(drive_bus)
-        loop = ControlLoop.from_config(service_config(**cia402), service_bus, clock=FakeClock())
+        clock = FakeClock()
+        loop = ControlLoop.from_config(service_config(**cia402), service_bus, clock=clock, wall_clock=clock)
         b = Bench(loop, emulator, service_bus, drive_bus)
         b.bring_up()
         return b

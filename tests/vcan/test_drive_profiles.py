@@ -84,8 +84,8 @@ def test_closed_loop_converges_within_ten_percent_of_the_simulation(runs, profil
     result, _ = runs(profile)
     n = round(SCENARIO.duration_s / SCENARIO.control_period_s)
     assert len(result.drive.rows) == n
-    assert len(result.controller.t_s) >= n - 5  # all but the bring-up cycles
-    e = posture_error_norm(result.controller)
+    assert len(result.controller) >= n - 5  # all but the bring-up cycles
+    e = posture_error_norm(result.controller.load())
     assert e[-1] < 0.35 * e[0]
     assert result.extra["replay_max_torque_mismatch_Nm"] == 0.0
     hil = tracking_metrics(result.controller)["iae_posture"]

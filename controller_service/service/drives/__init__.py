@@ -12,7 +12,7 @@ from can_protocol.protocol import FrameSender
 from controller_service.service.config import ServiceConfig
 from controller_service.service.drives.base import HEALTHY, DriveBringUpError, DriveCondition, DriveEvent, DrivePair
 
-__all__ = ["HEALTHY", "DriveBringUpError", "DriveCondition", "DriveEvent", "DrivePair", "make_drive_pair"]
+__all__ = ["HEALTHY", "DriveBringUpError", "DriveCondition", "DriveEvent", "DrivePair", "drive_can_filters", "make_drive_pair"]
 
 
 def make_drive_pair(config: ServiceConfig, protocol: CanProtocol, sender: FrameSender, receiver: FrameReceiver) -> DrivePair:
@@ -34,3 +34,23 @@ def make_drive_pair(config: ServiceConfig, protocol: CanProtocol, sender: FrameS
     from controller_service.service.drives.native import NativePair
 
     return NativePair(protocol, sender, receiver)
+
+
+def drive_can_filters(config: ServiceConfig, protocol: CanProtocol) -> list[dict[str, int | bool]]:
+    """python-can ``can_filters`` (the kernel's CAN_RAW_FILTER on SocketCAN) passing what the
+    configured drive pair and the service need: the project's frames (pose, the heartbeat, and in
+    the native profile the drives), plus every frame of the ODrive axes (``node_id << 5``, any
+    command) or of the CiA 402 nodes (any function code of the node id), NMT, SYNC and this
+    master's heartbeat id (a second master's frames must be seen)."""
+    filters = protocol.can_filters()
+    drive = config.drive
+    if drive.profile == "odrive":
+        nodes = (drive.odrive.node_id_right, drive.odrive.node_id_left)
+        filters += [{"can_id": n << 5, "can_mask": 0x7E0, "extended": False} for n in nodes]
+    elif drive.profile == "cia402":
+        c = drive.cia402
+        filters += [
+            {"can_id": n, "can_mask": 0x07F, "extended": False} for n in (c.node_id_right, c.node_id_left, c.master_node_id)
+        ]
+        filters += [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in (0x000, 0x080)]
+    return filters

@@ -16,13 +16,17 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import can
 
-from can_protocol import EncoderFeedback, FrameReceiver, PoseMeasurement
+from can_protocol import ControllerHeartbeat, Decoded, E2EStatus, EncoderFeedback, FrameReceiver, PoseMeasurement
 from can_protocol.messages import ControllerState
+
+NOT_A_FRAME_OF_OURS = frozenset({E2EStatus.WRONGCRC, E2EStatus.WRONGDLC})
+"""Statuses of a frame on one of our own ids that do not prove another sender (noise, a bad frame)."""
 
 
 class DriveBringUpError(RuntimeError):
@@ -47,7 +51,9 @@ class DriveEvent:
     both wheels' speeds, ``lost`` sets lost just before it (known from a counter, else 0);
     ``ready`` False when the drives do not apply torque yet (bring-up, re-arming): the set is then
     incomplete for the loop (zero torque, no law update). ``condition``: a health report.
-    ``rejected``: the reason the frame was refused (counted and dropped by the loop).
+    ``rejected``: the reason the frame was refused (counted and dropped by the loop). ``foreign``:
+    (kind, status) of a frame of the kinds this service sends that it did not send (another
+    controller on the bus). ``decoded``: the E2E receiver's result (native), for the loop to revoke.
     """
 
     label: str
@@ -57,6 +63,8 @@ class DriveEvent:
     pose: PoseMeasurement | None = None
     condition: DriveCondition | None = None
     rejected: str | None = None
+    foreign: tuple[str, str] | None = None
+    decoded: Decoded[Any] | None = None
 
 
 class DrivePair(ABC):
@@ -78,7 +86,7 @@ class DrivePair(ABC):
         self.rejected: Counter[str] = Counter()
         """Refused frames by reason, over the run."""
 
-    def start(self, bus: can.BusABC, now: float, frame_log: can.Listener | None = None) -> None:  # noqa: B027
+    def start(self, bus: can.BusABC, now: float, frame_log: Callable[[can.Message], object] | None = None) -> None:  # noqa: B027
         """Bring the drives up before the loop's first turn (``bus`` is the loop's own); frames sent
         here are for ``frame_log`` too, and so are frames received here when the pair reads the bus."""
 
@@ -127,6 +135,8 @@ def localization_event(receiver: FrameReceiver, msg: can.Message) -> DriveEvent 
     decoded = receiver.decode(msg)
     if decoded is None:
         return None
+    if decoded.message_type is ControllerHeartbeat and decoded.status not in NOT_A_FRAME_OF_OURS:
+        return DriveEvent("ControllerHeartbeat", foreign=("ControllerHeartbeat", decoded.status.name))
     value = decoded.value
     if value is None:
         return DriveEvent("rejected", rejected=decoded.status.name)  # counted by the receiver

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import resources
 
 import can
@@ -98,7 +98,7 @@ def next_controlword(state: str, target: str, previous: int) -> int:
 class _Tap(can.Listener):
     """Forwards received frames to the frame log; the bring-up's notifier stopping must not close it."""
 
-    def __init__(self, frame_log: can.Listener) -> None:
+    def __init__(self, frame_log: Callable[[can.Message], object]) -> None:
         self._frame_log = frame_log
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -111,7 +111,7 @@ class _Tap(can.Listener):
 class _LoggedNetwork(canopen.Network):
     """A canopen Network whose sent frames (the bring-up's SDO and NMT) also go to the frame log."""
 
-    frame_log: can.Listener | None = None
+    frame_log: Callable[[can.Message], object] | None = None
 
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         super().send_message(can_id, data, remote)
@@ -178,7 +178,7 @@ class Cia402Pair(DrivePair):
         return right.rated_Nm, left.rated_Nm
 
     # -- bring-up ---------------------------------------------------------------------------
-    def start(self, bus: can.BusABC, now: float, frame_log: can.Listener | None = None) -> None:
+    def start(self, bus: can.BusABC, now: float, frame_log: Callable[[can.Message], object] | None = None) -> None:
         cfg = self.config
         self.network.bus = bus
         self.network.frame_log = frame_log
@@ -209,7 +209,10 @@ class Cia402Pair(DrivePair):
                 ):
                     d.rated_Nm = d.rated_Nm or int.from_bytes(data[4:8], "little") / 1000.0
             node = d.node
-            maps = [(node.rpdo[1], (0x6040, 0x6071)), (node.tpdo[1], (0x6041, 0x606C))]
+            maps: list[tuple[canopen.pdo.PdoMap, tuple[int, ...]]] = [
+                (node.rpdo[1], (0x6040, 0x6071)),
+                (node.tpdo[1], (0x6041, 0x606C)),
+            ]
             if self.config.position_pdo:
                 maps.append((node.tpdo[2], (0x6064,)))
             for pdo, objects in maps:
@@ -231,8 +234,12 @@ class Cia402Pair(DrivePair):
     def is_own(self, msg: can.Message) -> bool:
         can_id = msg.arbitration_id
         ours = {d.node_id for d in self._drives}
+        own_sync = self.config.sync == "service"
         return not msg.is_extended_id and (
-            can_id in (0x000, SYNC_ID, 0x700 + self.config.master_node_id) or can_id - 0x200 in ours or can_id - 0x600 in ours
+            can_id in (0x000, 0x700 + self.config.master_node_id)
+            or (own_sync and can_id == SYNC_ID)
+            or can_id - 0x200 in ours
+            or can_id - 0x600 in ours
         )
 
     def torque_values(self, msg: can.Message) -> list[float] | None:
@@ -346,6 +353,8 @@ class Cia402Pair(DrivePair):
             return None
         route = self._ids.get(msg.arbitration_id)
         if route is None:
+            if self.is_own(msg):
+                return DriveEvent("cia402.own", foreign=(f"CANopen {msg.arbitration_id:#05x}", "not sent by this master"))
             native = localization_event(self._localization, msg)
             if native is not None:
                 return native

@@ -18,7 +18,7 @@ from can_protocol import (
     TorqueCommand,
 )
 from can_protocol.protocol import FrameSender
-from controller_service.service.drives.base import HEALTHY, DriveCondition, DriveEvent, DrivePair
+from controller_service.service.drives.base import HEALTHY, NOT_A_FRAME_OF_OURS, DriveCondition, DriveEvent, DrivePair
 
 
 def status_condition(status: DriveStatus) -> DriveCondition:
@@ -40,6 +40,7 @@ class NativePair(DrivePair):
         self._torque_id = protocol.frame_id(TorqueCommand)
         self._torque_codec = protocol.codec(TorqueCommand)
         self._own_ids = {self._torque_id, protocol.frame_id(ControllerHeartbeat)}
+        self._own_types = (TorqueCommand, ControllerHeartbeat)
 
     def is_own(self, msg: can.Message) -> bool:
         return msg.arbitration_id in self._own_ids and not msg.is_extended_id and not msg.is_error_frame
@@ -54,12 +55,15 @@ class NativePair(DrivePair):
         decoded = self._receiver.decode(msg)
         if decoded is None:
             return None
+        if decoded.message_type in self._own_types and decoded.status not in NOT_A_FRAME_OF_OURS:
+            name = decoded.message_type.__name__ if decoded.message_type is not None else "?"
+            return DriveEvent(name, foreign=(name, decoded.status.name))
         value = decoded.value
         if value is None:
             return DriveEvent("rejected", rejected=decoded.status.name)  # counted by the receiver
         label = type(value).__name__
         if type(value) is EncoderFeedback:
-            return DriveEvent(label, feedback=value, lost=decoded.lost)
+            return DriveEvent(label, feedback=value, lost=decoded.lost, decoded=decoded)
         if type(value) is DriveStatus:
             return DriveEvent(label, condition=status_condition(value))
         if type(value) is PoseMeasurement:

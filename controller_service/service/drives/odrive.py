@@ -26,7 +26,7 @@ counted as ``unexpected node``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import can
 
@@ -124,7 +124,7 @@ class ODrivePair(DrivePair):
                 return [od.decode_f32(msg.data) / axis.torque_scale]
         return None
 
-    def start(self, bus: can.BusABC, now: float, frame_log: can.Listener | None = None) -> None:
+    def start(self, bus: can.BusABC, now: float, frame_log: Callable[[can.Message], object] | None = None) -> None:
         for frame in self._arm_frames(now):
             try:
                 bus.send(frame)
@@ -189,6 +189,9 @@ class ODrivePair(DrivePair):
             return None
         route = self._routes.get(msg.arbitration_id)
         if route is None:
+            if self.is_own(msg):
+                name = od.Cmd(od.split_id(msg.arbitration_id)[1]).name
+                return DriveEvent(f"odrive.{name}", foreign=(name, "not sent by this service"))
             native = localization_event(self._localization, msg)
             if native is not None:
                 return native

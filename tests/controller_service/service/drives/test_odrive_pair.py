@@ -95,7 +95,7 @@ def axes() -> Iterator[Any]:
     clock = FakeClock()
 
     def make(**odrive: Any) -> Axes:
-        loop = ControlLoop.from_config(config(**odrive), service_bus, clock=clock)
+        loop = ControlLoop.from_config(config(**odrive), service_bus, clock=clock, wall_clock=clock)
         loop.start()
         return Axes(drive_bus, loop, clock)
 
