@@ -15,8 +15,9 @@ from typing import Any
 import can
 import pytest
 
-from can_protocol import StopReason
+from can_protocol import CanProtocol, ControllerHeartbeat, PoseMeasurement, StopReason
 from controller_service.service.config import ServiceConfig
+from controller_service.service.drives import drive_can_filters
 from controller_service.service.drives import odrive_can as od
 from controller_service.service.loop import ControlLoop
 from controller_service.service.states import ControllerState
@@ -255,3 +256,20 @@ def test_an_axis_that_booted_after_the_bring_up_is_asked_again(axes) -> None:
     b.beats(od.AxisState.IDLE)  # still idle after the timeout: a fault
     assert b.loop.reason is StopReason.DRIVE_FAULT
     assert "not in closed loop 0.5 s after the request" in b.loop.state_machine.transitions[-1].detail
+
+
+def test_odrive_commands_from_another_sender_are_a_second_controller(axes) -> None:
+    a = axes()
+    running(a)
+    a.deliver(od.set_input_torque(LEFT, 0.7))  # a frame only this service should send
+    assert a.loop.reason is StopReason.SECOND_CONTROLLER
+    assert "SET_INPUT_TORQUE frame from another sender" in a.loop.state_machine.transitions[-1].detail
+
+
+def test_the_kernel_filters_pass_both_axes_and_the_projects_frames() -> None:
+    protocol = CanProtocol()
+    filters = drive_can_filters(config(), protocol)
+    passes = lambda can_id: any(can_id & f["can_mask"] == f["can_id"] & f["can_mask"] for f in filters)  # noqa: E731
+    assert all(passes(od.frame_id(n, c)) for n in (RIGHT, LEFT) for c in od.Cmd)
+    assert passes(protocol.frame_id(PoseMeasurement)) and passes(protocol.frame_id(ControllerHeartbeat))
+    assert not passes(od.frame_id(5, od.Cmd.HEARTBEAT))
