@@ -562,7 +562,8 @@ class ControlLoop:
         """Bring the drives up (the profile's bring-up; may block, e.g. SDO); ``run`` calls it first,
         a driver of ``step`` calls it once before the first frame. Raises DriveBringUpError."""
         self.drives.start(self.bus, self.clock(), self.frame_log)
-        log_event(self.log, "drives_up", profile=self.drives.profile)
+        if self.drives.profile != "native":  # the native drives need no bring-up
+            log_event(self.log, "drives_up", profile=self.drives.profile)
 
     def shutdown(self) -> None:
         """Command zero torque, enter SAFE_STOP (OPERATOR) and log the final status.
