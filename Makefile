@@ -7,8 +7,11 @@ OUT ?= out
 FMU := build/RobotPlant.fmu
 # What the FMU is built from: a change to any of these (and only these) rebuilds it.
 FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*.c fmu_plant/native/fmi2/*.h)
+# The controller FMU and the SSP package: the law, the service's odometry, the co-simulation package.
+SSP := build/RobotClosedLoop.ssp
+SSP_INPUTS := $(wildcard controller_service/law/*.py controller_service/service/odometry.py robot_cosim/*.py robot_sim/scenario.py)
 
-.PHONY: setup fmu demo test test-host test-vcan lint bench bench-long bench-vcan paper clean
+.PHONY: setup fmu cosim demo test test-host test-vcan lint bench bench-long bench-vcan soak soak-vcan paper clean
 
 $(VENV)/.installed: pyproject.toml tools/ensure-system-deps.sh
 	@tools/ensure-system-deps.sh "$(PYTHON)"
@@ -24,6 +27,12 @@ $(FMU): $(FMU_INPUTS) | $(VENV)/.installed
 
 fmu: $(FMU)
 
+# RobotController.fmu and RobotClosedLoop.ssp (paper circle) next to the plant FMU.
+$(SSP): $(FMU) $(SSP_INPUTS) $(FMU_INPUTS) | $(VENV)/.installed
+	$(VENV)/bin/robot-cosim build -o build --plant $(FMU)
+
+cosim: $(SSP)
+
 demo: fmu
 	$(VENV)/bin/robot-hil run --preset paper-circle --bus inprocess --clock lockstep --fmu $(FMU) --out $(OUT)/demo
 
@@ -37,13 +46,13 @@ lint: setup
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports --no-logo
 
-test-host: fmu
+test-host: fmu cosim
 	$(VENV)/bin/pytest -m "not vcan" -p no:cacheprovider
 
 test-vcan: fmu
 	tools/run-vcan-suite.sh
 
-bench: fmu
+bench: fmu cosim
 	$(PY) -m bench
 
 # Max RSS of a 1,000 s and a 10,000 s lockstep HIL run (flat memory; about 20 minutes).
@@ -53,6 +62,20 @@ bench-long: fmu
 # The HIL's per-cycle cost over vcan against a bare python-can echo, where vcan0 is (natively or in the VM).
 bench-vcan: fmu
 	tools/vcan-exec.sh $(CURDIR)/$(PY) -m bench.bench_hil --vcan
+
+# The real-time soak (not part of `make test`: it needs wall time): SOAK_S of the closed loop on
+# the wall clock, a report line every minute, exit 1 unless it converged and stayed converged
+# (docs/adaptation.md). soak-vcan: over vcan0 in the VM (or natively), shorter, the small robot's
+# slow circle at 100 Hz (the software-emulated VM cannot hold 1 kHz in real time).
+SOAK_S ?= 3600
+SOAK_VCAN_S ?= 600
+soak: fmu
+	$(VENV)/bin/robot-hil soak --bus virtual --duration-s $(SOAK_S) --fmu $(FMU) --out $(OUT)/soak
+
+soak-vcan: fmu
+	tools/vcan-exec.sh $(CURDIR)/$(VENV)/bin/python -m robot_hil.cli soak -i socketcan -c vcan0 \
+		--preset slow-circle --control-rate-hz 100 --duration-s $(SOAK_VCAN_S) \
+		--fmu $(CURDIR)/$(FMU) --out $(CURDIR)/$(OUT)/soak-vcan
 
 paper: setup
 	$(VENV)/bin/robot-sim paper --out docs/paper

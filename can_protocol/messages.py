@@ -117,3 +117,5 @@ class StopReason(enum.IntEnum):
     """Encoder feedback rate outside ``control.period_tolerance`` of 1/T over the rate window."""
     FRAME_LOG = 11
     """The frame log failed and ``logging.on_frame_log_failure = "stop"`` (latching)."""
+    SUPERVISOR = 12
+    """The adaptation supervisor latched a stop (saturation, estimates at bounds, growing error)."""

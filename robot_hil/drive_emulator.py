@@ -68,13 +68,22 @@ command, torque applied over [t_k, t_k + T], status, and the wall time from the 
 sent to its answer received (NaN without an answer in that cycle)."""
 
 
+DEFAULT_CMD_TIMEOUT_S = 0.1
+"""The drive's default command watchdog [s], as real drives set it: ODrive's
+``axis.config.watchdog_timeout`` and the CiA 402 heartbeat consumer time (0x1016) are tens to
+hundreds of milliseconds (docs/adaptation.md). It must outlast the controller's own
+stale-feedback timeout (``safety.feedback_timeout_s``, 50 ms) and the scheduling jitter of a
+loaded onboard computer: it is the backstop against a dead controller, not a jitter detector. The
+former default, 2 control periods (2 ms), tripped on ordinary jitter in real time (docs/adaptation.md)."""
+
+
 @dataclass(frozen=True)
 class DriveConfig:
     """How the emulated drives behave (SI units). Validated at construction."""
 
     control_period_s: float
     """T: the drive's cycle [s] (> 0)."""
-    cmd_timeout_s: float
+    cmd_timeout_s: float = DEFAULT_CMD_TIMEOUT_S
     """Watchdog: with no valid command for longer than this [s], the drive commands zero torque (> 0)."""
     tau_max_Nm: float = math.inf
     """Torque limit per wheel [N.m] (> 0, inf = off)."""

@@ -22,7 +22,7 @@ from typing import Any
 
 import can
 
-from can_protocol import ControllerHeartbeat, Decoded, E2EStatus, EncoderFeedback, FrameReceiver, PoseMeasurement
+from can_protocol import ControllerHeartbeat, Decoded, DriveStatus, E2EStatus, EncoderFeedback, FrameReceiver, PoseMeasurement
 from can_protocol.messages import ControllerState
 
 NOT_A_FRAME_OF_OURS = frozenset({E2EStatus.WRONGCRC, E2EStatus.WRONGDLC})
@@ -64,6 +64,8 @@ class DriveEvent:
     condition: DriveCondition | None = None
     rejected: str | None = None
     foreign: tuple[str, str] | None = None
+    status: DriveStatus | None = None
+    """The native drives' status frame as sent (the adaptation freeze reads its flags)."""
     decoded: Decoded[Any] | None = None
 
 

@@ -65,7 +65,7 @@ class NativePair(DrivePair):
         if type(value) is EncoderFeedback:
             return DriveEvent(label, feedback=value, lost=decoded.lost, decoded=decoded)
         if type(value) is DriveStatus:
-            return DriveEvent(label, condition=status_condition(value))
+            return DriveEvent(label, condition=status_condition(value), status=value)
         if type(value) is PoseMeasurement:
             return DriveEvent(label, pose=value)
         return DriveEvent(label)
