@@ -29,6 +29,7 @@ from robot_hil.clocks import make_clock
 from robot_hil.config import IN_PROCESS_INTERFACES, RigConfig
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator
 from robot_hil.drive_options import add_drive_options, drive_config_from_args
+from robot_hil.emulated_drives import DRIVE_PROFILES, make_emulated_pair
 from robot_hil.in_process import CONTROLLER_WAIT_S
 from robot_hil.progress import progress_bar
 from robot_hil.rig import run_rig
@@ -53,6 +54,12 @@ def _assignment(text: str) -> tuple[str, Any]:
 def _add_drive_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("drive emulator and faults")
     add_drive_options(g)
+    g.add_argument(
+        "--drive-profile",
+        choices=DRIVE_PROFILES,
+        default="native",
+        help="the protocol of the drives: native (the project's), odrive (CAN Simple), cia402 (CANopen; docs/drives.md)",
+    )
     g.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     g.add_argument(
         "--lockstep-wait-s", type=float, default=1.0, help="lockstep: wall time to wait for the answer to a feedback frame [s]"
@@ -138,6 +145,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         lockstep_wait_s=args.lockstep_wait_s,
         interface=interface,
         channel=args.channel,
+        drive_profile=args.drive_profile,
     )
     if not cfg.fmu_path.is_file():
         raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
@@ -188,13 +196,26 @@ def cmd_drive(args: argparse.Namespace) -> int:
     n_cycles = round(scenario.duration_s / scenario.control_period_s)
     tick, close_bar = progress_bar(n_cycles, args.progress and n_cycles >= 5000)
     with can.Bus(interface=args.interface, channel=args.channel) as bus:
-        drive = DriveEmulator(args.fmu, scenario.plant, scenario.initial_state, bus, clock, drive_cfg)
+        pair = make_emulated_pair(args.drive_profile, drive_cfg, clock=args.clock)
+        drive = DriveEmulator(args.fmu, scenario.plant, scenario.initial_state, bus, clock, drive_cfg, pair=pair)
         drive.wait_for_controller(args.wait_for_controller_s)
         try:
             trace = drive.run(n_cycles, stop=stop, on_cycle=tick, rows=NpyRowWriter(args.trace, TRACE_COLUMNS))
         finally:
             close_bar()
     trace.save(args.trace)
+    return EXIT_OK
+
+
+def cmd_canopen_log(args: argparse.Namespace) -> int:
+    """Print every frame of a candump log read as CANopen by the canopen library (PDOs through the
+    EDS's PDO maps, EMCY descriptions, NMT states, SDO by object name)."""
+    from robot_hil.canopen_log import read_log
+
+    if not args.log.is_file():
+        raise ValueError(f"log = {str(args.log)!r} is not a file")
+    for frame in read_log(can.LogReader(str(args.log)), args.nodes, args.eds):
+        print(frame)
     return EXIT_OK
 
 
@@ -272,6 +293,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_drive_options(drive)
     drive.set_defaults(func=cmd_drive)
+
+    log = sub.add_parser("canopen-log", help="print a CiA 402 run's candump log as CANopen", description=cmd_canopen_log.__doc__)
+    log.add_argument("log", type=Path, help="candump log (.log), e.g. a run's frames.log")
+    log.add_argument("--nodes", type=int, nargs="+", default=[1, 2], help="the drives' node ids (default 1 2)")
+    log.add_argument("--eds", help="the drives' EDS (default: the shipped generic CST drive)")
+    log.set_defaults(func=cmd_canopen_log)
     return parser
 
 

@@ -10,6 +10,7 @@ import tomli_w
 
 from robot_hil.clocks import Clock, make_clock
 from robot_hil.drive_emulator import DriveConfig
+from robot_hil.emulated_drives import DRIVE_PROFILES, service_drive_table
 from robot_sim.scenario import Scenario
 
 IN_PROCESS_INTERFACES = ("inprocess", "virtual")
@@ -30,6 +31,8 @@ class RigConfig:
     """Lockstep: wall time [s] the drive waits for the answer to a feedback frame."""
     interface: str = "inprocess"
     """python-can interface; an IN_PROCESS_INTERFACES one runs both sides in this process."""
+    drive_profile: str = "native"
+    """The protocol the drives speak and the service talks: "native", "odrive" or "cia402"."""
     channel: str | None = None
     """python-can channel (e.g. "vcan0"); None in process (a private channel is made)."""
     feedback_timeout_s: float | None = None
@@ -46,6 +49,8 @@ class RigConfig:
                 f"drive.control_period_s = {self.drive.control_period_s!r} differs from the scenario's "
                 f"control_period_s = {self.scenario.control_period_s!r}"
             )
+        if self.drive_profile not in DRIVE_PROFILES:
+            raise ValueError(f"drive_profile = {self.drive_profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
         if not self.in_process and not self.channel:
             raise ValueError(f"channel = {self.channel!r}: a channel is needed for interface {self.interface!r}")
 
@@ -89,6 +94,7 @@ def service_config_dict(cfg: RigConfig) -> dict[str, Any]:
             "max_feedback_age_s": max(timeout, T) if cfg.clock == "lockstep" else max(0.02, 2.0 * T),
         },
         "logging": {"level": "warning", "status_interval_s": 0.0},
+        "drive": service_drive_table(cfg.drive_profile, cfg.drive, cfg.clock),
     }
     if not cfg.in_process:
         doc["bus"] = {"interface": cfg.interface, "channel": cfg.channel}

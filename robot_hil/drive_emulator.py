@@ -5,14 +5,14 @@ Each control cycle k the drive emulator
 1. reads the FMU outputs at t_k and publishes a pose frame (every ``pose_every_n_cycles``
    cycles, like a localization unit at its own rate) and then an encoder feedback frame (the
    controller's trigger), with a drive status frame at a low rate and on every change;
-2. takes the latest valid torque command (protocol receiver with the E2E checks), where and how
-   long it listens being up to the clock (``robot_hil.clocks``);
-3. applies it the way a real drive would: zero torque when no valid command came within
-   ``cmd_timeout_s`` (the watchdog; status FAULT with CMD_TIMEOUT), each wheel limited to
-   ``tau_max_Nm`` (TORQUE_LIMITED); torque frames from two senders (their alive counters
-   interleave: ``INTERLEAVED_LIMIT`` out-of-sequence frames within ``INTERLEAVED_WINDOW_CYCLES``)
-   latch zero torque with INTERLEAVED_COMMANDS, as a drive must not follow two controllers;
+2. takes the latest valid torque command, where and how long it listens being up to the clock
+   (``robot_hil.clocks``);
+3. applies it the way a real drive would (watchdog, limits, its state machine);
 4. steps the FMU from t_k to t_k + T.
+
+What the frames are and what the drives do with them is the drive pair's, the protocol they speak
+(``robot_hil.emulated_drives``: native, ODrive; ``robot_hil.emulated_cia402``): the feedback frames
+(the controller's trigger), the torque frames, the status frames, the watchdog and the limits.
 
 Optional measurement and wire effects, all seeded: encoder quantization (``encoder_cpr``
 counts per wheel revolution; the speed is the count difference over one period), Gaussian
@@ -36,29 +36,13 @@ import can
 import numpy as np
 from fmpy.fmi1 import FMICallException
 
-from can_protocol import (
-    CanProtocol,
-    ControllerHeartbeat,
-    DriveFault,
-    DriveState,
-    DriveStatus,
-    E2EStatus,
-    EncoderFeedback,
-    Message,
-    PoseMeasurement,
-    TorqueCommand,
-)
+from can_protocol import CanProtocol, ControllerHeartbeat, DriveFault, DriveState, PoseMeasurement
 from controller_service.law.validation import ValidationError, check, check_real
 from fmu_plant.model import PlantParams, PlantState
 from robot_hil.clocks import Clock
+from robot_hil.emulated_drives import Applied, EmulatedPair, NativePair
 from robot_hil.fmu import FmuPlant, PlantOutputs
 from robot_sim.table import MemoryRowWriter, NpyRowWriter, NpyTable, RowTable, RowWriter, chunks
-
-INTERLEAVED_LIMIT = 3
-"""Out-of-sequence torque frames (good CRC, counter REPEATED or WRONGSEQUENCE) that mean two senders ..."""
-INTERLEAVED_WINDOW_CYCLES = 10
-"""... when they come within this many cycles (one source with loss or one duplicate does not reach it)."""
-_OUT_OF_SEQUENCE = frozenset({E2EStatus.REPEATED, E2EStatus.WRONGSEQUENCE})
 
 TRACE_COLUMNS: tuple[str, ...] = (
     "t_s",
@@ -117,6 +101,10 @@ class DriveConfig:
     """Transport delay of every frame the drive sends, in control periods (>= 0)."""
     seed: int = 0
     """Seed of the noise and of the frame loss (>= 0)."""
+    fault_at_s: float = math.inf
+    """Fault injection: at this drive time [s] the drives report a hardware fault (over-current, in
+    their protocol: DriveStatus flag, ODrive axis error, CiA 402 EMCY 0x2310) and apply no torque
+    until it is reset (>= 0; inf = never)."""
 
     def __post_init__(self) -> None:
         try:
@@ -129,6 +117,7 @@ class DriveConfig:
             check("encoder_cpr", cpr, type(cpr) is int and (cpr == 0 or cpr >= 4), "0 (off) or an integer >= 4")
             check_real("speed_noise_std_radps", self.speed_noise_std_radps, 0.0)
             check_real("loss_probability", self.loss_probability, 0.0, 1.0, hi_open=True)
+            check_real("fault_at_s", self.fault_at_s, 0.0, allow_inf=True)
         except ValidationError as error:
             raise error.within(type(self).__name__) from None
 
@@ -195,30 +184,28 @@ class DriveEmulator:
         clock: Clock,
         config: DriveConfig,
         protocol: CanProtocol | None = None,
+        pair: EmulatedPair | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
         self._bus = bus
         protocol = protocol if protocol is not None else CanProtocol()
-        self._sender = protocol.sender()
-        self._receiver = protocol.receiver()
+        self._sender = protocol.sender()  # the localization unit's pose frames, whatever the drives speak
+        self._receiver = protocol.receiver()  # the controller's heartbeat
+        self.pair = (
+            pair if pair is not None else NativePair(config.cmd_timeout_s, config.tau_max_Nm, protocol, config.control_period_s)
+        )
+        """The protocol the drives speak (robot_hil.emulated_drives)."""
+        self.pair.attach(bus)
         self._plant = FmuPlant(fmu_path, params, initial)
         self._rng_noise = random.Random(f"{config.seed}:noise")
         self._rng_loss = random.Random(f"{config.seed}:loss")
         self._rad_per_count = 2.0 * math.pi / config.encoder_cpr if config.encoder_cpr else 0.0
         self._delayed: deque[tuple[int, str, can.Message]] = deque()
-        self._cmd: TorqueCommand = TorqueCommand(0.0, 0.0)
-        self._t_cmd_s: float | None = None
         self._t_answer: float | None = None
-        self._e2e_error = False
-        self._out_of_sequence: deque[int] = deque(maxlen=INTERLEAVED_LIMIT)
-        """Cycles of the latest out-of-sequence torque frames."""
-        self.interleaved = False
-        """Latched: torque frames from more than one sender were seen."""
         self._k = 0
         self._sent: Counter[str] = Counter()
         self._lost: Counter[str] = Counter()
-        self._received: Counter[str] = Counter()
         self._counts_prev: tuple[int, int] | None = None
 
     # -- the wire -------------------------------------------------------------------------
@@ -226,9 +213,8 @@ class DriveEmulator:
         p = self.config.loss_probability
         return p > 0.0 and self._rng_loss.random() < p
 
-    def _transmit(self, kind: str, value: Message, k: int) -> bool:
-        """Encode and send one frame (after the transport delay); True when it is on the bus now."""
-        msg = self._sender.encode(value)
+    def _transmit(self, kind: str, msg: can.Message, k: int) -> bool:
+        """Send one frame (after the transport delay); True when it is on the bus now."""
         if self._lose():
             self._lost[kind] += 1
             return False
@@ -267,34 +253,21 @@ class DriveEmulator:
                 return
 
     def _handle(self, msg: can.Message) -> bool:
-        """One received frame; True when it was a torque command (valid, or lost on the wire)."""
-        decoded = self._receiver.decode(msg)
-        if decoded is None:
-            return False
-        value = decoded.value
-        if value is None:
-            self._e2e_error = True
-            if decoded.message_type is TorqueCommand and decoded.status in _OUT_OF_SEQUENCE:
-                self._on_out_of_sequence()
-            return False
-        kind = type(value).__name__
-        self._received[kind] += 1
-        if not isinstance(value, TorqueCommand):
-            return False
-        if self._t_answer is None:
-            self._t_answer = time.perf_counter()
-        if self._lose():
-            self._lost[kind] += 1
-            return True
-        self._cmd = value
-        self._t_cmd_s = self.clock.now_s(self._k, self.config.control_period_s)
-        return True
+        """One received frame; True when it completed a torque command (valid, or lost on the wire)."""
+        command = self.pair.is_command(msg)
+        if command:
+            if self._t_answer is None:
+                self._t_answer = time.perf_counter()
+            if self._lose():  # it reached the drive's receiver, then the wire lost it
+                self.pair.received[self.pair.command_name] += 1
+                self._lost[self.pair.command_name] += 1
+                return True
+        return self.pair.handle(msg, self.clock.now_s(self._k, self.config.control_period_s)) == "command"
 
-    def _on_out_of_sequence(self) -> None:
-        seen = self._out_of_sequence
-        seen.append(self._k)
-        if len(seen) == INTERLEAVED_LIMIT and self._k - seen[0] < INTERLEAVED_WINDOW_CYCLES:
-            self.interleaved = True
+    @property
+    def interleaved(self) -> bool:
+        """Latched: torque frames from more than one sender were seen (the native drives' check)."""
+        return bool(getattr(self.pair, "interleaved", False))
 
     # -- the drive ------------------------------------------------------------------------
     def _measure(self, out: PlantOutputs) -> tuple[float, float]:
@@ -318,24 +291,6 @@ class DriveEmulator:
             wheel_l += self._rng_noise.gauss(0.0, std)
         return wheel_r, wheel_l
 
-    def _applied_torque(self, now_s: float) -> tuple[float, float, int, int]:
-        """Watchdog and torque limits: (tau_right, tau_left, state, fault_flags) for this step."""
-        flags = DriveFault.E2E_ERROR if self._e2e_error else 0
-        self._e2e_error = False
-        if self.interleaved:
-            return 0.0, 0.0, DriveState.FAULT, flags | DriveFault.INTERLEAVED_COMMANDS
-        if self._t_cmd_s is None:
-            return 0.0, 0.0, DriveState.READY, flags
-        # The tolerance keeps k*T - j*T == timeout (lockstep time) from tripping on rounding.
-        if now_s - self._t_cmd_s > self.config.cmd_timeout_s + 1e-9:
-            return 0.0, 0.0, DriveState.FAULT, flags | DriveFault.CMD_TIMEOUT
-        lim = self.config.tau_max_Nm
-        tau_r = min(max(self._cmd.tau_right_Nm, -lim), lim)
-        tau_l = min(max(self._cmd.tau_left_Nm, -lim), lim)
-        if tau_r != self._cmd.tau_right_Nm or tau_l != self._cmd.tau_left_Nm:
-            flags |= DriveFault.TORQUE_LIMITED
-        return tau_r, tau_l, DriveState.ENABLED, flags
-
     @property
     def sim_time_s(self) -> float:
         """Simulated time of the current cycle, k T [s]."""
@@ -351,6 +306,7 @@ class DriveEmulator:
             msg = self._bus.recv(left)
             if msg is None:
                 break
+            self.pair.handle(msg, self.clock.now_s(0, self.config.control_period_s))  # the drives' bring-up
             decoded = self._receiver.decode(msg)
             if decoded is not None and decoded.message_type is ControllerHeartbeat:
                 return
@@ -371,6 +327,8 @@ class DriveEmulator:
         status_every = max(1, round(cfg.status_period_s / T))
         clock = self.clock
         listen = self._listen
+        pair = self.pair
+        injected = False
         if rows is None:
             rows = MemoryRowWriter(TRACE_COLUMNS)
         elif rows.columns != TRACE_COLUMNS:
@@ -387,24 +345,34 @@ class DriveEmulator:
                 wheel_r, wheel_l = self._measure(out)
                 released = self._release_delayed(k)
                 if k % cfg.pose_every_n_cycles == 0:
-                    self._transmit("PoseMeasurement", PoseMeasurement(out.x_m, out.y_m, out.theta_rad), k)
+                    self._transmit("PoseMeasurement", self._sender.encode(PoseMeasurement(out.x_m, out.y_m, out.theta_rad)), k)
                 self._t_answer = None
                 t_sent = time.perf_counter()
-                sent = self._transmit("EncoderFeedback", EncoderFeedback(wheel_r, wheel_l), k)
-                clock.before_step(listen, k, T, sent or "EncoderFeedback" in released)
-                tau_r, tau_l, state, flags = self._applied_torque(clock.now_s(k, T))
+                sent = False
+                for kind, frame in pair.feedback(wheel_r, wheel_l, out.phi_right_rad, out.phi_left_rad):
+                    sent = self._transmit(kind, frame, k) or sent
+                clock.before_step(listen, k, T, sent or bool(released & pair.feedback_names))
+                now_s = clock.now_s(k, T)
+                if now_s >= cfg.fault_at_s and not injected:
+                    injected = True
+                    for kind, frame in pair.inject_fault():
+                        self._transmit(kind, frame, k)
+                applied = pair.applied(now_s)
                 failed = False
                 try:
-                    self._plant.step(T, tau_r, tau_l)
+                    self._plant.step(T, applied.tau_right_Nm, applied.tau_left_Nm)
                 except (ValueError, FMICallException):  # the FMU refused the step: a drive fault, not a crash
                     failed = True
-                    tau_r, tau_l, state, flags = 0.0, 0.0, DriveState.FAULT, flags | DriveFault.PLANT_ERROR
-                if (state, flags) != status or k % status_every == 0:
-                    self._transmit("DriveStatus", DriveStatus(state, flags), k)
-                    status = (state, flags)
+                    applied = Applied(0.0, 0.0, DriveState.FAULT, applied.flags | DriveFault.PLANT_ERROR)
+                    for kind, frame in pair.on_plant_fault():
+                        self._transmit(kind, frame, k)
+                tau_r, tau_l, state, flags = applied.tau_right_Nm, applied.tau_left_Nm, applied.state, applied.flags
+                for kind, frame in pair.status(applied, (state, flags) != status, k % status_every == 0, now_s):
+                    self._transmit(kind, frame, k)
+                status = (state, flags)
                 clock.after_step(listen, k, T)
                 latency = math.nan if self._t_answer is None else self._t_answer - t_sent
-                cmd = self._cmd
+                cmd = pair.command
                 rows.append(
                     (k * T, *out[:7], wheel_r, wheel_l, cmd.tau_right_Nm, cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency)
                 )
@@ -417,10 +385,10 @@ class DriveEmulator:
             self._plant.close()
         return DriveTrace(
             table=rows.close(),
-            frames_sent=self._sent,
+            frames_sent=self._sent + self.pair.sent,
             frames_lost=self._lost,
-            frames_received=self._received,
-            rejected=Counter({s.name: n for s, n in self._receiver.counts.items() if not s.accepted}),
+            frames_received=self.pair.received,
+            rejected=Counter(self.pair.rejected),
             wall_s=wall,
             overruns=getattr(clock, "overruns", 0),
         )

@@ -29,6 +29,7 @@ from controller_service.service.loop import ControlLoop
 from robot_hil.clocks import LockstepClock
 from robot_hil.config import RigConfig, service_config_dict
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator
+from robot_hil.emulated_drives import make_emulated_pair
 from robot_hil.frame_log import FRAME_LOG, FrameRecorder
 from robot_hil.progress import progress_bar
 from robot_hil.recorder import recording
@@ -95,7 +96,8 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
     drive_bus = can.Bus(interface=cfg.interface, channel=channel)
     # ``loop`` is bound below, before the drive runs and the clock calls ``serve``.
     clock = cfg.make_clock() if service_thread else LockstepClock(cfg.lockstep_wait_s, serve=lambda: serve_pending(loop))
-    drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol)
+    pair = make_emulated_pair(cfg.drive_profile, cfg.drive, protocol, cfg.clock)
+    drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol, pair)
     # Lockstep: the service's timers (feedback timeout, heartbeat) run on simulated time, so that a
     # stall of this machine cannot change the run; real time: the wall clock, as on a robot.
     service_clock = (lambda: drive.sim_time_s) if cfg.clock == "lockstep" else time.monotonic
@@ -121,8 +123,17 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
         if service_thread:
             service.start()
         else:
-            loop.poll()  # its first heartbeat
+            # The drives' bring-up (which may wait for answers, e.g. SDO) and the first heartbeat,
+            # in a thread while this one's drive answers.
+            def bring_up() -> None:
+                loop.start()
+                loop.poll()
+
+            starting = threading.Thread(target=bring_up, name="bring-up", daemon=True)
+            starting.start()
         drive.wait_for_controller(CONTROLLER_WAIT_S)
+        if not service_thread:
+            starting.join()
         trace = drive.run(cfg.n_cycles, on_cycle=tick, rows=NpyRowWriter(out_dir / DRIVE_TRACE, TRACE_COLUMNS))
         if not service_thread:
             serve_pending(loop)  # the last cycle's status frame

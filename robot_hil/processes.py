@@ -80,6 +80,8 @@ def drive_command(cfg: RigConfig, scenario_path: Path, trace_path: Path, progres
         "--trace",
         str(trace_path),
         *drive_argv(cfg.drive),
+        "--drive-profile",
+        cfg.drive_profile,
     ]
     if not progress:
         args.append("--no-progress")

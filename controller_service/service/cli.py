@@ -30,6 +30,7 @@ import can
 
 from controller_service.law.validation import ValidationError
 from controller_service.service.config import ServiceConfig
+from controller_service.service.drives import DriveBringUpError, drive_can_filters
 from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging, log_event
 from controller_service.service.loop import ControlLoop
@@ -142,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, request_stop)
 
     protocol = config.protocol.make_protocol()
-    filters = protocol.can_filters() if config.bus.receive_filters else None
+    filters = drive_can_filters(config, protocol) if config.bus.receive_filters else None
     try:
         bus = can.Bus(**config.bus.can_kwargs(), can_filters=filters)
     except (can.CanError, OSError, ValueError, ImportError) as error:
@@ -156,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         loop = ControlLoop.from_config(config, bus, protocol=protocol, frame_log=writer, logger=log, link_state=_link_of(bus))
         _sd_notify("READY=1")
         loop.run(stop)
-    except OSError as error:
+    except (OSError, DriveBringUpError) as error:  # the frame log, or the drives' bring-up (e.g. no SDO answer)
         log_event(log, "failed", logging.ERROR, error=str(error))
         return EXIT_FAILURE
     finally:

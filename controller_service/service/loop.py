@@ -54,28 +54,20 @@ import math
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
 
-from can_protocol import (
-    CanProtocol,
-    ControllerHeartbeat,
-    Decoded,
-    DriveStatus,
-    E2EStatus,
-    EncoderFeedback,
-    PoseMeasurement,
-    TorqueCommand,
-)
-from can_protocol.messages import ControllerState, DriveFault, DriveState, StopReason
+from can_protocol import CanProtocol, ControllerHeartbeat, EncoderFeedback, PoseMeasurement, TorqueCommand
+from can_protocol.messages import ControllerState, StopReason
 from controller_service.law import make_controller, make_reference
 from controller_service.law.reference import Reference
 from controller_service.law.types import ControlOutput, Measurement, TrackingController
 from controller_service.service.adaptation import TorqueApplication
 from controller_service.service.bus_faults import BusHealth, ErrorFrame
 from controller_service.service.config import ServiceConfig
+from controller_service.service.drives import DrivePair, make_drive_pair
 from controller_service.service.frame_log import FrameLog
 from controller_service.service.logs import LOGGER_NAME, log_event
 from controller_service.service.netlink import LinkState
@@ -90,8 +82,6 @@ from controller_service.service.timing import FeedbackTiming
 MAX_WAIT_S = 0.1
 # Pause between attempts to send the final zero-torque frame when the bus refuses it [s].
 SHUTDOWN_RETRY_S = 0.001
-# Statuses of a frame on one of our ids that does not prove another sender (noise, a bad frame).
-_NOT_A_FRAME_OF_OURS = frozenset({E2EStatus.WRONGCRC, E2EStatus.WRONGDLC})
 
 
 class ControlLoop:
@@ -113,6 +103,7 @@ class ControlLoop:
         reference: Reference,
         *,
         protocol: CanProtocol | None = None,
+        drives: DrivePair | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
         frame_log: Callable[[can.Message], object] | None = None,
@@ -137,6 +128,8 @@ class ControlLoop:
         self.protocol = protocol if protocol is not None else config.protocol.make_protocol()
         self.sender = self.protocol.sender()
         self.receiver = config.protocol.make_receiver(self.protocol)
+        self.drives = drives if drives is not None else make_drive_pair(config, self.protocol, self.sender, self.receiver)
+        """The drive pair of the configured profile: what the torque frames are, what received frames mean."""
         self.period_s = config.control.period_s
         self._period_tolerance_s = config.control.period_tolerance * self.period_s
         self._r_m = config.geometry.r_m
@@ -155,6 +148,7 @@ class ControlLoop:
             safety.bus_error_window_s, safety.max_bus_errors_in_window, safety.stop_on_error_passive, link_state
         )
         self._rejects = WindowCounter(safety.reject_window_s)
+        self._reject_reasons: Counter[str] = Counter()
         self._early = WindowCounter(safety.reject_window_s)
         """Encoder frames refused as too early for their counter (WRONGTIME): a replay or a rate fault."""
         self._drive_fault: str | None = None
@@ -176,7 +170,6 @@ class ControlLoop:
             config.control.check_period,
         )
         self._rate_fault: str | None = None
-        self._own_types = (TorqueCommand, ControllerHeartbeat)
 
         self.k = 0
         """Control periods of reference time so far (law updates plus credited lost frames); the
@@ -255,38 +248,42 @@ class ControlLoop:
         if msg.is_error_frame:
             self._on_error_frame(ErrorFrame.from_message(msg), now)
             return
-        decoded = self.receiver.decode(msg)
-        if decoded is None:
+        event = self.drives.decode(msg, now)
+        if event is None:
             self.rx["other"] += 1
             return
-        if decoded.message_type in self._own_types and decoded.status not in _NOT_A_FRAME_OF_OURS:
-            self._on_second_controller(decoded, now)
+        if event.foreign is not None:
+            self._on_second_controller(event.foreign, now)
             return
-        value = decoded.value
-        if value is not None and type(value) is EncoderFeedback and not self.timing.plausible(msg.timestamp, decoded.lost):
-            self.receiver.revoke(decoded)  # a replay, a second drive, or feedback faster than 1/T
+        if event.feedback is not None and not self.timing.plausible(msg.timestamp, event.lost):
+            if event.decoded is not None:
+                self.receiver.revoke(event.decoded)  # a replay, a second drive, or feedback faster than 1/T
             self.rx["rejected"] += 1
             self._on_early(now)
             return
-        if value is None:
+        if event.rejected is not None:
             self.rx["rejected"] += 1
-            self._on_rejected(now)
+            self._on_rejected(now, event.label, event.rejected)
             return
-        kind = type(value)
-        self.rx[kind.__name__] += 1
-        if kind is not DriveStatus and self.timing.stale(msg.timestamp, self.wall_clock()):
-            self._on_stale(kind, msg.timestamp, now, t0)
+        self.rx[event.label] += 1
+        if event.status is not None:
+            self.application.on_drive_status(event.status)
+        if event.condition is not None:
+            self._on_drive_condition(event.condition.fault, now)
+        if event.feedback is None and event.pose is None:
             return
-        if kind is EncoderFeedback:
-            self._on_encoder(value, decoded.lost, msg.timestamp, now, t0)
-        elif kind is PoseMeasurement:
+        if self.timing.stale(msg.timestamp, self.wall_clock()):
+            self._on_stale(EncoderFeedback if event.feedback is not None else PoseMeasurement, msg.timestamp, now, t0)
+            return
+        if event.feedback is not None:
+            self._on_encoder(event.feedback, event.lost, msg.timestamp, now, t0, event.ready)
+        elif event.pose is not None:
             self._last_pose_s = now
-            self.estimator.on_pose_frame(value)
-        elif kind is DriveStatus:
-            self._on_drive_status(value, now)
+            self.estimator.on_pose_frame(event.pose)
 
-    def _on_encoder(self, feedback: EncoderFeedback, lost: int, stamp: float, now: float, t0: float) -> None:
-        """One accepted encoder frame, ``lost`` frames after the previous accepted one."""
+    def _on_encoder(self, feedback: EncoderFeedback, lost: int, stamp: float, now: float, t0: float, ready: bool = True) -> None:
+        """One accepted feedback set, ``lost`` sets after the previous accepted one; ``ready``
+        False: the drives do not apply torque yet (the set counts as incomplete)."""
         T = self.period_s
         elapsed_s = (1 + lost) * T
         self.lost_frames += lost
@@ -314,7 +311,7 @@ class ControlLoop:
         v = 0.5 * self._r_m * (wheel_speed_right + wheel_speed_left)
         w = 0.5 * self._r_m * (wheel_speed_right - wheel_speed_left) / self._R_m
         pose = self.estimator.advance(v, w, elapsed_s, self._d_hat_m)
-        if pose is None:
+        if pose is None or not ready:
             self.incomplete_sets += 1
             self.state_machine.on_incomplete_set()
             self._send_torque(0.0, 0.0, now, t0)
@@ -378,11 +375,11 @@ class ControlLoop:
             sm.fault(StopReason.STALE_FEEDBACK, now, f"feedback {self.wall_clock() - stamp:.4g} s old on receipt")
         self._send_torque(0.0, 0.0, now, t0)
 
-    def _on_second_controller(self, decoded: Decoded[Any], now: float) -> None:
-        """A frame on our own command or heartbeat id that we did not send: another controller."""
-        name = decoded.message_type.__name__ if decoded.message_type is not None else "?"
+    def _on_second_controller(self, foreign: tuple[str, str], now: float) -> None:
+        """A frame of the kinds this service sends (command, heartbeat) that it did not send: another controller."""
+        name, status = foreign
         self.rx[f"foreign_{name}"] += 1
-        self.state_machine.fault(StopReason.SECOND_CONTROLLER, now, f"a {name} frame from another sender ({decoded.status.name})")
+        self.state_machine.fault(StopReason.SECOND_CONTROLLER, now, f"a {name} frame from another sender ({status})")
 
     def _on_frame_log_stop(self, detail: str) -> None:
         self.state_machine.fault(StopReason.FRAME_LOG, self.clock(), detail)
@@ -395,7 +392,10 @@ class ControlLoop:
                 StopReason.FEEDBACK_RATE, now, f"{count} encoder frames too early in {self._early.window_s} s"
             )
 
-    def _on_rejected(self, now: float) -> None:
+    def _on_rejected(self, now: float, label: str = "", reason: str = "") -> None:
+        if reason and self._reject_reasons[reason] == 0:
+            log_event(self.log, "frame_rejected", logging.WARNING, frame=label, reason=reason, note="first of its kind; counted")
+        self._reject_reasons[reason] += 1
         self._rejects.add(now)
         count = self._rejects.count(now)
         if count > self.config.safety.max_rejected_in_window:
@@ -420,10 +420,9 @@ class ControlLoop:
         if detail is not None:
             self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
 
-    def _on_drive_status(self, status: DriveStatus, now: float) -> None:
-        self.application.on_drive_status(status)
-        if status.state == DriveState.FAULT:
-            detail = "drive FAULT flags=" + "|".join(f.name or "" for f in DriveFault if status.fault_flags & f)
+    def _on_drive_condition(self, detail: str | None, now: float) -> None:
+        """A health report of the drives: ``detail`` None when healthy, else the fault."""
+        if detail is not None:
             if self._drive_fault != detail:
                 self._drive_fault = detail
                 self.state_machine.fault(StopReason.DRIVE_FAULT, now, detail)
@@ -451,11 +450,21 @@ class ControlLoop:
 
     def _send_torque(self, tau_right_Nm: float, tau_left_Nm: float, now: float, t0: float | None = None) -> None:
         self._torque_nonzero = tau_right_Nm != 0.0 or tau_left_Nm != 0.0
-        self._send(self.sender.encode(TorqueCommand(tau_right_Nm, tau_left_Nm)), "TorqueCommand", now)
+        self._send_all(self.drives.torque_frames(tau_right_Nm, tau_left_Nm), "TorqueCommand", now)
         if t0 is not None:
             self.loop_times.add(time.perf_counter() - t0)
 
-    def _send(self, msg: can.Message, kind: str, now: float) -> bool:
+    def _send_all(self, frames: Iterable[can.Message], kind: str, now: float) -> bool:
+        """Send ``frames`` in order (counted once as ``kind`` when all went out); True when all did."""
+        ok, sent_any = True, False
+        for msg in frames:
+            ok = self._send(msg, kind, now, count=False) and ok
+            sent_any = True
+        if ok and sent_any:
+            self.tx[kind] += 1
+        return ok
+
+    def _send(self, msg: can.Message, kind: str, now: float, count: bool = True) -> bool:
         """Send one frame; a failure (ENOBUFS, full queue, bus down) is counted, never raised."""
         try:
             self.bus.send(msg, timeout=self._send_timeout_s)
@@ -465,7 +474,8 @@ class ControlLoop:
             if detail is not None:
                 self.state_machine.fault(StopReason.BUS_ERROR, now, detail)
             return False
-        self.tx[kind] += 1
+        if count:
+            self.tx[kind] += 1
         if self.frame_log is not None:
             msg.timestamp = time.time()
             msg.is_rx = False
@@ -490,6 +500,8 @@ class ControlLoop:
             k=self.k,
         )
         self._send_heartbeat(transition.t_s)
+        frames = self.drives.on_state(transition.new, self.state_machine.can_recover, transition.t_s)
+        self._send_all(frames, "drive", transition.t_s)
 
     # -------------------------------------------------------------------- timers
 
@@ -509,6 +521,8 @@ class ControlLoop:
             self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.control.heartbeat_period_s, now)
         if self.frame_log is not None:
             self.frame_log.flush(now)
+        if now >= self.drives.deadline_s:
+            self._send_all(self.drives.poll(now, self.state_machine.state), "drive", now)
         if now >= self._next_status_s:
             log_event(self.log, "status", **self.status(now))
             self.loop_times.reset()
@@ -518,7 +532,13 @@ class ControlLoop:
         stale_s = self._last_valid_s + timeout_s
         # A valid set arriving later only moves the stale deadline later: one early poll, no miss.
         flush_s = now + self.config.logging.frame_log_flush_interval_s if self.frame_log is not None else math.inf
-        self.deadline_s = min(self._next_heartbeat_s, self._next_status_s, flush_s, stale_s if stale_s > now else now + timeout_s)
+        self.deadline_s = min(
+            self._next_heartbeat_s,
+            self._next_status_s,
+            flush_s,
+            self.drives.deadline_s,
+            stale_s if stale_s > now else now + timeout_s,
+        )
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """State, torque-frame rate, loop time p50/p99 since the last status line, frame counters."""
@@ -555,8 +575,10 @@ class ControlLoop:
         }
 
     def rejected(self) -> dict[str, int]:
-        """Rejected frames so far by E2E reason (WRONGCRC, REPEATED, WRONGSEQUENCE, WRONGDLC)."""
-        return {status.name: n for status, n in self.receiver.counts.items() if not status.accepted and n}
+        """Rejected frames so far by reason: E2E (WRONGCRC, REPEATED, WRONGSEQUENCE, WRONGDLC, WRONGTIME)
+        and the drive profile's."""
+        e2e = {status.name: n for status, n in self.receiver.counts.items() if not status.accepted and n}
+        return {**e2e, **self.drives.rejected}
 
     # ------------------------------------------------------------------ run/stop
 
@@ -569,6 +591,7 @@ class ControlLoop:
         bus, step, clock = self.bus, self.step, self.clock
         log_event(self.log, "started", state=self.state.name, channel=str(bus.channel_info), period_s=self.period_s)
         try:
+            self.start()
             self.poll()
             while not stop_event.is_set():
                 wait_s = min(MAX_WAIT_S, max(0.0, self.deadline_s - clock()))
@@ -582,6 +605,13 @@ class ControlLoop:
         finally:
             self.shutdown()
 
+    def start(self) -> None:
+        """Bring the drives up (the profile's bring-up; may block, e.g. SDO); ``run`` calls it first,
+        a driver of ``step`` calls it once before the first frame. Raises DriveBringUpError."""
+        self.drives.start(self.bus, self.clock(), self.frame_log)
+        if self.drives.profile != "native":  # the native drives need no bring-up
+            log_event(self.log, "drives_up", profile=self.drives.profile)
+
     def shutdown(self) -> None:
         """Command zero torque, enter SAFE_STOP (OPERATOR) and log the final status.
 
@@ -590,9 +620,10 @@ class ControlLoop:
         """
         now = self.clock()
         self._torque_nonzero = False
-        zero = self.sender.encode(TorqueCommand(0.0, 0.0))
         give_up_s = time.monotonic() + self._feedback_timeout_s
-        while not self._send(zero, "TorqueCommand", self.clock()) and time.monotonic() < give_up_s:
-            time.sleep(SHUTDOWN_RETRY_S)
+        for frame in self.drives.torque_frames(0.0, 0.0):
+            while not self._send(frame, "TorqueCommand", self.clock()) and time.monotonic() < give_up_s:
+                time.sleep(SHUTDOWN_RETRY_S)
+        self._send_all(self.drives.stop_frames(), "drive", self.clock())
         self.state_machine.fault(StopReason.OPERATOR, now, "shutdown")
         log_event(self.log, "stopped", **self.status(now))

@@ -26,7 +26,8 @@ from can_protocol import (
 )
 from fmu_plant.model import PlantState, RobotModel
 from robot_hil.clocks import Clock, LockstepClock, RealtimeClock
-from robot_hil.drive_emulator import INTERLEAVED_WINDOW_CYCLES, DriveConfig, DriveEmulator, DriveTrace
+from robot_hil.drive_emulator import DriveConfig, DriveEmulator, DriveTrace
+from robot_hil.emulated_drives import INTERLEAVED_WINDOW_CYCLES
 from robot_hil.fmu import FmuPlant
 from robot_sim.scenario import SMALL_ROBOT
 
