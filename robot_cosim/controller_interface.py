@@ -30,6 +30,7 @@ from controller_service.law import (
     controller_config,
     make_reference,
 )
+from controller_service.law.params import PROJECTION_OFF
 from controller_service.law.validation import ValidationError, check_choice, check_real
 
 QUANTITY_UNITS: dict[str, str] = {
@@ -157,6 +158,13 @@ _PARAMETER_ROWS: tuple[tuple[str, str | None, str, Any, dict[str, Any]], ...] = 
     ("projection.enabled", None, "Clip the estimates to the box below after each adaptation step", False, {"kind": "Boolean"}),
     ("projection.d_min_m", "Length", "Lower bound of d_hat", _PROJECTION_DEFAULTS.d_min_m, {}),
     ("projection.d_max_m", "Length", "Upper bound of d_hat", _PROJECTION_DEFAULTS.d_max_m, {}),
+    (
+        "projection.yaw_inertia_min_kgm2",
+        "MomentOfInertia",
+        "Lower bound of phi_hat_2 - phi_hat_3 (I - m d^2, > 0)",
+        _PROJECTION_DEFAULTS.yaw_inertia_min_kgm2,
+        {"min": 0.0},
+    ),
     *(
         (
             f"projection.phi_{side}[{i}]",
@@ -254,7 +262,10 @@ def _adaptive_dict(values: Mapping[str, Any]) -> dict[str, Any]:
             "d_max_m": values["projection.d_max_m"],
             "phi_min": _vector(values, "projection.phi_min"),
             "phi_max": _vector(values, "projection.phi_max"),
+            "yaw_inertia_min_kgm2": values["projection.yaw_inertia_min_kgm2"],
         }
+    else:
+        out["projection"] = PROJECTION_OFF
     return out
 
 
@@ -364,6 +375,7 @@ def parameters_from_config(config: ControllerConfig) -> dict[str, Any]:
     if law.projection is not None:
         p = law.projection
         values["projection.d_min_m"], values["projection.d_max_m"] = p.d_min_m, p.d_max_m
+        values["projection.yaw_inertia_min_kgm2"] = p.yaw_inertia_min_kgm2
         for i in range(3):
             values[f"projection.phi_min[{i}]"] = p.phi_min[i]
             values[f"projection.phi_max[{i}]"] = p.phi_max[i]
