@@ -866,7 +866,9 @@ def realtime_config(**safety: Any) -> ServiceConfig:
 def test_feedback_older_than_the_bound_never_produces_a_torque_and_recovery_needs_fresh_sets(rig, clock: FakeClock) -> None:
     """A stall of 2 s (SIGSTOP, a GC pause, swap): the frames queued meanwhile arrive at once with their
     kernel receive times; none of them may be answered with a torque or count toward recovery."""
-    loop, drive = rig(realtime_config())
+    loop, drive = rig(
+        make_config(control={"check_period": True, "resume_reference": "pause"}, safety={"max_feedback_age_s": 0.02})
+    )
     twin = Twin(loop.config)
     run_sets(loop, drive, clock, twin, range(5))
     received_s = clock.t_s
