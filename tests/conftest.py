@@ -23,14 +23,16 @@ def fmu_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _register_hypothesis_profiles() -> None:
-    """CI runs the property tests derandomized (reproducible); elsewhere they explore new examples."""
+    """CI runs the property tests derandomized (reproducible); elsewhere they explore new examples.
+    No per-example deadline anywhere: that is a timed assertion, and the machines are shared
+    (a first call that builds a table took 335 ms at load 18)."""
     import os
 
     from hypothesis import settings
 
-    settings.register_profile("ci", derandomize=True, print_blob=True)
-    if os.environ.get("CI"):
-        settings.load_profile("ci")
+    settings.register_profile("shared-machine", deadline=None)
+    settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None)
+    settings.load_profile("ci" if os.environ.get("CI") else "shared-machine")
 
 
 _register_hypothesis_profiles()
