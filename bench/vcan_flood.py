@@ -54,8 +54,10 @@ print(n / (time.monotonic() - t0), flush=True)
 """
 
 
-def _round_trips(channel: str, n: int, filters: bool) -> tuple[list[float], int]:
-    """(round trips [s], frames the loop handled that were not the protocol's) for one condition."""
+def _round_trips(channel: str, n: int, filters: bool) -> tuple[list[float], int, int]:
+    """(round trips [s], frames the loop handled that were not the protocol's, sets never answered)
+    for one condition. A set is unanswered when the service's socket overflowed and the kernel
+    dropped its encoder frame (a reader that falls behind loses frames silently, docs/vcan.md)."""
     protocol = CanProtocol()
     config = ServiceConfig.from_dict(
         {
@@ -76,26 +78,30 @@ def _round_trips(channel: str, n: int, filters: bool) -> tuple[list[float], int]
     thread.start()
     sender = protocol.sender()
     samples = []
+    unanswered = 0
     try:
         for k in range(n + WARMUP):
+            while drive.recv(0.0) is not None:  # a late answer to an earlier set
+                pass
             drive.send(sender.encode(PoseMeasurement(0.05, -0.04, 0.1)))
             t0 = time.perf_counter()
             drive.send(sender.encode(EncoderFeedback(3.0, 3.3)))
-            if drive.recv(5.0) is None:
-                raise TimeoutError(f"no answer to feedback set {k}")
-            if k >= WARMUP:
+            if drive.recv(1.0) is None:
+                unanswered += 1
+            elif k >= WARMUP:
                 samples.append(time.perf_counter() - t0)
     finally:
         stop.set()
         thread.join()
         service_bus.shutdown()
         drive.shutdown()
-    return samples, loop.rx["other"]
+    return samples, loop.rx["other"], unanswered
 
 
 def run(channel: str = "vcan0", n: int = 2000, rounds: int = 3) -> list[Row]:
     results: dict[str, list[float]] = {"idle": [], "flood, filtered": [], "flood, unfiltered": []}
     foreign = {k: 0 for k in results}
+    lost = {k: 0 for k in results}
     rates = []
     for _ in range(rounds):
         for name in results:
@@ -104,7 +110,7 @@ def run(channel: str = "vcan0", n: int = 2000, rounds: int = 3) -> list[Row]:
                 flooder = subprocess.Popen([sys.executable, "-c", FLOODER, channel], stdout=subprocess.PIPE, text=True)
                 time.sleep(0.5)
             try:
-                samples, other = _round_trips(channel, n, filters=name != "flood, unfiltered")
+                samples, other, unanswered = _round_trips(channel, n, filters=name != "flood, unfiltered")
             finally:
                 if flooder is not None:
                     flooder.send_signal(2)
@@ -112,6 +118,7 @@ def run(channel: str = "vcan0", n: int = 2000, rounds: int = 3) -> list[Row]:
                     rates.append(float(out.strip() or "nan"))
             results[name] += samples
             foreign[name] += other
+            lost[name] += unanswered
     idle99 = percentile(results["idle"], 99)
     rows = []
     for name, samples in results.items():
@@ -123,7 +130,7 @@ def run(channel: str = "vcan0", n: int = 2000, rounds: int = 3) -> list[Row]:
                 f"service on vcan, {name}: round trip p99",
                 percentile(samples, 99) * 1e6,
                 "us",
-                note=f"foreign frames in the loop: {foreign[name]}",
+                note=f"foreign frames in the loop: {foreign[name]}, sets unanswered: {lost[name]}",
             )
         )
     ratio = percentile(results["flood, filtered"], 99) / idle99
