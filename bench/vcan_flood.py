@@ -39,6 +39,7 @@ import socket, struct, sys, time
 s = socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
 s.bind((sys.argv[1],))
 frames = [struct.pack("=IB3x8s", i, 8, bytes(8)) for i in range(0x200, 0x7FF)]
+print("ready", flush=True)
 n, t0 = 0, time.monotonic()
 try:
     while True:
@@ -108,7 +109,8 @@ def run(channel: str = "vcan0", n: int = 2000, rounds: int = 3) -> list[Row]:
             flooder = None
             if name != "idle":
                 flooder = subprocess.Popen([sys.executable, "-c", FLOODER, channel], stdout=subprocess.PIPE, text=True)
-                time.sleep(0.5)
+                assert flooder.stdout is not None and flooder.stdout.readline().strip() == "ready"
+                time.sleep(0.2)
             try:
                 samples, other, unanswered = _round_trips(channel, n, filters=name != "flood, unfiltered")
             finally:
