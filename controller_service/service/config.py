@@ -379,6 +379,7 @@ class Cia402Config(_Section):
     drive_heartbeat_period_s: float = 0.1
     heartbeat_timeout_s: float = 0.35
     sdo_timeout_s: float = 0.5
+    boot_timeout_s: float = 10.0
     enable_timeout_s: float = 1.0
     rearm_after_s: float = 0.5
     max_speed_radps: float = 200.0
@@ -410,6 +411,7 @@ class Cia402Config(_Section):
         _in_range("drive_heartbeat_period_s", self.drive_heartbeat_period_s, 0.001, 65.535)
         _in_range("heartbeat_timeout_s", self.heartbeat_timeout_s, 0.0, 60.0, lo_open=True)
         _in_range("sdo_timeout_s", self.sdo_timeout_s, 0.0, 60.0, lo_open=True)
+        _in_range("boot_timeout_s", self.boot_timeout_s, 0.0, 600.0)
         _in_range("enable_timeout_s", self.enable_timeout_s, 0.0, 60.0, lo_open=True)
         _in_range("rearm_after_s", self.rearm_after_s, 0.0, 3600.0)
         _in_range("max_speed_radps", self.max_speed_radps, 0.0, 1e5, lo_open=True)

@@ -62,14 +62,16 @@ class Bench:
         self.clock: FakeClock = loop.clock  # type: ignore[assignment]
         self.log: list[can.Message] = []
 
-    def bring_up(self) -> None:
-        """loop.start() (blocking SDO) while a thread plays the drives."""
+    def bring_up(self, boot_delay_s: float = 0.0) -> None:
+        """loop.start() (blocking SDO) while a thread plays the drives, which ignore everything
+        for the first ``boot_delay_s`` (they boot after the service)."""
         done = threading.Event()
+        booted_s = time.monotonic() + boot_delay_s
 
         def answer() -> None:
             while not done.is_set():
                 msg = self.drive_bus.recv(0.01)
-                if msg is not None:
+                if msg is not None and time.monotonic() >= booted_s:
                     self.log.append(msg)
                     self.emulator.handle(msg, 0.0)
 
@@ -111,7 +113,7 @@ class Bench:
 def bench() -> Iterator[Any]:
     made: list[can.BusABC] = []
 
-    def make(**cia402: Any) -> Bench:
+    def make(boot_delay_s: float = 0.0, **cia402: Any) -> Bench:
         channel = f"cia402-{uuid.uuid4().hex}"
         service_bus = can.Bus(interface="virtual", channel=channel)
         drive_bus = can.Bus(interface="virtual", channel=channel)
@@ -121,7 +123,7 @@ def bench() -> Iterator[Any]:
         clock = FakeClock()
         loop = ControlLoop.from_config(service_config(**cia402), service_bus, clock=clock, wall_clock=clock)
         b = Bench(loop, emulator, service_bus, drive_bus)
-        b.bring_up()
+        b.bring_up(boot_delay_s)
         return b
 
     yield make
@@ -152,6 +154,15 @@ def test_bring_up_maps_the_pdos_and_starts_the_nodes(bench) -> None:
     sdo_requests = [m for m in b.log if 0x601 <= m.arbitration_id <= 0x602]
     assert len(sdo_requests) > 20  # by SDO, not from the EDS
     assert b.loop.drives.rated_torques_Nm == (1.0, 1.0)  # 0x6076 read: 1000 mN·m
+
+
+def test_drives_that_boot_after_the_service_are_brought_up(bench) -> None:
+    """Drives silent for longer than an SDO timeout (powered later than the onboard computer, a slow
+    emulator process): the bring-up is retried until they answer, within ``boot_timeout_s``."""
+    b = bench(boot_delay_s=0.6, sdo_timeout_s=0.2, boot_timeout_s=5.0)
+    for d in b.emulator.drives:
+        assert d.node.nmt.state == "OPERATIONAL" and d.mapped
+    operation_enabled(b)
 
 
 def test_the_state_machine_reaches_operation_enabled_then_torque_flows(bench) -> None:

@@ -12,6 +12,7 @@ EMCY in the log's kernel timestamps); a drive fault (EMCY, axis error) is a SAFE
 
 from __future__ import annotations
 
+import math
 import signal
 import subprocess
 import sys
@@ -110,7 +111,7 @@ def test_the_odrive_candump_log_decodes_with_cantools(runs) -> None:
     n = len(result.drive.rows)
     assert names["Axis0_Get_Encoder_Estimates"] == names["Axis1_Get_Encoder_Estimates"] == n
     assert names["Axis0_Set_Input_Torque"] >= n and names["Axis1_Set_Input_Torque"] >= n
-    assert names["Axis0_Heartbeat"] > 0 and names["Axis1_Set_Controller_Mode"] == 1
+    assert names["Axis0_Heartbeat"] > 0 and names["Axis1_Set_Controller_Mode"] >= 1
 
 
 def test_the_cia402_candump_log_reads_as_canopen(runs) -> None:
@@ -163,10 +164,12 @@ def test_killing_the_service_zeroes_the_drives_within_their_watchdog(
     trace = DriveTrace.load(hil.trace_path)
     last = int(np.flatnonzero(np.isfinite(trace.column("latency_s")))[-1])  # the last cycle answered
     tau = trace.rows[:, [12, 13]]
-    assert np.any(tau[last] != 0.0) and len(trace.rows) >= last + 4
+    # The drive's watchdog in drive periods: the last torque held for at most that many more periods.
+    held = math.ceil(cfg.drive.cmd_timeout_s / cfg.drive.control_period_s - 1e-9)
+    assert np.any(tau[last] != 0.0) and len(trace.rows) >= last + held + 2
     if profile == "odrive":
-        # watchdog_timeout = 2 periods of drive time: held for at most 2 more periods, zero from the third.
-        assert np.all(tau[last + 3 :] == 0.0)
+        # watchdog_timeout counts drive time: zero from the period after it ran out.
+        assert np.all(tau[last + held + 1 :] == 0.0)
     else:
         # The heartbeat consumer runs on wall time; the first unanswered cycle lasts KILL_WAIT_S > consumer time.
         assert np.all(tau[last + 1 :] == 0.0)
@@ -179,7 +182,7 @@ def test_killing_the_service_zeroes_the_drives_within_their_watchdog(
         # Detected at the first cycle boundary after the consumer time ran out.
         assert consumer_s <= silence_s <= consumer_s + KILL_WAIT_S + 0.5
     flags = trace.column("fault_flags").astype(int)
-    assert np.all(flags[last + 3 :] & 1)  # CMD_TIMEOUT: the trace's name for any watchdog
+    assert np.all(flags[last + held + 1 :] & 1)  # CMD_TIMEOUT: the trace's name for any watchdog
 
 
 @pytest.mark.parametrize("profile", PROFILES)

@@ -51,6 +51,8 @@ from controller_service.service.drives.base import (
 )
 
 SYNC_ID = 0x080
+BOOT_RETRY_S = 0.1
+"""Pause between bring-up attempts while a drive does not answer yet [s] (``boot_timeout_s``)."""
 NMT_OPERATIONAL = 0x05
 CST_SUPPORTED = 0x0200
 """0x6502 bit 9: cyclic synchronous torque mode supported."""
@@ -186,7 +188,7 @@ class Cia402Pair(DrivePair):
         self.network.notifier = can.Notifier(bus, listeners, 0.05)
         try:
             for d in self._drives:
-                self._bring_up(d, cfg)
+                self._bring_up_when_booted(d, cfg)
         except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as error:
             raise DriveBringUpError(f"cia402 bring-up: {error}") from None
         finally:
@@ -249,6 +251,20 @@ class Cia402Pair(DrivePair):
                 per_mille = int.from_bytes(bytes(msg.data)[2:4], "little", signed=True)
                 return [per_mille / 1000.0 * d.rated_Nm * d.direction * d.gear_ratio]
         return None
+
+    def _bring_up_when_booted(self, d: _Drive, cfg: Cia402Config) -> None:
+        """``_bring_up``, retried while the drive does not answer at all (it may boot after the
+        service: a drive powered with the motors, a slower emulator) for up to ``boot_timeout_s``;
+        a drive that answers with an SDO abort is refused at once. Every step is idempotent."""
+        give_up_s = time.monotonic() + cfg.boot_timeout_s
+        while True:
+            try:
+                self._bring_up(d, cfg)
+                return
+            except canopen.SdoCommunicationError:
+                if time.monotonic() >= give_up_s:
+                    raise
+                time.sleep(BOOT_RETRY_S)
 
     def _bring_up(self, d: _Drive, cfg: Cia402Config) -> None:
         node = d.node

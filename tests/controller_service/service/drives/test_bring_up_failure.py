@@ -24,6 +24,7 @@ profile = "cia402"
 
 [drive.cia402]
 sdo_timeout_s = 0.2
+boot_timeout_s = 0.5
 """
     )
     done = subprocess.run(
