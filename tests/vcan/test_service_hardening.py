@@ -61,6 +61,8 @@ reference = "slow-circle"
 feedback_timeout_s = 2.0
 max_feedback_age_s = {MAX_AGE_S}
 recovery_sets = 5
+[supervisor]
+enabled = false   # the scripted drive does not move as commanded: the growing-error latch is not the subject
 [logging]
 format = "json"
 status_interval_s = 0
