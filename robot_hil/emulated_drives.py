@@ -39,6 +39,8 @@ _OUT_OF_SEQUENCE = frozenset({E2EStatus.REPEATED, E2EStatus.WRONGSEQUENCE})
 LOCKSTEP_HEARTBEAT_TIMEOUT_S = 60.0
 """The service's drive-heartbeat timeout in lockstep [s] (the largest allowed): see ``service_drive_table``."""
 SDO_TIMEOUT_S = 2.0
+BOOT_TIMEOUT_S = 120.0
+"""The rig's drive process may start long after the service (an FMU and a CANopen stack in a slow VM)."""
 """The rig's SDO timeout [s]: the emulated drives answer from a Python process that a loaded machine or a VM may stall."""
 MASTER_HEARTBEAT_S = 0.01
 """The CiA 402 master heartbeat period the rig configures [s] (a common 10 ms)."""
@@ -382,6 +384,7 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str) -> dict[s
             "sync": "external" if clock == "lockstep" else "service",
             "master_heartbeat_period_s": hb,
             "sdo_timeout_s": SDO_TIMEOUT_S,
+            "boot_timeout_s": BOOT_TIMEOUT_S,
             "consumer_time_s": max(config.cmd_timeout_s, CONSUMER_TIME_MIN_S),
             "heartbeat_timeout_s": LOCKSTEP_HEARTBEAT_TIMEOUT_S if clock == "lockstep" else 0.35,
         }
