@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from robot_cosim.master import CosimRun
-from robot_sim.metrics import posture_error_norm, tracking_metrics, velocity_error_norm
-from robot_sim.plots import plot_trajectory
+from robot_sim.metrics import tracking_metrics
+from robot_sim.plots import plot_error_norms, plot_trajectory
 
 METRICS_FILE = "metrics.json"
 PLOT_FILE = "cosim.png"
@@ -49,13 +49,7 @@ def plot(run: CosimRun, path: Path, title: str) -> Path:
     fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
     plot_trajectory(ax[0, 0], tr)
     ax[0, 0].set_title("Trajectory (as the paper's Fig. 2)")
-    a = ax[0, 1]
-    tiny = 1e-9  # keeps exact zeros on the log axis
-    a.semilogy(tr.t_s, velocity_error_norm(tr) + tiny, lw=1, alpha=0.6, color="C1", label=r"velocity $\|\eta\|$ (17)")
-    a.semilogy(tr.t_s, posture_error_norm(tr) + tiny, lw=1.5, color="C0", label=r"posture $\|(e_1, e_2, e_3)\|$ (8)")
-    a.axhline(0.01, color="k", ls=":", lw=1, label="0.01")
-    a.set(xlabel="t [s]", ylabel="error norm", title="Tracking errors")
-    a.legend(loc="upper right")
+    plot_error_norms(ax[0, 1], tr)
     a = ax[1, 0]
     a.plot(tr.t_s, tr.tau_right_Nm, lw=1, label=r"$\tau_R$")
     a.plot(tr.t_s, tr.tau_left_Nm, lw=1, label=r"$\tau_L$")

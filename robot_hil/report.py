@@ -15,11 +15,9 @@ from robot_hil.drive_emulator import TRACE_COLUMNS, DriveTrace
 from robot_hil.frame_log import FRAME_LOG
 from robot_hil.result import RigResult
 from robot_sim.metrics import (
-    posture_error_norm,
     tracking_metrics,
-    velocity_error_norm,
 )
-from robot_sim.plots import plot_trajectory
+from robot_sim.plots import plot_error_norms, plot_trajectory
 from robot_sim.simulation import Trace, TraceTable
 from robot_sim.table import chunks, decimated, search_sorted
 
@@ -140,14 +138,8 @@ def plot(result: RigResult, path: Path) -> Path:
     fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
     plot_trajectory(ax[0, 0], _excerpt(result.controller), robot="robot (M) as measured")
     ax[0, 0].set_title("Trajectory (as the paper's Fig. 2)")
-    a = ax[0, 1]
-    tiny = 1e-9  # keeps exact zeros on the log axis
     # The velocity error carries the protocol's quantization as a band; the posture error is drawn over it.
-    a.semilogy(ctrl.t_s, velocity_error_norm(ctrl) + tiny, lw=1, alpha=0.6, color="C1", label=r"velocity $\|\eta\|$ (17)")
-    a.semilogy(ctrl.t_s, posture_error_norm(ctrl) + tiny, lw=1.5, color="C0", label=r"posture $\|(e_1, e_2, e_3)\|$ (8)")
-    a.axhline(0.01, color="k", ls=":", lw=1, label="0.01")
-    a.set(xlabel="t [s] (controller's reference time)", ylabel="error norm", title="Tracking errors")
-    a.legend(loc="upper right")
+    plot_error_norms(ax[0, 1], ctrl, xlabel="t [s] (controller's reference time)")
     a = ax[1, 0]
     a.plot(t, tau_r, lw=1, label=r"$\tau_R$")
     a.plot(t, tau_l, lw=1, label=r"$\tau_L$")

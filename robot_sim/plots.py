@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from robot_sim.metrics import posture_error_norm, velocity_error_norm
 from robot_sim.simulation import Trace
 
 
@@ -27,3 +28,14 @@ def plot_trajectory(ax: Any, trace: Trace, robot: str = "robot (M)") -> None:
     ax.set_ylabel("y [m]")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
+
+
+def plot_error_norms(ax: Any, trace: Trace, xlabel: str = "t [s]") -> None:
+    """The tracking-error panel on ``ax``: velocity ||eta|| (17) and posture ||(e1, e2, e3)|| (8) on a
+    log axis against the 0.01 threshold (the posture error drawn over the velocity error's band)."""
+    tiny = 1e-9  # keeps exact zeros on the log axis
+    ax.semilogy(trace.t_s, velocity_error_norm(trace) + tiny, lw=1, alpha=0.6, color="C1", label=r"velocity $\|\eta\|$ (17)")
+    ax.semilogy(trace.t_s, posture_error_norm(trace) + tiny, lw=1.5, color="C0", label=r"posture $\|(e_1, e_2, e_3)\|$ (8)")
+    ax.axhline(0.01, color="k", ls=":", lw=1, label="0.01")
+    ax.set(xlabel=xlabel, ylabel="error norm", title="Tracking errors")
+    ax.legend(loc="upper right")
