@@ -37,11 +37,11 @@ INTERLEAVED_WINDOW_CYCLES = 10
 """... when they come within this many control periods (one source with loss or one duplicate does not reach it)."""
 _OUT_OF_SEQUENCE = frozenset({E2EStatus.REPEATED, E2EStatus.WRONGSEQUENCE})
 LOCKSTEP_HEARTBEAT_TIMEOUT_S = 60.0
-"""The service's drive-heartbeat timeout in lockstep [s] (the largest allowed): see ``service_drive_table``."""
+"""The service's drive-heartbeat and enable timeouts in lockstep [s] (the largest allowed): see ``service_drive_table``."""
 SDO_TIMEOUT_S = 2.0
+"""The rig's SDO timeout [s]: the emulated drives answer from a Python process that a loaded machine or a VM may stall."""
 BOOT_TIMEOUT_S = 120.0
 """The rig's drive process may start long after the service (an FMU and a CANopen stack in a slow VM)."""
-"""The rig's SDO timeout [s]: the emulated drives answer from a Python process that a loaded machine or a VM may stall."""
 MASTER_HEARTBEAT_S = 0.01
 """The CiA 402 master heartbeat period the rig configures [s] (a common 10 ms)."""
 CONSUMER_TIME_MIN_S = 0.25
@@ -374,7 +374,8 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str) -> dict[s
     heartbeat consumer time is the emulator's watchdog (``cmd_timeout_s``, at least
     CONSUMER_TIME_MIN_S), written by the service. The drives' heartbeats follow drive time, which in
     lockstep is not the service's wall clock (a slow VM spaces them by seconds): their age is then
-    not checked (LOCKSTEP_HEARTBEAT_TIMEOUT_S); a heartbeat's content (errors, states) still is.
+    not checked (LOCKSTEP_HEARTBEAT_TIMEOUT_S), nor how long the drives take to enable
+    (``enable_timeout_s``, ``closed_loop_timeout_s``); a heartbeat's content (errors, states) still is.
     ODrive: the same for its heartbeats, and the pairing of the two wheels' estimates.
     """
     table: dict[str, Any] = {"profile": profile}
@@ -387,6 +388,7 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str) -> dict[s
             "boot_timeout_s": BOOT_TIMEOUT_S,
             "consumer_time_s": max(config.cmd_timeout_s, CONSUMER_TIME_MIN_S),
             "heartbeat_timeout_s": LOCKSTEP_HEARTBEAT_TIMEOUT_S if clock == "lockstep" else 0.35,
+            "enable_timeout_s": LOCKSTEP_HEARTBEAT_TIMEOUT_S if clock == "lockstep" else 1.0,
         }
     elif profile == "odrive":
         # The two estimates of a cycle go out back to back; the service pairs them by frame
@@ -397,5 +399,6 @@ def service_drive_table(profile: str, config: DriveConfig, clock: str) -> dict[s
         table["odrive"] = {
             "max_pair_skew_s": 1.0 if lockstep else 0.5 * T,
             "heartbeat_timeout_s": LOCKSTEP_HEARTBEAT_TIMEOUT_S if lockstep else 0.3,
+            "closed_loop_timeout_s": LOCKSTEP_HEARTBEAT_TIMEOUT_S if lockstep else 1.0,
         }
     return table

@@ -234,8 +234,14 @@ class ControlLoop:
         """
         if msg is not None:
             self.handle(msg)
-        if self.clock() >= self.deadline_s:
+        if self.clock() >= self.next_deadline_s:
             self.poll()
+
+    @property
+    def next_deadline_s(self) -> float:
+        """When the timers are due next: the loop's own, or sooner when a frame just handled moved
+        the drives' (a bring-up request to repeat goes out after that frame, not at the next timer)."""
+        return min(self.deadline_s, self.drives.deadline_s)
 
     # ----------------------------------------------------------------- frames in
 
@@ -594,7 +600,7 @@ class ControlLoop:
             self.start()
             self.poll()
             while not stop_event.is_set():
-                wait_s = min(MAX_WAIT_S, max(0.0, self.deadline_s - clock()))
+                wait_s = min(MAX_WAIT_S, max(0.0, self.next_deadline_s - clock()))
                 try:
                     msg = bus.recv(wait_s)
                 except can.CanError as error:

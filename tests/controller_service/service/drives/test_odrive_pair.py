@@ -258,6 +258,22 @@ def test_an_axis_that_booted_after_the_bring_up_is_asked_again(axes) -> None:
     assert "not in closed loop 0.5 s after the request" in b.loop.state_machine.transitions[-1].detail
 
 
+def test_the_repeated_bring_up_goes_out_right_after_the_heartbeat_that_asks_for_it(axes) -> None:
+    """Through ``ControlLoop.step``, as ``run`` and the replay drive the loop: not at the loop's next
+    timer (up to a heartbeat period later), so that live run and replay send it in the same place."""
+    a = axes(closed_loop_timeout_s=0.5)
+    a.loop.poll()
+    a.sent()
+    a.clock.t_s += 0.01
+    assert a.loop.deadline_s > a.clock.t_s  # none of the loop's own timers is due
+    beat = od.heartbeat(RIGHT, od.Heartbeat(0, od.AxisState.IDLE, 0, False))
+    beat.timestamp = a.clock.t_s
+    a.loop.step(beat)
+    assert [(n, c) for n, c, _ in a.sent()] == [
+        (RIGHT, c) for c in (od.Cmd.SET_CONTROLLER_MODE, od.Cmd.SET_INPUT_TORQUE, od.Cmd.SET_AXIS_STATE)
+    ]
+
+
 def test_odrive_commands_from_another_sender_are_a_second_controller(axes) -> None:
     a = axes()
     running(a)
