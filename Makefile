@@ -65,12 +65,13 @@ bench-vcan: fmu
 
 # The real-time soak (not part of `make test`: it needs wall time): SOAK_S of the closed loop on
 # the wall clock, a report line every minute, exit 1 unless it converged and stayed converged
-# (docs/adaptation.md). soak-vcan: over vcan0 in the VM (or natively), shorter, the small robot's
+# (docs/adaptation.md). The pose at 1 kHz, as in `make demo`: the paper circle turns at 10 rad/s, and
+# odometry between 100 Hz pose frames with d_hat != d leaves a 0.012 floor, above the 0.01 verdict. soak-vcan: over vcan0 in the VM (or natively), shorter, the small robot's
 # slow circle at 100 Hz (the software-emulated VM cannot hold 1 kHz in real time).
 SOAK_S ?= 3600
 SOAK_VCAN_S ?= 600
 soak: fmu
-	$(VENV)/bin/robot-hil soak --bus virtual --duration-s $(SOAK_S) --fmu $(FMU) --out $(OUT)/soak
+	$(VENV)/bin/robot-hil soak --bus virtual --duration-s $(SOAK_S) --pose-every-n-cycles 1 --fmu $(FMU) --out $(OUT)/soak
 
 soak-vcan: fmu
 	tools/vcan-exec.sh $(CURDIR)/$(VENV)/bin/python -m robot_hil.cli soak -i socketcan -c vcan0 \

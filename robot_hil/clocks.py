@@ -11,7 +11,12 @@ plant from t_k to t_k + T. A clock decides where the drive listens for torque co
 * ``RealtimeClock``: step at once with the latest valid command, then listen until the next
   wall-clock tick t0 + (k + 1) T. The command computed from the feedback of t_k arrives during
   that window and is applied over [t_{k+1}, t_{k+2}]: one sample of delay, as on a real drive
-  that latches its set-point at the next tick.
+  that latches its set-point at the next tick. After a stall of the drive's own process (the
+  machine is loaded; a real drive does not stall), the cycles whose tick passed more than a period
+  ago are caught up without publishing (``behind``): the plant is stepped with the held command,
+  as the physical robot would have moved, and their frames are encoded but not sent (to the
+  controller: frames lost on the bus, counted by their E2E counters), so no burst of stale
+  feedback floods the controller; publishing resumes at the current tick.
 
 Drive time (``now_s``), which the command watchdog uses, is simulated time k T in lockstep and
 the wall clock since ``start`` in real time.
@@ -43,6 +48,10 @@ class Clock(Protocol):
     def before_step(self, listen: Listen, k: int, period_s: float, answer_expected: bool) -> None: ...
 
     def after_step(self, listen: Listen, k: int, period_s: float) -> None: ...
+
+    def behind(self, k: int, period_s: float) -> bool:
+        """True when cycle k's tick passed more than a period ago: step it, publish nothing."""
+        ...
 
 
 def _check_positive(owner: str, name: str, value: float) -> None:
@@ -82,6 +91,10 @@ class LockstepClock:
     def after_step(self, listen: Listen, k: int, period_s: float) -> None:
         """Nothing to do: the next cycle publishes at once."""
 
+    def behind(self, k: int, period_s: float) -> bool:
+        """Never: lockstep time waits for the drive."""
+        return False
+
 
 @dataclass
 class RealtimeClock:
@@ -91,10 +104,13 @@ class RealtimeClock:
     t0_s: float = field(default=0.0, init=False)
     overruns: int = field(default=0, init=False)
     """Cycles whose work ended after their tick: the machine could not hold the rate."""
+    caught_up: int = field(default=0, init=False)
+    """Cycles stepped without publishing because their tick had passed by more than a period."""
 
     def start(self) -> None:
         self.t0_s = time.monotonic()
         self.overruns = 0
+        self.caught_up = 0
 
     def now_s(self, k: int, period_s: float) -> float:
         return time.monotonic() - self.t0_s
@@ -107,6 +123,11 @@ class RealtimeClock:
         if time.monotonic() > deadline:
             self.overruns += 1
         listen(deadline, False)
+
+    def behind(self, k: int, period_s: float) -> bool:
+        late = time.monotonic() - self.t0_s > (k + 1) * period_s
+        self.caught_up += late
+        return late
 
 
 def make_clock(name: str, lockstep_wait_s: float = 1.0) -> Clock:

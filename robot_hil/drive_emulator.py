@@ -134,6 +134,9 @@ class DriveTrace:
     rejected: Counter[str]
     wall_s: float
     overruns: int
+    """Real time: cycles whose work ended after their tick."""
+    caught_up: int = 0
+    """Real time: cycles stepped without publishing after a stall of the drive process (clocks.py)."""
 
     def __len__(self) -> int:
         """Cycles run."""
@@ -156,7 +159,8 @@ class DriveTrace:
                 writer.append_rows(rows)
             writer.close()
         counters = {k: dict(getattr(self, k)) for k in ("frames_sent", "frames_lost", "frames_received", "rejected")}
-        Path(path).with_suffix(".json").write_text(json.dumps({**counters, "wall_s": self.wall_s, "overruns": self.overruns}))
+        meta = {"wall_s": self.wall_s, "overruns": self.overruns, "caught_up": self.caught_up}
+        Path(path).with_suffix(".json").write_text(json.dumps({**counters, **meta}))
 
     @classmethod
     def load(cls, path: Path) -> DriveTrace:
@@ -169,6 +173,7 @@ class DriveTrace:
             rejected=Counter(meta["rejected"]),
             wall_s=float(meta["wall_s"]),
             overruns=int(meta["overruns"]),
+            caught_up=int(meta["caught_up"]),
         )
 
 
@@ -344,13 +349,19 @@ class DriveEmulator:
                 out = self._plant.outputs()
                 wheel_r, wheel_l = self._measure(out)
                 released = self._release_delayed(k)
+                # A cycle caught up after a stall is encoded (E2E counters move on) but not sent: to the
+                # controller, frames lost on the bus, so that it counts the periods that passed.
+                publish = not clock.behind(k, T)
                 if k % cfg.pose_every_n_cycles == 0:
-                    self._transmit("PoseMeasurement", self._sender.encode(PoseMeasurement(out.x_m, out.y_m, out.theta_rad)), k)
+                    pose = self._sender.encode(PoseMeasurement(out.x_m, out.y_m, out.theta_rad))
+                    if publish:
+                        self._transmit("PoseMeasurement", pose, k)
                 self._t_answer = None
                 t_sent = time.perf_counter()
                 sent = False
                 for kind, frame in pair.feedback(wheel_r, wheel_l, out.phi_right_rad, out.phi_left_rad):
-                    sent = self._transmit(kind, frame, k) or sent
+                    if publish:
+                        sent = self._transmit(kind, frame, k) or sent
                 clock.before_step(listen, k, T, sent or bool(released & pair.feedback_names))
                 now_s = clock.now_s(k, T)
                 if now_s >= cfg.fault_at_s and not injected:
@@ -367,7 +378,8 @@ class DriveEmulator:
                     for kind, frame in pair.on_plant_fault():
                         self._transmit(kind, frame, k)
                 tau_r, tau_l, state, flags = applied.tau_right_Nm, applied.tau_left_Nm, applied.state, applied.flags
-                for kind, frame in pair.status(applied, (state, flags) != status, k % status_every == 0, now_s):
+                periodic = publish and k % status_every == 0
+                for kind, frame in pair.status(applied, (state, flags) != status, periodic, now_s):
                     self._transmit(kind, frame, k)
                 status = (state, flags)
                 clock.after_step(listen, k, T)
@@ -391,4 +403,5 @@ class DriveEmulator:
             rejected=Counter(self.pair.rejected),
             wall_s=wall,
             overruns=getattr(clock, "overruns", 0),
+            caught_up=getattr(clock, "caught_up", 0),
         )

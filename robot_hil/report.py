@@ -99,6 +99,7 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
             "watchdog_cycles": counts["watchdog_cycles"],
             "torque_limited_cycles": counts["torque_limited_cycles"],
             "realtime_overruns": drive.overruns,
+            "realtime_caught_up": drive.caught_up,  # cycles stepped unpublished after a drive-process stall
             "fault_injection": {
                 "loss_probability": cfg.drive.loss_probability,
                 "delay_periods": cfg.drive.delay_periods,

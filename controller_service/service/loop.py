@@ -13,6 +13,9 @@ accepted encoder frame whose E2E alive counter jumped by 1 + n (n frames lost, `
 comes (1 + n) T after the previous accepted one: odometry propagates over (1 + n) T, the period
 check expects that spacing, and, when the previous accepted encoder frame was a law update, the
 reference clock advances by 1 + n periods and the law's adaptation step is dt = (1 + n) T.
+When more frames were lost than the counter counts (a WRONGSEQUENCE resync: a drive that stalled
+beyond ``max_delta_counter`` periods), n comes from the receive times in real time
+(``check_period``), so that the reference does not fall behind the robot.
 
 Reference clock: the reference is sampled at t = k T, where k counts control periods since the
 first RUNNING update, lost frames included; it runs only across consecutive law updates. The
@@ -179,6 +182,8 @@ class ControlLoop:
         """Encoder frames lost (counter jumps of accepted frames), credited to the clock or not."""
         self._clock_running = False
         """The previous accepted encoder frame was a law update: frames lost since then are reference time."""
+        self._sequence_lost = False
+        """An encoder frame was refused for its sequence (WRONGSEQUENCE) since the last accepted one."""
         self.last_output: ControlOutput | None = None
         self.rx: Counter[str] = Counter()
         self.tx: Counter[str] = Counter()
@@ -269,6 +274,8 @@ class ControlLoop:
             return
         if event.rejected is not None:
             self.rx["rejected"] += 1
+            if event.label == "EncoderFeedback" and event.rejected == "WRONGSEQUENCE":
+                self._sequence_lost = True
             self._on_rejected(now, event.label, event.rejected)
             return
         self.rx[event.label] += 1
@@ -291,6 +298,12 @@ class ControlLoop:
         """One accepted feedback set, ``lost`` sets after the previous accepted one; ``ready``
         False: the drives do not apply torque yet (the set counts as incomplete)."""
         T = self.period_s
+        if self._sequence_lost:
+            # More frames were lost than the E2E counter can count (a WRONGSEQUENCE resync): in real
+            # time the receive times say how many periods passed; the reference must not lose them.
+            self._sequence_lost = False
+            if self._check_period and self._last_stamp is not None:
+                lost = max(lost, round((stamp - self._last_stamp) / T) - 1)
         elapsed_s = (1 + lost) * T
         self.lost_frames += lost
         if (

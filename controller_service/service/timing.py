@@ -7,18 +7,25 @@ an overloaded loop) are seen for what they are:
 
 * **age**: ``wall_now - msg.timestamp`` above ``max_age_s`` is stale feedback; it never produces
   a torque (STALE_FEEDBACK, also the fault of a loop that cannot keep its period).
-* **plausibility** (``check_period``): an encoder frame that claims ``1 + lost`` periods since the
-  previous accepted one (its E2E counter jump) but arrives more than ``tolerance`` periods
-  earlier is not the drive's next frame: a replay of a captured frame (or a second drive). It is
-  rejected without moving the E2E state, so the genuine frame that follows is still in sequence.
-* **rate** (``check_period``): over the last ``window`` accepted encoder frames, the periods they
-  claim (lost frames included) against the receive time they span; a ratio outside
-  [1 - tolerance, 1 + tolerance] is a feedback rate fault (FEEDBACK_RATE), not a faster clock.
+* **plausibility** (``check_period``): the accepted encoder frames follow the drive's schedule,
+  one frame per period, lost frames (E2E counter jumps) included; a frame is never earlier than
+  its place in that schedule by more than ``tolerance`` periods. The schedule's phase is the
+  earliest arrival, less its place, over the last ``window`` frames: bus arbitration and scheduling
+  only ever delay a frame, so a late frame does not make the next one look early (as a check
+  against the previous frame alone would), and a frame that does come early is not the drive's
+  next one: a replay of a captured frame (or a second drive). It is rejected without moving the
+  E2E state, so the genuine frame that follows is still in sequence.
+* **rate** (``check_period``): the median, over the last ``window`` accepted frames, of each
+  frame's interval per period it claims; outside [1 - tolerance, 1 + tolerance] it is a feedback
+  rate fault (FEEDBACK_RATE), not a faster or slower clock. The median is the rate of the stream:
+  a single gap (a stalled drive, frames lost beyond the counter's reach) does not move it, a
+  drive that runs at another rate does; a gap is the feedback timeout's matter.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from statistics import median
 
 
 class FeedbackTiming:
@@ -30,9 +37,12 @@ class FeedbackTiming:
         self.max_age_s = max_age_s
         self.check_period = check_period
         self._size = window
-        self._window: deque[tuple[float, int]] = deque(maxlen=window)
-        """(receive time, periods claimed since the previous accepted frame) of the latest accepted frames."""
-        self._claimed = 0
+        self._offsets: deque[float] = deque(maxlen=window)
+        """Receive time less place in the schedule (``_periods`` T) of the latest accepted frames."""
+        self._ratios: deque[float] = deque(maxlen=window)
+        """Interval to the previous accepted frame per period claimed, of the latest accepted frames."""
+        self._periods = 0
+        """Periods claimed since the measurement (re)started."""
         self.last_stamp_s: float | None = None
 
     def stale(self, stamp_s: float, wall_now_s: float) -> bool:
@@ -40,30 +50,33 @@ class FeedbackTiming:
         return wall_now_s - stamp_s > self.max_age_s
 
     def plausible(self, stamp_s: float, lost: int) -> bool:
-        """False when an encoder frame claiming ``1 + lost`` periods came too early to be the next one."""
-        if not self.check_period or self.last_stamp_s is None:
+        """False when an encoder frame claiming ``1 + lost`` periods came too early for its place in the schedule."""
+        if not self.check_period or not self._offsets:
             return True
-        return stamp_s - self.last_stamp_s >= (1 + lost - self.tolerance) * self.period_s
+        offset_s = stamp_s - (self._periods + 1 + lost) * self.period_s
+        return offset_s >= min(self._offsets) - self.tolerance * self.period_s
 
     def accept(self, stamp_s: float, lost: int) -> str | None:
         """Record an accepted encoder frame; the rate fault's detail when the rate is out of tolerance."""
+        claimed = 1 + lost
+        if self.last_stamp_s is not None:
+            self._ratios.append((stamp_s - self.last_stamp_s) / (claimed * self.period_s))
         self.last_stamp_s = stamp_s
-        window = self._window
-        if len(window) == self._size:
-            self._claimed -= window[0][1]
-        window.append((stamp_s, 1 + lost))
-        self._claimed += 1 + lost
-        if not self.check_period or len(window) < self._size:
+        self._periods += claimed
+        self._offsets.append(stamp_s - self._periods * self.period_s)
+        if not self.check_period or len(self._ratios) < self._size:
             return None
-        span_s = stamp_s - window[0][0]
-        claimed = self._claimed - window[0][1]  # the first frame's periods lie before the span
-        expected = span_s / self.period_s
-        if abs(claimed - expected) > self.tolerance * expected:
-            return f"{claimed} periods of feedback in {span_s:.4g} s (expected {expected:.4g})"
+        ratio = median(self._ratios)
+        if abs(ratio - 1.0) > self.tolerance:
+            return (
+                f"median feedback interval {ratio:.4g} periods per period claimed over the last {self._size} sets "
+                f"(allowed {1.0 - self.tolerance:.4g}..{1.0 + self.tolerance:.4g})"
+            )
         return None
 
     def restart(self) -> None:
-        """Forget the rate window (after a gap or a stop: the next frames start a new measurement)."""
-        self._window.clear()
-        self._claimed = 0
+        """Forget the schedule and the rate (after a gap or a stop: the next frames start a new measurement)."""
+        self._offsets.clear()
+        self._ratios.clear()
+        self._periods = 0
         self.last_stamp_s = None

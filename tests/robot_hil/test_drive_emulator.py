@@ -6,8 +6,10 @@ import itertools
 import math
 import random
 import threading
+import time
+from collections import Counter
 from collections.abc import Callable, Iterator
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import can
@@ -24,8 +26,9 @@ from can_protocol import (
     PoseMeasurement,
     TorqueCommand,
 )
+from can_protocol.e2e import MAX_DELTA_COUNTER_LIMIT
 from fmu_plant.model import PlantState, RobotModel
-from robot_hil.clocks import Clock, LockstepClock, RealtimeClock
+from robot_hil.clocks import Clock, Listen, LockstepClock, RealtimeClock
 from robot_hil.drive_emulator import DriveConfig, DriveEmulator, DriveTrace
 from robot_hil.emulated_drives import INTERLEAVED_WINDOW_CYCLES
 from robot_hil.fmu import FmuPlant
@@ -51,8 +54,10 @@ class ScriptedController:
         self.script = script
         protocol = CanProtocol()
         self.sender = protocol.sender()
-        self.receiver = protocol.receiver()
+        self.receiver = protocol.receiver(MAX_DELTA_COUNTER_LIMIT)  # counts every loss the counter can
         self.received: list[object] = []
+        self.lost: Counter[str] = Counter()
+        """Frames lost before an accepted one (E2E counter jumps), per type name."""
         self.answers: list[TorqueCommand] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -73,6 +78,7 @@ class ScriptedController:
             if decoded is None or decoded.value is None:
                 continue
             self.received.append(decoded.value)
+            self.lost[type(decoded.value).__name__] += decoded.lost
             if isinstance(decoded.value, EncoderFeedback):
                 answer = self.script(n, decoded.value)
                 n += 1
@@ -267,6 +273,32 @@ def test_realtime_clock_applies_each_answer_one_period_later(drive_against) -> N
     # Causal: the torque of cycle k answers feedback j <= k - 1; on time it is exactly k - 1.
     assert np.all(tau[1:] <= np.arange(1, 15))
     assert np.count_nonzero(tau[1:] == np.arange(1, 15)) >= 10
+
+
+@dataclass
+class StallingClock(RealtimeClock):
+    """The real-time clock of a drive process that stalls for ``stall_s`` after cycle ``at_k`` (a loaded machine)."""
+
+    at_k: int = 5
+    stall_s: float = 0.2
+
+    def after_step(self, listen: Listen, k: int, period_s: float) -> None:
+        super().after_step(listen, k, period_s)
+        if k == self.at_k:
+            time.sleep(self.stall_s)
+
+
+def test_realtime_clock_catches_up_after_a_stall_without_a_burst(drive_against) -> None:
+    """After its own process stalled, the drive steps the missed cycles with the held command but
+    publishes nothing for them: the controller sees frames lost (a gap the E2E counter spans), not a
+    burst of stale feedback."""
+    clock = StallingClock(at_k=5, stall_s=0.12)  # within the E2E counter's reach (max_delta_counter)
+    trace, ctl = drive_against(lambda n, fb: TorqueCommand(0.01, 0.0), 30, clock, control_period_s=0.02, cmd_timeout_s=0.5)
+    assert len(trace) == 30
+    np.testing.assert_allclose(trace.column("t_s"), 0.02 * np.arange(30))
+    assert trace.caught_up == clock.caught_up >= 4  # 0.12 s stall at 20 ms: about 6 cycles behind
+    assert trace.frames_sent["EncoderFeedback"] == len(ctl.of_type(EncoderFeedback)) == 30 - trace.caught_up
+    assert ctl.lost["EncoderFeedback"] == trace.caught_up  # the periods that passed, counted by the E2E counter
 
 
 @pytest.mark.parametrize(

@@ -59,8 +59,9 @@ class NativePair(DrivePair):
             name = decoded.message_type.__name__ if decoded.message_type is not None else "?"
             return DriveEvent(name, foreign=(name, decoded.status.name))
         value = decoded.value
-        if value is None:
-            return DriveEvent("rejected", rejected=decoded.status.name)  # counted by the receiver
+        if value is None:  # counted by the receiver
+            name = decoded.message_type.__name__ if decoded.message_type is not None else "rejected"
+            return DriveEvent(name, rejected=decoded.status.name)
         label = type(value).__name__
         if type(value) is EncoderFeedback:
             return DriveEvent(label, feedback=value, lost=decoded.lost, decoded=decoded)

@@ -310,8 +310,8 @@ def lose(drive: FakeDrive, n: int) -> None:
         ((0, 0, 1, 0, 2, 0), (0, 1, 3, 4, 7, 8), (1, 1, 2, 1, 3, 1), 0),
         ((1, 0), (0, 1), (1, 1), 0),  # lost before the first update: no clock yet
         # 3 lost > max_delta_counter - 1: set 2 is a WRONGSEQUENCE (rejected, unanswered) and
-        # set 3 is in sequence again: the gap's length is unknown and not added.
-        ((0, 0, 3, 0), (0, 1, 2), (1, 1, 1), 1),
+        # set 3 is in sequence again: its receive time says 5 periods passed since set 1.
+        ((0, 0, 3, 0), (0, 1, 6), (1, 1, 5), 0),
     ],
     ids=["lost-1-and-2", "lost-before-first", "gap-beyond-max-delta"],
 )
@@ -584,13 +584,15 @@ def test_drive_fault_stops_and_recovers_when_the_drive_is_enabled(rig, clock: Fa
 
 def test_period_violations_counted_from_frame_timestamps_and_an_early_frame_is_refused(rig, clock: FakeClock) -> None:
     loop, drive = rig(make_config(control={"check_period": True, "period_tolerance": 0.5}))
-    stamps = [0.0, 0.001, 0.002, 0.005, 0.006, 0.0062, 0.008]  # one late gap, one early frame
+    # Frame 3 delayed by 0.8 T (bus arbitration, a busy drive), frame 4 on time, 0.2 T after it;
+    # frame 5 half a period before its place in the drive's schedule; frame 6 on time.
+    stamps = [0.0, 0.001, 0.002, 0.0038, 0.004, 0.0043, 0.006]
     for k, stamp in enumerate(stamps):
         clock.t_s = 1000.0 + stamp
         feed(loop, clock, drive.frames(*script(k)))
-    assert loop.period_violations == 1  # the late gap: counted, not acted upon
-    # 0.2 T after the previous one, claiming a full period: refused (WRONGTIME), not answered, its
-    # counter not taken: the next frame, 2 T later, is accepted as one frame lost (OKSOMELOST).
+    assert loop.period_violations == 2  # the delayed frame's interval and the next: counted, not acted upon
+    # A delay never makes the next on-time frame look early. Frame 5, early for its place, is refused
+    # (WRONGTIME), not answered, its counter not taken: frame 6 is accepted as one frame lost (OKSOMELOST).
     assert loop.rejected() == {"WRONGTIME": 1}
     assert loop.updates == len(stamps) - 1 and loop.k == len(stamps) and loop.state is ControllerState.RUNNING
 
@@ -968,6 +970,18 @@ def test_feedback_at_the_wrong_rate_is_a_fault_not_a_faster_clock(rig, clock: Fa
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is reason
     assert nonzero_after_fault == 0
     assert loop.k - k_before < loop.config.control.rate_window_sets + 2  # the reference did not run 10x
+
+
+def test_a_single_feedback_gap_is_not_a_rate_fault(rig, clock: FakeClock) -> None:
+    """A drive that paused for two rate windows (its counter did not move) and goes on at its rate: a gap,
+    for the feedback timeout to judge, not a wrong rate; the median interval is still one period."""
+    loop, drive = rig(realtime_config(feedback_timeout_s=1.0, max_feedback_age_s=1.0))
+    twin = Twin(loop.config)
+    window = loop.config.control.rate_window_sets
+    run_sets(loop, drive, clock, twin, range(window + 5))
+    clock.advance(2 * window * T)
+    run_sets(loop, drive, clock, twin, range(window + 5, 2 * window + 10))
+    assert loop.state is ControllerState.RUNNING and loop.period_violations == 1
 
 
 # ------------------------------------------------------------------------------------------------
