@@ -303,10 +303,19 @@ def _check_sign(key: str, value: int) -> None:
     check(key, value, value in (1, -1), "1 or -1")
 
 
-def _check_node_ids(right: int, left: int, lo: int, hi: int) -> None:
-    _in_range("node_id_right", right, lo, hi)
-    _in_range("node_id_left", left, lo, hi)
+def _check_wheel_pair(section: ODriveConfig | Cia402Config, node_lo: int, node_hi: int) -> None:
+    """The settings both real-drive profiles share: two distinct node ids in [node_lo, node_hi], the
+    wheels' directions and gear, the heartbeat and re-arm times, the speed bound."""
+    right, left = section.node_id_right, section.node_id_left
+    _in_range("node_id_right", right, node_lo, node_hi)
+    _in_range("node_id_left", left, node_lo, node_hi)
     check("node_id_left", left, right != left, f"a node id other than node_id_right = {right}")
+    _check_sign("direction_right", section.direction_right)
+    _check_sign("direction_left", section.direction_left)
+    _in_range("gear_ratio", section.gear_ratio, 0.0, 1000.0, lo_open=True)
+    _in_range("heartbeat_timeout_s", section.heartbeat_timeout_s, 0.0, 60.0, lo_open=True)
+    _in_range("rearm_after_s", section.rearm_after_s, 0.0, 3600.0)
+    _in_range("max_speed_radps", section.max_speed_radps, 0.0, 1e5, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -334,15 +343,9 @@ class ODriveConfig(_Section):
     max_speed_radps: float = 200.0
 
     def _check(self) -> None:
-        _check_node_ids(self.node_id_right, self.node_id_left, 0, 0x3F)
-        _check_sign("direction_right", self.direction_right)
-        _check_sign("direction_left", self.direction_left)
-        _in_range("gear_ratio", self.gear_ratio, 0.0, 1000.0, lo_open=True)
-        _in_range("heartbeat_timeout_s", self.heartbeat_timeout_s, 0.0, 60.0, lo_open=True)
+        _check_wheel_pair(self, 0, 0x3F)
         _in_range("max_pair_skew_s", self.max_pair_skew_s, 0.0, 1.0)
         _in_range("closed_loop_timeout_s", self.closed_loop_timeout_s, 0.0, 60.0, lo_open=True)
-        _in_range("rearm_after_s", self.rearm_after_s, 0.0, 3600.0)
-        _in_range("max_speed_radps", self.max_speed_radps, 0.0, 1e5, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -385,7 +388,7 @@ class Cia402Config(_Section):
     max_speed_radps: float = 200.0
 
     def _check(self) -> None:
-        _check_node_ids(self.node_id_right, self.node_id_left, 1, 127)
+        _check_wheel_pair(self, 1, 127)
         _in_range("master_node_id", self.master_node_id, 1, 127)
         check(
             "master_node_id",
@@ -399,9 +402,6 @@ class Cia402Config(_Section):
             not self.eds or ("\0" not in self.eds and Path(self.eds).is_file()),
             "a readable EDS file, or empty for the shipped one",
         )
-        _check_sign("direction_right", self.direction_right)
-        _check_sign("direction_left", self.direction_left)
-        _in_range("gear_ratio", self.gear_ratio, 0.0, 1000.0, lo_open=True)
         _in_range("rated_torque_mNm", self.rated_torque_mNm, 0, 0xFFFFFFFF)
         _in_range("velocity_units_per_rev_s", self.velocity_units_per_rev_s, 0.0, 1e9, lo_open=True)
         _in_range("master_heartbeat_period_s", self.master_heartbeat_period_s, 0.001, 65.535)
@@ -409,12 +409,9 @@ class Cia402Config(_Section):
         allowed = f"> master_heartbeat_period_s = {self.master_heartbeat_period_s}"
         check("consumer_time_s", self.consumer_time_s, self.consumer_time_s > self.master_heartbeat_period_s, allowed)
         _in_range("drive_heartbeat_period_s", self.drive_heartbeat_period_s, 0.001, 65.535)
-        _in_range("heartbeat_timeout_s", self.heartbeat_timeout_s, 0.0, 60.0, lo_open=True)
         _in_range("sdo_timeout_s", self.sdo_timeout_s, 0.0, 60.0, lo_open=True)
         _in_range("boot_timeout_s", self.boot_timeout_s, 0.0, 600.0)
         _in_range("enable_timeout_s", self.enable_timeout_s, 0.0, 60.0, lo_open=True)
-        _in_range("rearm_after_s", self.rearm_after_s, 0.0, 3600.0)
-        _in_range("max_speed_radps", self.max_speed_radps, 0.0, 1e5, lo_open=True)
 
 
 @dataclass(frozen=True)
