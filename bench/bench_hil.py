@@ -62,11 +62,16 @@ def demo_command(out: Path, bus: str = "inprocess", duration_s: float = DEMO_S, 
 
 @dataclass(frozen=True)
 class Run:
-    """One ``robot-hil run`` process, measured from outside."""
+    """One ``robot-hil run`` process: its wall time measured from outside, its metrics.json."""
 
     wall_s: float
-    max_rss_kb: int
     metrics: dict[str, Any]
+
+    @property
+    def peak_rss_mb(self) -> float:
+        """The process's own peak RSS (VmHWM, written into metrics.json at its end, plot included);
+        not wait4's ru_maxrss, which Linux carries across exec from this bench's large process."""
+        return float(self.metrics["peak_rss_mb"])
 
     @property
     def simulated_s(self) -> float:
@@ -90,17 +95,13 @@ class Run:
 
 
 def run_process(cmd: list[str], out: Path) -> Run:
-    """Run ``cmd`` (a ``robot-hil run`` writing into ``out``); its wall time and its own max RSS."""
+    """Run ``cmd`` (a ``robot-hil run`` writing into ``out``); its wall time and metrics."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
+    done = subprocess.run(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, check=False)
     wall = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} exited with {proc.returncode}: {proc.stderr.read().decode() if proc.stderr else ''}")
-    if proc.stderr:
-        proc.stderr.close()
-    return Run(wall, int(usage.ru_maxrss), json.loads((out / "metrics.json").read_text()))
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited with {done.returncode}: {done.stderr.decode()}")
+    return Run(wall, json.loads((out / "metrics.json").read_text()))
 
 
 def demo_rows(runs_inprocess: list[Run], runs_virtual: list[Run]) -> list[Row]:
@@ -150,7 +151,7 @@ def demo_rows(runs_inprocess: list[Run], runs_virtual: list[Run]) -> list[Row]:
             None,
             "interpreter, imports, FMU set-up, metrics.json and the plot",
         ),
-        Row("HIL `make demo` max RSS", med(r.max_rss_kb for r in runs_inprocess) / 1024, "MB", "", None, "whole process"),
+        Row("HIL `make demo` max RSS", med(r.peak_rss_mb for r in runs_inprocess), "MB", "", None, "whole process (VmHWM)"),
     ]
 
 
@@ -176,7 +177,7 @@ def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
         for d in durations_s:
             out = Path(tmp) / f"rss{d:g}"
             run = run_process(demo_command(out, duration_s=d, plots=plots), out)
-            rss[d] = run.max_rss_kb / 1024
+            rss[d] = run.peak_rss_mb
             print(f"  {d:g} s run: max RSS {rss[d]:.1f} MB, {run.whole_rtf:.1f}x real time", file=sys.stderr, flush=True)
             shutil.rmtree(out)
     rows = [

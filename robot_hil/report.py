@@ -13,6 +13,7 @@ from can_protocol import DriveFault
 from robot_hil.bus_load import bus_load_report
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveTrace
 from robot_hil.frame_log import FRAME_LOG
+from robot_hil.memory import rss_mb
 from robot_hil.result import RigResult
 from robot_sim.metrics import (
     tracking_metrics,
@@ -164,9 +165,10 @@ def plot(result: RigResult, path: Path) -> Path:
 def write_outputs(result: RigResult, out_dir: Path, plots: bool = True) -> dict[str, Any]:
     """Write metrics.json (and the plot) into ``out_dir``; return the metrics."""
     metrics = rig_metrics(result)
-    (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2, allow_nan=False, default=_json_default) + "\n")
     if plots:
         plot(result, out_dir / PLOT_FILE)
+    metrics["peak_rss_mb"] = rss_mb(peak=True)  # the run, its metrics and the plot: this process so far
+    (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2, allow_nan=False, default=_json_default) + "\n")
     return metrics
 
 
@@ -216,7 +218,7 @@ def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
             _bus_load_line(metrics["bus_load"]),
             f"  loop latency (encoder frame -> torque frame): p50 {_fmt(lat['p50'], ' us', 3)}, "
             f"p99 {_fmt(lat['p99'], ' us', 3)}; "
-            f"watchdog cycles {metrics['drive']['watchdog_cycles']}",
+            f"watchdog cycles {metrics['drive']['watchdog_cycles']}; peak RSS {_fmt(metrics.get('peak_rss_mb'), ' MB', 4)}",
             f"  wrote {', '.join(str(out_dir / f) for f in files)}",
         ]
     )

@@ -42,6 +42,7 @@ from robot_hil.clocks import RealtimeClock
 from robot_hil.config import RigConfig, service_config_dict
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator, DriveTrace
 from robot_hil.in_process import CONTROLLER_WAIT_S, private_channel, service_logger
+from robot_hil.memory import rss_mb
 from robot_hil.processes import ProcessRig
 from robot_sim.table import MemoryRowWriter, RowTable
 
@@ -50,15 +51,6 @@ LATCHED = ("SUPERVISOR", "NON_FINITE_OUTPUT")
 STATUS_MARGIN_S = 1.0
 """Processes: each interval is read this long after the service's status line is due."""
 _FLAGS = TRACE_COLUMNS.index("fault_flags")
-
-
-def rss_mb(pid: int | None = None) -> float:
-    """Resident set size [MB] of ``pid`` (this process by default), from /proc."""
-    with open(f"/proc/{pid or 'self'}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    return math.nan
 
 
 @dataclass
