@@ -105,6 +105,14 @@ def _set_path(doc: dict[str, Any], dotted: str, value: Any, what: str) -> None:
     node[leaf] = value
 
 
+def _add_controller_preset(group: argparse._ArgumentGroup) -> None:
+    group.add_argument(
+        "--controller-preset",
+        choices=sorted(CONTROLLER_PRESETS),
+        help="the adaptive law's gains from a named preset (controller_service.law.presets); --controller-param applies on top",
+    )
+
+
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The preset with the duration, rate, plant, initial-state, controller-preset and controller overrides applied
     (through ``Scenario.to_dict``/``from_dict``, so every value is validated as in a scenario file)."""
@@ -227,11 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = run.add_argument_group("scenario")
     s.add_argument("--preset", choices=sorted(SCENARIO_PRESETS), default="paper-circle")
     s.add_argument("--controller", choices=("adaptive", "known-offset", "fierro-lewis"), default="adaptive")
-    s.add_argument(
-        "--controller-preset",
-        choices=sorted(CONTROLLER_PRESETS),
-        help="the adaptive law's gains from a named preset (controller_service.law.presets); --controller-param applies on top",
-    )
+    _add_controller_preset(s)
     s.add_argument("--duration-s", type=float, help="simulated time [s] (default: the preset's)")
     s.add_argument("--control-rate-hz", type=float, help="control rate [Hz] (default: the preset's, 1000)")
     s.add_argument(
@@ -267,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     soak = sub.add_parser("soak", help="real-time soak with a report every minute", description=cmd_soak.__doc__)
     k = soak.add_argument_group("scenario and verdict")
     k.add_argument("--preset", choices=sorted(SCENARIO_PRESETS), default="paper-circle")
+    _add_controller_preset(k)
     k.add_argument("--duration-s", type=float, default=3600.0, help="wall (= simulated) time [s] (default 3600)")
     k.add_argument("--control-rate-hz", type=float, help="control rate [Hz] (default: the preset's, 1000)")
     k.add_argument("--interval-s", type=float, default=60.0, help="report interval [s] (default 60)")

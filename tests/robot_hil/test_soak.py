@@ -3,6 +3,7 @@ soak's verdict, and a 60 s real-time regression that used to diverge (docs/adapt
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -10,10 +11,11 @@ from pathlib import Path
 import pytest
 
 from controller_service.service.config import SafetyConfig
+from robot_hil.cli import main as robot_hil
 from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DEFAULT_CMD_TIMEOUT_S, DriveConfig
 from robot_hil.drive_options import default_drive_config
-from robot_hil.soak import Interval, soak_virtual, verdict
+from robot_hil.soak import SOAK_FILE, Interval, soak_virtual, verdict
 from robot_sim.scenario import scenario_preset
 
 PAPER = scenario_preset("paper-circle")
@@ -62,3 +64,11 @@ def test_a_60_s_real_time_run_stays_bounded(fmu_path: Path, tmp_path: Path) -> N
     last = intervals[-1]
     assert math.isfinite(last.d_hat_m) and abs(last.d_hat_m - PAPER.plant.d_m) < 0.5
     assert all(math.isfinite(p) and abs(p) < 100.0 for p in last.phi_hat)
+
+
+def test_the_soak_command_reports_every_interval_and_gives_its_verdict(fmu_path: Path, tmp_path: Path) -> None:
+    """``robot-hil soak`` (what ``make soak`` runs), 2 s: too short to be judged, so exit 1."""
+    args = ["soak", "--duration-s", "2", "--interval-s", "1", "--pose-every-n-cycles", "1", "--controller-preset", "tuned"]
+    assert robot_hil([*args, "--fmu", str(fmu_path), "--out", str(tmp_path)]) == 1
+    lines = (tmp_path / SOAK_FILE).read_text().splitlines()
+    assert [json.loads(line)["sim_s"] for line in lines] == [1.0, 2.0]
