@@ -14,8 +14,9 @@ comes (1 + n) T after the previous accepted one: odometry propagates over (1 + n
 check expects that spacing, and, when the previous accepted encoder frame was a law update, the
 reference clock advances by 1 + n periods and the law's adaptation step is dt = (1 + n) T.
 When more frames were lost than the counter counts (a WRONGSEQUENCE resync: a drive that stalled
-beyond ``max_delta_counter`` periods), n comes from the receive times in real time
-(``check_period``), so that the reference does not fall behind the robot.
+beyond ``max_delta_counter`` periods), n comes from the frame's place in the drive's schedule in
+real time (``check_period``, ``FeedbackTiming.periods_since_last``), so that the reference does
+not fall behind the robot.
 
 Reference clock: the reference is sampled at t = k T, where k counts control periods since the
 first RUNNING update, lost frames included; it runs only across consecutive law updates. The
@@ -300,10 +301,12 @@ class ControlLoop:
         T = self.period_s
         if self._sequence_lost:
             # More frames were lost than the E2E counter can count (a WRONGSEQUENCE resync): in real
-            # time the receive times say how many periods passed; the reference must not lose them.
+            # time the frame's place in the drive's schedule says how many periods passed; the
+            # reference must not lose them.
             self._sequence_lost = False
-            if self._check_period and self._last_stamp is not None:
-                lost = max(lost, round((stamp - self._last_stamp) / T) - 1)
+            since = self.timing.periods_since_last(stamp) if self._check_period else None
+            if since is not None:
+                lost = max(lost, since - 1)
         elapsed_s = (1 + lost) * T
         self.lost_frames += lost
         if (

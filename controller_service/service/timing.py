@@ -24,8 +24,12 @@ an overloaded loop) are seen for what they are:
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from statistics import median
+
+PLACE_MARGIN = 0.25
+"""Periods added before rounding a frame's place in the schedule down (``periods_since_last``)."""
 
 
 class FeedbackTiming:
@@ -55,6 +59,16 @@ class FeedbackTiming:
             return True
         offset_s = stamp_s - (self._periods + 1 + lost) * self.period_s
         return offset_s >= min(self._offsets) - self.tolerance * self.period_s
+
+    def periods_since_last(self, stamp_s: float) -> int | None:
+        """Periods from the last accepted frame to a frame received at ``stamp_s``, by its place in the
+        schedule (None before there is one). The place is rounded down with a quarter-period margin:
+        frames are only ever delayed, so a late frame is not taken for the next period's, and a late
+        previous frame does not shorten the count (as its own receive time would)."""
+        if not self._offsets:
+            return None
+        place = math.floor((stamp_s - min(self._offsets)) / self.period_s + PLACE_MARGIN)
+        return place - self._periods
 
     def accept(self, stamp_s: float, lost: int) -> str | None:
         """Record an accepted encoder frame; the rate fault's detail when the rate is out of tolerance."""

@@ -582,6 +582,24 @@ def test_drive_fault_stops_and_recovers_when_the_drive_is_enabled(rig, clock: Fa
     assert loop.state is ControllerState.RUNNING
 
 
+def test_after_a_loss_beyond_the_counter_the_schedule_counts_the_periods(buses, clock: FakeClock) -> None:
+    """The frame before the loss came 0.6 T late; 5 frames are lost (beyond max_delta_counter), the
+    next is WRONGSEQUENCE and the one after in sequence again: its place in the drive's schedule, not
+    its distance to the late frame, says how many periods passed (7, not 6)."""
+    config = make_config(control={"check_period": True}, protocol={"max_delta_counter": 3})
+    loop, drive, _ = recording_rig(buses, clock, config)
+    stamps = {k: k * T for k in range(6)} | {6: 6.6 * T, 12: 12 * T, 13: 13 * T}
+    for place in range(14):
+        frames = drive.frames(*script(place))
+        if place in stamps:
+            clock.t_s = 1000.0 + stamps[place]
+            feed(loop, clock, frames)
+        if place == 6:
+            assert loop.k == 7
+    assert loop.rejected() == {"WRONGSEQUENCE": 2}  # the pose and the encoder frame of place 12
+    assert loop.k == 14 and loop.lost_frames == 6
+
+
 def test_period_violations_counted_from_frame_timestamps_and_an_early_frame_is_refused(rig, clock: FakeClock) -> None:
     loop, drive = rig(make_config(control={"check_period": True, "period_tolerance": 0.5}))
     # Frame 3 delayed by 0.8 T (bus arbitration, a busy drive), frame 4 on time, 0.2 T after it;
