@@ -13,10 +13,11 @@ accepted encoder frame whose E2E alive counter jumped by 1 + n (n frames lost, `
 comes (1 + n) T after the previous accepted one: odometry propagates over (1 + n) T, the period
 check expects that spacing, and, when the previous accepted encoder frame was a law update, the
 reference clock advances by 1 + n periods and the law's adaptation step is dt = (1 + n) T.
-When more frames were lost than the counter counts (a WRONGSEQUENCE resync: a drive that stalled
-beyond ``max_delta_counter`` periods), n comes from the frame's place in the drive's schedule in
-real time (``check_period``, ``FeedbackTiming.periods_since_last``), so that the reference does
-not fall behind the robot.
+In real time (``check_period``), after a silence longer than the counter's reach
+(``max_delta_counter``: a WRONGSEQUENCE resync, a modulo-15 wrap that reads a jump of 16 as 1, a
+drive that paused), n comes from the frame's place in the drive's schedule
+(``FeedbackTiming.periods_since_last``), so that the reference does not fall behind the robot;
+the rate check keeps the counter's claim.
 
 Reference clock: the reference is sampled at t = k T, where k counts control periods since the
 first RUNNING update, lost frames included; it runs only across consecutive law updates. The
@@ -63,7 +64,14 @@ from typing import Any
 
 import can
 
-from can_protocol import CanProtocol, ControllerHeartbeat, EncoderFeedback, PoseMeasurement, TorqueCommand
+from can_protocol import (
+    DEFAULT_MAX_DELTA_COUNTER,
+    CanProtocol,
+    ControllerHeartbeat,
+    EncoderFeedback,
+    PoseMeasurement,
+    TorqueCommand,
+)
 from can_protocol.messages import ControllerState, StopReason
 from controller_service.law import make_controller, make_reference
 from controller_service.law.reference import Reference
@@ -136,6 +144,8 @@ class ControlLoop:
         """The drive pair of the configured profile: what the torque frames are, what received frames mean."""
         self.period_s = config.control.period_s
         self._period_tolerance_s = config.control.period_tolerance * self.period_s
+        self._counter_reach = config.protocol.max_delta_counter or DEFAULT_MAX_DELTA_COUNTER
+        """The largest alive-counter jump the E2E receiver accepts (frames lost + 1)."""
         self._r_m = config.geometry.r_m
         self._R_m = config.geometry.R_m
         self._d_hat_m = config.d_hat0_m
@@ -290,21 +300,34 @@ class ControlLoop:
             self._on_stale(EncoderFeedback if event.feedback is not None else PoseMeasurement, msg.timestamp, now, t0)
             return
         if event.feedback is not None:
-            self._on_encoder(event.feedback, event.lost, msg.timestamp, now, t0, event.ready)
+            self._on_encoder(event.feedback, event.lost, msg.timestamp, now, t0, event.ready, event.decoded is not None)
         elif event.pose is not None:
             self._last_pose_s = now
             self.estimator.on_pose_frame(event.pose)
 
-    def _on_encoder(self, feedback: EncoderFeedback, lost: int, stamp: float, now: float, t0: float, ready: bool = True) -> None:
-        """One accepted feedback set, ``lost`` sets after the previous accepted one; ``ready``
-        False: the drives do not apply torque yet (the set counts as incomplete)."""
+    def _on_encoder(
+        self,
+        feedback: EncoderFeedback,
+        lost: int,
+        stamp: float,
+        now: float,
+        t0: float,
+        ready: bool = True,
+        counted: bool = False,
+    ) -> None:
+        """One accepted feedback set, ``lost`` sets after the previous accepted one (``counted``: by
+        an E2E alive counter); ``ready`` False: the drives do not apply torque yet (the set counts
+        as incomplete)."""
         T = self.period_s
-        if self._sequence_lost:
-            # More frames were lost than the E2E counter can count (a WRONGSEQUENCE resync): in real
-            # time the frame's place in the drive's schedule says how many periods passed; the
-            # reference must not lose them.
-            self._sequence_lost = False
-            since = self.timing.periods_since_last(stamp) if self._check_period else None
+        sequence_lost, self._sequence_lost = self._sequence_lost, False
+        counted_lost = lost
+        if self._check_period and counted and self._last_stamp is not None:
+            # In real time, after a silence longer than the counter's reach (a WRONGSEQUENCE resync;
+            # or a modulo-15 wrap, a jump of 16 reading as 1; or a drive that paused), the frame's
+            # place in the drive's schedule says how many periods passed, so that the reference does
+            # not fall behind the robot. The rate check keeps the counter's claim.
+            silent = stamp - self._last_stamp > (self._counter_reach + 1) * T + self._period_tolerance_s
+            since = self.timing.periods_since_last(stamp) if sequence_lost or silent else None
             if since is not None:
                 lost = max(lost, since - 1)
         elapsed_s = (1 + lost) * T
@@ -312,11 +335,11 @@ class ControlLoop:
         if (
             self._check_period
             and self._last_stamp is not None
-            and abs(stamp - self._last_stamp - elapsed_s) > self._period_tolerance_s
+            and abs(stamp - self._last_stamp - (1 + counted_lost) * T) > self._period_tolerance_s
         ):
             self.period_violations += 1
         self._last_stamp = stamp
-        self._rate_fault = self.timing.accept(stamp, lost)
+        self._rate_fault = self.timing.accept(stamp, lost, counted_lost)
         if self._rate_fault is not None and self.state_machine.state is ControllerState.RUNNING:
             self.state_machine.fault(StopReason.FEEDBACK_RATE, now, self._rate_fault)
         timeout_s = self._feedback_timeout_s

@@ -310,8 +310,9 @@ def lose(drive: FakeDrive, n: int) -> None:
         ((0, 0, 1, 0, 2, 0), (0, 1, 3, 4, 7, 8), (1, 1, 2, 1, 3, 1), 0),
         ((1, 0), (0, 1), (1, 1), 0),  # lost before the first update: no clock yet
         # 3 lost > max_delta_counter - 1: set 2 is a WRONGSEQUENCE (rejected, unanswered) and
-        # set 3 is in sequence again: its receive time says 5 periods passed since set 1.
-        ((0, 0, 3, 0), (0, 1, 6), (1, 1, 5), 0),
+        # set 3 is in sequence again: its place in the schedule says 5 periods passed since set 1
+        # (a period violation against the counter's claim, which the rate check keeps).
+        ((0, 0, 3, 0), (0, 1, 6), (1, 1, 5), 1),
     ],
     ids=["lost-1-and-2", "lost-before-first", "gap-beyond-max-delta"],
 )
@@ -598,6 +599,20 @@ def test_after_a_loss_beyond_the_counter_the_schedule_counts_the_periods(buses, 
             assert loop.k == 7
     assert loop.rejected() == {"WRONGSEQUENCE": 2}  # the pose and the encoder frame of place 12
     assert loop.k == 14 and loop.lost_frames == 6
+
+
+@pytest.mark.parametrize("silent", [15, 16, 31])
+def test_a_silence_that_wraps_the_counter_is_counted_from_the_schedule(buses, clock: FakeClock, silent: int) -> None:
+    """The drive silent for ``silent`` periods (its counter moved on): the modulo-15 counter reads a
+    jump of 16 as 1 (or 15 as REPEATED); the frame's place in the schedule adds the turns."""
+    config = make_config(control={"check_period": True}, safety={"feedback_timeout_s": 1.0})
+    loop, drive, _ = recording_rig(buses, clock, config)
+    for place in range(6 + silent + 2):
+        frames = drive.frames(*script(place))
+        if not 6 <= place < 6 + silent:
+            clock.t_s = 1000.0 + place * T
+            feed(loop, clock, frames)
+    assert loop.k == 6 + silent + 2 and loop.state is ControllerState.RUNNING
 
 
 def test_period_violations_counted_from_frame_timestamps_and_an_early_frame_is_refused(rig, clock: FakeClock) -> None:
@@ -992,14 +1007,16 @@ def test_feedback_at_the_wrong_rate_is_a_fault_not_a_faster_clock(rig, clock: Fa
 
 def test_a_single_feedback_gap_is_not_a_rate_fault(rig, clock: FakeClock) -> None:
     """A drive that paused for two rate windows (its counter did not move) and goes on at its rate: a gap,
-    for the feedback timeout to judge, not a wrong rate; the median interval is still one period."""
+    for the feedback timeout to judge, not a wrong rate; the median interval is still one period. The
+    silence's periods are reference time (the schedule counts them)."""
     loop, drive = rig(realtime_config(feedback_timeout_s=1.0, max_feedback_age_s=1.0))
-    twin = Twin(loop.config)
     window = loop.config.control.rate_window_sets
-    run_sets(loop, drive, clock, twin, range(window + 5))
+    run_sets(loop, drive, clock, Twin(loop.config), range(window + 5))
     clock.advance(2 * window * T)
-    run_sets(loop, drive, clock, twin, range(window + 5, 2 * window + 10))
-    assert loop.state is ControllerState.RUNNING and loop.period_violations == 1
+    for k in range(window + 5, 2 * window + 10):
+        feed(loop, clock, drive.frames(*script(k)))
+        assert len(drive.torques()) == 1 and loop.state is ControllerState.RUNNING
+    assert loop.period_violations == 1 and loop.k == 2 * window + 10 + 2 * window
 
 
 # ------------------------------------------------------------------------------------------------
