@@ -13,9 +13,9 @@ accepted encoder frame whose E2E alive counter jumped by 1 + n (n frames lost, `
 comes (1 + n) T after the previous accepted one: odometry propagates over (1 + n) T, the period
 check expects that spacing, and, when the previous accepted encoder frame was a law update, the
 reference clock advances by 1 + n periods and the law's adaptation step is dt = (1 + n) T.
-In real time (``check_period``), after a silence longer than the counter's reach
-(``max_delta_counter``: a WRONGSEQUENCE resync, a modulo-15 wrap that reads a jump of 16 as 1, a
-drive that paused), n comes from the frame's place in the drive's schedule
+In real time (``check_period``), when the counter cannot have counted the periods (a
+WRONGSEQUENCE resync after more than ``max_delta_counter``; a silence of 16 periods or more, which
+wraps the modulo-15 counter), n comes from the frame's place in the drive's schedule
 (``FeedbackTiming.periods_since_last``), so that the reference does not fall behind the robot;
 the rate check keeps the counter's claim.
 
@@ -65,13 +65,13 @@ from typing import Any
 import can
 
 from can_protocol import (
-    DEFAULT_MAX_DELTA_COUNTER,
     CanProtocol,
     ControllerHeartbeat,
     EncoderFeedback,
     PoseMeasurement,
     TorqueCommand,
 )
+from can_protocol.e2e import COUNTER_MODULO
 from can_protocol.messages import ControllerState, StopReason
 from controller_service.law import make_controller, make_reference
 from controller_service.law.reference import Reference
@@ -144,8 +144,6 @@ class ControlLoop:
         """The drive pair of the configured profile: what the torque frames are, what received frames mean."""
         self.period_s = config.control.period_s
         self._period_tolerance_s = config.control.period_tolerance * self.period_s
-        self._counter_reach = config.protocol.max_delta_counter or DEFAULT_MAX_DELTA_COUNTER
-        """The largest alive-counter jump the E2E receiver accepts (frames lost + 1)."""
         self._r_m = config.geometry.r_m
         self._R_m = config.geometry.R_m
         self._d_hat_m = config.d_hat0_m
@@ -322,11 +320,13 @@ class ControlLoop:
         sequence_lost, self._sequence_lost = self._sequence_lost, False
         counted_lost = lost
         if self._check_period and counted and self._last_stamp is not None:
-            # In real time, after a silence longer than the counter's reach (a WRONGSEQUENCE resync;
-            # or a modulo-15 wrap, a jump of 16 reading as 1; or a drive that paused), the frame's
-            # place in the drive's schedule says how many periods passed, so that the reference does
-            # not fall behind the robot. The rate check keeps the counter's claim.
-            silent = stamp - self._last_stamp > (self._counter_reach + 1) * T + self._period_tolerance_s
+            # In real time, when the counter cannot have counted the periods since the last accepted
+            # frame (a WRONGSEQUENCE resync; or a silence long enough to wrap the modulo-15 counter,
+            # a jump of 16 reading as 1), the frame's place in the drive's schedule says how many
+            # passed, so that the reference does not fall behind the robot. A shorter silence is the
+            # counter's to count: it may be one frame that arrived late, not periods that passed.
+            # The rate check keeps the counter's claim.
+            silent = stamp - self._last_stamp > (COUNTER_MODULO + 1) * T - self._period_tolerance_s
             since = self.timing.periods_since_last(stamp) if sequence_lost or silent else None
             if since is not None:
                 lost = max(lost, since - 1)
