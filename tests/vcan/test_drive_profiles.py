@@ -169,6 +169,9 @@ def test_killing_the_service_zeroes_the_drives_within_their_watchdog(
         hil.service.wait()
         reported = odrive_watchdog if profile == "odrive" else cia402_heartbeat_lost
         assert hil.pump(reported, STEP_TIMEOUT_S), "the drives did not report their watchdog"
+        # Two more drive cycles, so that the trace holds rows after the watchdog acted.
+        feedback_id = od.frame_id(0, od.Cmd.GET_ENCODER_ESTIMATES) if profile == "odrive" else 0x181
+        assert hil.pump(counted(lambda msg: msg.arbitration_id == feedback_id, 2), STEP_TIMEOUT_S)
         assert stop_process(hil.drive) == 0
     trace = DriveTrace.load(hil.trace_path)
     last = int(np.flatnonzero(np.isfinite(trace.column("latency_s")))[-1])  # the last cycle answered
