@@ -10,7 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from controller_service.law import AdaptiveConfig, AdaptiveController, AdaptiveGains, KnownOffsetConfig, Projection
@@ -28,8 +28,11 @@ def _norm(u: tuple[float, ...], v: tuple[float, ...], gamma: tuple[float, ...]) 
     return math.sqrt(sum((a - b) ** 2 / g for a, b, g in zip(u, v, gamma)))
 
 
+FEASIBLE_TOL = 1e-12
+
+
 def _feasible(p: tuple[float, float, float], box: Projection) -> bool:
-    tol = 1e-12
+    tol = FEASIBLE_TOL
     return all(box.phi_min[i] - tol <= p[i] <= box.phi_max[i] + tol for i in range(3)) and (
         p[1] - p[2] >= box.yaw_inertia_min_kgm2 - tol
     )
@@ -39,6 +42,7 @@ coordinate = st.floats(-50.0, 50.0)
 
 
 @settings(max_examples=300, deadline=None)
+@example(x=(1.0, 1.0, -1.175494351e-38), star=(1.0, 1.0, 0.0), gamma=(1.0, 1.0, 1.0))  # found by hypothesis
 @given(
     x=st.tuples(coordinate, coordinate, coordinate),
     star=st.tuples(st.floats(0.5, 10.0), st.floats(0.2, 4.0), st.floats(0.0, 2.0)),
@@ -49,8 +53,8 @@ def test_projection_is_feasible_and_never_moves_away_from_a_feasible_point(x, st
     projecting never increases phi_tilde^T Gamma^-1 phi_tilde, the step the proof of Theorem 2 needs."""
     p = project_phi_hat(x, gamma, BOX)
     assert _feasible(p, BOX)
-    if _feasible(x, BOX):
-        assert p == x
+    if _feasible(x, BOX):  # feasible within the tolerance: at most clamped onto the exact bounds
+        assert p == pytest.approx(x, rel=0.0, abs=FEASIBLE_TOL)
     if _feasible(star, BOX):
         assert _norm(p, star, gamma) <= _norm(x, star, gamma) + 1e-9
 
