@@ -97,6 +97,10 @@ def open_listener(interface: str, channel: str) -> can.BusABC:
     return bus
 
 
+POLL_S = 0.05
+"""How often ``ProcessRig.pump`` looks whether a process exited [s]."""
+
+
 def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 20.0) -> int:
     """SIGTERM ``proc`` and wait for it (SIGKILL after ``timeout_s``); its exit code."""
     if proc.poll() is None:
@@ -152,14 +156,19 @@ class ProcessRig:
         when ``pump`` was called exits or ``timeout_s`` passes (False)."""
         running = [p for p in (self.drive, self.service) if p.poll() is None]
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            msg = self.listener.recv(0.05)
+        next_poll_s = 0.0
+        while (now := time.monotonic()) < deadline:
+            # Looked at every POLL_S whatever the traffic: a service that keeps sending (CiA 402
+            # heartbeats every 10 ms) must not hide that the drive has exited.
+            if now >= next_poll_s:
+                if any(p.poll() is not None for p in running):
+                    return False
+                next_poll_s = now + POLL_S
+            msg = self.listener.recv(POLL_S)
             if msg is not None:
                 self.recorder(msg)
                 if until is not None and until(msg):
                     return True
-            elif any(p.poll() is not None for p in running):
-                return False
         return False
 
     def __exit__(self, *exc: object) -> None:
