@@ -167,7 +167,8 @@ def write_outputs(result: RigResult, out_dir: Path, plots: bool = True) -> dict[
     metrics = rig_metrics(result)
     if plots:
         plot(result, out_dir / PLOT_FILE)
-    metrics["peak_rss_mb"] = rss_mb(peak=True)  # the run, its metrics and the plot: this process so far
+    peak_mb = rss_mb(peak=True)  # the run, its metrics and the plot: this process so far
+    metrics["peak_rss_mb"] = peak_mb if math.isfinite(peak_mb) else None  # no /proc: unknown (JSON has no NaN)
     (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2, allow_nan=False, default=_json_default) + "\n")
     return metrics
 
@@ -218,7 +219,8 @@ def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
             _bus_load_line(metrics["bus_load"]),
             f"  loop latency (encoder frame -> torque frame): p50 {_fmt(lat['p50'], ' us', 3)}, "
             f"p99 {_fmt(lat['p99'], ' us', 3)}; "
-            f"watchdog cycles {metrics['drive']['watchdog_cycles']}; peak RSS {_fmt(metrics.get('peak_rss_mb'), ' MB', 4)}",
+            f"watchdog cycles {metrics['drive']['watchdog_cycles']}; peak RSS "
+            + (f"{metrics['peak_rss_mb']:.4g} MB" if metrics["peak_rss_mb"] is not None else "unknown"),
             f"  wrote {', '.join(str(out_dir / f) for f in files)}",
         ]
     )

@@ -64,13 +64,7 @@ from typing import Any
 
 import can
 
-from can_protocol import (
-    CanProtocol,
-    ControllerHeartbeat,
-    EncoderFeedback,
-    PoseMeasurement,
-    TorqueCommand,
-)
+from can_protocol import CanProtocol, ControllerHeartbeat, EncoderFeedback, PoseMeasurement, TorqueCommand
 from can_protocol.e2e import COUNTER_MODULO
 from can_protocol.messages import ControllerState, StopReason
 from controller_service.law import make_controller, make_reference

@@ -70,11 +70,11 @@ class FeedbackTiming:
         place = math.floor((stamp_s - min(self._offsets)) / self.period_s + PLACE_MARGIN)
         return place - self._periods
 
-    def accept(self, stamp_s: float, lost: int, counted_lost: int | None = None) -> str | None:
+    def accept(self, stamp_s: float, lost: int, counted_lost: int) -> str | None:
         """Record an accepted encoder frame ``1 + lost`` periods after the previous one (its place in
-        the schedule); the rate is judged on what its counter claimed (``counted_lost``, default
-        ``lost``). Returns the rate fault's detail when the rate is out of tolerance."""
-        claimed = 1 + (lost if counted_lost is None else counted_lost)
+        the schedule); the rate is judged on what its counter claimed (``counted_lost``). Returns the
+        rate fault's detail when the rate is out of tolerance."""
+        claimed = 1 + counted_lost
         if self.last_stamp_s is not None:
             self._ratios.append((stamp_s - self.last_stamp_s) / (claimed * self.period_s))
         self.last_stamp_s = stamp_s
