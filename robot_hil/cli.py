@@ -70,7 +70,7 @@ def _add_drive_options(parser: argparse.ArgumentParser) -> None:
 
 @contextlib.contextmanager
 def tuned_process(cfg: RigConfig) -> Iterator[None]:
-    """What the ``robot-hil run`` process sets for a run, and restores after it.
+    """What the ``robot-hil run`` and ``soak`` processes set for a run, and restore after it.
 
     * No cyclic garbage collection: the rig makes no reference cycles, and a full collection
       re-scans everything the run keeps alive.
@@ -185,7 +185,8 @@ def cmd_soak(args: argparse.Namespace) -> int:
     if not cfg.fmu_path.is_file():
         raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
     args.out.mkdir(parents=True, exist_ok=True)
-    summary = run_soak(cfg, args.out, args.interval_s, sys.stdout, args.settle_s, args.threshold)
+    with tuned_process(cfg):  # as ``robot-hil run`` in real time: one core, no cyclic GC (in-process)
+        summary = run_soak(cfg, args.out, args.interval_s, sys.stdout, args.settle_s, args.threshold)
     print(json.dumps({k: v for k, v in summary.items() if k != "failures"}, allow_nan=True))
     for failure in summary["failures"]:
         print(f"  FAIL {failure}")

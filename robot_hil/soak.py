@@ -71,15 +71,23 @@ class Interval:
     d_hat_m: float
     phi_hat: list[float]
     rss_mb: float
+    stops: dict[str, int] = field(default_factory=dict)
+    """Entries into SAFE_STOP in the interval, by reason (what the transitions were)."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def line(self) -> str:
+        stops = "".join(f" {reason}:{n}" for reason, n in sorted(self.stops.items()))
         return (
             f"{self.wall_s / 60:6.1f} min  sim {self.sim_s:8.1f} s  |e| peak {self.posture_error_peak:.3g} "
             f"last {self.posture_error:.3g}  sat {self.saturation_share:.1%}  watchdog {self.watchdog_cycles}  "
-            f"overruns {self.overruns}  transitions {self.transitions}  frozen {self.frozen_updates}  "
-            f"{self.state}/{self.reason}  d_hat {self.d_hat_m:.4g}  RSS {self.rss_mb:.1f} MB"
+            f"overruns {self.overruns}  transitions {self.transitions}{f' (stops{stops})' if stops else ''}  "
+            f"frozen {self.frozen_updates}  {self.state}/{self.reason}  d_hat {self.d_hat_m:.4g}  RSS {self.rss_mb:.1f} MB"
         )
+
+
+def stops_since(stops: dict[str, int], mark: dict[str, int]) -> dict[str, int]:
+    """SAFE_STOP entries by reason since ``mark`` (both running totals), the reasons with any."""
+    return {reason: n - mark.get(reason, 0) for reason, n in stops.items() if n > mark.get(reason, 0)}
 
 
 def verdict(intervals: list[Interval], settle_s: float, threshold: float) -> dict[str, Any]:
@@ -172,7 +180,7 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
 
     every = max(1, round(interval_s / T))
     wall0 = time.monotonic()
-    marks = {"updates": 0, "saturated": 0, "frozen": 0, "transitions": 0, "overruns": 0}
+    marks: dict[str, Any] = {"updates": 0, "saturated": 0, "frozen": 0, "transitions": 0, "overruns": 0, "stops": {}}
 
     # The drive's thread only takes a snapshot of counters (no loop.status(): it sorts the loop
     # times); a thread of its own writes the report, so the soak's I/O never delays a cycle.
@@ -189,6 +197,7 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
         sm = loop.state_machine
         out = loop.last_output
         sup = loop.supervisor
+        stops = dict(loop.stops)  # one copy under the GIL: the service's thread counts on
         updates = loop.updates - marks["updates"]
         saturated = sup.saturated_updates - marks["saturated"]
         pending.put(
@@ -207,6 +216,7 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
                 d_hat_m=out.d_hat if out is not None else math.nan,
                 phi_hat=list(out.phi_hat) if out is not None else [math.nan] * 3,
                 rss_mb=math.nan,
+                stops=stops_since(stops, marks["stops"]),
                 extra={"period_violations": loop.period_violations},
             )
         )
@@ -218,6 +228,7 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
             frozen=loop.application.frozen_updates,
             transitions=loop.transition_count,
             overruns=clock.overruns,
+            stops=stops,
         )
 
     stop = threading.Event()
@@ -258,7 +269,7 @@ def soak_processes(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stre
         wall0 = time.monotonic()
         next_s = wall0 + interval_s + STATUS_MARGIN_S  # just after the service's status line
         trips = [0]
-        marks: dict[str, Any] = {"saturated": 0, "updates": 0, "frozen": 0, "transitions": 0}
+        marks: dict[str, Any] = {"saturated": 0, "updates": 0, "frozen": 0, "transitions": 0, "stops": {}}
         read_at = [0]
 
         def watch(msg: can.Message) -> bool:
@@ -328,6 +339,7 @@ def _interval_from_status(
         d_hat_m=status["d_hat_m"],
         phi_hat=status["phi_hat"] or [math.nan] * 3,
         rss_mb=rss,
+        stops=stops_since(status["stops"], marks["stops"]),
         extra={"period_violations": status["period_violations"], "rejected": status["rejected"]},
     )
     marks.update(
@@ -335,6 +347,7 @@ def _interval_from_status(
         saturated=status["saturated_updates"],
         frozen=status["adaptation_frozen_updates"],
         transitions=status["transitions"],
+        stops=status["stops"],
     )
     return iv
 

@@ -201,6 +201,8 @@ class ControlLoop:
         self._last_update_s = -math.inf
         self.transition_count = 0
         """State changes so far (``state_machine.transitions`` keeps only the latest)."""
+        self.stops: Counter[str] = Counter()
+        """Entries into SAFE_STOP so far, by reason."""
 
         now = clock()
         self._last_valid_s = now
@@ -527,6 +529,8 @@ class ControlLoop:
 
     def _on_transition(self, transition: Transition) -> None:
         self.transition_count += 1
+        if transition.new is ControllerState.SAFE_STOP:
+            self.stops[transition.reason.name] += 1
         level = logging.WARNING if transition.new is ControllerState.SAFE_STOP else logging.INFO
         log_event(
             self.log,
@@ -603,6 +607,7 @@ class ControlLoop:
             "posture_error": self.supervisor.posture_error,
             "posture_error_peak": self.supervisor.posture_error_peak,
             "transitions": self.transition_count,
+            "stops": dict(self.stops),
             "d_hat_m": self._d_hat_m,
             "phi_hat": list(self.last_output.phi_hat) if self.last_output is not None else None,
             "bus": self.bus_health.condition.value,

@@ -15,7 +15,7 @@ from robot_hil.cli import main as robot_hil
 from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DEFAULT_CMD_TIMEOUT_S, DriveConfig
 from robot_hil.drive_options import default_drive_config
-from robot_hil.soak import SOAK_FILE, Interval, soak_virtual, verdict
+from robot_hil.soak import SOAK_FILE, Interval, soak_virtual, stops_since, verdict
 from robot_sim.scenario import scenario_preset
 
 PAPER = scenario_preset("paper-circle")
@@ -48,6 +48,15 @@ def test_soak_verdict(intervals: list[Interval], converged: bool) -> None:
     assert verdict(intervals, settle_s=60.0, threshold=0.01)["converged"] is converged
 
 
+def test_an_interval_names_the_stops_since_the_previous_one() -> None:
+    totals = {"FEEDBACK_TIMEOUT": 3, "STALE_FEEDBACK": 1}
+    assert stops_since(totals, {"FEEDBACK_TIMEOUT": 1, "STALE_FEEDBACK": 1}) == {"FEEDBACK_TIMEOUT": 2}
+    assert stops_since(totals, {}) == totals
+    iv = replace(_interval(2, 0.005), transitions=4, stops={"FEEDBACK_TIMEOUT": 2})
+    assert "transitions 4 (stops FEEDBACK_TIMEOUT:2)" in iv.line()
+    assert "stops" not in _interval(2, 0.005).line()
+
+
 @pytest.mark.slow
 def test_a_60_s_real_time_run_stays_bounded(fmu_path: Path, tmp_path: Path) -> None:
     """The paper's circle for 60 s on the wall clock, on whatever load this machine has: it used to
@@ -70,5 +79,6 @@ def test_the_soak_command_reports_every_interval_and_gives_its_verdict(fmu_path:
     """``robot-hil soak`` (what ``make soak`` runs), 2 s: too short to be judged, so exit 1."""
     args = ["soak", "--duration-s", "2", "--interval-s", "1", "--pose-every-n-cycles", "1", "--controller-preset", "tuned"]
     assert robot_hil([*args, "--fmu", str(fmu_path), "--out", str(tmp_path)]) == 1
-    lines = (tmp_path / SOAK_FILE).read_text().splitlines()
-    assert [json.loads(line)["sim_s"] for line in lines] == [1.0, 2.0]
+    lines = [json.loads(line) for line in (tmp_path / SOAK_FILE).read_text().splitlines()]
+    assert [line["sim_s"] for line in lines] == [1.0, 2.0]
+    assert all(isinstance(line["stops"], dict) for line in lines)

@@ -111,10 +111,12 @@ class ScriptedDrive:
         ]
 
     def heartbeats(self) -> list[ControllerHeartbeat]:
-        receiver = PROTOCOL.receiver()
+        """Every heartbeat with a correct CRC, whoever sent it: each frame is checked by a receiver of
+        its own, since two services' alive counters interleaved on one id are out of sequence for one
+        receiver (every frame WRONGSEQUENCE when their offset exceeds max_delta_counter)."""
         out = []
         for m in list(self.received):
-            d = receiver.decode(m)
+            d = PROTOCOL.receiver().decode(m)
             if d is not None and d.message_type is ControllerHeartbeat and d.value is not None:
                 out.append(d.value)
         return out

@@ -223,6 +223,7 @@ def test_stale_feedback_stops_with_zero_torque(rig, clock: FakeClock, stale: str
         feed(loop, clock, drive.frames(None, 3.0, 3.0) if stale == "encoder-only" else [])
         answers += drive.torques()
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is reason
+    assert loop.stops == {reason.name: 1} and loop.status()["stops"] == {reason.name: 1}
     assert answers and answers[-1] == TorqueCommand(0.0, 0.0)
     if stale == "silence":
         assert answers == [TorqueCommand(0.0, 0.0)]  # exactly one zero frame, no feedback to answer
