@@ -190,6 +190,9 @@ class FrameReceiver:
         except ValueError as exc:
             raise ProtocolError(str(exc)) from None
         self.max_delta_counter = max_delta_counter
+        self.last_counter: int | None = None
+        """The alive counter of the last decoded frame whose CRC was correct (whatever its status;
+        None before one): with the status, what a user needs to place a resynchronising frame."""
         self._checkers = checkers
         self.counts: collections.Counter[E2EStatus] = collections.Counter()
         self.counts_by_type: dict[type, collections.Counter[E2EStatus]] = {
@@ -238,7 +241,11 @@ class FrameReceiver:
             status = E2EStatus.WRONGDLC
         else:
             values = decode_checked(data)  # None: wrong CRC
-            status = E2EStatus.WRONGCRC if values is None else checker.check_counter(data[1] & 0x0F)
+            if values is None:
+                status = E2EStatus.WRONGCRC
+            else:
+                self.last_counter = counter = data[1] & 0x0F
+                status = checker.check_counter(counter)
         self.counts[status] += 1
         type_counts[status] += 1
         if status not in ACCEPTED_STATUSES:

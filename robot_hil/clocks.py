@@ -106,11 +106,15 @@ class RealtimeClock:
     """Cycles whose work ended after their tick: the machine could not hold the rate."""
     caught_up: int = field(default=0, init=False)
     """Cycles stepped without publishing because their tick had passed by more than a period."""
+    max_late_s: float = field(default=0.0, init=False)
+    """The latest a cycle started after its tick [s] (since ``start``, or since a reader cleared it):
+    how long this process was stalled (a loaded machine, a hypervisor's pause)."""
 
     def start(self) -> None:
         self.t0_s = time.monotonic()
         self.overruns = 0
         self.caught_up = 0
+        self.max_late_s = 0.0
 
     def now_s(self, k: int, period_s: float) -> float:
         return time.monotonic() - self.t0_s
@@ -125,7 +129,9 @@ class RealtimeClock:
         listen(deadline, False)
 
     def behind(self, k: int, period_s: float) -> bool:
-        late = time.monotonic() - self.t0_s > (k + 1) * period_s
+        late_s = time.monotonic() - self.t0_s - k * period_s
+        self.max_late_s = max(self.max_late_s, late_s)
+        late = late_s > period_s
         self.caught_up += late
         return late
 

@@ -4,8 +4,10 @@
 in the VM) runs a scenario with the real-time clock and the unchanged service, and every
 ``interval_s`` of wall time prints and appends to ``soak.jsonl`` one line: posture error (peak and
 latest ||(e1, e2, e3)|| of (8) over the interval), torque saturation share (law updates whose
-torque was at the limit), drive watchdog cycles, real-time overruns, state transitions, the
-adaptation's frozen updates, d_hat, phi_hat and the process RSS. Nothing is kept per cycle, so
+torque was at the limit), drive watchdog cycles, real-time overruns, the drive's longest stall
+(how late a cycle started after its tick: what the machine put the loop through), state
+transitions and the SAFE_STOPs among them by reason, the adaptation's frozen updates, d_hat,
+phi_hat and the process RSS. Nothing is kept per cycle, so
 memory stays flat however long it runs.
 
 Verdict (exit 0 / 1): converged and stayed converged: every interval that starts after
@@ -27,6 +29,7 @@ import math
 import queue
 import threading
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -73,14 +76,18 @@ class Interval:
     rss_mb: float
     stops: dict[str, int] = field(default_factory=dict)
     """Entries into SAFE_STOP in the interval, by reason (what the transitions were)."""
+    max_late_ms: float = math.nan
+    """The drive's longest stall in the interval [ms]: the latest a cycle started after its tick
+    (in-process; NaN from processes). What the machine put the loop through."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def line(self) -> str:
         stops = "".join(f" {reason}:{n}" for reason, n in sorted(self.stops.items()))
+        stops = f" (stops{stops})" if stops else ""
         return (
             f"{self.wall_s / 60:6.1f} min  sim {self.sim_s:8.1f} s  |e| peak {self.posture_error_peak:.3g} "
             f"last {self.posture_error:.3g}  sat {self.saturation_share:.1%}  watchdog {self.watchdog_cycles}  "
-            f"overruns {self.overruns}  transitions {self.transitions}{f' (stops{stops})' if stops else ''}  "
+            f"overruns {self.overruns}  late max {self.max_late_ms:.3g} ms  transitions {self.transitions}{stops}  "
             f"frozen {self.frozen_updates}  {self.state}/{self.reason}  d_hat {self.d_hat_m:.4g}  RSS {self.rss_mb:.1f} MB"
         )
 
@@ -114,6 +121,8 @@ def verdict(intervals: list[Interval], settle_s: float, threshold: float) -> dic
         "watchdog_cycles": sum(iv.watchdog_cycles for iv in intervals),
         "overruns": sum(iv.overruns for iv in intervals),
         "transitions": total_transitions,
+        "stops": dict(sum((Counter(iv.stops) for iv in intervals), Counter())),
+        "max_late_ms": max((iv.max_late_ms for iv in intervals if not math.isnan(iv.max_late_ms)), default=None),
         "rss_mb": [intervals[0].rss_mb, max(iv.rss_mb for iv in intervals)] if intervals else None,
     }
 
@@ -217,11 +226,13 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
                 phi_hat=list(out.phi_hat) if out is not None else [math.nan] * 3,
                 rss_mb=math.nan,
                 stops=stops_since(stops, marks["stops"]),
+                max_late_ms=clock.max_late_s * 1e3,
                 extra={"period_violations": loop.period_violations},
             )
         )
         sup.posture_error_peak = 0.0
         watchdog.cycles = 0
+        clock.max_late_s = 0.0
         marks.update(
             updates=loop.updates,
             saturated=sup.saturated_updates,

@@ -15,9 +15,14 @@ check expects that spacing, and, when the previous accepted encoder frame was a 
 reference clock advances by 1 + n periods and the law's adaptation step is dt = (1 + n) T.
 In real time (``check_period``), when the counter cannot have counted the periods (a
 WRONGSEQUENCE resync after more than ``max_delta_counter``; a silence of 16 periods or more, which
-wraps the modulo-15 counter), n comes from the frame's place in the drive's schedule
-(``FeedbackTiming.periods_since_last``), so that the reference does not fall behind the robot;
-the rate check keeps the counter's claim.
+wraps the modulo-15 counter), 1 + n comes from the frame's place in the drive's schedule
+(``FeedbackTiming.periods_since_last``), made exact by the alive counters' jump modulo 15 since the
+last accepted frame where the two agree (``counter_agreeing_with_place``: a place is off by one for
+a frame late by most of a period; a counter that paused with its sender does not agree), so that
+the reference neither falls behind the robot nor runs ahead of it; the rate check keeps the
+counter's claim. A
+WRONGSEQUENCE that such a loss explains (after a silence beyond the counter's reach, its jump
+agreeing with its place) is counted as a resync, not as a rejected frame toward E2E_ERROR.
 
 Reference clock: the reference is sampled at t = k T, where k counts control periods since the
 first RUNNING update, lost frames included; it runs only across consecutive law updates. The
@@ -82,7 +87,7 @@ from controller_service.service.resume import nearest_sample
 from controller_service.service.states import StateMachine, Transition
 from controller_service.service.stats import LoopTimes, WindowCounter
 from controller_service.service.supervisor import Supervisor
-from controller_service.service.timing import FeedbackTiming
+from controller_service.service.timing import FeedbackTiming, counter_agreeing_with_place
 
 # Upper bound of one blocking receive, so that a stop request is seen within this time.
 MAX_WAIT_S = 0.1
@@ -187,6 +192,8 @@ class ControlLoop:
         """The previous accepted encoder frame was a law update: frames lost since then are reference time."""
         self._sequence_lost = False
         """An encoder frame was refused for its sequence (WRONGSEQUENCE) since the last accepted one."""
+        self._last_counter: int | None = None
+        """The E2E alive counter of the last accepted encoder frame (native drives)."""
         self.last_output: ControlOutput | None = None
         self.rx: Counter[str] = Counter()
         self.tx: Counter[str] = Counter()
@@ -278,9 +285,12 @@ class ControlLoop:
             self._on_early(now)
             return
         if event.rejected is not None:
-            self.rx["rejected"] += 1
             if event.label == "EncoderFeedback" and event.rejected == "WRONGSEQUENCE":
                 self._sequence_lost = True
+                if self._lost_on_schedule(msg.timestamp):
+                    self.rx["resync"] += 1
+                    return
+            self.rx["rejected"] += 1
             self._on_rejected(now, event.label, event.rejected)
             return
         self.rx[event.label] += 1
@@ -318,14 +328,18 @@ class ControlLoop:
         if self._check_period and counted and self._last_stamp is not None:
             # In real time, when the counter cannot have counted the periods since the last accepted
             # frame (a WRONGSEQUENCE resync; or a silence long enough to wrap the modulo-15 counter,
-            # a jump of 16 reading as 1), the frame's place in the drive's schedule says how many
-            # passed, so that the reference does not fall behind the robot. A shorter silence is the
-            # counter's to count: it may be one frame that arrived late, not periods that passed.
-            # The rate check keeps the counter's claim.
+            # a jump of 16 reading as 1), they are the counters' jump modulo 15 plus the turns that
+            # the frame's place in the drive's schedule says, so that the reference neither falls
+            # behind the robot nor runs ahead of it (a place alone is off by one for a frame late by
+            # most of a period). A shorter silence is the counter's to count: it may be one frame that
+            # arrived late, not periods that passed. The rate check keeps the counter's claim.
             silent = stamp - self._last_stamp > (COUNTER_MODULO + 1) * T - self._period_tolerance_s
             since = self.timing.periods_since_last(stamp) if sequence_lost or silent else None
             if since is not None:
-                lost = max(lost, since - 1)
+                exact = counter_agreeing_with_place(since, self._counter_jump(), COUNTER_MODULO)
+                lost = max(lost, (since if exact is None else exact) - 1)
+        if counted:
+            self._last_counter = self.receiver.last_counter
         elapsed_s = (1 + lost) * T
         self.lost_frames += lost
         if (
@@ -402,6 +416,28 @@ class ControlLoop:
             self._send_torque(0.0, 0.0, now, t0)
             return
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
+
+    def _counter_jump(self) -> int | None:
+        """Periods, modulo the counter's range, from the last accepted encoder frame to the frame just
+        decoded, by their alive counters (whatever was refused between them); None if unknown."""
+        counter, last = self.receiver.last_counter, self._last_counter
+        if counter is None or last is None or counter >= COUNTER_MODULO:
+            return None
+        return (counter - last) % COUNTER_MODULO
+
+    def _lost_on_schedule(self, stamp: float) -> bool:
+        """True for a WRONGSEQUENCE encoder frame that frames lost on the bus explain: it comes after
+        a silence longer than the counter can count (``max_delta_counter`` + 1 periods) and its
+        counter's jump agrees with its place in the drive's schedule (timing.COUNTER_AGREEMENT). The frame
+        is still refused, the next one counts the periods; it is not a bad frame (E2E_ERROR counts
+        those): a replay or a second sender comes out of schedule or within the counter's reach."""
+        residue = self._counter_jump()
+        if not self._check_period or residue is None or self._last_stamp is None:
+            return False
+        if stamp - self._last_stamp < (self.receiver.max_delta_counter + 1) * self.period_s - self._period_tolerance_s:
+            return False
+        place = self.timing.periods_since_last(stamp)
+        return place is not None and counter_agreeing_with_place(place, residue, COUNTER_MODULO) is not None
 
     def _on_stale(self, kind: type, stamp: float, now: float, t0: float) -> None:
         """An encoder or pose frame older than the bound: never used; an encoder frame is answered with zero."""

@@ -32,6 +32,32 @@ PLACE_MARGIN = 0.25
 """Periods added before rounding a frame's place in the schedule down (``periods_since_last``)."""
 
 
+def periods_matching_counter(estimate: int, residue: int, modulo: int) -> int:
+    """The number of periods n with n = ``residue`` (mod ``modulo``) nearest ``estimate``.
+
+    An alive counter counts periods exactly but only modulo its range; a frame's place in the
+    schedule counts them approximately (a frame late by most of a period, a phase estimated from
+    delayed frames) but without bound. Together, exactly, as long as the place is off by less than
+    half the counter's range (7 periods for the modulo-15 counter).
+    """
+    half = modulo // 2
+    return estimate + (residue - estimate + half) % modulo - half
+
+
+COUNTER_AGREEMENT = 2
+"""Periods within which a frame's place in the schedule agrees with its counter's jump."""
+
+
+def counter_agreeing_with_place(place: int, residue: int | None, modulo: int) -> int | None:
+    """The periods that the counter's jump ``residue`` (modulo ``modulo``) and the frame's ``place``
+    agree on (within COUNTER_AGREEMENT), else None: the counter did not count periods (a sender that
+    paused its counter with its frames), or the frame is not the drive's (a replay, a second sender)."""
+    if residue is None:
+        return None
+    periods = periods_matching_counter(place, residue, modulo)
+    return periods if abs(periods - place) <= COUNTER_AGREEMENT else None
+
+
 class FeedbackTiming:
     """The receive times of the accepted encoder frames and the checks on them (all times in s)."""
 

@@ -299,6 +299,7 @@ def test_realtime_clock_catches_up_after_a_stall_without_a_burst(drive_against) 
     assert trace.caught_up == clock.caught_up >= 4  # 0.12 s stall at 20 ms: about 6 cycles behind
     assert trace.frames_sent["EncoderFeedback"] == len(ctl.of_type(EncoderFeedback)) == 30 - trace.caught_up
     assert ctl.lost["EncoderFeedback"] == trace.caught_up  # the periods that passed, counted by the E2E counter
+    assert 0.12 <= clock.max_late_s < 0.12 + 0.5  # the stall, as the soak reports it (bounded loosely: a loaded machine)
 
 
 @pytest.mark.parametrize(

@@ -584,13 +584,17 @@ def test_drive_fault_stops_and_recovers_when_the_drive_is_enabled(rig, clock: Fa
     assert loop.state is ControllerState.RUNNING
 
 
-def test_after_a_loss_beyond_the_counter_the_schedule_counts_the_periods(buses, clock: FakeClock) -> None:
+@pytest.mark.parametrize("late", [0.0, 0.8], ids=["on-time", "late-0.8T"])
+def test_after_a_loss_beyond_the_counter_the_schedule_counts_the_periods(buses, clock: FakeClock, late: float) -> None:
     """The frame before the loss came 0.6 T late; 5 frames are lost (beyond max_delta_counter), the
     next is WRONGSEQUENCE and the one after in sequence again: its place in the drive's schedule, not
-    its distance to the late frame, says how many periods passed (7, not 6)."""
+    its distance to the late frame, says how many periods passed (7, not 6). That frame ``late`` T late
+    (a drive's first frame after a stall): its place alone rounds to one period more; the counters'
+    jump, exact modulo 15, keeps the count. The WRONGSEQUENCE encoder frame, on schedule after the
+    silence, is a resync, not a rejected frame toward E2E_ERROR."""
     config = make_config(control={"check_period": True}, protocol={"max_delta_counter": 3})
     loop, drive, _ = recording_rig(buses, clock, config)
-    stamps = {k: k * T for k in range(6)} | {6: 6.6 * T, 12: 12 * T, 13: 13 * T}
+    stamps = {k: k * T for k in range(6)} | {6: 6.6 * T, 12: 12 * T, 13: (13 + late) * T}
     for place in range(14):
         frames = drive.frames(*script(place))
         if place in stamps:
@@ -600,6 +604,21 @@ def test_after_a_loss_beyond_the_counter_the_schedule_counts_the_periods(buses, 
             assert loop.k == 7
     assert loop.rejected() == {"WRONGSEQUENCE": 2}  # the pose and the encoder frame of place 12
     assert loop.k == 14 and loop.lost_frames == 6
+    assert loop.rx["resync"] == 1 and loop.rx["rejected"] == 1  # the encoder's resync; the pose frame's
+
+
+def test_a_counter_jump_that_no_silence_explains_is_a_rejected_frame(buses, clock: FakeClock) -> None:
+    """Frames whose counters jumped beyond max_delta_counter arriving on time (a second drive, frames
+    replayed out of order): a WRONGSEQUENCE that loss does not explain counts toward E2E_ERROR."""
+    config = make_config(control={"check_period": True}, protocol={"max_delta_counter": 3})
+    loop, drive, _ = recording_rig(buses, clock, config)
+    for place in range(6):
+        clock.t_s = 1000.0 + place * T
+        feed(loop, clock, drive.frames(*script(place)))
+    lose(drive, 5)  # the counters move on, no time passes
+    clock.t_s = 1000.0 + 6 * T
+    feed(loop, clock, drive.frames(*script(6)))
+    assert loop.rx["resync"] == 0 and loop.rx["rejected"] == 2
 
 
 @pytest.mark.parametrize("silent", [15, 16, 31])

@@ -1,0 +1,45 @@
+"""Receive-time arithmetic of the encoder feedback (controller_service.service.timing)."""
+
+from __future__ import annotations
+
+import pytest
+
+from can_protocol.e2e import COUNTER_MODULO
+from controller_service.service.timing import COUNTER_AGREEMENT, counter_agreeing_with_place, periods_matching_counter
+
+
+@pytest.mark.parametrize(
+    ("estimate", "residue", "periods"),
+    [
+        (7, 7, 7),  # the place agrees with the counter
+        (8, 7, 7),  # a frame late by most of a period: its place one too many
+        (6, 7, 7),  # a phase estimated from delayed frames: one too few
+        (17, 1, 16),  # a silence that wrapped the counter: 16 reads as 1
+        (31, 1, 31),
+        (14, 0, 15),  # 15 reads as 0
+        (3, 11, -4),  # the nearest, even below zero: the caller bounds it
+    ],
+)
+def test_the_counter_gives_the_periods_modulo_15_and_the_place_the_turns(estimate: int, residue: int, periods: int) -> None:
+    assert periods_matching_counter(estimate, residue, COUNTER_MODULO) == periods
+
+
+@pytest.mark.parametrize("estimate", range(-20, 40))
+@pytest.mark.parametrize("residue", range(COUNTER_MODULO))
+def test_the_result_has_the_counters_residue_within_half_its_range(estimate: int, residue: int) -> None:
+    periods = periods_matching_counter(estimate, residue, COUNTER_MODULO)
+    assert periods % COUNTER_MODULO == residue and abs(periods - estimate) <= COUNTER_MODULO // 2
+
+
+@pytest.mark.parametrize(
+    ("place", "residue", "periods"),
+    [
+        (8, 7, 7),  # late by most of a period: the counter corrects the place
+        (17, 1, 16),
+        (101, 1, None),  # a sender that paused with its counter: 106 or 91 would be 5 periods off
+        (7, None, None),  # no counter (another profile, an invalid counter value)
+    ],
+)
+def test_the_counter_corrects_a_place_only_where_they_agree(place: int, residue: int | None, periods: int | None) -> None:
+    assert counter_agreeing_with_place(place, residue, COUNTER_MODULO) == periods
+    assert COUNTER_AGREEMENT < COUNTER_MODULO // 2
