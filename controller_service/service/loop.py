@@ -21,8 +21,9 @@ last accepted frame where the two agree (``counter_agreeing_with_place``: a plac
 a frame late by most of a period; a counter that paused with its sender does not agree), so that
 the reference neither falls behind the robot nor runs ahead of it; the rate check keeps the
 counter's claim. A
-WRONGSEQUENCE that such a loss explains (after a silence beyond the counter's reach, its jump
-agreeing with its place) is counted as a resync, not as a rejected frame toward E2E_ERROR.
+WRONGSEQUENCE encoder or pose frame that such a loss explains (after a silence of its stream beyond
+the counter's reach, its jump agreeing with the periods that passed) is counted as a resync, not as
+a rejected frame toward E2E_ERROR.
 
 Reference clock: the reference is sampled at t = k T, where k counts control periods since the
 first RUNNING update, lost frames included; it runs only across consecutive law updates. The
@@ -87,7 +88,7 @@ from controller_service.service.resume import nearest_sample
 from controller_service.service.states import StateMachine, Transition
 from controller_service.service.stats import LoopTimes, WindowCounter
 from controller_service.service.supervisor import Supervisor
-from controller_service.service.timing import FeedbackTiming, counter_agreeing_with_place
+from controller_service.service.timing import FeedbackTiming, StreamPeriod, counter_agreeing_with_place
 
 # Upper bound of one blocking receive, so that a stop request is seen within this time.
 MAX_WAIT_S = 0.1
@@ -194,6 +195,9 @@ class ControlLoop:
         """An encoder frame was refused for its sequence (WRONGSEQUENCE) since the last accepted one."""
         self._last_counter: int | None = None
         """The E2E alive counter of the last accepted encoder frame (native drives)."""
+        self._last_pose_counter: int | None = None
+        """The E2E alive counter of the last accepted pose frame."""
+        self._pose_period = StreamPeriod(config.control.rate_window_sets)
         self.last_output: ControlOutput | None = None
         self.rx: Counter[str] = Counter()
         self.tx: Counter[str] = Counter()
@@ -285,9 +289,9 @@ class ControlLoop:
             self._on_early(now)
             return
         if event.rejected is not None:
-            if event.label == "EncoderFeedback" and event.rejected == "WRONGSEQUENCE":
-                self._sequence_lost = True
-                if self._lost_on_schedule(msg.timestamp):
+            if event.rejected == "WRONGSEQUENCE":
+                self._sequence_lost = self._sequence_lost or event.label == "EncoderFeedback"
+                if self._lost_on_the_bus(event.label, msg.timestamp):
                     self.rx["resync"] += 1
                     return
             self.rx["rejected"] += 1
@@ -307,6 +311,8 @@ class ControlLoop:
             self._on_encoder(event.feedback, event.lost, msg.timestamp, now, t0, event.ready, event.decoded is not None)
         elif event.pose is not None:
             self._last_pose_s = now
+            self._pose_period.accept(msg.timestamp, 1 + event.lost)
+            self._last_pose_counter = self.receiver.last_counter
             self.estimator.on_pose_frame(event.pose)
 
     def _on_encoder(
@@ -336,7 +342,7 @@ class ControlLoop:
             silent = stamp - self._last_stamp > (COUNTER_MODULO + 1) * T - self._period_tolerance_s
             since = self.timing.periods_since_last(stamp) if sequence_lost or silent else None
             if since is not None:
-                exact = counter_agreeing_with_place(since, self._counter_jump(), COUNTER_MODULO)
+                exact = counter_agreeing_with_place(since, self._counter_jump(self._last_counter), COUNTER_MODULO)
                 lost = max(lost, (since if exact is None else exact) - 1)
         if counted:
             self._last_counter = self.receiver.last_counter
@@ -417,26 +423,36 @@ class ControlLoop:
             return
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
 
-    def _counter_jump(self) -> int | None:
-        """Periods, modulo the counter's range, from the last accepted encoder frame to the frame just
-        decoded, by their alive counters (whatever was refused between them); None if unknown."""
-        counter, last = self.receiver.last_counter, self._last_counter
+    def _counter_jump(self, last: int | None) -> int | None:
+        """Periods, modulo the counter's range, from the accepted frame whose alive counter was ``last``
+        to the frame just decoded, by their counters (whatever was refused between them); None if unknown."""
+        counter = self.receiver.last_counter
         if counter is None or last is None or counter >= COUNTER_MODULO:
             return None
         return (counter - last) % COUNTER_MODULO
 
-    def _lost_on_schedule(self, stamp: float) -> bool:
-        """True for a WRONGSEQUENCE encoder frame that frames lost on the bus explain: it comes after
-        a silence longer than the counter can count (``max_delta_counter`` + 1 periods) and its
-        counter's jump agrees with its place in the drive's schedule (timing.COUNTER_AGREEMENT). The frame
-        is still refused, the next one counts the periods; it is not a bad frame (E2E_ERROR counts
-        those): a replay or a second sender comes out of schedule or within the counter's reach."""
-        residue = self._counter_jump()
-        if not self._check_period or residue is None or self._last_stamp is None:
+    def _lost_on_the_bus(self, label: str, stamp: float) -> bool:
+        """True for a WRONGSEQUENCE encoder or pose frame that frames lost on the bus explain: it comes
+        after a silence of its stream longer than the counter can count (``max_delta_counter`` + 1
+        periods) and its counter's jump agrees with the periods that passed (timing.COUNTER_AGREEMENT):
+        the encoder's place in the drive's schedule, the pose stream's silence over its period. The
+        frame is still refused, the next one counts the periods; it is not a bad frame (E2E_ERROR
+        counts those): a replay or a second sender comes out of schedule or within the counter's reach."""
+        if not self._check_period:
             return False
-        if stamp - self._last_stamp < (self.receiver.max_delta_counter + 1) * self.period_s - self._period_tolerance_s:
+        reach = self.receiver.max_delta_counter + 1
+        if label == "EncoderFeedback":
+            if self._last_stamp is None or stamp - self._last_stamp < reach * self.period_s - self._period_tolerance_s:
+                return False
+            last_counter, place = self._last_counter, self.timing.periods_since_last(stamp)
+        elif label == "PoseMeasurement":
+            periods = self._pose_period.periods_since_last(stamp)
+            if periods is None or periods < reach - self.config.control.period_tolerance:
+                return False
+            last_counter, place = self._last_pose_counter, round(periods)
+        else:
             return False
-        place = self.timing.periods_since_last(stamp)
+        residue = self._counter_jump(last_counter)
         return place is not None and counter_agreeing_with_place(place, residue, COUNTER_MODULO) is not None
 
     def _on_stale(self, kind: type, stamp: float, now: float, t0: float) -> None:

@@ -122,3 +122,26 @@ class FeedbackTiming:
         self._ratios.clear()
         self._periods = 0
         self.last_stamp_s = None
+
+
+class StreamPeriod:
+    """The period of a stream whose schedule the service is not told (the pose source's), from the
+    receive times of its accepted frames [s]: the median interval per counted period over the last
+    ``window`` (a late frame lengthens one interval and shortens the next; the median is neither)."""
+
+    def __init__(self, window: int) -> None:
+        self._intervals: deque[float] = deque(maxlen=window)
+        self.last_stamp_s: float | None = None
+
+    def accept(self, stamp_s: float, periods: int) -> None:
+        """An accepted frame ``periods`` periods (1 + frames lost, by its counter) after the previous one."""
+        if self.last_stamp_s is not None:
+            self._intervals.append((stamp_s - self.last_stamp_s) / periods)
+        self.last_stamp_s = stamp_s
+
+    def periods_since_last(self, stamp_s: float) -> float | None:
+        """Periods from the last accepted frame to a frame received at ``stamp_s`` (None before a period is known)."""
+        if self.last_stamp_s is None or not self._intervals:
+            return None
+        period_s = median(self._intervals)
+        return (stamp_s - self.last_stamp_s) / period_s if period_s > 0.0 else None

@@ -48,7 +48,8 @@ class DriveEvent:
     """What one received frame meant (at most one of the optional fields is set).
 
     ``label`` names the frame (the loop's receive counters). ``feedback``: a complete set of
-    both wheels' speeds, ``lost`` sets lost just before it (known from a counter, else 0);
+    both wheels' speeds, ``lost`` sets lost just before it (known from a counter, else 0; for a
+    ``pose``, the pose frames lost before it);
     ``ready`` False when the drives do not apply torque yet (bring-up, re-arming): the set is then
     incomplete for the loop (zero torque, no law update). ``condition``: a health report.
     ``rejected``: the reason the frame was refused (counted and dropped by the loop). ``foreign``:
@@ -140,8 +141,8 @@ def localization_event(receiver: FrameReceiver, msg: can.Message) -> DriveEvent 
     if decoded.message_type is ControllerHeartbeat and decoded.status not in NOT_A_FRAME_OF_OURS:
         return DriveEvent("ControllerHeartbeat", foreign=("ControllerHeartbeat", decoded.status.name))
     value = decoded.value
-    if value is None:
-        return DriveEvent("rejected", rejected=decoded.status.name)  # counted by the receiver
+    if value is None:  # counted by the receiver
+        return DriveEvent(decoded.message_type.__name__ if decoded.message_type else "rejected", rejected=decoded.status.name)
     if isinstance(value, PoseMeasurement):
-        return DriveEvent("PoseMeasurement", pose=value)
+        return DriveEvent("PoseMeasurement", pose=value, lost=decoded.lost)
     return DriveEvent(type(value).__name__)

@@ -68,7 +68,7 @@ class NativePair(DrivePair):
         if type(value) is DriveStatus:
             return DriveEvent(label, condition=status_condition(value), status=value)
         if type(value) is PoseMeasurement:
-            return DriveEvent(label, pose=value)
+            return DriveEvent(label, pose=value, lost=decoded.lost)
         return DriveEvent(label)
 
     def torque_frames(self, tau_right_Nm: float, tau_left_Nm: float) -> Sequence[can.Message]:

@@ -590,8 +590,8 @@ def test_after_a_loss_beyond_the_counter_the_schedule_counts_the_periods(buses, 
     next is WRONGSEQUENCE and the one after in sequence again: its place in the drive's schedule, not
     its distance to the late frame, says how many periods passed (7, not 6). That frame ``late`` T late
     (a drive's first frame after a stall): its place alone rounds to one period more; the counters'
-    jump, exact modulo 15, keeps the count. The WRONGSEQUENCE encoder frame, on schedule after the
-    silence, is a resync, not a rejected frame toward E2E_ERROR."""
+    jump, exact modulo 15, keeps the count. The WRONGSEQUENCE encoder and pose frames, which the
+    silence explains, are resyncs, not rejected frames toward E2E_ERROR."""
     config = make_config(control={"check_period": True}, protocol={"max_delta_counter": 3})
     loop, drive, _ = recording_rig(buses, clock, config)
     stamps = {k: k * T for k in range(6)} | {6: 6.6 * T, 12: 12 * T, 13: (13 + late) * T}
@@ -604,7 +604,7 @@ def test_after_a_loss_beyond_the_counter_the_schedule_counts_the_periods(buses, 
             assert loop.k == 7
     assert loop.rejected() == {"WRONGSEQUENCE": 2}  # the pose and the encoder frame of place 12
     assert loop.k == 14 and loop.lost_frames == 6
-    assert loop.rx["resync"] == 1 and loop.rx["rejected"] == 1  # the encoder's resync; the pose frame's
+    assert loop.rx["resync"] == 2 and loop.rx["rejected"] == 0  # the encoder's and the pose frame's
 
 
 def test_a_counter_jump_that_no_silence_explains_is_a_rejected_frame(buses, clock: FakeClock) -> None:

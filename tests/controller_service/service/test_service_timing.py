@@ -5,7 +5,12 @@ from __future__ import annotations
 import pytest
 
 from can_protocol.e2e import COUNTER_MODULO
-from controller_service.service.timing import COUNTER_AGREEMENT, counter_agreeing_with_place, periods_matching_counter
+from controller_service.service.timing import (
+    COUNTER_AGREEMENT,
+    StreamPeriod,
+    counter_agreeing_with_place,
+    periods_matching_counter,
+)
 
 
 @pytest.mark.parametrize(
@@ -43,3 +48,11 @@ def test_the_result_has_the_counters_residue_within_half_its_range(estimate: int
 def test_the_counter_corrects_a_place_only_where_they_agree(place: int, residue: int | None, periods: int | None) -> None:
     assert counter_agreeing_with_place(place, residue, COUNTER_MODULO) == periods
     assert COUNTER_AGREEMENT < COUNTER_MODULO // 2
+
+
+def test_a_streams_period_is_its_shortest_interval_per_counted_period() -> None:
+    stream = StreamPeriod(window=5)
+    assert stream.periods_since_last(0.0) is None
+    for stamp, periods in [(0.0, 1), (0.013, 1), (0.020, 1), (0.040, 2)]:  # one frame 3 ms late, one lost
+        stream.accept(stamp, periods)
+    assert stream.periods_since_last(0.040 + 0.050) == pytest.approx(5.0)  # the median of 13, 7 and 20 / 2 ms
