@@ -1,32 +1,46 @@
-"""Service latency: feedback set sent -> its torque frame back, on python-can's virtual bus.
+"""Service latency: feedback set sent -> its torque frame back.
 
 Target: the service's added latency per feedback set (its round trip minus the bare echo's, same
 run, same bus) is at most 0.25 (p50) and 1.0 (p99) of one 8-byte frame's worst-case wire time at
 1 Mbit/s (135 us): what the service costs, against the physical limit of the bus.
 
-Two responders answer the same scripted drive in the same process and run: a bare python-can
-echo (receive the pose and encoder frames, send a pre-built torque frame) and the controller
-service's ``ControlLoop.run`` (decode + E2E check, odometry, one law update, encode, send).
-The drive measures each round trip from sending the encoder frame to receiving the torque
-frame; both responders pay the same two virtual-bus hops, so the ratio is the service's cost
-over the bare receive-then-send. Rounds alternate echo and service to share machine noise.
-The service's own loop time (encoder frame in ``handle`` -> torque frame sent) is reported too.
+Two responders answer the same scripted drive: a bare python-can echo (receive the pose and
+encoder frames, send a pre-built torque frame) and the controller service's ``ControlLoop.run``
+(decode + E2E check, odometry, one law update, encode, send). The drive measures each round trip
+from sending the encoder frame to receiving the torque frame; both responders pay the same bus
+hops, so the difference is the service's cost over the bare receive-then-send. Rounds alternate
+echo and service to share machine noise. Two arrangements:
+
+* **own process** (the target): the responder in a process of its own
+  (``bench.service_responder``), as the service runs on a robot, over python-can's
+  ``udp_multicast`` (kernel sockets between processes; this host has no SocketCAN);
+* **one process**: the responder in a thread beside the drive, on python-can's virtual bus: the
+  two share one interpreter lock, so every hand-off also waits for the other thread to let go of it.
+
+The service's own loop time (encoder frame in ``handle`` -> torque frame sent, one process) is
+reported too, and its cost per set in one thread without a bus, split by part.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import socket
 import statistics
+import subprocess
+import sys
 import threading
 import time
 import uuid
 from collections.abc import Callable
+from pathlib import Path
 
 import can
 
 from bench.common import NullBus, Row, percentile
+from bench.service_responder import SERVICE_CONFIG, echo, open_bus, quiet_logger
 from can_protocol import CanProtocol, EncoderFeedback, PoseMeasurement, TorqueCommand
+from can_protocol.protocol import FrameSender
 from controller_service.law import make_controller, make_reference
 from controller_service.law.types import Measurement
 from controller_service.service.config import ServiceConfig
@@ -41,11 +55,14 @@ ADDED_P99_TARGET = 1.0
 CYCLES = 2000
 ROUNDS = 3
 WARMUP = 200
+REPO = Path(__file__).resolve().parents[1]
+TORQUE_ID = CanProtocol().frame_id(TorqueCommand)
+START_TIMEOUT_S = 30.0
 
 
-def _drive(bus: can.BusABC, cycles: int) -> list[float]:
+def _drive(bus: can.BusABC, cycles: int, sender: FrameSender | None = None) -> list[float]:
     """Publish pose + encoder frames, wait for each answer; round-trip times [s] after warm-up."""
-    sender = CanProtocol().sender()
+    sender = sender if sender is not None else CanProtocol().sender()
     samples = []
     for k in range(cycles + WARMUP):
         t = k * 1e-3
@@ -57,23 +74,15 @@ def _drive(bus: can.BusABC, cycles: int) -> list[float]:
             msg = bus.recv(2.0)
             if msg is None:
                 raise RuntimeError(f"no answer to feedback set {k}")
-            if msg.arbitration_id == 0x100:
+            if msg.arbitration_id == TORQUE_ID:
                 break
         if k >= WARMUP:
             samples.append(time.perf_counter() - t0)
     return samples
 
 
-def _echo(bus: can.BusABC, stop: threading.Event) -> None:
-    """The bare baseline: receive, and answer every encoder frame with a fixed torque frame."""
-    reply = CanProtocol().sender().encode(TorqueCommand(0.0, 0.0))
-    while not stop.is_set():
-        msg = bus.recv(0.1)
-        if msg is not None and msg.arbitration_id == 0x101:
-            bus.send(reply)
-
-
 def _round(responder: Callable[[can.BusABC, threading.Event], None]) -> list[float]:
+    """One round with the responder in a thread of this process, on a private virtual bus."""
     channel = f"bench-service-{uuid.uuid4().hex}"
     side, drive = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
     stop = threading.Event()
@@ -86,6 +95,37 @@ def _round(responder: Callable[[can.BusABC, threading.Event], None]) -> list[flo
         thread.join()
         side.shutdown()
         drive.shutdown()
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("", 0))
+        return int(sock.getsockname()[1])
+
+
+def _process_round(kind: str) -> list[float]:
+    """One round with the responder ``kind`` in a process of its own, on udp_multicast."""
+    port = _free_udp_port()
+    cmd = [sys.executable, "-m", "bench.service_responder", kind, str(port)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
+    bus = open_bus(port, TorqueCommand)
+    try:
+        assert proc.stdout is not None
+        if proc.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"{' '.join(cmd)} did not start (exit {proc.wait()})")
+        sender = CanProtocol().sender()
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while True:  # until the responder's socket has joined the group and answers
+            bus.send(sender.encode(EncoderFeedback(0.0, 0.0)))
+            if bus.recv(0.05) is not None:
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{kind} responder on udp port {port}: no answer within {START_TIMEOUT_S} s")
+        return _drive(bus, CYCLES, sender)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        bus.shutdown()
 
 
 def _feedback_frames(n: int) -> list[tuple[can.Message, can.Message]]:
@@ -147,19 +187,38 @@ def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, flo
     return tuple(statistics.median(f() for _ in range(5)) * 1e6 for f in (handle, codec, law, odometry))  # type: ignore[return-value]
 
 
-def run() -> list[Row]:
-    config = ServiceConfig.from_dict(
-        {
-            "control": {"check_period": False, "reference": "slow-circle"},
-            "safety": {"feedback_timeout_s": 1.0},
-            "logging": {"status_interval_s": 0},
-        }
-    )
-    loop_times: list[float] = []
+def _latency_rows(arrangement: str, echo_s: list[float], service_s: list[float], note: str, judged: bool) -> list[Row]:
+    """Round trips of the echo and the service [us], and the service's added latency in frame times
+    (against the targets when ``judged``)."""
+    echo50, echo99 = percentile(echo_s, 50) * 1e6, percentile(echo_s, 99) * 1e6
+    svc50, svc99 = percentile(service_s, 50) * 1e6, percentile(service_s, 99) * 1e6
+    name = f"service ({arrangement})"
+    added = []
+    for q, svc, ech, target in (("p50", svc50, echo50, ADDED_P50_TARGET), ("p99", svc99, echo99, ADDED_P99_TARGET)):
+        ratio = (svc - ech) / FRAME_US
+        added.append(
+            Row(
+                f"{name}: added latency {q} / one 8-byte frame at 1 Mbit/s",
+                ratio,
+                "",
+                f"<= {target:g}" if judged else "",
+                ratio <= target if judged else None,
+                f"(round trip {q} - echo {q}) = {svc - ech:.1f} us over {FRAME_US:g} us (worst-case wire time)",
+            )
+        )
+    return [
+        Row(f"{name}: echo round trip p50", echo50, "us", note=f"bare python-can recv -> send; {note}"),
+        Row(f"{name}: echo round trip p99", echo99, "us"),
+        Row(f"{name}: round trip p50", svc50, "us", note="round trip seen by the drive, same run, same bus"),
+        Row(f"{name}: round trip p99", svc99, "us"),
+        *added,
+    ]
 
-    quiet = logging.getLogger("bench.service")
-    quiet.addHandler(logging.NullHandler())
-    quiet.propagate = False
+
+def run() -> list[Row]:
+    config = ServiceConfig.from_dict(SERVICE_CONFIG)
+    loop_times: list[float] = []
+    quiet = quiet_logger()
     handle_us, codec_us, law_us, odometry_us = _split_us(config, quiet)
 
     def service(bus: can.BusABC, stop: threading.Event) -> None:
@@ -169,36 +228,24 @@ def run() -> list[Row]:
 
     echo_s: list[float] = []
     service_s: list[float] = []
+    own_echo_s: list[float] = []
+    own_service_s: list[float] = []
     for _ in range(ROUNDS):
-        echo_s += _round(_echo)
+        own_echo_s += _process_round("echo")
+        own_service_s += _process_round("service")
+        echo_s += _round(echo)
         service_s += _round(service)
-    echo50, echo99 = percentile(echo_s, 50) * 1e6, percentile(echo_s, 99) * 1e6
-    svc50, svc99 = percentile(service_s, 50) * 1e6, percentile(service_s, 99) * 1e6
-    note = f"virtual bus, {ROUNDS}x{CYCLES} cycles, round trip seen by the drive"
+    own = f"udp_multicast, responder in its own process, {ROUNDS}x{CYCLES} cycles"
+    one = f"virtual bus, responder in a thread beside the drive, {ROUNDS}x{CYCLES} cycles"
     return [
-        Row("service: echo round trip p50", echo50, "us", note="bare python-can recv -> send"),
-        Row("service: echo round trip p99", echo99, "us"),
-        Row("service: round trip p50", svc50, "us", note=note),
-        Row("service: round trip p99", svc99, "us"),
-        Row("service: p50 over echo p50", svc50 / echo50, "x", note="same run, same bus"),
-        Row("service: p99 over echo p99", svc99 / echo99, "x", note="same run, same bus"),
+        *_latency_rows("own process", own_echo_s, own_service_s, own, judged=True),
+        *_latency_rows("one process", echo_s, service_s, one, judged=False),
         Row(
-            "service: added latency p50 / one 8-byte frame at 1 Mbit/s",
-            (svc50 - echo50) / FRAME_US,
-            "",
-            f"<= {ADDED_P50_TARGET:g}",
-            (svc50 - echo50) / FRAME_US <= ADDED_P50_TARGET,
-            f"(round trip p50 - echo p50) = {svc50 - echo50:.1f} us over {FRAME_US:g} us (worst-case wire time)",
+            "service: loop time p50",
+            percentile(loop_times, 50) * 1e6,
+            "us",
+            note="one process: encoder frame in -> torque frame sent",
         ),
-        Row(
-            "service: added latency p99 / one 8-byte frame at 1 Mbit/s",
-            (svc99 - echo99) / FRAME_US,
-            "",
-            f"<= {ADDED_P99_TARGET:g}",
-            (svc99 - echo99) / FRAME_US <= ADDED_P99_TARGET,
-            f"(round trip p99 - echo p99) = {svc99 - echo99:.1f} us over {FRAME_US:g} us",
-        ),
-        Row("service: loop time p50", percentile(loop_times, 50) * 1e6, "us", note="encoder frame in -> torque frame sent"),
         Row("service: loop time p99", percentile(loop_times, 99) * 1e6, "us"),
         Row("service: handle() per feedback set, one thread", handle_us, "us", note="pose + encoder frame, no bus"),
         Row("service: of which protocol codec", codec_us, "us", note="2 decodes + 1 encode (can_protocol)"),

@@ -16,7 +16,9 @@ plant from t_k to t_k + T. A clock decides where the drive listens for torque co
   ago are caught up without publishing (``behind``): the plant is stepped with the held command,
   as the physical robot would have moved, and their frames are encoded but not sent (to the
   controller: frames lost on the bus, counted by their E2E counters), so no burst of stale
-  feedback floods the controller; publishing resumes at the current tick.
+  feedback floods the controller; publishing resumes at the current tick. A frame whose cycle the
+  process stalled past in the middle of it is not sent either (``on_time``): every frame that goes
+  out does so within its period, as a drive's.
 
 Drive time (``now_s``), which the command watchdog uses, is simulated time k T in lockstep and
 the wall clock since ``start`` in real time.
@@ -51,6 +53,10 @@ class Clock(Protocol):
 
     def behind(self, k: int, period_s: float) -> bool:
         """True when cycle k's tick passed more than a period ago: step it, publish nothing."""
+        ...
+
+    def on_time(self, k: int, period_s: float) -> bool:
+        """True while cycle k is within its period: a frame of the cycle may still go out."""
         ...
 
 
@@ -95,6 +101,10 @@ class LockstepClock:
         """Never: lockstep time waits for the drive."""
         return False
 
+    def on_time(self, k: int, period_s: float) -> bool:
+        """Always: lockstep time waits for the drive."""
+        return True
+
 
 @dataclass
 class RealtimeClock:
@@ -134,6 +144,11 @@ class RealtimeClock:
         late = late_s > period_s
         self.caught_up += late
         return late
+
+    def on_time(self, k: int, period_s: float) -> bool:
+        """False once the process stalled past cycle k's period after ``behind`` let it publish: its
+        remaining frames would go out a period or more late, which no drive does."""
+        return time.monotonic() - self.t0_s <= (k + 1) * period_s
 
 
 def make_clock(name: str, lockstep_wait_s: float = 1.0) -> Clock:

@@ -228,6 +228,14 @@ class DriveEmulator:
             return False
         return self._send(kind, msg)
 
+    def _publish(self, kind: str, msg: can.Message, k: int) -> bool:
+        """``_transmit`` a frame of cycle k while the cycle is within its period (``Clock.on_time``);
+        one the process stalled past is lost late, as the frames of a caught-up cycle."""
+        if not self.clock.on_time(k, self.config.control_period_s):
+            self._lost[f"{kind} (late)"] += 1
+            return False
+        return self._transmit(kind, msg, k)
+
     def _release_delayed(self, k: int) -> set[str]:
         """Send the delayed frames that are due at cycle k; return their kinds."""
         kinds = set()
@@ -355,13 +363,13 @@ class DriveEmulator:
                 if k % cfg.pose_every_n_cycles == 0:
                     pose = self._sender.encode(PoseMeasurement(out.x_m, out.y_m, out.theta_rad))
                     if publish:
-                        self._transmit("PoseMeasurement", pose, k)
+                        self._publish("PoseMeasurement", pose, k)
                 self._t_answer = None
                 t_sent = time.perf_counter()
                 sent = False
                 for kind, frame in pair.feedback(wheel_r, wheel_l, out.phi_right_rad, out.phi_left_rad):
                     if publish:
-                        sent = self._transmit(kind, frame, k) or sent
+                        sent = self._publish(kind, frame, k) or sent
                 clock.before_step(listen, k, T, sent or bool(released & pair.feedback_names))
                 now_s = clock.now_s(k, T)
                 if now_s >= cfg.fault_at_s and not injected:

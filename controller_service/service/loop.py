@@ -332,18 +332,23 @@ class ControlLoop:
         sequence_lost, self._sequence_lost = self._sequence_lost, False
         counted_lost = lost
         if self._check_period and counted and self._last_stamp is not None:
-            # In real time, when the counter cannot have counted the periods since the last accepted
-            # frame (a WRONGSEQUENCE resync; or a silence long enough to wrap the modulo-15 counter,
-            # a jump of 16 reading as 1), they are the counters' jump modulo 15 plus the turns that
-            # the frame's place in the drive's schedule says, so that the reference neither falls
-            # behind the robot nor runs ahead of it (a place alone is off by one for a frame late by
-            # most of a period). A shorter silence is the counter's to count: it may be one frame that
-            # arrived late, not periods that passed. The rate check keeps the counter's claim.
-            silent = stamp - self._last_stamp > (COUNTER_MODULO + 1) * T - self._period_tolerance_s
-            since = self.timing.periods_since_last(stamp) if sequence_lost or silent else None
-            if since is not None:
-                exact = counter_agreeing_with_place(since, self._counter_jump(self._last_counter), COUNTER_MODULO)
-                lost = max(lost, (since if exact is None else exact) - 1)
+            # In real time, when the counter may not have counted the periods since the last accepted
+            # frame (a WRONGSEQUENCE resync; a gap long enough for a jump of 16 or more, which wraps
+            # the modulo-15 counter: 16 reads as 1), they are the counters' jump modulo 15 (exact,
+            # whatever was refused between) with the turns of 15 that the frame's place in the
+            # drive's schedule says, where the two agree. The gap's test allows a previous frame
+            # late by a period (it shortens the gap); the place counts from the schedule, which such
+            # a frame does not move. Where the two do not agree (a counter that paused with its
+            # sender), the place alone counts after a resync or a silence beyond the counter's range;
+            # otherwise the counter's claim stands. The rate check keeps the claim.
+            gap_s = stamp - self._last_stamp
+            place = self.timing.periods_since_last(stamp) if sequence_lost or gap_s > (COUNTER_MODULO - 1) * T else None
+            if place is not None:
+                exact = counter_agreeing_with_place(place, self._counter_jump(self._last_counter), COUNTER_MODULO)
+                if exact is not None:
+                    lost = max(lost, exact - 1)
+                elif sequence_lost or gap_s > (COUNTER_MODULO + 1) * T - self._period_tolerance_s:
+                    lost = max(lost, place - 1)
         if counted:
             self._last_counter = self.receiver.last_counter
         elapsed_s = (1 + lost) * T
@@ -442,9 +447,10 @@ class ControlLoop:
             return False
         reach = self.receiver.max_delta_counter + 1
         if label == "EncoderFeedback":
-            if self._last_stamp is None or stamp - self._last_stamp < reach * self.period_s - self._period_tolerance_s:
+            place = self.timing.periods_since_last(stamp)  # by the schedule: a late previous frame does not shorten it
+            if place is None or place < reach:
                 return False
-            last_counter, place = self._last_counter, self.timing.periods_since_last(stamp)
+            last_counter = self._last_counter
         elif label == "PoseMeasurement":
             periods = self._pose_period.periods_since_last(stamp)
             if periods is None or periods < reach - self.config.control.period_tolerance:

@@ -288,6 +288,31 @@ class StallingClock(RealtimeClock):
             time.sleep(self.stall_s)
 
 
+@dataclass
+class StallingMidCycleClock(RealtimeClock):
+    """A drive process that stalls for ``stall_s`` in cycle ``at_k`` after its pose frame went out."""
+
+    at_k: int = 5
+    stall_s: float = 0.05
+    _calls: int = 0
+
+    def on_time(self, k: int, period_s: float) -> bool:
+        if k == self.at_k:
+            self._calls += 1
+            if self._calls == 2:  # the encoder frame, after the pose frame
+                time.sleep(self.stall_s)
+        return super().on_time(k, period_s)
+
+
+def test_a_frame_the_drive_stalled_past_is_not_sent_late(drive_against) -> None:
+    """Stalled mid-cycle, past its period: the cycle's remaining frame is lost late, never sent a period
+    or more after its tick (the service's schedule relies on that: no drive does it)."""
+    clock = StallingMidCycleClock(at_k=5, stall_s=0.05)
+    trace, ctl = drive_against(lambda n, fb: TorqueCommand(0.01, 0.0), 20, clock, control_period_s=0.02, cmd_timeout_s=0.5)
+    assert trace.frames_lost["EncoderFeedback (late)"] == 1
+    assert trace.frames_sent["EncoderFeedback"] == len(ctl.of_type(EncoderFeedback)) == 20 - trace.caught_up - 1
+
+
 def test_realtime_clock_catches_up_after_a_stall_without_a_burst(drive_against) -> None:
     """After its own process stalled, the drive steps the missed cycles with the held command but
     publishes nothing for them: the controller sees frames lost (a gap the E2E counter spans), not a

@@ -621,16 +621,19 @@ def test_a_counter_jump_that_no_silence_explains_is_a_rejected_frame(buses, cloc
     assert loop.rx["resync"] == 0 and loop.rx["rejected"] == 2
 
 
+@pytest.mark.parametrize("late", [0.0, 0.8], ids=["on-time", "previous-late-0.8T"])
 @pytest.mark.parametrize("silent", [15, 16, 31])
-def test_a_silence_that_wraps_the_counter_is_counted_from_the_schedule(buses, clock: FakeClock, silent: int) -> None:
+def test_a_silence_that_wraps_the_counter_is_counted_from_the_schedule(buses, clock: FakeClock, silent: int, late: float) -> None:
     """The drive silent for ``silent`` periods (its counter moved on): the modulo-15 counter reads a
-    jump of 16 as 1 (or 15 as REPEATED); the frame's place in the schedule adds the turns."""
+    jump of 16 as 1 (or 15 as REPEATED); the frame's place in the schedule adds the turns. The frame
+    before the silence ``late`` T late shortens the gap between receive times below 16 periods; the
+    place, from the schedule, still sees them."""
     config = make_config(control={"check_period": True}, safety={"feedback_timeout_s": 1.0})
     loop, drive, _ = recording_rig(buses, clock, config)
     for place in range(6 + silent + 2):
         frames = drive.frames(*script(place))
         if not 6 <= place < 6 + silent:
-            clock.t_s = 1000.0 + place * T
+            clock.t_s = 1000.0 + (place + (late if place == 5 else 0.0)) * T
             feed(loop, clock, frames)
     assert loop.k == 6 + silent + 2 and loop.state is ControllerState.RUNNING
 

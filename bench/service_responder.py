@@ -1,0 +1,82 @@
+"""The latency bench's responder in a process of its own, as the service runs on a robot.
+
+``python -m bench.service_responder {echo,service} PORT`` listens on python-can's
+``udp_multicast`` bus (IPv4 group ``UdpMulticastBus.DEFAULT_GROUP_IPv4``, UDP ``PORT``: kernel
+sockets between processes, with kernel receive timestamps, as SocketCAN on a host without CAN) and
+answers every encoder frame: ``echo`` with a fixed torque frame, ``service`` with the controller
+service's ``ControlLoop.run``. It receives only the drive's frames (multicast loops every frame
+back to its sender, so its own torque frames would look like another controller's), and it ends
+on SIGTERM (the service through its shutdown).
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+from typing import Any
+
+import can
+from can.interfaces.udp_multicast import UdpMulticastBus
+
+from can_protocol import CanProtocol, EncoderFeedback, PoseMeasurement, TorqueCommand
+from controller_service.service.config import ServiceConfig
+from controller_service.service.loop import ControlLoop
+
+GROUP = UdpMulticastBus.DEFAULT_GROUP_IPv4
+PROTOCOL = CanProtocol()
+SERVICE_CONFIG: dict[str, Any] = {
+    "control": {"check_period": False, "reference": "slow-circle"},
+    "safety": {"feedback_timeout_s": 1.0},
+    "logging": {"status_interval_s": 0},
+}
+"""The service as the bench runs it (in-process and here): a scripted drive, no period check."""
+
+
+def only(*types: type) -> list[dict[str, int | bool]]:
+    """python-can filters that pass the frames of the protocol's ``types`` only."""
+    return [{"can_id": PROTOCOL.frame_id(t), "can_mask": 0x7FF, "extended": False} for t in types]
+
+
+def open_bus(port: int, *types: type) -> can.BusABC:
+    """This host's udp_multicast bus on ``port``, receiving the frames of ``types``."""
+    return can.Bus(interface="udp_multicast", channel=GROUP, port=port, can_filters=only(*types))
+
+
+def echo(bus: can.BusABC, stop: threading.Event) -> None:
+    """The bare baseline: receive, and answer every encoder frame with a fixed torque frame."""
+    reply = PROTOCOL.sender().encode(TorqueCommand(0.0, 0.0))
+    encoder_id = PROTOCOL.frame_id(EncoderFeedback)
+    while not stop.is_set():
+        msg = bus.recv(0.1)
+        if msg is not None and msg.arbitration_id == encoder_id:
+            bus.send(reply)
+
+
+def quiet_logger() -> logging.Logger:
+    log = logging.Logger("bench.service")
+    log.disabled = True
+    return log
+
+
+def service(bus: can.BusABC, stop: threading.Event) -> None:
+    ControlLoop.from_config(ServiceConfig.from_dict(SERVICE_CONFIG), bus, logger=quiet_logger()).run(stop)
+
+
+def main(argv: list[str]) -> int:
+    kind, port = argv[0], int(argv[1])
+    responder = {"echo": echo, "service": service}[kind]
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
+    bus = open_bus(port, PoseMeasurement, EncoderFeedback)
+    try:
+        print("ready", flush=True)
+        responder(bus, stop)
+    finally:
+        bus.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
