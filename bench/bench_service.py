@@ -211,6 +211,8 @@ def _latency_rows(arrangement: str, echo_s: list[float], service_s: list[float],
         Row(f"{name}: echo round trip p99", echo99, "us"),
         Row(f"{name}: round trip p50", svc50, "us", note="round trip seen by the drive, same run, same bus"),
         Row(f"{name}: round trip p99", svc99, "us"),
+        Row(f"{name}: round trip p50 over echo p50", svc50 / echo50, "x", note="same run, same bus"),
+        Row(f"{name}: round trip p99 over echo p99", svc99 / echo99, "x", note="same run, same bus"),
         *added,
     ]
 
