@@ -338,16 +338,18 @@ class ControlLoop:
             # whatever was refused between) with the turns of 15 that the frame's place in the
             # drive's schedule says, where the two agree. The gap's test allows a previous frame
             # late by a period (it shortens the gap); the place counts from the schedule, which such
-            # a frame does not move. Where the two do not agree (a counter that paused with its
-            # sender), the place alone counts after a resync or a silence beyond the counter's range;
-            # otherwise the counter's claim stands. The rate check keeps the claim.
+            # a frame does not move. Where the two do not agree, the place alone counts after a
+            # resync; for a frame in sequence the counter's claim stands: a frame held up in a queue
+            # looks like a silence to the receive times (a counter that paused with its sender
+            # would too; the feedback timeout bounds that, and recovery resumes the reference where
+            # the robot is). The rate check keeps the claim.
             gap_s = stamp - self._last_stamp
             place = self.timing.periods_since_last(stamp) if sequence_lost or gap_s > (COUNTER_MODULO - 1) * T else None
             if place is not None:
                 exact = counter_agreeing_with_place(place, self._counter_jump(self._last_counter), COUNTER_MODULO)
                 if exact is not None:
                     lost = max(lost, exact - 1)
-                elif sequence_lost or gap_s > (COUNTER_MODULO + 1) * T - self._period_tolerance_s:
+                elif sequence_lost:
                     lost = max(lost, place - 1)
         if counted:
             self._last_counter = self.receiver.last_counter

@@ -1031,7 +1031,8 @@ def test_feedback_at_the_wrong_rate_is_a_fault_not_a_faster_clock(rig, clock: Fa
 def test_a_single_feedback_gap_is_not_a_rate_fault(rig, clock: FakeClock) -> None:
     """A drive that paused for two rate windows (its counter did not move) and goes on at its rate: a gap,
     for the feedback timeout to judge, not a wrong rate; the median interval is still one period. The
-    silence's periods are reference time (the schedule counts them)."""
+    counter says one period: a frame in sequence keeps the counter's claim where the schedule's place
+    does not agree with it (a frame held up in a queue looks the same to the receive times)."""
     loop, drive = rig(realtime_config(feedback_timeout_s=1.0, max_feedback_age_s=1.0))
     window = loop.config.control.rate_window_sets
     run_sets(loop, drive, clock, Twin(loop.config), range(window + 5))
@@ -1039,7 +1040,21 @@ def test_a_single_feedback_gap_is_not_a_rate_fault(rig, clock: FakeClock) -> Non
     for k in range(window + 5, 2 * window + 10):
         feed(loop, clock, drive.frames(*script(k)))
         assert len(drive.torques()) == 1 and loop.state is ControllerState.RUNNING
-    assert loop.period_violations == 1 and loop.k == 2 * window + 10 + 2 * window
+    assert loop.period_violations == 1 and loop.k == 2 * window + 10
+
+
+def test_a_frame_held_up_beyond_the_counters_range_keeps_its_counters_claim(buses, clock: FakeClock) -> None:
+    """A frame in sequence (counter + 1) that arrives 22 periods late (held up in a sender's queue, a
+    stalled drive process) is one period to the reference, not 22: its place (23) does not agree with
+    its counter (1 or 16), and the next frames after it, lost meanwhile, are counted by the counter."""
+    config = make_config(control={"check_period": True}, safety={"feedback_timeout_s": 1.0})
+    loop, drive, _ = recording_rig(buses, clock, config)
+    for place in range(6):
+        clock.t_s = 1000.0 + place * T
+        feed(loop, clock, drive.frames(*script(place)))
+    clock.t_s = 1000.0 + 28 * T  # place 6's frames, 22 periods late
+    feed(loop, clock, drive.frames(*script(6)))
+    assert loop.k == 7 and loop.lost_frames == 0
 
 
 # ------------------------------------------------------------------------------------------------
