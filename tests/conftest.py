@@ -1,4 +1,4 @@
-"""Shared fixtures: the built plant FMU."""
+"""Shared fixtures: the built plant FMU; default signal dispositions for the processes the tests start."""
 
 from __future__ import annotations
 
@@ -36,3 +36,20 @@ def _register_hypothesis_profiles() -> None:
 
 
 _register_hypothesis_profiles()
+
+
+def _restore_default_signals() -> None:
+    """SIGHUP, SIGINT and SIGQUIT back to their defaults in this process, so that the services and
+    CLIs the tests start (and signal) inherit them: a suite started under ``nohup`` or as a
+    background job of a non-interactive shell inherits them ignored, and a process keeps an ignored
+    signal ignored across exec (the service rightly leaves it so: ``nohup controller-service`` is
+    meant to survive a hang-up)."""
+    import signal
+
+    defaults = {signal.SIGINT: signal.default_int_handler, signal.SIGHUP: signal.SIG_DFL, signal.SIGQUIT: signal.SIG_DFL}
+    for signum, handler in defaults.items():
+        if signal.getsignal(signum) == signal.SIG_IGN:
+            signal.signal(signum, handler)
+
+
+_restore_default_signals()

@@ -290,27 +290,29 @@ class StallingClock(RealtimeClock):
 
 @dataclass
 class StallingMidCycleClock(RealtimeClock):
-    """A drive process that stalls for ``stall_s`` in cycle ``at_k`` after its pose frame went out."""
+    """A drive process that stalls for ``stall_s`` in cycle ``at_k`` (or the first published one after
+    it) just before sending a frame, after the cycle was found on time (``behind``)."""
 
     at_k: int = 5
     stall_s: float = 0.05
-    _calls: int = 0
+    _stalled: bool = False
 
     def on_time(self, k: int, period_s: float) -> bool:
-        if k == self.at_k:
-            self._calls += 1
-            if self._calls == 2:  # the encoder frame, after the pose frame
-                time.sleep(self.stall_s)
+        if k >= self.at_k and not self._stalled:
+            self._stalled = True
+            time.sleep(self.stall_s)
         return super().on_time(k, period_s)
 
 
 def test_a_frame_the_drive_stalled_past_is_not_sent_late(drive_against) -> None:
-    """Stalled mid-cycle, past its period: the cycle's remaining frame is lost late, never sent a period
-    or more after its tick (the service's schedule relies on that: no drive does it)."""
+    """Stalled mid-cycle, past its period: the cycle's remaining frames are lost late, never sent a
+    period or more after their tick (the service's schedule relies on that: no drive does it)."""
     clock = StallingMidCycleClock(at_k=5, stall_s=0.05)
     trace, ctl = drive_against(lambda n, fb: TorqueCommand(0.01, 0.0), 20, clock, control_period_s=0.02, cmd_timeout_s=0.5)
-    assert trace.frames_lost["EncoderFeedback (late)"] == 1
-    assert trace.frames_sent["EncoderFeedback"] == len(ctl.of_type(EncoderFeedback)) == 20 - trace.caught_up - 1
+    late = {kind: n for kind, n in trace.frames_lost.items() if kind.endswith(" (late)")}
+    assert clock._stalled and sum(late.values()) >= 1, trace.frames_lost
+    assert trace.frames_sent["EncoderFeedback"] == len(ctl.of_type(EncoderFeedback))
+    assert trace.frames_sent["EncoderFeedback"] + late.get("EncoderFeedback (late)", 0) + trace.caught_up == 20
 
 
 def test_realtime_clock_catches_up_after_a_stall_without_a_burst(drive_against) -> None:

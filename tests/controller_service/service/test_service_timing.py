@@ -29,11 +29,11 @@ def test_the_counter_gives_the_periods_modulo_15_and_the_place_the_turns(estimat
     assert periods_matching_counter(estimate, residue, COUNTER_MODULO) == periods
 
 
-@pytest.mark.parametrize("estimate", range(-20, 40))
-@pytest.mark.parametrize("residue", range(COUNTER_MODULO))
-def test_the_result_has_the_counters_residue_within_half_its_range(estimate: int, residue: int) -> None:
-    periods = periods_matching_counter(estimate, residue, COUNTER_MODULO)
-    assert periods % COUNTER_MODULO == residue and abs(periods - estimate) <= COUNTER_MODULO // 2
+def test_the_result_has_the_counters_residue_within_half_its_range() -> None:
+    for estimate in range(-20, 40):
+        for residue in range(COUNTER_MODULO):
+            periods = periods_matching_counter(estimate, residue, COUNTER_MODULO)
+            assert periods % COUNTER_MODULO == residue and abs(periods - estimate) <= COUNTER_MODULO // 2, (estimate, residue)
 
 
 @pytest.mark.parametrize(
