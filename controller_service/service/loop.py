@@ -15,12 +15,12 @@ check expects that spacing, and, when the previous accepted encoder frame was a 
 reference clock advances by 1 + n periods and the law's adaptation step is dt = (1 + n) T.
 In real time (``check_period``), when the counter cannot have counted the periods (a
 WRONGSEQUENCE resync after more than ``max_delta_counter``; a silence of 16 periods or more, which
-wraps the modulo-15 counter), 1 + n comes from the frame's place in the drive's schedule
-(``FeedbackTiming.periods_since_last``), made exact by the alive counters' jump modulo 15 since the
-last accepted frame where the two agree (``counter_agreeing_with_place``: a place is off by one for
-a frame late by most of a period; a counter that paused with its sender does not agree), so that
-the reference neither falls behind the robot nor runs ahead of it; the rate check keeps the
-counter's claim. A
+wraps the modulo-15 counter), 1 + n is the alive counters' jump modulo 15 since the last accepted
+frame with the turns of 15 that the frame's place in the drive's schedule says, where the two agree
+(``FeedbackTiming.periods_since_last``, ``counter_agreeing_with_place``: a place alone is off by one
+for a frame late by most of a period); where they do not, the place alone after a resync, the
+counter's claim for a frame in sequence. So the reference neither falls behind the robot nor runs
+ahead of it; the rate check keeps the counter's claim. A
 WRONGSEQUENCE encoder or pose frame that such a loss explains (after a silence of its stream beyond
 the counter's reach, its jump agreeing with the periods that passed) is counted as a resync, not as
 a rejected frame toward E2E_ERROR.
@@ -311,8 +311,9 @@ class ControlLoop:
             self._on_encoder(event.feedback, event.lost, msg.timestamp, now, t0, event.ready, event.decoded is not None)
         elif event.pose is not None:
             self._last_pose_s = now
-            self._pose_period.accept(msg.timestamp, 1 + event.lost)
-            self._last_pose_counter = self.receiver.last_counter
+            if self._check_period:  # only ``_lost_on_the_bus`` reads them, in real time
+                self._pose_period.accept(msg.timestamp, 1 + event.lost)
+                self._last_pose_counter = self.receiver.last_counter
             self.estimator.on_pose_frame(event.pose)
 
     def _on_encoder(
