@@ -7,9 +7,8 @@ import dataclasses
 import functools
 import operator
 from collections.abc import Callable
-from dataclasses import dataclass
 from importlib import resources
-from typing import Any, Generic, TypeVar, cast
+from typing import Any, Generic, NamedTuple, TypeVar, cast
 
 import can
 import cantools
@@ -37,13 +36,13 @@ def load_database() -> cantools.database.can.Database:
     return db
 
 
-@dataclass(frozen=True, slots=True)
-class Decoded(Generic[T]):
+class Decoded(NamedTuple, Generic[T]):
     """One received frame of a known id: its value (None when rejected), E2E status and type.
 
     ``lost`` is the number of frames of that type lost just before this one, from the alive
     counter's jump (delta - 1): 0 unless the status is OKSOMELOST. A jump beyond the receiver's
     ``max_delta_counter`` is a rejected WRONGSEQUENCE, whose loss is unknown (counters are modulo 15).
+    A NamedTuple (immutable, and built in a third of a frozen dataclass's time: one per frame).
     """
 
     value: T | None

@@ -18,7 +18,7 @@ from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 
@@ -43,8 +43,7 @@ class DriveCondition:
 HEALTHY = DriveCondition(None)
 
 
-@dataclass(frozen=True, slots=True)
-class DriveEvent:
+class DriveEvent(NamedTuple):
     """What one received frame meant (at most one of the optional fields is set).
 
     ``label`` names the frame (the loop's receive counters). ``feedback``: a complete set of
@@ -55,6 +54,7 @@ class DriveEvent:
     ``rejected``: the reason the frame was refused (counted and dropped by the loop). ``foreign``:
     (kind, status) of a frame of the kinds this service sends that it did not send (another
     controller on the bus). ``decoded``: the E2E receiver's result (native), for the loop to revoke.
+    A NamedTuple: immutable, and one is built per received frame (a third of a frozen dataclass's cost).
     """
 
     label: str
