@@ -34,7 +34,7 @@ $(SSP): $(FMU) $(SSP_INPUTS) $(FMU_INPUTS) | $(VENV)/.installed
 cosim: $(SSP)
 
 demo: fmu
-	$(VENV)/bin/robot-hil run --preset paper-circle --bus inprocess --clock lockstep --pose-every-n-cycles 1 --fmu $(FMU) --out $(OUT)/demo
+	$(VENV)/bin/robot-hil run --preset paper-circle --bus inprocess --clock lockstep --fmu $(FMU) --out $(OUT)/demo
 
 # Linters and layer contracts, then the host suite, then the vcan suite (natively where vcan0 exists,
 # else in a virtme-ng VM).
