@@ -1,50 +1,40 @@
-"""Where one lockstep HIL cycle goes: bus, protocol, FMU, drive, service, law, frame log, recorder.
+"""Where one lockstep HIL cycle goes: bus, protocol, FMU, law, frame log, recorder, service, drive.
 
-Each part is timed alone (median of 5 repeats), with the traffic of a measured run (its frames per
-cycle by type): the bus (send + receive per frame, and the empty polls that end each side's turn),
-the protocol (E2E encode + decode per frame), the FMU (one fmi2SetReal/DoStep/GetReal), the law
-(reference sample + update), the frame log (one line per frame), the recorder (a controller row
-and a drive row), and the service's own code (``ControlLoop.handle`` per feedback set on a null
-bus, less its protocol, law and odometry). The drive emulator is what remains of the run's
-measured cycle. The virtual bus and python-can's ``can.Logger`` are timed beside their
-replacements, in the same run.
+The split is measured inside a run: one lockstep run of the demo's scenario in this process
+(``run_in_process``, in-process bus, the rig's defaults) with a timer around every call of each
+part's functions, each part's time exclusive of the other parts it calls (the service's loop
+calls the protocol, the law and the frame log; the recorder calls the law). The service is
+``serve_pending`` (the loop's code less those parts), the drive emulator what is left of the
+instrumented cycle. The timers cost about 0.2 us per call and make the instrumented cycle longer
+than the measured one (both are printed); parts, not the sum, are what the split is for.
+Beside it, the pieces the in-process bus and the frame log replaced are timed alone, taking turns
+with their replacements: python-can's virtual bus, its deepcopy and ``can.Logger``.
 """
 
 from __future__ import annotations
 
 import copy
-import logging
-import math
 import statistics
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
 
 import can
 
-from bench.common import NullBus, Row
-from can_protocol import (
-    CanProtocol,
-    ControllerHeartbeat,
-    DriveState,
-    DriveStatus,
-    EncoderFeedback,
-    PoseMeasurement,
-    TorqueCommand,
-)
-from controller_service.service.config import ServiceConfig
-from controller_service.service.loop import ControlLoop
-from robot_hil.config import RigConfig, service_config_dict
-from robot_hil.drive_emulator import TRACE_COLUMNS as DRIVE_COLUMNS
+from bench.common import Row
+from can_protocol import CanProtocol, EncoderFeedback, TorqueCommand
+from can_protocol.protocol import FrameReceiver, FrameSender
+from robot_hil import in_process
+from robot_hil.config import RigConfig
 from robot_hil.drive_options import default_drive_config
 from robot_hil.fmu import FmuPlant
 from robot_hil.frame_log import CandumpWriter, FrameRecorder
-from robot_hil.in_process import private_channel
-from robot_hil.inprocess_bus import FrozenMessage
+from robot_hil.inprocess_bus import FrozenMessage, InProcessBus
+from robot_hil.recorder import RecordingController, RecordingReference
 from robot_sim.scenario import scenario_preset
-from robot_sim.simulation import TRACE_COLUMNS, trace_row
 from robot_sim.table import NpyRowWriter
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,23 +70,13 @@ def _median_us(fn: Callable[[int], object], calls: int = CALLS) -> float:
     return _medians_us(fn, calls=calls)[0]
 
 
-def _values() -> dict[type, object]:
-    return {
-        EncoderFeedback: EncoderFeedback(66.7, 66.6),
-        TorqueCommand: TorqueCommand(0.05, -0.07),
-        PoseMeasurement: PoseMeasurement(0.4, -0.3, 1.2),
-        DriveStatus: DriveStatus(DriveState.ENABLED, 0),
-        ControllerHeartbeat: ControllerHeartbeat(1, 0),
-    }
-
-
 def bus_us(frames_per_cycle: float) -> tuple[float, float]:
     """One cycle's bus work on ``inprocess`` and on ``virtual``: every frame sent and received once,
     plus the two empty polls that end a lockstep turn."""
     msg = CanProtocol().sender().encode(EncoderFeedback(1.0, 2.0))
     pairs = []
     for interface in ("inprocess", "virtual"):
-        channel = private_channel("bench-bus")
+        channel = in_process.private_channel("bench-bus")
         pairs.append((can.Bus(interface=interface, channel=channel), can.Bus(interface=interface, channel=channel)))
 
     def frame(pair: tuple[can.BusABC, can.BusABC]) -> Callable[[int], None]:
@@ -123,159 +103,120 @@ def copy_us() -> tuple[float, float]:
     return ours, theirs
 
 
-def protocol_us(per_cycle: dict[type, float]) -> float:
-    """E2E encode + decode of one cycle's frames."""
-    protocol = CanProtocol()
-    sender, receiver = protocol.sender(), protocol.receiver()
-    values = _values()
-    total = 0.0
-    for kind, n in per_cycle.items():
-        value = values[kind]
-
-        def round_trip(i: int, value: object = value) -> None:
-            receiver.decode(sender.encode(value))  # type: ignore[arg-type]
-
-        total += n * _median_us(round_trip)
-    return total
-
-
-def fmu_us() -> float:
-    sc = scenario_preset("paper-circle")
-    with FmuPlant(FMU, sc.plant, sc.initial_state) as plant:
-
-        def cycle(i: int) -> None:
-            plant.step(1e-3, 0.01 * math.sin(i), 0.01)
-            plant.outputs()
-
-        return _median_us(cycle)
-
-
-def law_us() -> float:
-    sc = scenario_preset("paper-circle")
-    controller, reference = sc.make_controller(), sc.make_reference()
-    from controller_service.law.types import Measurement
-
-    def update(i: int) -> None:
-        t = 1e-3 * i
-        r = reference.sample(t)
-        controller.update(r, Measurement(r.x_m + 0.01, r.y_m - 0.01, r.theta_rad + 0.01, r.v_mps, r.w_radps), 1e-3)
-
-    return _median_us(update)
-
-
-def log_us(frames_per_cycle: float) -> tuple[float, float, float]:
-    """One cycle's frame log: the rig's recorder (candump writer and the count by type), and the
-    writers alone taking turns: the rig's ``CandumpWriter`` and python-can's ``can.Logger``."""
+def log_us(frames_per_cycle: float) -> tuple[float, float]:
+    """One cycle's frame log by the writers alone, taking turns: the rig's ``CandumpWriter`` and
+    python-can's ``can.Logger``."""
     msg = CanProtocol().sender().encode(TorqueCommand(0.05, -0.07), timestamp=time.time())
     with tempfile.TemporaryDirectory() as tmp:
-        recorder = FrameRecorder(Path(tmp) / "recorder.log", CanProtocol())
         ours = CandumpWriter(Path(tmp) / "ours.log")
         theirs = can.Logger(str(Path(tmp) / "theirs.log"))
         try:
-            whole = _median_us(lambda i: recorder(msg))
             a, b = _medians_us(lambda i: ours(msg), lambda i: theirs(msg))
         finally:
-            recorder.stop()
             ours.stop()
             theirs.stop()
-    return whole * frames_per_cycle, a * frames_per_cycle, b * frames_per_cycle
+    return a * frames_per_cycle, b * frames_per_cycle
 
 
-def recorder_us() -> float:
-    """One controller row (built from the law's records) and one drive row, streamed to .npy."""
-    sc = scenario_preset("paper-circle")
-    controller, reference = sc.make_controller(), sc.make_reference()
-    from controller_service.law.types import Measurement
+class _ExclusiveTimers:
+    """Timers around methods: each call's time, less the time of the timed calls it makes, is added
+    to its part; ``restore`` puts the original functions back."""
 
-    r = reference.sample(0.0)
-    meas = Measurement(r.x_m, r.y_m, r.theta_rad, r.v_mps, r.w_radps)
-    out = controller.update(r, meas, 1e-3)
-    drive_row = tuple(float(i) for i in range(len(DRIVE_COLUMNS)))
-    with tempfile.TemporaryDirectory() as tmp:
-        rows = NpyRowWriter(Path(tmp) / "c.npy", TRACE_COLUMNS)
-        drive = NpyRowWriter(Path(tmp) / "d.npy", DRIVE_COLUMNS)
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = dict.fromkeys(PARTS, 0.0)
+        self._children: list[float] = []
+        self._patched: list[tuple[object, str, object]] = []
 
-        def record(i: int) -> None:
-            rows.append(trace_row(1e-3 * i, meas, r, out))
-            drive.append(drive_row)
+    def time(self, part: str, owner: object, name: str) -> None:
+        original = getattr(owner, name)
+        seconds, children, clock = self.seconds, self._children, time.perf_counter
 
-        try:
-            return _median_us(record)
-        finally:
-            rows.close()
-            drive.close()
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            children.append(0.0)
+            t0 = clock()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                spent = clock() - t0
+                seconds[part] += spent - children.pop()
+                if children:
+                    children[-1] += spent
+
+        self._patched.append((owner, name, original))
+        setattr(owner, name, timed)
+
+    def restore(self) -> None:
+        while self._patched:
+            owner, name, original = self._patched.pop()
+            setattr(owner, name, original)
 
 
-def service_us(pose_per_cycle: float, protocol_part_us: float, law_part_us: float) -> float:
-    """``ControlLoop.handle`` of one cycle's pose and encoder frames (no bus), less its protocol and law."""
-    sc = scenario_preset("paper-circle")
-    cfg = RigConfig(sc, FMU, default_drive_config(sc))
-    config = ServiceConfig.from_dict(service_config_dict(cfg))
-    log = logging.Logger("bench")
-    log.disabled = True
-    sender = CanProtocol().sender()
-    n = CALLS
-    frames = []
-    pose_every = max(1, round(1.0 / pose_per_cycle))
-    for k in range(n):
-        t = k * 1e-3
-        r = sc.make_reference().sample(t) if k % pose_every == 0 else None
-        pose = sender.encode(PoseMeasurement(r.x_m, r.y_m, r.theta_rad)) if r is not None else None
-        frames.append((pose, sender.encode(EncoderFeedback(66.7, 66.6))))
-    samples = []
-    now = [0.0]
-    for _ in range(REPEATS):
-        with NullBus() as bus:
-            loop = ControlLoop(config, bus, sc.make_controller(), sc.make_reference(), clock=lambda: now[0], logger=log)
-            t0 = time.perf_counter()
-            for k, (pose, encoder) in enumerate(frames):
-                now[0] = k * 1e-3
-                if pose is not None:
-                    loop.handle(pose)
-                loop.handle(encoder)
-            samples.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(samples) - protocol_part_us - law_part_us
+PARTS = (
+    "bus (inprocess)",
+    "protocol (E2E encode + decode)",
+    "FMU (set, step, get)",
+    "law (reference + update)",
+    "frame log",
+    "recorder (controller + drive rows)",
+    "service loop (the rest of serve_pending)",
+)
+SPLIT_S = 10.0
+"""Simulated time of the instrumented run [s]."""
+
+
+def in_run_split(duration_s: float = SPLIT_S) -> tuple[dict[str, float], float]:
+    """Each part's exclusive time per cycle [us] in one instrumented lockstep run of the demo's
+    scenario (rig defaults, in-process bus), the drive emulator as the rest; the instrumented
+    cycle [us]."""
+    sc = replace(scenario_preset("paper-circle"), duration_s=duration_s)
+    cfg = RigConfig(sc, FMU, default_drive_config(sc), clock="lockstep", interface="inprocess")
+    timers = _ExclusiveTimers()
+    for part, owner, names in (
+        ("bus (inprocess)", InProcessBus, ("send", "recv")),
+        ("protocol (E2E encode + decode)", FrameSender, ("encode",)),
+        ("protocol (E2E encode + decode)", FrameReceiver, ("decode",)),
+        ("FMU (set, step, get)", FmuPlant, ("step", "outputs")),
+        ("law (reference + update)", type(sc.make_controller()), ("update",)),
+        ("law (reference + update)", type(sc.make_reference()), ("sample",)),
+        ("frame log", FrameRecorder, ("__call__",)),
+        ("recorder (controller + drive rows)", RecordingController, ("update",)),
+        ("recorder (controller + drive rows)", RecordingReference, ("sample",)),
+        ("recorder (controller + drive rows)", NpyRowWriter, ("append",)),
+        ("service loop (the rest of serve_pending)", in_process, ("serve_pending",)),
+    ):
+        for name in names:
+            timers.time(part, owner, name)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            result = in_process.run_in_process(cfg, Path(tmp))
+    finally:
+        timers.restore()
+    cycles = cfg.n_cycles
+    parts = {part: s / cycles * 1e6 for part, s in timers.seconds.items()}
+    cycle_us = result.drive.wall_s / cycles * 1e6
+    parts["drive emulator (the rest of the cycle)"] = cycle_us - sum(parts.values())
+    return parts, cycle_us
 
 
 def cycle_split_rows(run: Measured) -> list[Row]:
-    """The split of ``run``'s measured cycle (a lockstep demo run on the in-process bus)."""
-    cycles = int(run.metrics["cycles"])
-    by_type = run.metrics["frames_by_type"]
-    kinds = {k.__name__: k for k in _values()}
-    per_cycle = {kinds[name]: n / cycles for name, n in by_type.items() if name in kinds}
-    frames_per_cycle = sum(per_cycle.values())
-    # The service decodes pose + encoder and encodes the torque; the drive the reverse, and its status.
-    protocol = protocol_us(per_cycle)
+    """The split of a cycle (inside an instrumented run), beside ``run``'s measured cycle (a demo run
+    on the in-process bus), and the bus and frame log against what they replaced."""
+    parts, instrumented_us = in_run_split()
+    frames_per_cycle = sum(run.metrics["frames_by_type"].values()) / int(run.metrics["cycles"])
     bus, virtual = bus_us(frames_per_cycle)
-    log, writer, python_can_log = log_us(frames_per_cycle)
+    writer, python_can_log = log_us(frames_per_cycle)
     frozen, deep = copy_us()
-    parts = {
-        "bus (inprocess)": bus,
-        "protocol (E2E encode + decode)": protocol,
-        "FMU (set, step, get)": fmu_us(),
-        "law (reference + update)": law_us(),
-        "frame log": log,
-        "recorder (controller + drive rows)": recorder_us(),
-    }
-    service_protocol = protocol_us({EncoderFeedback: 1.0, PoseMeasurement: per_cycle.get(PoseMeasurement, 0.0)})
-    service_protocol += protocol_us({TorqueCommand: 1.0}) / 2  # its encode only, roughly half of encode + decode
-    parts["service loop (handle, less protocol and law)"] = service_us(
-        per_cycle.get(PoseMeasurement, 1.0), service_protocol, parts["law (reference + update)"]
-    )
-    measured = run.per_cycle_us
-    parts["drive emulator (the rest of the cycle)"] = measured - sum(parts.values())
-    note = f"{frames_per_cycle:.2f} frames per cycle; each part alone, median of {REPEATS}"
-    rows = [Row("HIL cycle, measured (drive loop wall / cycles)", measured, "us", "", None, "the median demo run")]
+    note = f"exclusive time per cycle inside one instrumented {SPLIT_S:g} s run, {frames_per_cycle:.2f} frames per cycle"
+    rows = [
+        Row("HIL cycle, measured (drive loop wall / cycles)", run.per_cycle_us, "us", "", None, "the median demo run"),
+        Row("HIL cycle, instrumented (the split's run)", instrumented_us, "us", "", None, "timers around every part's calls"),
+    ]
     rows += [Row(f"HIL cycle: {name}", us, "us", "", None, note if i == 0 else "") for i, (name, us) in enumerate(parts.items())]
     rows += [
         Row(
-            "HIL cycle: bus (python-can virtual), for comparison",
-            virtual,
-            "us",
-            "",
-            None,
-            "same traffic, taking turns with inprocess",
+            "HIL bus alone: inprocess, per cycle", bus, "us", "", None, "same traffic, send + receive, taking turns with virtual"
         ),
+        Row("HIL bus alone: python-can virtual, per cycle", virtual, "us", "", None, "for comparison"),
         Row("HIL bus: inprocess / virtual per cycle", bus / virtual, "x", "", None, "same run"),
         Row(
             "HIL bus: a received frame's copy, FrozenMessage.of",
