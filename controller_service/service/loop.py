@@ -202,6 +202,9 @@ class ControlLoop:
         self.rx: Counter[str] = Counter()
         self.tx: Counter[str] = Counter()
         self.incomplete_sets = 0
+        self.unconfirmed_sets = 0
+        """Feedback sets in sequence whose place in the schedule added turns of the E2E counter (a
+        silence that wrapped it, or a frame held up that long): the reference moved on, the law did not run."""
         self.period_violations = 0
         self.loop_times = LoopTimes()
         self._last_stamp: float | None = None
@@ -332,6 +335,7 @@ class ControlLoop:
         T = self.period_s
         sequence_lost, self._sequence_lost = self._sequence_lost, False
         counted_lost = lost
+        unconfirmed = False
         if self._check_period and counted and self._last_stamp is not None:
             # In real time, when the counter may not have counted the periods since the last accepted
             # frame (a WRONGSEQUENCE resync; a gap long enough for a jump of 16 or more, which wraps
@@ -344,11 +348,19 @@ class ControlLoop:
             # looks like a silence to the receive times (a counter that paused with its sender
             # would too; the feedback timeout bounds that, and recovery resumes the reference where
             # the robot is). The rate check keeps the claim.
+            #
+            # A frame in sequence to which the place adds turns of the counter is the first after a
+            # silence that wrapped it, or one held up that long in a queue (sent on time, received
+            # late): the periods are right either way (after a held-up frame the next frames' places
+            # give back what it was credited), its measurement only in the first case. It moves the
+            # reference on and is answered with zero torque, without a law update (``unconfirmed_sets``):
+            # a law update at a reference turns of the counter ahead of the measurement is a kick.
             gap_s = stamp - self._last_stamp
             place = self.timing.periods_since_last(stamp) if sequence_lost or gap_s > (COUNTER_MODULO - 1) * T else None
             if place is not None:
                 exact = counter_agreeing_with_place(place, self._counter_jump(self._last_counter), COUNTER_MODULO)
                 if exact is not None:
+                    unconfirmed = not sequence_lost and exact - 1 > lost
                     lost = max(lost, exact - 1)
                 elif sequence_lost:
                     lost = max(lost, place - 1)
@@ -387,6 +399,12 @@ class ControlLoop:
             return
         self._last_valid_s = now
         sm = self.state_machine
+        if unconfirmed and sm.state is ControllerState.RUNNING and clock_running:
+            self.unconfirmed_sets += 1
+            self.k += 1 + lost
+            self._clock_running = True
+            self._send_torque(0.0, 0.0, now, t0)
+            return
         if sm.state is not ControllerState.RUNNING:
             fault = self.active_fault(now)
             if self.updates:
@@ -442,7 +460,7 @@ class ControlLoop:
     def _lost_on_the_bus(self, label: str, stamp: float) -> bool:
         """True for a WRONGSEQUENCE encoder or pose frame that frames lost on the bus explain: it comes
         after a silence of its stream longer than the counter can count (``max_delta_counter`` + 1
-        periods) and its counter's jump agrees with the periods that passed (timing.COUNTER_AGREEMENT):
+        periods) and its counter's jump agrees with the periods that passed (timing.counter_agreeing_with_place):
         the encoder's place in the drive's schedule, the pose stream's silence over its period. The
         frame is still refused, the next one counts the periods; it is not a bad frame (E2E_ERROR
         counts those): a replay or a second sender comes out of schedule or within the counter's reach."""
@@ -662,6 +680,7 @@ class ControlLoop:
             "tx": dict(self.tx),
             "rejected": self.rejected(),
             "incomplete_sets": self.incomplete_sets,
+            "unconfirmed_sets": self.unconfirmed_sets,
             "period_violations": self.period_violations,
             "adaptation_frozen_updates": self.application.frozen_updates,
             "saturated_updates": self.supervisor.saturated_updates,

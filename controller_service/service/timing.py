@@ -44,18 +44,25 @@ def periods_matching_counter(estimate: int, residue: int, modulo: int) -> int:
     return estimate + (residue - estimate + half) % modulo - half
 
 
-COUNTER_AGREEMENT = 2
-"""Periods within which a frame's place in the schedule agrees with its counter's jump."""
+LATE_AGREEMENT = 2
+"""Periods a frame's place in the schedule may exceed its counter's count and still agree with it:
+the frame came late by up to two periods (the first frame after a stall comes late by most of one)."""
+EARLY_AGREEMENT = 1
+"""Periods the counter's count may exceed the frame's place and still agree: a frame is never
+received before its tick, but the schedule's phase comes from frames that may all have been late
+(by up to a period, with ``PLACE_MARGIN``), which places a frame up to one period early."""
 
 
 def counter_agreeing_with_place(place: int, residue: int | None, modulo: int) -> int | None:
     """The periods that the counter's jump ``residue`` (modulo ``modulo``) and the frame's ``place``
-    agree on (within COUNTER_AGREEMENT), else None: the counter did not count periods (a sender that
-    paused its counter with its frames), or the frame is not the drive's (a replay, a second sender)."""
+    agree on (``place - LATE_AGREEMENT`` to ``place + EARLY_AGREEMENT``), else None: the counter did not
+    count periods (a sender that paused its counter with its frames), the frame is not the drive's (a
+    replay, a second sender), or it was held up long enough for a count a turn of the counter on to
+    look early."""
     if residue is None:
         return None
     periods = periods_matching_counter(place, residue, modulo)
-    return periods if abs(periods - place) <= COUNTER_AGREEMENT else None
+    return periods if -LATE_AGREEMENT <= periods - place <= EARLY_AGREEMENT else None
 
 
 class FeedbackTiming:

@@ -6,7 +6,8 @@ import pytest
 
 from can_protocol.e2e import COUNTER_MODULO
 from controller_service.service.timing import (
-    COUNTER_AGREEMENT,
+    EARLY_AGREEMENT,
+    LATE_AGREEMENT,
     StreamPeriod,
     counter_agreeing_with_place,
     periods_matching_counter,
@@ -40,14 +41,18 @@ def test_the_result_has_the_counters_residue_within_half_its_range() -> None:
     ("place", "residue", "periods"),
     [
         (8, 7, 7),  # late by most of a period: the counter corrects the place
+        (9, 7, 7),  # late by most of two
+        (6, 7, 7),  # a phase from frames that were all late: the place one too few
         (17, 1, 16),
+        (14, 1, None),  # a frame in sequence held up 14 periods: 16 would be two periods early
+        (5, 7, None),
         (101, 1, None),  # a sender that paused with its counter: 106 or 91 would be 5 periods off
         (7, None, None),  # no counter (another profile, an invalid counter value)
     ],
 )
 def test_the_counter_corrects_a_place_only_where_they_agree(place: int, residue: int | None, periods: int | None) -> None:
     assert counter_agreeing_with_place(place, residue, COUNTER_MODULO) == periods
-    assert COUNTER_AGREEMENT < COUNTER_MODULO // 2
+    assert LATE_AGREEMENT + EARLY_AGREEMENT < COUNTER_MODULO // 2
 
 
 def test_a_streams_period_is_its_shortest_interval_per_counted_period() -> None:
