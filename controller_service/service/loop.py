@@ -20,7 +20,9 @@ frame with the turns of 15 that the frame's place in the drive's schedule says, 
 (``FeedbackTiming.periods_since_last``, ``counter_agreeing_with_place``: a place alone is off by one
 for a frame late by most of a period); where they do not, the place alone after a resync, the
 counter's claim for a frame in sequence. So the reference neither falls behind the robot nor runs
-ahead of it; the rate check keeps the counter's claim. A
+ahead of it; the rate check keeps the counter's claim. A frame in sequence to which the place adds
+turns of the counter (after a silence that wrapped it, or held up that long) moves the reference on
+but is answered with zero torque, without a law update (``unconfirmed_sets``). A
 WRONGSEQUENCE encoder or pose frame that such a loss explains (after a silence of its stream beyond
 the counter's reach, its jump agreeing with the periods that passed) is counted as a resync, not as
 a rejected frame toward E2E_ERROR.
