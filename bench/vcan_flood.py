@@ -34,6 +34,10 @@ from controller_service.service.loop import ControlLoop
 
 TARGET_RATIO = 2.0
 WARMUP = 100
+ANSWER_WAIT_S = 0.1
+"""How long the scripted drive waits for a set's torque frame before counting it unanswered: a
+hundred times the idle round trip, and short enough that an overflowing socket (the unfiltered
+flood loses sets) does not stretch the bench to hours."""
 FLOODER = """
 import socket, struct, sys, time
 s = socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
@@ -87,7 +91,7 @@ def _round_trips(channel: str, n: int, filters: bool) -> tuple[list[float], int,
             drive.send(sender.encode(PoseMeasurement(0.05, -0.04, 0.1)))
             t0 = time.perf_counter()
             drive.send(sender.encode(EncoderFeedback(3.0, 3.3)))
-            if drive.recv(1.0) is None:
+            if drive.recv(ANSWER_WAIT_S) is None:
                 unanswered += 1
             elif k >= WARMUP:
                 samples.append(time.perf_counter() - t0)
