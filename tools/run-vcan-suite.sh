@@ -2,7 +2,11 @@
 # The vcan suite: every test marked `vcan`, over a real SocketCAN vcan0, natively where the host has one,
 # else inside ONE virtme-ng VM for the whole suite (tools/vcan-exec.sh). Called by `make test-vcan`.
 #
-#   tools/run-vcan-suite.sh [PYTEST_ARGS...]    default: tests/   (e.g. tests/vcan/test_socketcan_bus.py -k filter)
+#   tools/run-vcan-suite.sh [PYTEST_ARGS...]    default: tests/vcan/   (e.g. tests/vcan/test_socketcan_bus.py -k filter)
+#
+# The vcan tests are the tests under tests/vcan (its conftest marks them), so the default collects only
+# those: collecting the whole tree imports every layer's test modules, which in a software-emulated VM
+# costs tens of seconds.
 #
 # Fails (non-zero) when the suite could not run: apt failed, the VM did not boot, pytest failed or errored,
 # or no test passed (pytest's "no tests collected", exit 5, is a failure here). The only way to skip it is
@@ -23,7 +27,7 @@ fi
 
 RUN_DIR=$(mktemp -d "${TMPDIR:-/tmp}/robot-vcan-suite.XXXXXX")  # kept when the suite fails, for its logs
 JUNIT="$RUN_DIR/junit.xml"
-[ $# -gt 0 ] || set -- tests/
+[ $# -gt 0 ] || set -- tests/vcan/
 
 t0=$(date +%s)
 set +e

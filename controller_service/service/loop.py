@@ -210,6 +210,9 @@ class ControlLoop:
         self.period_violations = 0
         self.loop_times = LoopTimes()
         self._last_stamp: float | None = None
+        self._last_due_s = 0.0
+        """When the last accepted encoder frame was due: its receive time, or sooner if it came later
+        than its predecessor's receive time plus the periods its counter claimed (it was held up)."""
         self._torque_nonzero = False
         self._resume_nearest = config.control.resume_reference == "nearest"
         self._stopped_periods = 0
@@ -343,9 +346,11 @@ class ControlLoop:
             # frame (a WRONGSEQUENCE resync; a gap long enough for a jump of 16 or more, which wraps
             # the modulo-15 counter: 16 reads as 1), they are the counters' jump modulo 15 (exact,
             # whatever was refused between) with the turns of 15 that the frame's place in the
-            # drive's schedule says, where the two agree. The gap's test allows a previous frame
-            # late by a period (it shortens the gap); the place counts from the schedule, which such
-            # a frame does not move. Where the two do not agree, the place alone counts after a
+            # drive's schedule says, where the two agree. The gap counts from when the last frame was
+            # due (its predecessor's receive time and its counter's claim), not from its own receive
+            # time: a last frame held up (sent on time, received late) shortens the time to the next
+            # frame by as much as it was held, and a wrap after it would read as a jump within the
+            # counter's reach. Where the two do not agree, the place alone counts after a
             # resync; for a frame in sequence the counter's claim stands: a frame held up in a queue
             # looks like a silence to the receive times (a counter that paused with its sender
             # would too; the feedback timeout bounds that, and recovery resumes the reference where
@@ -357,15 +362,17 @@ class ControlLoop:
             # give back what it was credited), its measurement only in the first case. It moves the
             # reference on and is answered with zero torque, without a law update (``unconfirmed_sets``):
             # a law update at a reference turns of the counter ahead of the measurement is a kick.
-            gap_s = stamp - self._last_stamp
+            gap_s = stamp - self._last_due_s
             place = self.timing.periods_since_last(stamp) if sequence_lost or gap_s > (COUNTER_MODULO - 1) * T else None
             if place is not None:
                 exact = counter_agreeing_with_place(place, self._counter_jump(self._last_counter), COUNTER_MODULO)
                 if exact is not None:
                     unconfirmed = not sequence_lost and exact - 1 > lost
                     lost = max(lost, exact - 1)
-                elif sequence_lost:
-                    lost = max(lost, place - 1)
+                else:
+                    unconfirmed = True
+                    if sequence_lost:
+                        lost = max(lost, place - 1)
         if counted:
             self._last_counter = self.receiver.last_counter
         elapsed_s = (1 + lost) * T
@@ -376,8 +383,9 @@ class ControlLoop:
             and abs(stamp - self._last_stamp - (1 + counted_lost) * T) > self._period_tolerance_s
         ):
             self.period_violations += 1
+        self._last_due_s = stamp if self._last_stamp is None else min(stamp, self._last_stamp + (1 + counted_lost) * T)
         self._last_stamp = stamp
-        self._rate_fault = self.timing.accept(stamp, lost, counted_lost)
+        self._rate_fault = self.timing.accept(stamp, lost, counted_lost, confirmed=not unconfirmed)
         if self._rate_fault is not None and self.state_machine.state is ControllerState.RUNNING:
             self.state_machine.fault(StopReason.FEEDBACK_RATE, now, self._rate_fault)
         timeout_s = self._feedback_timeout_s

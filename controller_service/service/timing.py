@@ -74,8 +74,11 @@ class FeedbackTiming:
         self.max_age_s = max_age_s
         self.check_period = check_period
         self._size = window
-        self._offsets: deque[float] = deque(maxlen=window)
-        """Receive time less place in the schedule (``_periods`` T) of the latest accepted frames."""
+        self._phase: deque[tuple[int, float]] = deque()
+        """The schedule's phase over the latest ``window`` accepted frames, as a sliding minimum: (number
+        of the frame, its receive time less its place ``_periods`` T) for the frames whose offset no
+        later frame undercuts, ascending; the first is the phase (the earliest arrival less its place)."""
+        self._accepted = 0
         self._ratios: deque[float] = deque(maxlen=window)
         """Interval to the previous accepted frame per period claimed, of the latest accepted frames."""
         self._periods = 0
@@ -88,31 +91,42 @@ class FeedbackTiming:
 
     def plausible(self, stamp_s: float, lost: int) -> bool:
         """False when an encoder frame claiming ``1 + lost`` periods came too early for its place in the schedule."""
-        if not self.check_period or not self._offsets:
+        if not self.check_period or not self._phase:
             return True
         offset_s = stamp_s - (self._periods + 1 + lost) * self.period_s
-        return offset_s >= min(self._offsets) - self.tolerance * self.period_s
+        return offset_s >= self._phase[0][1] - self.tolerance * self.period_s
 
     def periods_since_last(self, stamp_s: float) -> int | None:
         """Periods from the last accepted frame to a frame received at ``stamp_s``, by its place in the
         schedule (None before there is one). The place is rounded down with a quarter-period margin:
         frames are only ever delayed, so a late frame is not taken for the next period's, and a late
         previous frame does not shorten the count (as its own receive time would)."""
-        if not self._offsets:
+        if not self._phase:
             return None
-        place = math.floor((stamp_s - min(self._offsets)) / self.period_s + PLACE_MARGIN)
+        place = math.floor((stamp_s - self._phase[0][1]) / self.period_s + PLACE_MARGIN)
         return place - self._periods
 
-    def accept(self, stamp_s: float, lost: int, counted_lost: int) -> str | None:
+    def accept(self, stamp_s: float, lost: int, counted_lost: int, confirmed: bool = True) -> str | None:
         """Record an accepted encoder frame ``1 + lost`` periods after the previous one (its place in
-        the schedule); the rate is judged on what its counter claimed (``counted_lost``). Returns the
-        rate fault's detail when the rate is out of tolerance."""
+        the schedule); the rate is judged on what its counter claimed (``counted_lost``). A frame whose
+        periods its counter and its place did not confirm (``confirmed`` False) counts them but does not
+        set the schedule's phase: a count a turn of the counter off would move the phase by that turn
+        (which the next frames' places then inherit). Returns the rate fault's detail when the rate is
+        out of tolerance."""
         claimed = 1 + counted_lost
         if self.last_stamp_s is not None:
             self._ratios.append((stamp_s - self.last_stamp_s) / (claimed * self.period_s))
         self.last_stamp_s = stamp_s
         self._periods += 1 + lost
-        self._offsets.append(stamp_s - self._periods * self.period_s)
+        self._accepted += 1
+        phase = self._phase
+        if confirmed or not phase:
+            offset_s = stamp_s - self._periods * self.period_s
+            while phase and phase[-1][1] >= offset_s:
+                phase.pop()
+            phase.append((self._accepted, offset_s))
+        if phase[0][0] <= self._accepted - self._size:
+            phase.popleft()
         if not self.check_period or len(self._ratios) < self._size:
             return None
         ratio = median(self._ratios)
@@ -125,7 +139,7 @@ class FeedbackTiming:
 
     def restart(self) -> None:
         """Forget the schedule and the rate (after a gap or a stop: the next frames start a new measurement)."""
-        self._offsets.clear()
+        self._phase.clear()
         self._ratios.clear()
         self._periods = 0
         self.last_stamp_s = None

@@ -1084,6 +1084,60 @@ def test_a_frame_held_up_a_turn_of_the_counter_moves_the_reference_on_without_a_
     assert loop.k == n and loop.unconfirmed_sets == 1 and loop.state is ControllerState.RUNNING
 
 
+def received_as_the_emulator_sends(n: int, stalls: dict[int, tuple[str, float]]) -> list[tuple[int, float]]:
+    """(cycle, receive time [periods]) of the encoder frames a drive stalled at ``stalls`` sends, by
+    robot_hil's real-time rules: a cycle whose tick passed more than a period ago is caught up
+    unsent, and so is a frame whose period passed before it was sent. ``stalls[c] = ("before", s)``:
+    the drive stalls s periods before cycle c; ``("held", s)``: cycle c's frame, found on time, waits
+    s periods before it goes out (received that late)."""
+    sent, now = [], 0.0
+    for c in range(n):
+        point, s = stalls.get(c, ("", 0.0))
+        now += s if point == "before" else 0.0
+        if now - c > 1.0:
+            continue
+        now += s if point == "held" else 0.0
+        sent.append((c, now))
+        now = max(now + 0.01, c + 1.0)
+    return sent
+
+
+@pytest.mark.parametrize(
+    "stalls",
+    [
+        {40: ("held", 18.4)},  # the next frame wraps the counter (18 reads as 3) soon after the held one
+        {40: ("held", 16.2)},
+        {40: ("held", 4.5), 41: ("before", 12.0)},  # a frame that came late, then a silence that wraps the counter
+        {40: ("before", 17.5), 57: ("held", 10.3)},  # a silence, then a frame held up: place and counter disagree
+        {40: ("before", 13.2)},
+        {40: ("before", 15.6)},
+    ],
+    ids=["held-18.4", "held-16.2", "late-then-silent", "silent-then-held", "silent-13.2", "silent-15.6"],
+)
+def test_every_law_update_uses_the_reference_sample_of_its_frames_cycle(
+    buses, clock: FakeClock, stalls: dict[int, tuple[str, float]]
+) -> None:
+    """Whatever a stalled drive held up or never sent, the law never runs with a reference sample
+    other than its measurement's: a sample a turn of the counter (15 periods) off is a kick (on the
+    paper circle, 10 m/s, an error of 0.2 at once). Frames whose periods the counter and the
+    schedule do not confirm are answered with zero torque, without a law update."""
+    config = make_config(control={"check_period": True}, safety={"feedback_timeout_s": 1.0})
+    loop, drive, recording = recording_rig(buses, clock, config)
+    frames = {c: drive.frames(*script(c)) for c in range(100)}  # every cycle's counters move on
+    received = received_as_the_emulator_sends(100, stalls)
+    for c, t in received:
+        clock.t_s = 1000.0 + t * T
+        updates = len(recording.calls)
+        feed(loop, clock, frames[c])
+        torques = drive.torques()
+        if len(recording.calls) > updates:
+            assert round(recording.calls[-1][0] / T) == c, f"cycle {c}"
+        else:  # refused (a resync), or answered with zero
+            assert set(torques) <= {TorqueCommand(0.0, 0.0)}, f"cycle {c}"
+    # Only the frames around a stall go without a law update (refused in a resync, or unconfirmed).
+    assert loop.state is ControllerState.RUNNING and loop.k == 100 and len(recording.calls) >= len(received) - 4
+
+
 # ------------------------------------------------------------------------------------------------
 # The frame log (item 7): its failures never stop control unless configured; rotation by size.
 
