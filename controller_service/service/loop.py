@@ -22,7 +22,9 @@ for a frame late by most of a period); where they do not, the place alone after 
 counter's claim for a frame in sequence. So the reference neither falls behind the robot nor runs
 ahead of it; the rate check keeps the counter's claim. A frame in sequence to which the place adds
 turns of the counter (after a silence that wrapped it, or held up that long) moves the reference on
-but is answered with zero torque, without a law update (``unconfirmed_sets``). A
+but is answered with zero torque, without a law update (``unconfirmed_sets``), and so is a frame whose
+periods the two do not confirm (held up after a silence); the silence counts from when the last frame
+was due, not from its receive time (a held-up last frame would shorten it). A
 WRONGSEQUENCE encoder or pose frame that such a loss explains (after a silence of its stream beyond
 the counter's reach, its jump agreeing with the periods that passed) is counted as a resync, not as
 a rejected frame toward E2E_ERROR.
