@@ -92,7 +92,13 @@ from controller_service.service.resume import nearest_sample
 from controller_service.service.states import StateMachine, Transition
 from controller_service.service.stats import LoopTimes, WindowCounter
 from controller_service.service.supervisor import Supervisor
-from controller_service.service.timing import FeedbackTiming, StreamPeriod, counter_agreeing_with_place
+from controller_service.service.timing import (
+    EARLY_AGREEMENT,
+    LATE_AGREEMENT,
+    FeedbackTiming,
+    StreamPeriod,
+    counter_agreeing_with_place,
+)
 
 # Upper bound of one blocking receive, so that a stop request is seen within this time.
 MAX_WAIT_S = 0.1
@@ -197,6 +203,9 @@ class ControlLoop:
         """The previous accepted encoder frame was a law update: frames lost since then are reference time."""
         self._sequence_lost = False
         """An encoder frame was refused for its sequence (WRONGSEQUENCE) since the last accepted one."""
+        self._resync_periods: int | None = None
+        """Periods from the last accepted encoder frame to the latest one refused in a resync that frames
+        lost on the bus explained (its place and its counter agreed); None if the latest was not explained."""
         self._last_counter: int | None = None
         """The E2E alive counter of the last accepted encoder frame (native drives)."""
         self._last_pose_counter: int | None = None
@@ -300,8 +309,12 @@ class ControlLoop:
             return
         if event.rejected is not None:
             if event.rejected == "WRONGSEQUENCE":
-                self._sequence_lost = self._sequence_lost or event.label == "EncoderFeedback"
-                if self._lost_on_the_bus(event.label, msg.timestamp):
+                encoder = event.label == "EncoderFeedback"
+                self._sequence_lost = self._sequence_lost or encoder
+                periods = self._periods_lost_on_the_bus(event.label, msg.timestamp)
+                if encoder:
+                    self._resync_periods = periods
+                if periods is not None:
                     self.rx["resync"] += 1
                     return
             self.rx["rejected"] += 1
@@ -321,7 +334,7 @@ class ControlLoop:
             self._on_encoder(event.feedback, event.lost, msg.timestamp, now, t0, event.ready, event.decoded is not None)
         elif event.pose is not None:
             self._last_pose_s = now
-            if self._check_period:  # only ``_lost_on_the_bus`` reads them, in real time
+            if self._check_period:  # only ``_periods_lost_on_the_bus`` reads them, in real time
                 self._pose_period.accept(msg.timestamp, 1 + event.lost)
                 self._last_pose_counter = self.receiver.last_counter
             self.estimator.on_pose_frame(event.pose)
@@ -341,6 +354,7 @@ class ControlLoop:
         as incomplete)."""
         T = self.period_s
         sequence_lost, self._sequence_lost = self._sequence_lost, False
+        resync, self._resync_periods = self._resync_periods, None
         counted_lost = lost
         unconfirmed = False
         if self._check_period and counted and self._last_stamp is not None:
@@ -366,7 +380,15 @@ class ControlLoop:
             # a law update at a reference turns of the counter ahead of the measurement is a kick.
             gap_s = stamp - self._last_due_s
             place = self.timing.periods_since_last(stamp) if sequence_lost or gap_s > (COUNTER_MODULO - 1) * T else None
-            if place is not None:
+            if place is not None and sequence_lost and resync is not None:
+                # Counted through the resync frame (its periods, on which its place and its counter
+                # agreed) and this frame's jump from it, which the counter counts within its reach: a
+                # frame held up a turn of the counter after a resync agrees with a count a turn on, so
+                # its place only confirms the count (or, far above it, says the frame was held up).
+                chained = resync + 1 + lost
+                unconfirmed = not -LATE_AGREEMENT <= chained - place <= EARLY_AGREEMENT
+                lost = chained - 1
+            elif place is not None:
                 exact = counter_agreeing_with_place(place, self._counter_jump(self._last_counter), COUNTER_MODULO)
                 if exact is not None:
                     unconfirmed = not sequence_lost and exact - 1 > lost
@@ -469,30 +491,30 @@ class ControlLoop:
             return None
         return (counter - last) % COUNTER_MODULO
 
-    def _lost_on_the_bus(self, label: str, stamp: float) -> bool:
-        """True for a WRONGSEQUENCE encoder or pose frame that frames lost on the bus explain: it comes
+    def _periods_lost_on_the_bus(self, label: str, stamp: float) -> int | None:
+        """The periods since its stream's last accepted frame of a WRONGSEQUENCE encoder or pose frame
+        that frames lost on the bus explain, else None: it comes
         after a silence of its stream longer than the counter can count (``max_delta_counter`` + 1
         periods) and its counter's jump agrees with the periods that passed (timing.counter_agreeing_with_place):
         the encoder's place in the drive's schedule, the pose stream's silence over its period. The
         frame is still refused, the next one counts the periods; it is not a bad frame (E2E_ERROR
         counts those): a replay or a second sender comes out of schedule or within the counter's reach."""
         if not self._check_period:
-            return False
+            return None
         reach = self.receiver.max_delta_counter + 1
         if label == "EncoderFeedback":
             place = self.timing.periods_since_last(stamp)  # by the schedule: a late previous frame does not shorten it
             if place is None or place < reach:
-                return False
+                return None
             last_counter = self._last_counter
         elif label == "PoseMeasurement":
             periods = self._pose_period.periods_since_last(stamp)
             if periods is None or periods < reach - self.config.control.period_tolerance:
-                return False
+                return None
             last_counter, place = self._last_pose_counter, round(periods)
         else:
-            return False
-        residue = self._counter_jump(last_counter)
-        return place is not None and counter_agreeing_with_place(place, residue, COUNTER_MODULO) is not None
+            return None
+        return counter_agreeing_with_place(place, self._counter_jump(last_counter), COUNTER_MODULO)
 
     def _on_stale(self, kind: type, stamp: float, now: float, t0: float) -> None:
         """An encoder or pose frame older than the bound: never used; an encoder frame is answered with zero."""

@@ -1109,10 +1109,11 @@ def received_as_the_emulator_sends(n: int, stalls: dict[int, tuple[str, float]])
         {40: ("held", 16.2)},
         {40: ("held", 4.5), 41: ("before", 12.0)},  # a frame that came late, then a silence that wraps the counter
         {40: ("before", 17.5), 57: ("held", 10.3)},  # a silence, then a frame held up: place and counter disagree
+        {41: ("before", 39.4), 81: ("held", 14.6)},  # a resync after a silence, then a frame held up a turn
         {40: ("before", 13.2)},
         {40: ("before", 15.6)},
     ],
-    ids=["held-18.4", "held-16.2", "late-then-silent", "silent-then-held", "silent-13.2", "silent-15.6"],
+    ids=["held-18.4", "held-16.2", "late-then-silent", "silent-then-held", "resync-then-held", "silent-13.2", "silent-15.6"],
 )
 def test_every_law_update_uses_the_reference_sample_of_its_frames_cycle(
     buses, clock: FakeClock, stalls: dict[int, tuple[str, float]]
