@@ -1118,14 +1118,33 @@ def received_as_the_emulator_sends(n: int, stalls: dict[int, tuple[str, float]])
 def test_every_law_update_uses_the_reference_sample_of_its_frames_cycle(
     buses, clock: FakeClock, stalls: dict[int, tuple[str, float]]
 ) -> None:
+    check_law_updates_against_the_drives_cycles(buses, clock, 100, stalls)
+
+
+def random_stalls(seed: int, cycles: range, share: float, longest: float) -> dict[int, tuple[str, float]]:
+    """Stalls of up to ``longest`` periods at a ``share`` of ``cycles``, before a cycle or holding its frame."""
+    rng = random.Random(seed)
+    return {c: (rng.choice(("before", "held")), rng.uniform(0.0, longest)) for c in cycles if rng.random() < share}
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_drive_stalls_never_run_the_law_off_its_frames_cycle(buses, clock: FakeClock, seed: int) -> None:
+    """The same property under random stalls (3 % of the cycles, up to 20 periods each: far more than
+    a loaded machine gives the drive emulator) once the schedule is established, and the last cycles clean."""
+    check_law_updates_against_the_drives_cycles(buses, clock, 300, random_stalls(seed, range(60, 260), 0.03, 20.0))
+
+
+def check_law_updates_against_the_drives_cycles(
+    buses: tuple[can.BusABC, can.BusABC], clock: FakeClock, n: int, stalls: dict[int, tuple[str, float]]
+) -> None:
     """Whatever a stalled drive held up or never sent, the law never runs with a reference sample
     other than its measurement's: a sample a turn of the counter (15 periods) off is a kick (on the
     paper circle, 10 m/s, an error of 0.2 at once). Frames whose periods the counter and the
     schedule do not confirm are answered with zero torque, without a law update."""
     config = make_config(control={"check_period": True}, safety={"feedback_timeout_s": 1.0})
     loop, drive, recording = recording_rig(buses, clock, config)
-    frames = {c: drive.frames(*script(c)) for c in range(100)}  # every cycle's counters move on
-    received = received_as_the_emulator_sends(100, stalls)
+    frames = {c: drive.frames(*script(c)) for c in range(n)}  # every cycle's counters move on
+    received = received_as_the_emulator_sends(n, stalls)
     for c, t in received:
         clock.t_s = 1000.0 + t * T
         updates = len(recording.calls)
@@ -1136,7 +1155,7 @@ def test_every_law_update_uses_the_reference_sample_of_its_frames_cycle(
         else:  # refused (a resync), or answered with zero
             assert set(torques) <= {TorqueCommand(0.0, 0.0)}, f"cycle {c}"
     # Only the frames around a stall go without a law update (refused in a resync, or unconfirmed).
-    assert loop.state is ControllerState.RUNNING and loop.k == 100 and len(recording.calls) >= len(received) - 4
+    assert loop.state is ControllerState.RUNNING and loop.k == n and len(recording.calls) >= len(received) - 4 * len(stalls)
 
 
 # ------------------------------------------------------------------------------------------------
