@@ -366,8 +366,8 @@ class ControlLoop:
             # due (its predecessor's receive time and its counter's claim), not from its own receive
             # time: a last frame held up (sent on time, received late) shortens the time to the next
             # frame by as much as it was held, and a wrap after it would read as a jump within the
-            # counter's reach. Where the two do not agree, the place alone counts after a
-            # resync; for a frame in sequence the counter's claim stands: a frame held up in a queue
+            # counter's reach. Where the two do not agree (without a law update either way), the place
+            # alone counts after a resync; for a frame in sequence the counter's claim stands: a frame held up in a queue
             # looks like a silence to the receive times (a counter that paused with its sender
             # would too; the feedback timeout bounds that, and recovery resumes the reference where
             # the robot is). The rate check keeps the claim.

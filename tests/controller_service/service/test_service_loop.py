@@ -1058,32 +1058,6 @@ def test_a_frame_held_up_beyond_the_counters_range_keeps_its_counters_claim(buse
     assert loop.k == 7 and loop.lost_frames == 0
 
 
-@pytest.mark.parametrize("held", [15.0, 15.4, 16.3])
-def test_a_frame_held_up_a_turn_of_the_counter_moves_the_reference_on_without_a_law_update(
-    buses, clock: FakeClock, held: float
-) -> None:
-    """Place 20's frames held up ``held`` periods (sent on time, received late: a drive stalled between
-    deciding to send and sending), the cycles whose ticks passed meanwhile not sent, as the drive
-    emulator catches up. The held frame's place agrees with a wrap of the counter: it is credited
-    those periods but answered with zero torque and no law update (a reference 15 periods ahead of
-    its measurement would be a kick); the drive's next frames keep the count right."""
-    config = make_config(control={"check_period": True}, safety={"feedback_timeout_s": 1.0})
-    loop, drive, _ = recording_rig(buses, clock, config)
-    resume, n = 20 + held, 60
-    for place in range(n):
-        frames = drive.frames(*script(place))
-        if place > 20 and place + 1 <= resume:
-            continue  # a cycle caught up after the stall: encoded, not sent
-        received = place if place < 20 else max(place, resume)  # the held frame at resume, the next ones on time
-        clock.t_s = 1000.0 + received * T
-        updates, _ = loop.updates, drive.torques()
-        feed(loop, clock, frames)
-        if place == 20:
-            assert loop.unconfirmed_sets == 1 and loop.updates == updates
-            assert drive.torques() == [TorqueCommand(0.0, 0.0)]
-    assert loop.k == n and loop.unconfirmed_sets == 1 and loop.state is ControllerState.RUNNING
-
-
 def received_as_the_emulator_sends(n: int, stalls: dict[int, tuple[str, float]]) -> list[tuple[int, float]]:
     """(cycle, receive time [periods]) of the encoder frames a drive stalled at ``stalls`` sends, by
     robot_hil's real-time rules: a cycle whose tick passed more than a period ago is caught up
@@ -1100,6 +1074,29 @@ def received_as_the_emulator_sends(n: int, stalls: dict[int, tuple[str, float]])
         sent.append((c, now))
         now = max(now + 0.01, c + 1.0)
     return sent
+
+
+@pytest.mark.parametrize("held", [15.0, 15.4, 16.3])
+def test_a_frame_held_up_a_turn_of_the_counter_moves_the_reference_on_without_a_law_update(
+    buses, clock: FakeClock, held: float
+) -> None:
+    """Place 20's frames held up ``held`` periods (sent on time, received late: a drive stalled between
+    deciding to send and sending), the cycles whose ticks passed meanwhile not sent, as the drive
+    emulator catches up. The held frame's place agrees with a wrap of the counter: it is credited
+    those periods but answered with zero torque and no law update (a reference 15 periods ahead of
+    its measurement would be a kick); the drive's next frames keep the count right."""
+    config = make_config(control={"check_period": True}, safety={"feedback_timeout_s": 1.0})
+    loop, drive, _ = recording_rig(buses, clock, config)
+    n = 60
+    frames = {c: drive.frames(*script(c)) for c in range(n)}  # every cycle's counters move on
+    for place, received in received_as_the_emulator_sends(n, {20: ("held", held)}):
+        clock.t_s = 1000.0 + received * T
+        updates, _ = loop.updates, drive.torques()
+        feed(loop, clock, frames[place])
+        if place == 20:
+            assert loop.unconfirmed_sets == 1 and loop.updates == updates
+            assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+    assert loop.k == n and loop.unconfirmed_sets == 1 and loop.state is ControllerState.RUNNING
 
 
 @pytest.mark.parametrize(
