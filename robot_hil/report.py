@@ -137,7 +137,10 @@ def plot(result: RigResult, path: Path) -> Path:
 
     ctrl = Trace.from_rows(result.controller.controller, decimated(result.controller.table, PLOT_POINTS))
     t, tau_r, tau_l = decimated(result.drive.table, PLOT_POINTS, ("t_s", "tau_right_Nm", "tau_left_Nm")).T
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
+    # Fixed margins for this figure's size and labels: a layout engine measures every tick label's
+    # extent in an extra draw, about half the plot's time (bench/bench_hil.py: outside the loop).
+    fig, ax = plt.subplots(2, 2, figsize=(11, 8))
+    fig.subplots_adjust(left=0.075, right=0.985, bottom=0.065, top=0.91, wspace=0.22, hspace=0.3)
     plot_trajectory(ax[0, 0], _excerpt(result.controller), robot="robot (M) as measured")
     ax[0, 0].set_title("Trajectory (as the paper's Fig. 2)")
     # The velocity error carries the protocol's quantization as a band; the posture error is drawn over it.
