@@ -1,7 +1,11 @@
-"""Shared fixtures: the built plant FMU; default signal dispositions for the processes the tests start."""
+"""Shared fixtures: the built plant FMU, `cantools decode` of a frame log; default signal dispositions
+for the processes the tests start."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -20,6 +24,29 @@ def fmu_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from fmu_plant.build import build_fmu
 
     return build_fmu(tmp_path_factory.mktemp("fmu"))
+
+
+CantoolsDecode = Callable[[Path, object], list[str]]
+
+
+@pytest.fixture(scope="session")
+def cantools_decode() -> CantoolsDecode:
+    """``decode(log, dbc)``: the lines ``python -m cantools decode --single-line DBC < LOG`` prints for a
+    candump log (the check an integrator runs on a frame log: a format cantools reads, a DBC it decodes)."""
+
+    def decode(log: Path, dbc: object) -> list[str]:
+        with Path(log).open() as stdin:
+            done = subprocess.run(
+                [sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)],
+                stdin=stdin,
+                capture_output=True,
+                text=True,
+                check=True,
+                timeout=600,
+            )
+        return done.stdout.splitlines()
+
+    return decode
 
 
 def _register_hypothesis_profiles() -> None:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 import re
-import subprocess
-import sys
 from importlib import resources
 from pathlib import Path
 
@@ -15,7 +13,7 @@ import pytest
 from can_protocol import CanProtocol, DriveState, DriveStatus, EncoderFeedback, PoseMeasurement, TorqueCommand
 
 
-def test_cantools_cli_decodes_a_python_can_log(tmp_path: Path) -> None:
+def test_cantools_cli_decodes_a_python_can_log(tmp_path: Path, cantools_decode) -> None:
     proto = CanProtocol()
     tx = proto.sender()
     log = tmp_path / "run.log"
@@ -29,16 +27,7 @@ def test_cantools_cli_decodes_a_python_can_log(tmp_path: Path) -> None:
         logger.on_message_received(tx.encode(PoseMeasurement(-12.345, 250.5, 7.0), timestamp=0.02))
         logger.on_message_received(tx.encode(DriveStatus(DriveState.ENABLED, 0x0005), timestamp=0.02))
     dbc = resources.files("can_protocol").joinpath("robot.dbc")
-    with log.open() as stdin:
-        result = subprocess.run(
-            [sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)],
-            stdin=stdin,
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=120,
-        )
-    lines = result.stdout.splitlines()
+    lines = cantools_decode(log, dbc)
     torque = [_signals(line) for line in lines if "TorqueCommand(" in line]
     assert [t["counter"] for t in torque] == [k % 15 for k in range(20)]
     for decoded, command in zip(torque, sent, strict=True):

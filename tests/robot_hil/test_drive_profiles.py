@@ -5,8 +5,6 @@ torques, and the log reads back with the profile's tool (cantools + the ODrive D
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from collections import Counter
 from dataclasses import replace
 from pathlib import Path
@@ -75,25 +73,17 @@ def test_the_log_replays_to_the_services_own_torques(runs, profile: str) -> None
     assert len(replayed) == len(result.controller) and loop.rejected() == {}
 
 
-def test_an_odrive_log_decodes_with_cantools_and_the_dbc(runs) -> None:
+def test_an_odrive_log_decodes_with_cantools_and_the_dbc(runs, cantools_decode) -> None:
     result, out = runs("odrive")
     dbc = Path(od.__file__).with_name("odrive_cansimple.dbc")
-    with (out / FRAME_LOG).open() as stdin:
-        done = subprocess.run(
-            [sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)],
-            stdin=stdin,
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=300,
-        )
-    names = Counter(line.split("::")[1].split("(")[0].strip() for line in done.stdout.splitlines() if "::" in line)
+    lines = cantools_decode(out / FRAME_LOG, dbc)
+    names = Counter(line.split("::")[1].split("(")[0].strip() for line in lines if "::" in line)
     n = len(result.drive.rows)
     assert names["Axis0_Get_Encoder_Estimates"] == names["Axis1_Get_Encoder_Estimates"] == n
     assert names["Axis0_Set_Input_Torque"] == names["Axis1_Set_Input_Torque"] >= n
     assert names["Axis0_Set_Axis_State"] == 2 and names["Axis0_Set_Controller_Mode"] == 1  # closed loop, then idle at shutdown
     assert names["Axis0_Heartbeat"] >= round(SCENARIO.duration_s / 0.1)
-    assert any("Axis_State: CLOSED_LOOP_CONTROL" in line for line in done.stdout.splitlines())
+    assert any("Axis_State: CLOSED_LOOP_CONTROL" in line for line in lines)
 
 
 def test_a_cia402_log_reads_as_canopen(runs, capsys: pytest.CaptureFixture[str]) -> None:

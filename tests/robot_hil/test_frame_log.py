@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from importlib import resources
 from pathlib import Path
 
@@ -58,21 +56,12 @@ def test_the_same_lines_as_python_cans_writer(tmp_path: Path) -> None:
     assert (tmp_path / "ours.log").read_text() == (tmp_path / "theirs.log").read_text()
 
 
-def test_cantools_decode_reads_it(tmp_path: Path) -> None:
+def test_cantools_decode_reads_it(tmp_path: Path, cantools_decode) -> None:
     writer = CandumpWriter(tmp_path / "frames.log")
     for msg in frames()[:30]:
         writer(msg)
     writer.stop()
     dbc = resources.files("can_protocol").joinpath("robot.dbc")
-    with (tmp_path / "frames.log").open() as stdin:
-        done = subprocess.run(
-            [sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)],
-            stdin=stdin,
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=120,
-        )
-    lines = done.stdout.splitlines()
+    lines = cantools_decode(tmp_path / "frames.log", dbc)
     assert sum("TorqueCommand(" in line for line in lines) == 15
     assert sum("EncoderFeedback(" in line for line in lines) == 15

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import math
 import signal
-import subprocess
-import sys
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
@@ -100,19 +98,11 @@ def test_closed_loop_converges_within_ten_percent_of_the_simulation(runs, profil
     assert result.service_rejected == {} and dict(result.drive.rejected) == {}
 
 
-def test_the_odrive_candump_log_decodes_with_cantools(runs) -> None:
+def test_the_odrive_candump_log_decodes_with_cantools(runs, cantools_decode) -> None:
     result, out = runs("odrive")
     dbc = Path(od.__file__).with_name("odrive_cansimple.dbc")
-    with (out / FRAME_LOG).open() as stdin:
-        done = subprocess.run(
-            [sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)],
-            stdin=stdin,
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=600,
-        )
-    names = Counter(line.split("::")[1].split("(")[0].strip() for line in done.stdout.splitlines() if "::" in line)
+    lines = cantools_decode(out / FRAME_LOG, dbc)
+    names = Counter(line.split("::")[1].split("(")[0].strip() for line in lines if "::" in line)
     n = len(result.drive.rows)
     assert names["Axis0_Get_Encoder_Estimates"] == names["Axis1_Get_Encoder_Estimates"] == n
     assert names["Axis0_Set_Input_Torque"] >= n and names["Axis1_Set_Input_Torque"] >= n
