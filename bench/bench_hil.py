@@ -31,8 +31,9 @@ from pathlib import Path
 from typing import Any
 
 from bench.__main__ import HEADER
-from bench.common import Row
+from bench.common import Row, median_per_call_s
 from bench.cycle_split import cycle_split_rows
+from fmu_plant.model import RobotModel
 from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DriveTrace
 from robot_hil.drive_options import default_drive_config
@@ -51,6 +52,7 @@ REPEATS = 5
 RSS_DURATIONS_S = (100.0, 1000.0)
 LONG_RSS_DURATIONS_S = (1000.0, 10_000.0)
 VCAN_CYCLES = 1000
+REFERENCE_CALLS = 5000
 
 
 def demo_command(out: Path, bus: str = "inprocess", duration_s: float = DEMO_S, plots: bool = True) -> list[str]:
@@ -206,14 +208,44 @@ def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
     return rows
 
 
+def reference_step_us() -> float:
+    """How fast this machine runs host Python right now: the bare plant model's 1 ms RK4 step in this
+    interpreter [us] (median of 7 x REFERENCE_CALLS calls). A shared machine's speed changes by tens of
+    per cent within an hour; the HIL cycle in these units compares bench runs taken at different times."""
+    sc = scenario_preset("paper-circle")
+    model = RobotModel(sc.plant, sc.initial_state)
+    return median_per_call_s(lambda: model.do_step(1e-3, 0.1, 0.05), REFERENCE_CALLS) * 1e6
+
+
+def reference_rows(reference_us: Sequence[float], runs: Sequence[Run]) -> list[Row]:
+    """The machine's reference step (taken between the demo runs) and the demo's cycle in those units."""
+    ref = statistics.median(reference_us)
+    cycle = statistics.median(r.per_cycle_us for r in runs)
+    return [
+        Row(
+            "machine reference: bare plant model step, host Python",
+            ref,
+            "us",
+            "",
+            None,
+            f"before each pair of demo runs, median of {len(reference_us)} "
+            f"(range {min(reference_us):.3g}-{max(reference_us):.3g} us)",
+        ),
+        Row("HIL cycle in reference steps", cycle / ref, "x", "", None, "median demo cycle / median reference step, same run"),
+    ]
+
+
 def run() -> list[Row]:
     runs: dict[str, list[Run]] = {"inprocess": [], "virtual": []}
+    reference_us: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(REPEATS):
+            reference_us.append(reference_step_us())
             for bus in runs:  # interleaved: both buses share the machine's state
                 out = Path(tmp) / f"{bus}{i}"
                 runs[bus].append(run_process(demo_command(out, bus), out))
     rows = demo_rows(runs["inprocess"], runs["virtual"])
+    rows += reference_rows(reference_us, runs["inprocess"])
     rows += import_rows()
     median_run = sorted(runs["inprocess"], key=lambda r: r.per_cycle_us)[len(runs["inprocess"]) // 2]
     rows += cycle_split_rows(median_run)
