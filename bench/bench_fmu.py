@@ -192,13 +192,17 @@ def _warm_instantiate_s(root: Path, guid: str) -> float:
     return statistics.median(samples)
 
 
+def bare_model_step() -> Callable[[], object]:
+    """One call = one DT_S RK4 step of the bare Python model (default parameters, torques TAU): the
+    "bare" step of the FMU rows, and the HIL bench's machine reference (bench_hil)."""
+    model = RobotModel(PlantParams())
+    return lambda: model.do_step(DT_S, *TAU)
+
+
 def run() -> list[Row]:
     from fmpy import extract, read_model_description
 
-    model = RobotModel(PlantParams())
-
-    def bare_step() -> None:
-        model.do_step(DT_S, *TAU)
+    bare_step = bare_model_step()
 
     with tempfile.TemporaryDirectory(prefix="bench_fmu_") as tmp_dir:
         tmp = Path(tmp_dir)

@@ -31,9 +31,9 @@ from pathlib import Path
 from typing import Any
 
 from bench.__main__ import HEADER
+from bench.bench_fmu import bare_model_step
 from bench.common import Row, median_per_call_s
 from bench.cycle_split import cycle_split_rows
-from fmu_plant.model import RobotModel
 from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DriveTrace
 from robot_hil.drive_options import default_drive_config
@@ -210,13 +210,11 @@ def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
 
 def reference_step_us() -> float:
     """How fast this machine runs host Python right now: the bare plant model's 1 ms RK4 step in this
-    interpreter [us] (median of 7 x REFERENCE_CALLS calls). A shared machine's speed changes by tens of
+    interpreter [us] (bench_fmu's bare step, median of 7 x REFERENCE_CALLS calls). A shared machine's speed changes by tens of
     per cent within an hour; this says how fast it was when a bench ran. It is a rough yardstick: a
     busy neighbour slows the HIL's cycle, whose working set is much larger, more than this small loop
     (18 reference steps a cycle on a fast afternoon, 23 on a slow one, docs/benchmarks.md)."""
-    sc = scenario_preset("paper-circle")
-    model = RobotModel(sc.plant, sc.initial_state)
-    return median_per_call_s(lambda: model.do_step(1e-3, 0.1, 0.05), REFERENCE_CALLS) * 1e6
+    return median_per_call_s(bare_model_step(), REFERENCE_CALLS) * 1e6
 
 
 def reference_rows(reference_us: Sequence[float], runs: Sequence[Run]) -> list[Row]:
