@@ -14,6 +14,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -199,6 +200,15 @@ def bare_model_step() -> Callable[[], object]:
     return lambda: model.do_step(DT_S, *TAU)
 
 
+def _in_a_thread(fn: Callable[[], object], calls: int) -> float:
+    """``median_per_call_s(fn, calls, 1)`` measured in a new thread (a host's worker thread)."""
+    result: list[float] = []
+    worker = threading.Thread(target=lambda: result.append(median_per_call_s(fn, calls, repeats=1)))
+    worker.start()
+    worker.join()
+    return result[0]
+
+
 def run() -> list[Row]:
     from fmpy import extract, read_model_description
 
@@ -223,6 +233,7 @@ def run() -> list[Row]:
                     "ours_fmpy": median_per_call_s(ours.fmpy_step, CALLS, repeats=1),
                     "floor_fmpy": median_per_call_s(floor.fmpy_step, CALLS, repeats=1) + bare,
                     "ours_raw": median_per_call_s(ours_raw, CALLS, repeats=1),
+                    "ours_raw_thread": _in_a_thread(ours_raw, CALLS),
                     "floor_raw": median_per_call_s(floor_raw, CALLS, repeats=1) + bare,
                 }
             )
@@ -288,6 +299,14 @@ def run() -> list[Row]:
         ),
         Row("plant step via FMU, raw ctypes calls", med("ours_raw") * 1e6, "us"),
         Row("floor: trivial C FMU via raw ctypes + bare step", med("floor_raw") * 1e6, "us"),
+        Row(
+            "plant step via FMU, raw ctypes, from a new thread",
+            med("ours_raw_thread") * 1e6,
+            "us",
+            "",
+            None,
+            f"{ratio('ours_raw_thread', 'ours_raw'):.2f}x the main thread's; each host thread keeps its Python state",
+        ),
         Row("FMU step / floor, raw ctypes", raw_ratio, "x", f"<= {TARGET_FLOOR_RATIO}", raw_ratio <= TARGET_FLOOR_RATIO),
         Row(
             "FMU step / bare model step (fmpy)",

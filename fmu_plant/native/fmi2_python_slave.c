@@ -130,6 +130,41 @@ static int g_python = 0; /* 0 = not started, 1 = running, -1 = failed to start *
 static char *g_resources = NULL;
 static char g_python_error[1024];
 
+/* Each host thread's Python thread state lives from its first FMI call until the thread ends.
+ * PyGILState_Ensure alone, in a thread without one (every host thread but the one that started
+ * the interpreter), creates a thread state and PyGILState_Release deletes it again: a cold thread
+ * state and its frame stack in every call, which made an fmi2DoStep from a host's worker thread
+ * several times slower than from its main thread (bench/bench_fmu.py measures both). The pinned
+ * state is deleted by a thread-specific destructor when the thread exits; it is kept in that
+ * destructor's own key because glibc clears CPython's key (created earlier) before ours runs. */
+static pthread_key_t g_pinned_key;
+static pthread_once_t g_pinned_once = PTHREAD_ONCE_INIT;
+static char g_own_state; /* the key's value in the thread that started the interpreter: nothing to delete */
+
+static void unpin_thread_state(void *pinned) {
+    if (pinned == &g_own_state) return;
+    PyThreadState *tstate = pinned;
+    PyEval_RestoreThread(tstate);
+    PyThreadState_Clear(tstate);
+    PyThreadState_DeleteCurrent(); /* releases the GIL */
+}
+
+static void make_pinned_key(void) { pthread_key_create(&g_pinned_key, unpin_thread_state); }
+
+/* PyGILState_Ensure for an FMI call; a thread's first call creates its thread state and keeps it. */
+static PyGILState_STATE enter_python(void) {
+    pthread_once(&g_pinned_once, make_pinned_key);
+    if (pthread_getspecific(g_pinned_key) == NULL) {
+        if (PyGILState_GetThisThreadState() != NULL) {
+            pthread_setspecific(g_pinned_key, &g_own_state);
+        } else {
+            (void)PyGILState_Ensure(); /* the thread's state, its counter at 1 from now on */
+            pthread_setspecific(g_pinned_key, PyEval_SaveThread());
+        }
+    }
+    return PyGILState_Ensure();
+}
+
 /* Run before the slave is imported. pythonfmu's Fmi2Slave calls uuid.uuid1(); without the _uuid
  * extension, uuid.getnode() would spawn `ip` and `ifconfig` child processes of the host. */
 static const char BOOTSTRAP[] =
@@ -424,7 +459,7 @@ static int start_python(const char *resources, const SlaveConfig *cfg) {
         PyEval_SaveThread();
         return 0;
     }
-    PyEval_SaveThread(); /* every FMI call takes the GIL with PyGILState_Ensure */
+    PyEval_SaveThread(); /* every FMI call takes the GIL with enter_python */
     return 1;
 
 failed:
@@ -621,7 +656,7 @@ static Instance *as_instance(fmi2Component c) {
                               "only fmi2FreeInstance is possible", __func__);                     \
         return fmi2Error;                                                                         \
     }                                                                                             \
-    PyGILState_STATE gil_ = PyGILState_Ensure();                                                  \
+    PyGILState_STATE gil_ = enter_python();                                                       \
     fmi2Status status_ = fmi2OK;
 #define RETURN(s)                                         \
     do {                                                  \
@@ -714,7 +749,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     inst->resources = resources;
     inst->visible = visible != fmi2False;
     inst->mode = MODE_INSTANTIATED;
-    PyGILState_STATE gil = PyGILState_Ensure();
+    PyGILState_STATE gil = enter_python();
     int ok = create_slave(inst, &cfg, loggingOn != fmi2False, reason, sizeof reason);
     if (ok) drain_log_queue(inst);
     else drop_slave(inst);
@@ -730,7 +765,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 void fmi2FreeInstance(fmi2Component c) {
     Instance *inst = as_instance(c);
     if (inst == NULL) return;
-    PyGILState_STATE gil = PyGILState_Ensure();
+    PyGILState_STATE gil = enter_python();
     while (inst->states) release_state(inst->states); /* FMU states end with their instance */
     drop_slave(inst);
     PyGC_Collect(); /* slaves hold reference cycles (their variables' getters close over self) */

@@ -508,6 +508,45 @@ static int check_threads(void) {
     return 0;
 }
 
+/* One instance stepped by N short-lived threads in turn, 5 steps each (a host's thread pool that
+ * replaces its threads): every step OK, and each thread's Python state is gone with the thread
+ * (flat memory). Prints the outputs after the 5 N steps. */
+typedef struct {
+    fmi2Component c;
+    int first;
+    int failed;
+} Turn;
+
+static void *turn_main(void *arg) {
+    Turn *turn = arg;
+    for (int k = turn->first; k < turn->first + 5; k++)
+        if (step(turn->c, k * 1e-3, 1e-3, 1.0, 0.5) != fmi2OK) turn->failed = 1;
+    return NULL;
+}
+
+static int check_thread_churn(int argc, char **argv) {
+    int n = argc > 0 ? atoi(argv[0]) : 2000;
+    fmi2Component c = started("churn");
+    long before = 0;
+    for (int i = 0; i < n; i++) {
+        if (i == n / 10) before = rss_kb();
+        Turn turn = {c, 5 * i, 0};
+        pthread_t th;
+        EXPECT(pthread_create(&th, NULL, turn_main, &turn) == 0, "pthread_create");
+        pthread_join(th, NULL);
+        EXPECT(!turn.failed, "a step of thread %d was not OK", i);
+    }
+    long grown = rss_kb() - before;
+    EXPECT(grown < 2048, "%d threads grew the process by %ld kB", n - n / 10, grown);
+    double out[N_OUT];
+    outputs(c, out);
+    printf("PASS\n");
+    print_outputs(out);
+    fprintf(stderr, "rss growth %ld kB over %d threads\n", grown, n - n / 10);
+    g.free_instance(c);
+    return 0;
+}
+
 /* The FMU loaded twice from two paths (two extracted copies): both step, each its own way. */
 static int check_two_copies(int argc, char **argv) {
     EXPECT(argc >= 2, "two-copies BINARY2 URI2");
@@ -563,6 +602,7 @@ int main(int argc, char **argv) {
     if (strcmp(check, "states-freed-with-instance") == 0) return check_states_freed_with_instance();
     if (strcmp(check, "instances") == 0) return check_instances(n, args);
     if (strcmp(check, "threads") == 0) return check_threads();
+    if (strcmp(check, "thread-churn") == 0) return check_thread_churn(n, args);
     if (strcmp(check, "two-copies") == 0) return check_two_copies(n, args);
     fprintf(stderr, "unknown check %s\n", check);
     return 64;

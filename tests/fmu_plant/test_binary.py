@@ -272,6 +272,15 @@ def test_two_threads_each_with_its_own_instance(c_host: Path, unzipped: Path, md
     assert printed_floats(run) == model_outputs(2000, 1.0, 0.5) + model_outputs(2000, 2.0, 0.5)
 
 
+def test_threads_that_come_and_go_step_one_instance_with_flat_memory(c_host: Path, unzipped: Path, md: ModelDescription) -> None:
+    """Each host thread's Python state lives from its first call until the thread ends (a pool that
+    replaces its threads): 2,000 threads in turn, 5 steps each, memory flat. Without the state's
+    destructor this grows by about 4 kB a thread (8.8 MB here, measured 2026-12-23)."""
+    run = run_check(c_host, unzipped, md.guid, "thread-churn", "2000")
+    assert passed(run), run.stdout + run.stderr
+    assert printed_floats(run) == model_outputs(10_000, 1.0, 0.5)
+
+
 def test_the_fmu_loaded_from_two_paths(c_host: Path, unzipped: Path, md: ModelDescription, tmp_path: Path) -> None:
     """Two extracted copies in one process: two libraries, two interpreters, both correct."""
     other = tmp_path / "second"
