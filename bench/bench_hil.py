@@ -55,11 +55,13 @@ VCAN_CYCLES = 1000
 REFERENCE_CALLS = 5000
 
 
-def demo_command(out: Path, bus: str = "inprocess", duration_s: float = DEMO_S, plots: bool = True) -> list[str]:
+def demo_command(
+    out: Path, bus: str = "inprocess", duration_s: float = DEMO_S, plots: bool = True, plant_thread: str = "auto"
+) -> list[str]:
     """``make demo``'s ``robot-hil run`` (paper circle at 1 kHz, lockstep), on ``bus``, for ``duration_s``."""
     cmd = [sys.executable, "-m", "robot_hil.cli", "run", "--preset", "paper-circle", "--duration-s", repr(duration_s)]
     cmd += ["--bus", bus, "--clock", "lockstep", "--fmu", str(FMU), "--out", str(out), "--no-progress"]
-    return cmd + ([] if plots else ["--no-plots"])
+    return cmd + ["--plant-thread", plant_thread] + ([] if plots else ["--no-plots"])
 
 
 @dataclass(frozen=True)
@@ -106,11 +108,17 @@ def run_process(cmd: list[str], out: Path) -> Run:
     return Run(wall, json.loads((out / "metrics.json").read_text()))
 
 
-def demo_rows(runs_inprocess: list[Run], runs_virtual: list[Run]) -> list[Row]:
+def demo_rows(runs_inprocess: list[Run], runs_virtual: list[Run], runs_here: list[Run]) -> list[Row]:
+    """``runs_here``: the in-process runs with the plant in the drive's thread (``--plant-thread off``)."""
     med = statistics.median
     whole, loop = med(r.whole_rtf for r in runs_inprocess), med(r.loop_rtf for r in runs_inprocess)
     v_whole, v_loop = med(r.whole_rtf for r in runs_virtual), med(r.loop_rtf for r in runs_virtual)
-    what = f"`make demo` ({DEMO_S:g} s paper circle, 1 kHz, lockstep, plots), median of {len(runs_inprocess)}"
+    h_whole, h_loop = med(r.whole_rtf for r in runs_here), med(r.loop_rtf for r in runs_here)
+    threaded = all(r.metrics.get("plant_thread") for r in runs_inprocess)
+    what = (
+        f"`make demo` ({DEMO_S:g} s paper circle, 1 kHz, lockstep, plots), median of {len(runs_inprocess)}, "
+        f"plant thread {'on' if threaded else 'off (not available here)'}"
+    )
     return [
         Row(
             "HIL `make demo` RTF, whole process, inprocess bus",
@@ -137,6 +145,23 @@ def demo_rows(runs_inprocess: list[Run], runs_virtual: list[Run]) -> list[Row]:
             "same command with --bus virtual, interleaved",
         ),
         Row("HIL `make demo` RTF, drive loop only, virtual bus", v_loop, "x", "", None, "same runs"),
+        Row(
+            "HIL `make demo` RTF, whole process, plant in the drive's thread",
+            h_whole,
+            "x",
+            "",
+            None,
+            "same command with --plant-thread off, interleaved",
+        ),
+        Row("HIL `make demo` RTF, drive loop only, plant in the drive's thread", h_loop, "x", "", None, "same runs"),
+        Row(
+            "HIL drive loop, plant thread over plant in the drive's thread",
+            loop / h_loop,
+            "x",
+            "",
+            None,
+            "ratio of the medians, same bench run",
+        ),
         Row(
             "HIL inprocess over virtual bus, whole process",
             whole / v_whole,
@@ -236,15 +261,16 @@ def reference_rows(reference_us: Sequence[float], runs: Sequence[Run]) -> list[R
 
 
 def run() -> list[Row]:
-    runs: dict[str, list[Run]] = {"inprocess": [], "virtual": []}
+    variants = {"inprocess": ("inprocess", "auto"), "virtual": ("virtual", "auto"), "here": ("inprocess", "off")}
+    runs: dict[str, list[Run]] = {name: [] for name in variants}
     reference_us: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(REPEATS):
             reference_us.append(reference_step_us())
-            for bus in runs:  # interleaved: both buses share the machine's state
-                out = Path(tmp) / f"{bus}{i}"
-                runs[bus].append(run_process(demo_command(out, bus), out))
-    rows = demo_rows(runs["inprocess"], runs["virtual"])
+            for name, (bus, plant_thread) in variants.items():  # interleaved: all share the machine's state
+                out = Path(tmp) / f"{name}{i}"
+                runs[name].append(run_process(demo_command(out, bus, plant_thread=plant_thread), out))
+    rows = demo_rows(runs["inprocess"], runs["virtual"], runs["here"])
     rows += reference_rows(reference_us, runs["inprocess"])
     rows += import_rows()
     median_run = sorted(runs["inprocess"], key=lambda r: r.per_cycle_us)[len(runs["inprocess"]) // 2]

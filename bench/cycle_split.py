@@ -28,6 +28,7 @@ from bench.common import Row
 from can_protocol import CanProtocol, EncoderFeedback, TorqueCommand
 from can_protocol.protocol import FrameReceiver, FrameSender
 from robot_hil import in_process
+from robot_hil.cli import plant_thread_wanted
 from robot_hil.config import RigConfig
 from robot_hil.drive_options import default_drive_config
 from robot_hil.fmu import FmuPlant
@@ -166,10 +167,11 @@ SPLIT_S = 10.0
 
 def in_run_split(duration_s: float = SPLIT_S) -> tuple[dict[str, float], float]:
     """Each part's exclusive time per cycle [us] in one instrumented lockstep run of the demo's
-    scenario (rig defaults, in-process bus), the drive emulator as the rest; the instrumented
-    cycle [us]."""
+    scenario (rig defaults, in-process bus, the plant thread where ``make demo`` uses it: the FMU's
+    part is then the wait for its step), the drive emulator as the rest; the instrumented cycle [us]."""
     sc = replace(scenario_preset("paper-circle"), duration_s=duration_s)
     cfg = RigConfig(sc, FMU, default_drive_config(sc), clock="lockstep", interface="inprocess")
+    cfg = replace(cfg, plant_thread=plant_thread_wanted("auto", cfg))  # as `make demo` runs it
     timers = _ExclusiveTimers()
     for part, owner, names in (
         ("bus (inprocess)", InProcessBus, ("send", "recv")),

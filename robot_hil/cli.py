@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import gc
 import json
 import os
@@ -25,6 +26,7 @@ from typing import Any
 import can
 
 from controller_service.law.presets import CONTROLLER_PRESETS, controller_preset
+from robot_hil import plant_thread
 from robot_hil.clocks import make_clock
 from robot_hil.config import IN_PROCESS_INTERFACES, RigConfig
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator
@@ -135,6 +137,26 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     return Scenario.from_dict(data)
 
 
+def plant_thread_wanted(choice: str, cfg: RigConfig) -> bool:
+    """``--plant-thread``: "on" where the run allows it (else ValueError) and the helper builds (else
+    PlantThreadUnavailable); "auto" where both hold and the process may use two CPUs; "off" never."""
+    if choice == "off":
+        return False
+    allowed = cfg.clock == "lockstep" and cfg.in_process
+    if choice == "on":
+        if not allowed:
+            raise ValueError("--plant-thread on needs --clock lockstep with both sides in this process (--bus)")
+        plant_thread.library()
+        return True
+    if not allowed or plant_thread.cpus_available() < 2:
+        return False
+    try:
+        plant_thread.library()
+    except plant_thread.PlantThreadUnavailable:
+        return False
+    return True
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Run a scenario closed-loop: the drive emulator (plant FMU) against the controller service over CAN,
     then write frames.log, metrics.json and hil.png into --out and print a summary."""
@@ -157,6 +179,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     if not cfg.fmu_path.is_file():
         raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
+    cfg = dataclasses.replace(cfg, plant_thread=plant_thread_wanted(args.plant_thread, cfg))
     args.out.mkdir(parents=True, exist_ok=True)
     with tuned_process(cfg):
         result = run_rig(cfg, args.out, progress=args.progress and cfg.n_cycles >= 5000, same_core=cfg.clock == "lockstep")
@@ -265,6 +288,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("-i", "--interface", help="python-can interface (e.g. socketcan): each side its own process")
     b.add_argument("-c", "--channel", help="python-can channel (e.g. vcan0)")
     _add_drive_options(run)
+    run.add_argument(
+        "--plant-thread",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="lockstep in one process: step the plant FMU on a thread of its own, on a second core "
+        "(robot_hil.plant_thread); auto (default): where the process may use two CPUs and the helper builds",
+    )
     run.add_argument("--out", type=Path, default=Path("out/hil"), help="output directory (default out/hil)")
     run.add_argument("--no-plots", dest="plots", action="store_false", help="do not write the plot")
     run.set_defaults(func=cmd_run)

@@ -41,6 +41,11 @@ class RigConfig:
     separate processes they run on the wall clock, where a lockstep cycle may take any time (a
     loaded machine, a VM), hence the long default."""
 
+    plant_thread: bool = False
+    """Lockstep in one process: the plant FMU steps on a thread of its own (``robot_hil.plant_thread``),
+    which another core runs while this one waits. Off by default: it keeps a core busy during the
+    run, which a machine running many rigs at once (a sweep) does not have to spare."""
+
     def __post_init__(self) -> None:
         if self.clock not in ("lockstep", "realtime"):
             raise ValueError(f"clock = {self.clock!r} is out of range (allowed: 'lockstep', 'realtime')")
@@ -51,6 +56,11 @@ class RigConfig:
             )
         if self.drive_profile not in DRIVE_PROFILES:
             raise ValueError(f"drive_profile = {self.drive_profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
+        if self.plant_thread and not (self.clock == "lockstep" and self.in_process):
+            raise ValueError(
+                f"plant_thread = True needs clock = 'lockstep' on an in-process interface "
+                f"(got clock = {self.clock!r}, interface = {self.interface!r})"
+            )
         if not self.in_process and not self.channel:
             raise ValueError(f"channel = {self.channel!r}: a channel is needed for interface {self.interface!r}")
 

@@ -178,7 +178,8 @@ class DriveTrace:
 
 
 class DriveEmulator:
-    """The two wheel drives and the localization source, around one instance of the plant FMU."""
+    """The two wheel drives and the localization source, around one instance of the plant FMU
+    (``plant_thread``: stepped on a thread of its own, ``robot_hil.plant_thread``)."""
 
     def __init__(
         self,
@@ -190,6 +191,7 @@ class DriveEmulator:
         config: DriveConfig,
         protocol: CanProtocol | None = None,
         pair: EmulatedPair | None = None,
+        plant_thread: bool = False,
     ) -> None:
         self.config = config
         self.clock = clock
@@ -202,7 +204,7 @@ class DriveEmulator:
         )
         """The protocol the drives speak (robot_hil.emulated_drives)."""
         self.pair.attach(bus)
-        self._plant = FmuPlant(fmu_path, params, initial)
+        self._plant = FmuPlant(fmu_path, params, initial, own_thread=plant_thread)
         self._rng_noise = random.Random(f"{config.seed}:noise")
         self._rng_loss = random.Random(f"{config.seed}:loss")
         self._rad_per_count = 2.0 * math.pi / config.encoder_cpr if config.encoder_cpr else 0.0

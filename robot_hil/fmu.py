@@ -3,7 +3,8 @@
 The hot path (``step`` then ``outputs``) calls the FMU's C functions (the ctypes functions fmpy
 loaded, with its argument types) on ctypes arrays allocated once, so one control cycle costs one
 ``fmi2SetReal``, one ``fmi2DoStep`` and one ``fmi2GetReal``, checked for status as fmpy checks it,
-without fmpy's per-call logging wrapper.
+without fmpy's per-call logging wrapper. With ``own_thread`` the three calls of a step run on a
+thread of their own (``robot_hil.plant_thread``): the same calls in the same order, on another core.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from fmpy.fmi2 import FMU2Slave, fmi2Warning
 
 from fmu_plant.interface import VARIABLES
 from fmu_plant.model import PlantParams, PlantState
+from robot_hil.plant_thread import PlantThread
 
 
 class PlantOutputs(NamedTuple):
@@ -52,10 +54,12 @@ class FmuPlant:
     """One instance of the plant FMU, initialised with ``params`` and ``initial`` and ready to step.
 
     ``step`` refuses non-finite torques with ValueError before anything reaches the FMU.
-    Use as a context manager (or call ``close``) to free the instance and its unpacked files.
+    ``own_thread``: the steps run on a thread of their own (``robot_hil.plant_thread``; raises
+    PlantThreadUnavailable where its helper cannot be built). Use as a context manager (or call
+    ``close``) to free the instance and its unpacked files.
     """
 
-    def __init__(self, fmu_path: Path, params: PlantParams, initial: PlantState | None = None) -> None:
+    def __init__(self, fmu_path: Path, params: PlantParams, initial: PlantState | None = None, own_thread: bool = False) -> None:
         fmu_path = Path(fmu_path)
         if not fmu_path.is_file():
             raise ValueError(f"fmu_path = {str(fmu_path)!r} is not a file (build it with `make fmu`)")
@@ -83,6 +87,15 @@ class FmuPlant:
         self._out_val = (c_double * len(_OUTPUT_NAMES))()
         dll = self._fmu.dll  # its functions carry the argtypes fmpy set when it loaded them
         self._set_real, self._do_step, self._get_real = dll.fmi2SetReal, dll.fmi2DoStep, dll.fmi2GetReal
+        self._thread: PlantThread | None = None
+        self._outputs_fresh = False
+        """The thread's last step left the outputs after it in ``_out_val`` (no fmi2GetReal needed)."""
+        if own_thread:
+            try:
+                self._thread = PlantThread(dll, self._fmu.component, self._in_vr, self._out_vr)
+            except BaseException:
+                self.close()
+                raise
 
     def _initialize(self, params: PlantParams, initial: PlantState | None) -> None:
         self._fmu.setupExperiment(startTime=0.0)
@@ -95,6 +108,7 @@ class FmuPlant:
         """Back to t = 0 with new parameters and initial state (fmi2Reset, then initialisation again):
         one instance serves many runs without unpacking and loading the FMU again."""
         self._fmu.reset()
+        self._outputs_fresh = False
         self._initialize(params, initial)
 
     def _refs(self, names: tuple[str, ...]) -> list[int]:
@@ -124,6 +138,12 @@ class FmuPlant:
         """Hold the wheel torques [N.m] for ``dt_s`` [s] and advance the FMU (one fmi2DoStep)."""
         if not (math.isfinite(tau_right_Nm) and math.isfinite(tau_left_Nm)):
             raise ValueError(f"torques ({tau_right_Nm!r}, {tau_left_Nm!r}) N.m must be finite")
+        if self._thread is not None:
+            self._outputs_fresh = False
+            self._thread.step(tau_right_Nm, tau_left_Nm, self.t_s, dt_s, self._out_val)
+            self._outputs_fresh = True
+            self.t_s += dt_s
+            return
         self._in_val[0] = tau_right_Nm
         self._in_val[1] = tau_left_Nm
         component = self._fmu.component
@@ -132,12 +152,18 @@ class FmuPlant:
         self.t_s += dt_s
 
     def outputs(self) -> PlantOutputs:
-        """The current outputs (one fmi2GetReal)."""
+        """The current outputs (one fmi2GetReal; none after a step on the thread, which got them)."""
+        if self._outputs_fresh:
+            return PlantOutputs._make(self._out_val[:])
         _check("fmi2GetReal", self._get_real(self._fmu.component, self._out_vr, len(_OUTPUT_NAMES), self._out_val))
         return PlantOutputs._make(self._out_val[:])
 
     def close(self) -> None:
         """Terminate and free the FMU instance, then remove its unpacked files."""
+        if self._thread is not None:
+            self._thread.stop()
+            self._thread = None
+            self._outputs_fresh = False
         if self._fmu is not None:
             self._fmu.terminate()
             self._fmu.freeInstance()

@@ -97,7 +97,9 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
     # ``loop`` is bound below, before the drive runs and the clock calls ``serve``.
     clock = cfg.make_clock() if service_thread else LockstepClock(cfg.lockstep_wait_s, serve=lambda: serve_pending(loop))
     pair = make_emulated_pair(cfg.drive_profile, cfg.drive, protocol, cfg.clock)
-    drive = DriveEmulator(cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol, pair)
+    drive = DriveEmulator(
+        cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol, pair, plant_thread=cfg.plant_thread
+    )
     # Lockstep: the service's timers (feedback timeout, heartbeat) run on simulated time, so that a
     # stall of this machine cannot change the run; real time: the wall clock, as on a robot.
     service_clock = (lambda: drive.sim_time_s) if cfg.clock == "lockstep" else time.monotonic

@@ -81,6 +81,7 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
         "scenario": sc.name,
         "controller": sc.controller,
         "clock": cfg.clock,
+        "plant_thread": cfg.plant_thread,
         "bus": {"interface": cfg.interface, "channel": cfg.channel},
         "control_period_s": sc.control_period_s,
         "cycles": len(drive),

@@ -92,6 +92,26 @@ def test_the_inprocess_bus_gives_the_results_of_python_cans_virtual_bus(fmu_path
     assert ours.service_rejected == theirs.service_rejected
 
 
+@pytest.mark.parametrize("drive", [{}, {"loss_probability": 0.05, "seed": 3, "fault_at_s": 8.0}], ids=["clean", "loss, fault"])
+def test_the_plant_thread_gives_the_results_of_the_plant_in_this_thread(fmu_path: Path, tmp_path: Path, drive: dict) -> None:
+    cfg = rig(fmu_path, **drive)
+    here = run_in_process(cfg, tmp_path / "here")
+    threaded = run_in_process(replace(cfg, plant_thread=True), tmp_path / "thread")
+    latency = here.drive.rows.shape[1] - 1  # wall time: the one column that may differ
+    np.testing.assert_array_equal(here.drive.rows[:, :latency], threaded.drive.rows[:, :latency])
+    np.testing.assert_array_equal(here.controller.load().rows(), threaded.controller.load().rows())
+    assert here.frames_by_type == threaded.frames_by_type
+    assert here.service_transitions == threaded.service_transitions
+
+
+@pytest.mark.parametrize(
+    "changes", [{"clock": "realtime"}, {"interface": "socketcan", "channel": "vcan0"}], ids=["realtime", "vcan"]
+)
+def test_the_plant_thread_is_for_lockstep_in_one_process(fmu_path: Path, changes: dict) -> None:
+    with pytest.raises(ValueError, match="plant_thread"):
+        replace(rig(fmu_path), plant_thread=True, **changes)
+
+
 def test_the_streamed_traces_are_the_files_in_the_output_directory(clean_run) -> None:
     result, out = clean_run
     np.testing.assert_array_equal(np.load(out / DRIVE_TRACE), result.drive.rows)
@@ -216,6 +236,7 @@ def test_cli_run_writes_log_metrics_and_plot(fmu_path: Path, tmp_path: Path) -> 
         (["--control-rate-hz", "0"], "control-rate-hz"),
         (["--bus", "can0"], "--bus"),
         (["--fmu", "/nonexistent.fmu"], "--fmu"),
+        (["--plant-thread", "on", "--clock", "realtime"], "--plant-thread"),
     ],
 )
 def test_cli_rejects_bad_values_naming_them(fmu_path: Path, tmp_path: Path, args: list[str], named: str) -> None:
