@@ -137,6 +137,9 @@ class DriveTrace:
     """Real time: cycles whose work ended after their tick."""
     caught_up: int = 0
     """Real time: cycles stepped without publishing after a stall of the drive process (clocks.py)."""
+    plant_steps_in_drive_thread: int = 0
+    """With the plant thread: steps run in the drive's thread after all (robot_hil.plant_thread: the
+    plant's thread was late for them, or it backed off on a machine with no core to spare)."""
 
     def __len__(self) -> int:
         """Cycles run."""
@@ -159,7 +162,12 @@ class DriveTrace:
                 writer.append_rows(rows)
             writer.close()
         counters = {k: dict(getattr(self, k)) for k in ("frames_sent", "frames_lost", "frames_received", "rejected")}
-        meta = {"wall_s": self.wall_s, "overruns": self.overruns, "caught_up": self.caught_up}
+        meta = {
+            "wall_s": self.wall_s,
+            "overruns": self.overruns,
+            "caught_up": self.caught_up,
+            "plant_steps_in_drive_thread": self.plant_steps_in_drive_thread,
+        }
         Path(path).with_suffix(".json").write_text(json.dumps({**counters, **meta}))
 
     @classmethod
@@ -174,6 +182,7 @@ class DriveTrace:
             wall_s=float(meta["wall_s"]),
             overruns=int(meta["overruns"]),
             caught_up=int(meta["caught_up"]),
+            plant_steps_in_drive_thread=int(meta.get("plant_steps_in_drive_thread", 0)),
         )
 
 
@@ -414,4 +423,5 @@ class DriveEmulator:
             wall_s=wall,
             overruns=getattr(clock, "overruns", 0),
             caught_up=getattr(clock, "caught_up", 0),
+            plant_steps_in_drive_thread=self._plant.steps_in_caller,
         )

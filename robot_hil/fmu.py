@@ -88,6 +88,9 @@ class FmuPlant:
         dll = self._fmu.dll  # its functions carry the argtypes fmpy set when it loaded them
         self._set_real, self._do_step, self._get_real = dll.fmi2SetReal, dll.fmi2DoStep, dll.fmi2GetReal
         self._thread: PlantThread | None = None
+        self.steps_in_caller = 0
+        """With ``own_thread``: steps run in this thread after all (``PlantThread.steps_in_caller``);
+        known once ``close`` ran."""
         self._outputs_fresh = False
         """The thread's last step left the outputs after it in ``_out_val`` (no fmi2GetReal needed)."""
         if own_thread:
@@ -162,6 +165,7 @@ class FmuPlant:
         """Terminate and free the FMU instance, then remove its unpacked files."""
         if self._thread is not None:
             self._thread.stop()
+            self.steps_in_caller = self._thread.steps_in_caller
             self._thread = None
             self._outputs_fresh = False
         if self._fmu is not None:

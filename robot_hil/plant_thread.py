@@ -73,6 +73,8 @@ def library() -> ctypes.CDLL:
     lib.plant_thread_start.argtypes = [c_void_p, c_void_p, c_void_p, c_void_p, POINTER(c_uint), POINTER(c_uint), c_size_t]
     lib.plant_thread_step.restype = c_int
     lib.plant_thread_step.argtypes = [c_void_p, c_double, c_double, c_double, c_double, POINTER(c_double), POINTER(c_int)]
+    lib.plant_thread_in_caller.restype = ctypes.c_ulong
+    lib.plant_thread_in_caller.argtypes = [c_void_p]
     lib.plant_thread_stop.restype = None
     lib.plant_thread_stop.argtypes = [c_void_p]
     return lib
@@ -98,7 +100,9 @@ def _compile(source: bytes, target: Path) -> None:
 
 class PlantThread:
     """One FMU instance's steps on a thread of its own: ``step`` = fmi2SetReal of the two torques,
-    fmi2DoStep, fmi2GetReal of the outputs, run there while this thread waits.
+    fmi2DoStep, fmi2GetReal of the outputs, run there while this thread waits (or here, when that
+    thread has not taken the step up within 20 us: a loaded machine costs that much a step at most;
+    after too many such steps the next thousands run here, and the thread sleeps).
 
     ``dll`` is the FMU's loaded binary (its ``fmi2SetReal``, ``fmi2DoStep``, ``fmi2GetReal``),
     ``component`` the instance; ``in_vr`` the two torques' value references, ``out_vr`` the outputs'.
@@ -113,6 +117,11 @@ class PlantThread:
         self._handle: int | None = handle
         self._step = lib.plant_thread_step
         self._stop = lib.plant_thread_stop
+        self._in_caller = lib.plant_thread_in_caller
+        self.steps_in_caller = 0
+        """Steps run in the caller's thread: taken back (the thread had not taken them up within
+        20 us: it slept after a pause, or another process had its core) or while backing off (more
+        than a tenth of 256 steps taken back: the next 4,096 run here); known once ``stop`` ran."""
         self._status = c_int()
         self._status_ref = byref(self._status)
 
@@ -126,5 +135,6 @@ class PlantThread:
     def stop(self) -> None:
         """End the thread (idempotent)."""
         if self._handle is not None:
+            self.steps_in_caller = int(self._in_caller(self._handle))
             self._stop(self._handle)
             self._handle = None

@@ -82,6 +82,7 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
         "controller": sc.controller,
         "clock": cfg.clock,
         "plant_thread": cfg.plant_thread,
+        "plant_steps_in_drive_thread": result.drive.plant_steps_in_drive_thread,
         "bus": {"interface": cfg.interface, "channel": cfg.channel},
         "control_period_s": sc.control_period_s,
         "cycles": len(drive),
@@ -209,7 +210,12 @@ def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
         [
             f"HIL {metrics['scenario']} ({metrics['controller']}), {metrics['clock']} clock, {metrics['bus']['interface']} bus: "
             f"{metrics['cycles']} cycles at {1.0 / metrics['control_period_s']:g} Hz, {metrics['simulated_s']:g} s simulated "
-            f"in {metrics['loop_wall_s']:.2f} s (real-time factor {metrics['real_time_factor']:.1f}x)",
+            f"in {metrics['loop_wall_s']:.2f} s (real-time factor {metrics['real_time_factor']:.1f}x)"
+            + (
+                f"; plant on its own thread ({metrics['plant_steps_in_drive_thread']} steps in the drive's thread)"
+                if metrics.get("plant_thread")
+                else ""
+            ),
             f"  posture error ||e||:   below {tr['threshold']:g} from {_fmt(tr['posture_settling_s'], ' s')}, "
             f"final {_fmt(tr['final_posture_error'])}, IAE {_fmt(tr['iae_posture'])}",
             f"  velocity error ||eta||: below {tr['threshold']:g} from {_fmt(tr['velocity_settling_s'], ' s')}, "

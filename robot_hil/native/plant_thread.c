@@ -10,7 +10,13 @@
  * as long as the calls do not overlap), so results are bit-identical.
  *
  * The worker spins while steps keep coming and sleeps on a condition variable after
- * IDLE_SPIN_NS without one, so an idle plant costs no CPU. Python side: robot_hil/plant_thread.py.
+ * IDLE_SPIN_NS without one, so an idle plant costs no CPU. A step the worker has not taken up
+ * within CLAIM_NS (it sleeps, or the machine is loaded and another process has its core) is taken
+ * back and run in the caller's thread: a busy machine costs at most CLAIM_NS a step, never a
+ * scheduler time slice. When more than a tenth of a window of WINDOW_STEPS steps had to be taken
+ * back, the machine has no core to spare: the next BACK_OFF_STEPS steps run in the caller's thread
+ * (the worker stops spinning and sleeps, leaving its core to whoever needs it), then the thread is
+ * tried again. Python side: robot_hil/plant_thread.py.
  */
 #include <pthread.h>
 #include <sched.h>
@@ -23,10 +29,13 @@ typedef int (*set_real_fn)(void *, const unsigned *, size_t, const double *);
 typedef int (*do_step_fn)(void *, double, double, int);
 typedef int (*get_real_fn)(void *, const unsigned *, size_t, double *);
 
-enum { IDLE, STEP, QUIT };
+enum { IDLE, STEP, BUSY, QUIT }; /* `request`: STEP posted by the host, BUSY once the worker took it */
 enum { MAX_OUTPUTS = 64 };
 #define IDLE_SPIN_NS 2000000L  /* the worker sleeps after 2 ms without a step */
-#define WAIT_SPIN_NS 1000000L  /* the host yields its core after 1 ms of waiting (a loaded machine) */
+#define CLAIM_NS 20000L        /* the host runs a step itself that the worker has not taken up within 20 us */
+#define WAIT_SPIN_NS 1000000L  /* the host yields its core after 1 ms of waiting for a step the worker runs */
+#define WINDOW_STEPS 256       /* steps over which the taken-back ones are counted */
+#define BACK_OFF_STEPS 4096    /* steps in the caller's thread after a window with too many taken back */
 #define WARNING 1              /* fmi2Warning: worse statuses end a step */
 
 typedef struct {
@@ -41,6 +50,8 @@ typedef struct {
     double in_val[2], t_s, dt_s;
     double out_val[MAX_OUTPUTS];
     int failed_call, status; /* which call (0 set, 1 step, 2 get) gave the status, if it is worse than a warning */
+    unsigned long in_caller;  /* steps the host ran itself (taken back, or backing off) */
+    unsigned window_steps, window_taken, back_off_left;
     _Atomic int request;
     _Atomic int done;
     _Atomic int sleeping;
@@ -63,34 +74,43 @@ static inline void cpu_relax(void) {
 #endif
 }
 
-/* The next request: spin for IDLE_SPIN_NS, then sleep until one comes. */
+/* The next request: spin for IDLE_SPIN_NS, then sleep until a post wakes this thread, which then
+ * spins again (a step it woke too late for was taken back; the next one comes soon). */
 static int next_request(PlantThread *p) {
-    struct timespec since;
-    clock_gettime(CLOCK_MONOTONIC, &since);
-    for (unsigned spins = 1;; spins++) {
-        int r = atomic_load(&p->request);
-        if (r != IDLE) return r;
-        cpu_relax();
-        if ((spins & 1023) == 0 && elapsed_ns(&since) > IDLE_SPIN_NS) break;
+    for (;;) {
+        struct timespec since;
+        clock_gettime(CLOCK_MONOTONIC, &since);
+        for (unsigned spins = 1;; spins++) {
+            int r = atomic_load(&p->request);
+            if (r != IDLE) return r;
+            cpu_relax();
+            if ((spins & 1023) == 0 && elapsed_ns(&since) > IDLE_SPIN_NS) break;
+        }
+        pthread_mutex_lock(&p->lock);
+        atomic_store(&p->sleeping, 1); /* then read `request`: a host that missed this flag set `request` first */
+        if (atomic_load(&p->request) == IDLE) pthread_cond_wait(&p->wake, &p->lock);
+        atomic_store(&p->sleeping, 0);
+        pthread_mutex_unlock(&p->lock);
     }
-    pthread_mutex_lock(&p->lock);
-    atomic_store(&p->sleeping, 1); /* then read `request`: a host that missed this flag set `request` first */
-    int r;
-    while ((r = atomic_load(&p->request)) == IDLE) pthread_cond_wait(&p->wake, &p->lock);
-    atomic_store(&p->sleeping, 0);
-    pthread_mutex_unlock(&p->lock);
-    return r;
+}
+
+/* The three calls of the posted step, their result into the struct. */
+static void run_step(PlantThread *p) {
+    int s = p->set_real(p->component, p->in_vr, 2, p->in_val), call = 0;
+    if (s <= WARNING) s = p->do_step(p->component, p->t_s, p->dt_s, 1), call = 1;
+    if (s <= WARNING) s = p->get_real(p->component, p->out_vr, p->n_out, p->out_val), call = 2;
+    p->status = s;
+    p->failed_call = s <= WARNING ? -1 : call;
 }
 
 static void *worker(void *arg) {
     PlantThread *p = arg;
-    while (next_request(p) == STEP) {
+    int r;
+    while ((r = next_request(p)) != QUIT) {
+        int posted = STEP;
+        if (r != STEP || !atomic_compare_exchange_strong(&p->request, &posted, BUSY)) continue; /* taken back */
+        run_step(p);
         atomic_store(&p->request, IDLE);
-        int s = p->set_real(p->component, p->in_vr, 2, p->in_val), call = 0;
-        if (s <= WARNING) s = p->do_step(p->component, p->t_s, p->dt_s, 1), call = 1;
-        if (s <= WARNING) s = p->get_real(p->component, p->out_vr, p->n_out, p->out_val), call = 2;
-        p->status = s;
-        p->failed_call = s <= WARNING ? -1 : call;
         atomic_store_explicit(&p->done, 1, memory_order_release);
     }
     return NULL;
@@ -131,26 +151,58 @@ PlantThread *plant_thread_start(void *set_real, void *do_step, void *get_real, v
 /* One step on the thread: torques in, outputs after the step into `out` (n_out values). Returns -1
  * when every call was OK (or a warning), else the failing call's index (0 set, 1 step, 2 get) with
  * its status in *status; `out` is then untouched. */
+/* Wait for the posted step; run it here if the worker has not taken it up within CLAIM_NS.
+ * Returns 1 when it was taken back. */
+static int await_step(PlantThread *p) {
+    struct timespec since;
+    clock_gettime(CLOCK_MONOTONIC, &since);
+    int claimable = 1, yielding = 0;
+    for (unsigned spins = 1; !atomic_load_explicit(&p->done, memory_order_acquire); spins++) {
+        if (yielding) sched_yield();
+        else cpu_relax();
+        if ((spins & 63) != 0) continue;
+        long waited_ns = elapsed_ns(&since);
+        if (claimable && waited_ns > CLAIM_NS) {
+            int posted = STEP;
+            if (atomic_compare_exchange_strong(&p->request, &posted, IDLE)) { /* the worker never took it up */
+                run_step(p);
+                return 1;
+            }
+            claimable = 0; /* the worker is running it */
+        }
+        yielding = waited_ns > WAIT_SPIN_NS;
+    }
+    return 0;
+}
+
 int plant_thread_step(PlantThread *p, double tau_right, double tau_left, double t_s, double dt_s, double *out, int *status) {
     p->in_val[0] = tau_right;
     p->in_val[1] = tau_left;
     p->t_s = t_s;
     p->dt_s = dt_s;
-    atomic_store_explicit(&p->done, 0, memory_order_relaxed);
-    post(p, STEP);
-    struct timespec since;
-    clock_gettime(CLOCK_MONOTONIC, &since);
-    int yielding = 0;
-    for (unsigned spins = 1; !atomic_load_explicit(&p->done, memory_order_acquire); spins++) {
-        if (yielding) sched_yield();
-        else cpu_relax();
-        if (!yielding && (spins & 1023) == 0) yielding = elapsed_ns(&since) > WAIT_SPIN_NS;
+    if (p->back_off_left > 0) {
+        p->back_off_left--;
+        run_step(p);
+        p->in_caller++;
+    } else {
+        atomic_store_explicit(&p->done, 0, memory_order_relaxed);
+        post(p, STEP);
+        int taken = await_step(p);
+        p->in_caller += (unsigned long)taken;
+        p->window_taken += (unsigned)taken;
+        if (++p->window_steps == WINDOW_STEPS) {
+            if (p->window_taken * 10 > WINDOW_STEPS) p->back_off_left = BACK_OFF_STEPS;
+            p->window_steps = p->window_taken = 0;
+        }
     }
     *status = p->status;
     if (p->failed_call < 0)
         for (size_t i = 0; i < p->n_out; i++) out[i] = p->out_val[i];
     return p->failed_call;
 }
+
+/* Steps the host ran itself: taken back (the worker had not taken them up within CLAIM_NS) or backing off. */
+unsigned long plant_thread_in_caller(const PlantThread *p) { return p->in_caller; }
 
 /* End the thread and free it (no step may be running: plant_thread_step has returned). */
 void plant_thread_stop(PlantThread *p) {

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -80,6 +81,28 @@ def test_an_idle_plant_thread_sleeps(plants) -> None:
     cpu_s, wall_s = time.process_time() - cpu0, time.monotonic() - wall0
     assert cpu_s < 0.2 * wall_s, f"{cpu_s:.3f} s of CPU in {wall_s:.3f} s idle"
     assert len(trajectory(plant, 10)) == 11  # and it wakes up for the next step
+
+
+def test_with_no_core_to_spare_the_steps_run_in_the_caller(fmu_path: Path) -> None:
+    """The process on one CPU: the plant's thread cannot take a step up while the caller waits, so
+    the caller takes each back after 20 us, and after a window of them backs off to stepping itself
+    (the thread sleeps). Same results; a loaded machine costs little more than no thread at all."""
+    affinity = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(affinity)})
+    try:
+        plant = FmuPlant(fmu_path, SCENARIO.plant, SCENARIO.initial_state, own_thread=True)
+        try:
+            outputs = trajectory(plant, 3000)
+        finally:
+            plant.close()
+    finally:
+        os.sched_setaffinity(0, affinity)
+    assert plant.steps_in_caller > 2500
+    reference = FmuPlant(fmu_path, SCENARIO.plant, SCENARIO.initial_state)
+    try:
+        assert outputs == trajectory(reference, 3000)
+    finally:
+        reference.close()
 
 
 def test_without_a_c_compiler_the_helper_is_unavailable_with_the_reason(monkeypatch, tmp_path: Path) -> None:
