@@ -342,16 +342,21 @@ class DriveEmulator:
         stop: threading.Event | None = None,
         on_cycle: Callable[[int], None] | None = None,
         rows: RowWriter | None = None,
+        while_stepping: Callable[[], object] | None = None,
     ) -> DriveTrace:
         """Run ``n_cycles`` control cycles (or until ``stop`` is set), close the FMU and return the trace.
 
-        ``rows``: where the trace rows go (e.g. ``NpyRowWriter``, streamed to disk); default in memory."""
+        ``rows``: where the trace rows go (e.g. ``NpyRowWriter``, streamed to disk); default in memory.
+        ``while_stepping``: called in every cycle while the plant steps (on its own thread, with
+        ``plant_thread``: work of the caller's that needs neither the plant nor the bus, such as
+        writing what a run records, costs the cycle nothing then)."""
         cfg = self.config
         T = cfg.control_period_s
         status_every = max(1, round(cfg.status_period_s / T))
         clock = self.clock
         listen = self._listen
         pair = self.pair
+        plant = self._plant
         injected = False
         if rows is None:
             rows = MemoryRowWriter(TRACE_COLUMNS)
@@ -390,7 +395,12 @@ class DriveEmulator:
                 applied = pair.applied(now_s)
                 failed = False
                 try:
-                    self._plant.step(T, applied.tau_right_Nm, applied.tau_left_Nm)
+                    plant.begin_step(T, applied.tau_right_Nm, applied.tau_left_Nm)
+                    try:
+                        if while_stepping is not None:
+                            while_stepping()
+                    finally:
+                        plant.end_step()
                 except (ValueError, FMICallException):  # the FMU refused the step: a drive fault, not a crash
                     failed = True
                     applied = Applied(0.0, 0.0, DriveState.FAULT, applied.flags | DriveFault.PLANT_ERROR)

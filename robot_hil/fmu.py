@@ -91,6 +91,8 @@ class FmuPlant:
         self.steps_in_caller = 0
         """With ``own_thread``: steps run in this thread after all (``PlantThread.steps_in_caller``);
         known once ``close`` ran."""
+        self._dt_posted_s: float | None = None
+        """With ``own_thread``: the step begun and not ended yet."""
         self._outputs_fresh = False
         """The thread's last step left the outputs after it in ``_out_val`` (no fmi2GetReal needed)."""
         if own_thread:
@@ -139,19 +141,34 @@ class FmuPlant:
 
     def step(self, dt_s: float, tau_right_Nm: float, tau_left_Nm: float) -> None:
         """Hold the wheel torques [N.m] for ``dt_s`` [s] and advance the FMU (one fmi2DoStep)."""
+        self.begin_step(dt_s, tau_right_Nm, tau_left_Nm)
+        self.end_step()
+
+    def begin_step(self, dt_s: float, tau_right_Nm: float, tau_left_Nm: float) -> None:
+        """``step`` in two halves: with ``own_thread`` the step runs on its thread until ``end_step``,
+        while the caller does work of its own that does not touch this plant; else the whole step
+        runs here (and raises here). Call ``end_step`` after it, also when that work raised."""
         if not (math.isfinite(tau_right_Nm) and math.isfinite(tau_left_Nm)):
             raise ValueError(f"torques ({tau_right_Nm!r}, {tau_left_Nm!r}) N.m must be finite")
         if self._thread is not None:
             self._outputs_fresh = False
-            self._thread.step(tau_right_Nm, tau_left_Nm, self.t_s, dt_s, self._out_val)
-            self._outputs_fresh = True
-            self.t_s += dt_s
+            self._thread.post(tau_right_Nm, tau_left_Nm, self.t_s, dt_s)
+            self._dt_posted_s = dt_s
             return
         self._in_val[0] = tau_right_Nm
         self._in_val[1] = tau_left_Nm
         component = self._fmu.component
         _check("fmi2SetReal", self._set_real(component, self._in_vr, 2, self._in_val))
         _check("fmi2DoStep", self._do_step(component, self.t_s, dt_s, 1))
+        self.t_s += dt_s
+
+    def end_step(self) -> None:
+        """The end of the step ``begin_step`` started (nothing to do without ``own_thread``)."""
+        if self._thread is None or self._dt_posted_s is None:
+            return
+        dt_s, self._dt_posted_s = self._dt_posted_s, None
+        self._thread.wait(self._out_val)
+        self._outputs_fresh = True
         self.t_s += dt_s
 
     def outputs(self) -> PlantOutputs:
@@ -164,7 +181,8 @@ class FmuPlant:
     def close(self) -> None:
         """Terminate and free the FMU instance, then remove its unpacked files."""
         if self._thread is not None:
-            self._thread.stop()
+            self._thread.stop()  # after a step still begun
+            self._dt_posted_s = None
             self.steps_in_caller = self._thread.steps_in_caller
             self._thread = None
             self._outputs_fresh = False

@@ -136,7 +136,17 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
         drive.wait_for_controller(CONTROLLER_WAIT_S)
         if not service_thread:
             starting.join()
-        trace = drive.run(cfg.n_cycles, on_cycle=tick, rows=NpyRowWriter(out_dir / DRIVE_TRACE, TRACE_COLUMNS))
+
+        def while_stepping() -> None:  # what the run records, written while the plant steps
+            controller.flush()
+            frames.flush_pending()
+
+        trace = drive.run(
+            cfg.n_cycles,
+            on_cycle=tick,
+            rows=NpyRowWriter(out_dir / DRIVE_TRACE, TRACE_COLUMNS),
+            while_stepping=while_stepping,
+        )
         if not service_thread:
             serve_pending(loop)  # the last cycle's status frame
             loop.shutdown()

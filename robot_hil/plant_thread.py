@@ -71,8 +71,10 @@ def library() -> ctypes.CDLL:
         raise PlantThreadUnavailable(f"cannot load {target}: {error}") from None
     lib.plant_thread_start.restype = c_void_p
     lib.plant_thread_start.argtypes = [c_void_p, c_void_p, c_void_p, c_void_p, POINTER(c_uint), POINTER(c_uint), c_size_t]
-    lib.plant_thread_step.restype = c_int
-    lib.plant_thread_step.argtypes = [c_void_p, c_double, c_double, c_double, c_double, POINTER(c_double), POINTER(c_int)]
+    lib.plant_thread_post.restype = c_int
+    lib.plant_thread_post.argtypes = [c_void_p, c_double, c_double, c_double, c_double]
+    lib.plant_thread_wait.restype = c_int
+    lib.plant_thread_wait.argtypes = [c_void_p, POINTER(c_double), POINTER(c_int)]
     lib.plant_thread_in_caller.restype = ctypes.c_ulong
     lib.plant_thread_in_caller.argtypes = [c_void_p]
     lib.plant_thread_stop.restype = None
@@ -99,8 +101,8 @@ def _compile(source: bytes, target: Path) -> None:
 
 
 class PlantThread:
-    """One FMU instance's steps on a thread of its own: ``step`` = fmi2SetReal of the two torques,
-    fmi2DoStep, fmi2GetReal of the outputs, run there while this thread waits (or here, when that
+    """One FMU instance's steps on a thread of its own: a step (``post``, then ``wait``) is fmi2SetReal
+    of the two torques, fmi2DoStep, fmi2GetReal of the outputs, run there meanwhile (or here, when that
     thread has not taken the step up within 20 us: a loaded machine costs that much a step at most;
     after too many such steps the next thousands run here, and the thread sleeps).
 
@@ -115,7 +117,8 @@ class PlantThread:
         if not handle:
             raise PlantThreadUnavailable("the plant thread did not start (pthread_create failed)")
         self._handle: int | None = handle
-        self._step = lib.plant_thread_step
+        self._post = lib.plant_thread_post
+        self._wait = lib.plant_thread_wait
         self._stop = lib.plant_thread_stop
         self._in_caller = lib.plant_thread_in_caller
         self.steps_in_caller = 0
@@ -125,15 +128,24 @@ class PlantThread:
         self._status = c_int()
         self._status_ref = byref(self._status)
 
-    def step(self, tau_right_Nm: float, tau_left_Nm: float, t_s: float, dt_s: float, out: ctypes.Array[c_double]) -> None:
-        """One step from ``t_s`` by ``dt_s``; the outputs after it into ``out``. Raises fmpy's
-        FMICallException for a call whose status is worse than fmi2Warning (``out`` is then unchanged)."""
-        failed = self._step(self._handle, tau_right_Nm, tau_left_Nm, t_s, dt_s, out, self._status_ref)
+    def post(self, tau_right_Nm: float, tau_left_Nm: float, t_s: float, dt_s: float) -> None:
+        """Start one step from ``t_s`` by ``dt_s`` under these torques [N.m]; ``wait`` for it (the
+        caller may do its own work meanwhile, nothing that calls this FMU). Raises RuntimeError when a
+        step is posted already."""
+        if self._post(self._handle, tau_right_Nm, tau_left_Nm, t_s, dt_s) != 0:
+            raise RuntimeError("a plant step is posted already: wait for it first")
+
+    def wait(self, out: ctypes.Array[c_double]) -> None:
+        """The posted step's end, its outputs into ``out``. Raises fmpy's FMICallException for a call
+        whose status is worse than fmi2Warning (``out`` is then unchanged)."""
+        failed = self._wait(self._handle, out, self._status_ref)
+        if failed == -2:
+            raise RuntimeError("no plant step is posted")
         if failed >= 0:
             raise FMICallException(function=CALL_NAMES[failed], status=self._status.value)
 
     def stop(self) -> None:
-        """End the thread (idempotent)."""
+        """End the thread, after a step still posted (idempotent)."""
         if self._handle is not None:
             self.steps_in_caller = int(self._in_caller(self._handle))
             self._stop(self._handle)

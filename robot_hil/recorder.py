@@ -9,6 +9,8 @@ is not at n T.
 
 Each update is one ``TRACE_COLUMNS`` row, appended to a ``RowWriter``: in memory, or streamed to
 an .npy file (``NpyRowWriter``: a bounded buffer, so a run's memory does not grow with its length).
+An update's parts (immutable tuples) are kept and made into rows in batches of ``PENDING_UPDATES``,
+or at ``flush``: the lockstep rig calls it while the plant steps on its own thread.
 """
 
 from __future__ import annotations
@@ -19,6 +21,9 @@ from controller_service.law.reference import Reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample, TrackingController
 from robot_sim.simulation import TRACE_COLUMNS, TraceTable, trace_row
 from robot_sim.table import MemoryRowWriter, RowWriter
+
+PENDING_UPDATES = 256
+"""Updates kept before they become rows (``RecordingController.flush``)."""
 
 
 class RecordingReference:
@@ -45,19 +50,31 @@ class RecordingController:
         self.rows = MemoryRowWriter(TRACE_COLUMNS) if rows is None else rows
         if self.rows.columns != TRACE_COLUMNS:
             raise ValueError(f"rows columns {self.rows.columns} differ from TRACE_COLUMNS")
+        self._pending: list[tuple[float, Measurement, ReferenceSample, ControlOutput]] = []
 
     def update(self, ref: ReferenceSample, meas: Measurement, dt_s: float) -> ControlOutput:
         if ref is not self.reference.last:
             raise ValueError("update with a reference sample that the recorded reference did not give last")
         out = self.inner.update(ref, meas, dt_s)
-        self.rows.append(trace_row(self.reference.t_s, meas, ref, out))
+        pending = self._pending
+        pending.append((self.reference.t_s, meas, ref, out))
+        if len(pending) >= PENDING_UPDATES:
+            self.flush()
         return out
+
+    def flush(self) -> None:
+        """Make the updates kept so far into rows."""
+        pending, self._pending = self._pending, []
+        append = self.rows.append
+        for t_s, meas, ref, out in pending:
+            append(trace_row(t_s, meas, ref, out))
 
     def reset(self) -> None:
         self.inner.reset()
 
     def trace(self) -> TraceTable:
         """The controller's view, one row per law update at the reference time it used (closes the rows)."""
+        self.flush()
         return TraceTable(self.name, self.rows.close())
 
 

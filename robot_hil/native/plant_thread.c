@@ -3,9 +3,10 @@
  * The lockstep HIL runs two CPython interpreters in one process: the host's (drive emulator,
  * service, protocol) and the one the plant FMU's binary embeds. On one core they evict each
  * other's code and data from the caches at every step. Here the FMU's calls run on a second
- * thread, which the kernel puts on another core: the host hands one step over and spins until it
- * is done (a few microseconds of work at 1 kHz, so a sleeping hand-off would cost more than the
- * step), and the two interpreters keep their caches. The calls and their order are exactly those
+ * thread, which the kernel puts on another core: the host posts one step, may do other work (its
+ * own, that does not need the plant), then spins until the step is done (a few microseconds at
+ * 1 kHz, so a sleeping hand-off would cost more than the step), and the two interpreters keep
+ * their caches. The calls and their order are exactly those
  * of a synchronous host, one at a time (FMI 2.0 allows an instance to be called from any thread
  * as long as the calls do not overlap), so results are bit-identical.
  *
@@ -31,6 +32,7 @@ typedef int (*get_real_fn)(void *, const unsigned *, size_t, double *);
 
 enum { IDLE, STEP, BUSY, QUIT }; /* `request`: STEP posted by the host, BUSY once the worker took it */
 enum { MAX_OUTPUTS = 64 };
+enum { RAN_HERE = 1, WITH_WORKER = 2 };
 #define IDLE_SPIN_NS 2000000L  /* the worker sleeps after 2 ms without a step */
 #define CLAIM_NS 20000L        /* the host runs a step itself that the worker has not taken up within 20 us */
 #define WAIT_SPIN_NS 1000000L  /* the host yields its core after 1 ms of waiting for a step the worker runs */
@@ -52,6 +54,8 @@ typedef struct {
     int failed_call, status; /* which call (0 set, 1 step, 2 get) gave the status, if it is worse than a warning */
     unsigned long in_caller;  /* steps the host ran itself (taken back, or backing off) */
     unsigned window_steps, window_taken, back_off_left;
+    int posted;                /* the step not waited for yet: 0 none, RAN_HERE, WITH_WORKER */
+    struct timespec posted_at; /* when */
     _Atomic int request;
     _Atomic int done;
     _Atomic int sleeping;
@@ -148,20 +152,15 @@ PlantThread *plant_thread_start(void *set_real, void *do_step, void *get_real, v
     return p;
 }
 
-/* One step on the thread: torques in, outputs after the step into `out` (n_out values). Returns -1
- * when every call was OK (or a warning), else the failing call's index (0 set, 1 step, 2 get) with
- * its status in *status; `out` is then untouched. */
-/* Wait for the posted step; run it here if the worker has not taken it up within CLAIM_NS.
- * Returns 1 when it was taken back. */
+/* Wait for the posted step; run it here if the worker has not taken it up within CLAIM_NS of its
+ * post. Returns 1 when it was taken back. */
 static int await_step(PlantThread *p) {
-    struct timespec since;
-    clock_gettime(CLOCK_MONOTONIC, &since);
     int claimable = 1, yielding = 0;
-    for (unsigned spins = 1; !atomic_load_explicit(&p->done, memory_order_acquire); spins++) {
+    for (unsigned spins = 0; !atomic_load_explicit(&p->done, memory_order_acquire); spins++) {
         if (yielding) sched_yield();
         else cpu_relax();
         if ((spins & 63) != 0) continue;
-        long waited_ns = elapsed_ns(&since);
+        long waited_ns = elapsed_ns(&p->posted_at);
         if (claimable && waited_ns > CLAIM_NS) {
             int posted = STEP;
             if (atomic_compare_exchange_strong(&p->request, &posted, IDLE)) { /* the worker never took it up */
@@ -175,7 +174,10 @@ static int await_step(PlantThread *p) {
     return 0;
 }
 
-int plant_thread_step(PlantThread *p, double tau_right, double tau_left, double t_s, double dt_s, double *out, int *status) {
+/* Start one step (torques held from t_s for dt_s); the caller may do other work, then
+ * plant_thread_wait. Backing off, the step runs here at once. Returns 0, or -1 when a step is posted already. */
+int plant_thread_post(PlantThread *p, double tau_right, double tau_left, double t_s, double dt_s) {
+    if (p->posted) return -1;
     p->in_val[0] = tau_right;
     p->in_val[1] = tau_left;
     p->t_s = t_s;
@@ -184,9 +186,22 @@ int plant_thread_step(PlantThread *p, double tau_right, double tau_left, double 
         p->back_off_left--;
         run_step(p);
         p->in_caller++;
-    } else {
-        atomic_store_explicit(&p->done, 0, memory_order_relaxed);
-        post(p, STEP);
+        p->posted = RAN_HERE;
+        return 0;
+    }
+    p->posted = WITH_WORKER;
+    atomic_store_explicit(&p->done, 0, memory_order_relaxed);
+    clock_gettime(CLOCK_MONOTONIC, &p->posted_at);
+    post(p, STEP);
+    return 0;
+}
+
+/* The posted step's result: -1 when every call was OK (or a warning), its outputs in `out` (n_out
+ * values); else the failing call's index (0 set, 1 step, 2 get) with its status in *status, `out`
+ * untouched. -2 when no step was posted. */
+int plant_thread_wait(PlantThread *p, double *out, int *status) {
+    if (!p->posted) return -2;
+    if (p->posted == WITH_WORKER) {
         int taken = await_step(p);
         p->in_caller += (unsigned long)taken;
         p->window_taken += (unsigned)taken;
@@ -195,6 +210,7 @@ int plant_thread_step(PlantThread *p, double tau_right, double tau_left, double 
             p->window_steps = p->window_taken = 0;
         }
     }
+    p->posted = 0;
     *status = p->status;
     if (p->failed_call < 0)
         for (size_t i = 0; i < p->n_out; i++) out[i] = p->out_val[i];
@@ -204,9 +220,10 @@ int plant_thread_step(PlantThread *p, double tau_right, double tau_left, double 
 /* Steps the host ran itself: taken back (the worker had not taken them up within CLAIM_NS) or backing off. */
 unsigned long plant_thread_in_caller(const PlantThread *p) { return p->in_caller; }
 
-/* End the thread and free it (no step may be running: plant_thread_step has returned). */
+/* Wait for a step still posted, end the thread and free it. */
 void plant_thread_stop(PlantThread *p) {
     if (p == NULL) return;
+    if (p->posted == WITH_WORKER) (void)await_step(p);
     post(p, QUIT);
     pthread_join(p->thread, NULL);
     pthread_mutex_destroy(&p->lock);

@@ -12,8 +12,10 @@ from controller_service.law.types import Measurement
 from robot_hil.config import RigConfig
 from robot_hil.drive_options import default_drive_config
 from robot_hil.in_process import run_in_process
-from robot_hil.recorder import recording
+from robot_hil.recorder import PENDING_UPDATES, recording
 from robot_sim.scenario import scenario_preset
+from robot_sim.simulation import TRACE_COLUMNS
+from robot_sim.table import MemoryRowWriter
 
 SCENARIO = replace(scenario_preset("slow-circle"), duration_s=12.0, control_period_s=0.01)
 
@@ -41,3 +43,17 @@ def test_an_update_with_a_sample_the_reference_did_not_give_is_refused() -> None
     with pytest.raises(ValueError, match="reference"):
         controller.update(SCENARIO.make_reference().sample(0.5), meas, 0.01)
     assert controller.trace().load().t_s.tolist() == [0.5]
+
+
+def test_updates_are_kept_in_a_bounded_batch_and_all_reach_the_trace() -> None:
+    rows = MemoryRowWriter(TRACE_COLUMNS)
+    controller, reference = recording(SCENARIO.make_controller(), SCENARIO.make_reference(), rows)
+    meas = Measurement(0.0, 0.0, 0.0, 0.0, 0.0)
+    n = 3 * PENDING_UPDATES + 5
+    for k in range(n):
+        controller.update(reference.sample(0.01 * k), meas, 0.01)
+        assert len(rows) > k - PENDING_UPDATES  # at most a batch is kept back
+    assert len(rows) == 3 * PENDING_UPDATES
+    controller.flush()
+    assert len(rows) == n
+    np.testing.assert_array_equal(controller.trace().load().t_s, 0.01 * np.arange(n))
