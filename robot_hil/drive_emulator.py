@@ -363,6 +363,7 @@ class DriveEmulator:
         elif rows.columns != TRACE_COLUMNS:
             raise ValueError(f"rows columns {rows.columns} differ from the drive trace's {TRACE_COLUMNS}")
         status: tuple[int, int] | None = None
+        row: tuple[float, ...] | None = None  # a cycle's trace row, appended in the next cycle while the plant steps
         clock.start()
         wall0 = time.perf_counter()
         try:
@@ -397,6 +398,9 @@ class DriveEmulator:
                 try:
                     plant.begin_step(T, applied.tau_right_Nm, applied.tau_left_Nm)
                     try:
+                        if row is not None:  # the previous cycle's, written while the plant steps
+                            rows.append(row)
+                            row = None
                         if while_stepping is not None:
                             while_stepping()
                     finally:
@@ -414,13 +418,15 @@ class DriveEmulator:
                 clock.after_step(listen, k, T)
                 latency = math.nan if self._t_answer is None else self._t_answer - t_sent
                 cmd = pair.command
-                rows.append(
-                    (k * T, *out[:7], wheel_r, wheel_l, cmd.tau_right_Nm, cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency)
-                )
+                if row is not None:  # the step failed before the previous row was written
+                    rows.append(row)
+                row = (k * T, *out[:7], wheel_r, wheel_l, cmd.tau_right_Nm, cmd.tau_left_Nm, tau_r, tau_l, state, flags, latency)
                 if failed:
                     break
                 if on_cycle is not None:
                     on_cycle(k)
+            if row is not None:
+                rows.append(row)
         finally:
             wall = time.perf_counter() - wall0
             self._plant.close()
