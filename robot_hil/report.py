@@ -162,6 +162,8 @@ def plot(result: RigResult, path: Path) -> Path:
         f"HIL: {cfg.scenario.name}, {cfg.scenario.controller}, {cfg.clock} clock, "
         f"{cfg.interface} bus, {1.0 / cfg.scenario.control_period_s:g} Hz"
     )
+    for a in ax.flat:  # titles at a fixed place: placing them clear of the axes measures every tick label
+        a.set_title(a.get_title(), y=1.0)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
