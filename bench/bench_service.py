@@ -143,14 +143,25 @@ def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, flo
     n = CYCLES
 
     def handle() -> float:
+        # The loop's clocks follow the frames' receive times (a frame stamped 0 would be stale on the
+        # wall clock: refused before the law, which is not what a feedback set costs).
+        now = [0.0]
+        frames = _feedback_frames(n)
+        for pose, encoder in frames:
+            pose.timestamp = encoder.timestamp = now[0] = now[0] + 1e-3
         with NullBus() as bus:
-            loop = ControlLoop.from_config(config, bus, logger=logger)
-            frames = _feedback_frames(n)
+            loop = ControlLoop.from_config(config, bus, logger=logger, clock=lambda: now[0], wall_clock=lambda: now[0])
+            loop.start()
+            loop.poll()
             t0 = time.perf_counter()
             for pose, encoder in frames:
+                now[0] = encoder.timestamp
                 loop.handle(pose)
                 loop.handle(encoder)
-            return (time.perf_counter() - t0) / n
+            per_set_s = (time.perf_counter() - t0) / n
+        if loop.updates != n:
+            raise RuntimeError(f"{loop.updates} of {n} feedback sets reached the law (stops: {dict(loop.stops)})")
+        return per_set_s
 
     def codec() -> float:
         protocol = CanProtocol()
