@@ -177,7 +177,7 @@ def in_run_split(duration_s: float = SPLIT_S) -> tuple[dict[str, float], float]:
         ("bus (inprocess)", InProcessBus, ("send", "recv")),
         ("protocol (E2E encode + decode)", FrameSender, ("encode",)),
         ("protocol (E2E encode + decode)", FrameReceiver, ("decode",)),
-        ("FMU (set, step, get)", FmuPlant, ("step", "outputs")),
+        ("FMU (set, step, get)", FmuPlant, ("begin_step", "end_step", "outputs")),
         ("law (reference + update)", type(sc.make_controller()), ("update",)),
         ("law (reference + update)", type(sc.make_reference()), ("sample",)),
         ("frame log", FrameRecorder, ("__call__", "flush_pending")),
