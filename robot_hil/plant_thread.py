@@ -131,13 +131,17 @@ class PlantThread:
     def post(self, tau_right_Nm: float, tau_left_Nm: float, t_s: float, dt_s: float) -> None:
         """Start one step from ``t_s`` by ``dt_s`` under these torques [N.m]; ``wait`` for it (the
         caller may do its own work meanwhile, nothing that calls this FMU). Raises RuntimeError when a
-        step is posted already."""
+        step is posted already, or the thread is stopped."""
+        if self._handle is None:
+            raise RuntimeError("the plant thread is stopped")
         if self._post(self._handle, tau_right_Nm, tau_left_Nm, t_s, dt_s) != 0:
             raise RuntimeError("a plant step is posted already: wait for it first")
 
     def wait(self, out: ctypes.Array[c_double]) -> None:
         """The posted step's end, its outputs into ``out``. Raises fmpy's FMICallException for a call
         whose status is worse than fmi2Warning (``out`` is then unchanged)."""
+        if self._handle is None:
+            raise RuntimeError("the plant thread is stopped")
         failed = self._wait(self._handle, out, self._status_ref)
         if failed == -2:
             raise RuntimeError("no plant step is posted")

@@ -6,9 +6,9 @@
  * thread, which the kernel puts on another core: the host posts one step, may do other work (its
  * own, that does not need the plant), then spins until the step is done (a few microseconds at
  * 1 kHz, so a sleeping hand-off would cost more than the step), and the two interpreters keep
- * their caches. The calls and their order are exactly those
- * of a synchronous host, one at a time (FMI 2.0 allows an instance to be called from any thread
- * as long as the calls do not overlap), so results are bit-identical.
+ * their caches. The calls and their order are exactly those of a synchronous host, one at a time
+ * (FMI 2.0 allows an instance to be called from any thread as long as the calls do not overlap),
+ * so results are bit-identical.
  *
  * The worker spins while steps keep coming and sleeps on a condition variable after
  * IDLE_SPIN_NS without one, so an idle plant costs no CPU. A step the worker has not taken up

@@ -61,6 +61,19 @@ def test_a_discarded_step_raises_as_in_the_caller_and_the_plant_goes_on(plants) 
     assert outcomes[0] == outcomes[1]
 
 
+def test_a_stopped_plant_thread_refuses_steps_instead_of_crashing(plants) -> None:
+    plant = plants(True)
+    thread = plant._thread
+    assert thread is not None
+    thread.stop()
+    thread.stop()  # idempotent
+    with pytest.raises(RuntimeError, match="stopped"):
+        thread.post(0.0, 0.0, 0.0, 1e-3)
+    with pytest.raises(RuntimeError, match="stopped"):
+        thread.wait(plant._out_val)
+    plant._thread = None  # the plant closes without it
+
+
 def test_reset_forgets_the_outputs_of_the_last_step(plants) -> None:
     plant = plants(True)
     start = tuple(plant.outputs())
