@@ -141,11 +141,13 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
             controller.flush()
             frames.flush_pending()
 
+        # Only where this thread is the service's too: with the service in a thread of its own the
+        # recorder and the frame log are that thread's, and flushing them here would race its writes.
         trace = drive.run(
             cfg.n_cycles,
             on_cycle=tick,
             rows=NpyRowWriter(out_dir / DRIVE_TRACE, TRACE_COLUMNS),
-            while_stepping=while_stepping,
+            while_stepping=None if service_thread else while_stepping,
         )
         if not service_thread:
             serve_pending(loop)  # the last cycle's status frame

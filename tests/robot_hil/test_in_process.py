@@ -76,6 +76,8 @@ def test_one_thread_lockstep_equals_the_service_in_its_own_thread(fmu_path: Path
     assert tracking_metrics(inline.controller)["iae_posture"] == tracking_metrics(threaded.controller)["iae_posture"]
     assert inline.frames_by_type == threaded.frames_by_type
     assert inline.service_transitions == threaded.service_transitions
+    for out in ("inline", "threaded"):  # every frame counted is in the log (written by one thread only)
+        assert len((tmp_path / out / FRAME_LOG).read_text().splitlines()) == sum(inline.frames_by_type.values())
 
 
 @pytest.mark.parametrize("drive", [{}, {"loss_probability": 0.05, "seed": 2, "encoder_cpr": 4096}], ids=["clean", "loss"])
