@@ -142,13 +142,12 @@ def plant_thread_wanted(choice: str, cfg: RigConfig) -> bool:
     PlantThreadUnavailable); "auto" where both hold and the process may use two CPUs; "off" never."""
     if choice == "off":
         return False
-    allowed = cfg.clock == "lockstep" and cfg.in_process
     if choice == "on":
-        if not allowed:
+        if not cfg.plant_thread_allowed:
             raise ValueError("--plant-thread on needs --clock lockstep with both sides in this process (--bus)")
         plant_thread.library()
         return True
-    if not allowed or plant_thread.cpus_available() < 2:
+    if not cfg.plant_thread_allowed or plant_thread.cpus_available() < 2:
         return False
     try:
         plant_thread.library()

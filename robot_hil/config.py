@@ -56,13 +56,18 @@ class RigConfig:
             )
         if self.drive_profile not in DRIVE_PROFILES:
             raise ValueError(f"drive_profile = {self.drive_profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
-        if self.plant_thread and not (self.clock == "lockstep" and self.in_process):
+        if self.plant_thread and not self.plant_thread_allowed:
             raise ValueError(
                 f"plant_thread = True needs clock = 'lockstep' on an in-process interface "
                 f"(got clock = {self.clock!r}, interface = {self.interface!r})"
             )
         if not self.in_process and not self.channel:
             raise ValueError(f"channel = {self.channel!r}: a channel is needed for interface {self.interface!r}")
+
+    @property
+    def plant_thread_allowed(self) -> bool:
+        """The plant may step on a thread of its own: lockstep with both sides in this process."""
+        return self.clock == "lockstep" and self.in_process
 
     @property
     def in_process(self) -> bool:

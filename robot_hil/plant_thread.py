@@ -33,7 +33,7 @@ from fmpy.fmi1 import FMICallException
 SOURCE = "native/plant_thread.c"
 CFLAGS = ("-O2", "-std=c11", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared", "-pthread")
 CALL_NAMES = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
-"""The FMI calls of one step, in order: the index ``step`` reports for a failed one."""
+"""The FMI calls of one step, in order: the index ``wait`` gets back for a failed one."""
 
 
 class PlantThreadUnavailable(RuntimeError):

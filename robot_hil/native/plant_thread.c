@@ -146,6 +146,8 @@ PlantThread *plant_thread_start(void *set_real, void *do_step, void *get_real, v
     pthread_mutex_init(&p->lock, NULL);
     pthread_cond_init(&p->wake, NULL);
     if (pthread_create(&p->thread, NULL, worker, p) != 0) {
+        pthread_mutex_destroy(&p->lock);
+        pthread_cond_destroy(&p->wake);
         free(p);
         return NULL;
     }
