@@ -15,6 +15,8 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2Discard
 
 from can_protocol import (
     CanProtocol,
@@ -32,6 +34,7 @@ from robot_hil.clocks import Clock, Listen, LockstepClock, RealtimeClock
 from robot_hil.drive_emulator import DriveConfig, DriveEmulator, DriveTrace
 from robot_hil.emulated_drives import INTERLEAVED_WINDOW_CYCLES
 from robot_hil.fmu import FmuPlant
+from robot_hil.plant_thread import PlantThread
 from robot_sim.scenario import SMALL_ROBOT
 
 T = 0.01
@@ -98,12 +101,13 @@ class ScriptedController:
 
 @pytest.fixture
 def drive_against(fmu_path: Path) -> Iterator[Callable[..., tuple[DriveTrace, ScriptedController]]]:
-    """``drive_against(script, n_cycles, clock=None, **drive_config)``: run a drive emulator (small robot,
-    T = 10 ms, lockstep) for ``n_cycles`` against a ScriptedController on a fresh virtual channel."""
+    """``drive_against(script, n_cycles, clock=None, plant_thread=False, **drive_config)``: run a drive
+    emulator (small robot, T = 10 ms, lockstep) for ``n_cycles`` against a ScriptedController on a fresh
+    virtual channel."""
     buses: list[can.BusABC] = []
 
     def run(
-        script: TorqueScript, n_cycles: int, clock: Clock | None = None, **config: object
+        script: TorqueScript, n_cycles: int, clock: Clock | None = None, plant_thread: bool = False, **config: object
     ) -> tuple[DriveTrace, ScriptedController]:
         channel = f"hil-test-{next(_channels)}"
         drive_bus, ctl_bus = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
@@ -111,7 +115,8 @@ def drive_against(fmu_path: Path) -> Iterator[Callable[..., tuple[DriveTrace, Sc
         ctl = ScriptedController(ctl_bus, script).start()
         try:
             cfg = DriveConfig(**{"control_period_s": T, "cmd_timeout_s": 2 * T, **config})
-            drive = DriveEmulator(fmu_path, SMALL_ROBOT, START, drive_bus, clock or LockstepClock(wait_s=1.0), cfg)
+            clock = clock or LockstepClock(wait_s=1.0)
+            drive = DriveEmulator(fmu_path, SMALL_ROBOT, START, drive_bus, clock, cfg, plant_thread=plant_thread)
             drive.wait_for_controller(5.0)
             return drive.run(n_cycles), ctl
         finally:
@@ -153,6 +158,30 @@ def test_non_finite_torque_never_reaches_the_fmu(fmu_path: Path, bad: float) -> 
         assert fmu.t_s == pytest.approx(T)
         fmu.step(T, 0.1, 0.1)
         assert all(math.isfinite(v) for v in fmu.outputs())
+
+
+@pytest.mark.parametrize("plant_thread", [False, True], ids=["drive's thread", "plant thread"])
+def test_a_step_the_fmu_refuses_ends_the_run_with_every_row_and_plant_error(
+    drive_against, monkeypatch, plant_thread: bool
+) -> None:
+    """The trace row of a cycle is written during the next cycle's step; when that step fails, the
+    row is still written, and the failed cycle's own row carries PLANT_ERROR."""
+    steps = itertools.count()
+    # Where the refusal surfaces: at once in the drive's thread; at the step's end with the plant thread.
+    owner, name = (PlantThread, "wait") if plant_thread else (FmuPlant, "begin_step")
+    original = getattr(owner, name)
+
+    def refusing(*args: object) -> None:
+        original(*args)
+        if next(steps) == 20:
+            raise FMICallException(function="fmi2DoStep", status=fmi2Discard)
+
+    monkeypatch.setattr(owner, name, refusing)
+    trace, _ = drive_against(constant(0.05, 0.05), 50, plant_thread=plant_thread)
+    assert len(trace) == 21
+    flags = trace.column("fault_flags")
+    assert int(flags[20]) & DriveFault.PLANT_ERROR and not np.any(flags[:20].astype(int) & DriveFault.PLANT_ERROR)
+    np.testing.assert_array_equal(trace.column("t_s"), T * np.arange(21))
 
 
 def test_feedback_carries_the_fmu_outputs_and_lockstep_applies_each_answer(drive_against) -> None:
