@@ -50,6 +50,16 @@ def project_phi_hat(phi_hat: Vector3, gamma_diag: Vector3, proj: Projection) -> 
 
 def at_bounds(d_hat: float, phi_hat: Vector3, proj: Projection, adapt_d: bool = True) -> tuple[str, ...]:
     """Names of the estimates that sit on a bound of ``proj`` (for the supervisor and the logs)."""
+    p1, p2, p3 = phi_hat
+    lo, hi = proj.phi_min, proj.phi_max
+    if (
+        (not adapt_d or proj.d_min_m < d_hat < proj.d_max_m)
+        and lo[0] < p1 < hi[0]
+        and lo[1] < p2 < hi[1]
+        and lo[2] < p3 < hi[2]
+        and p2 - p3 > proj.yaw_inertia_min_kgm2
+    ):
+        return ()  # strictly inside: the supervisor asks on every update, and this is the usual answer
     names: list[str] = []
     if adapt_d and d_hat in (proj.d_min_m, proj.d_max_m):
         names.append("d_hat")

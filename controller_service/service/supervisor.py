@@ -37,8 +37,10 @@ class Supervisor:
         self._bounds_hold_updates = math.ceil(config.bounds_hold_s / period_s - 1e-9)
         self._projection = projection
         self._adapt_d = adapt_d
-        self._saturated: deque[tuple[float, bool]] = deque()
-        self._saturated_count = 0
+        self._update_times: deque[float] = deque()
+        """Times of the law's updates within the saturation window [s]."""
+        self._saturated_times: deque[float] = deque()
+        """Times of those of them at the torque limit [s]."""
         self._bound_updates: dict[str, int] = {}
         self._window_end = -math.inf
         self._window_peak = 0.0
@@ -54,7 +56,8 @@ class Supervisor:
         """One law update at monotonic time ``now`` [s]; ``saturated``: its torque is at the limit."""
         e = math.sqrt(out.e1 * out.e1 + out.e2 * out.e2 + out.e3 * out.e3)
         self.posture_error = e
-        self.posture_error_peak = max(self.posture_error_peak, e)
+        if e > self.posture_error_peak:
+            self.posture_error_peak = e
         if not self.config.enabled:
             self.saturated_updates += saturated
             return None
@@ -62,16 +65,21 @@ class Supervisor:
 
     def _saturation(self, saturated: bool, now: float) -> str | None:
         cfg = self.config
-        window = self._saturated
-        window.append((now, saturated))
-        self._saturated_count += saturated
-        self.saturated_updates += saturated
+        times, saturated_times = self._update_times, self._saturated_times
+        times.append(now)
+        if saturated:
+            saturated_times.append(now)
+            self.saturated_updates += 1
         horizon = now - cfg.saturation_window_s
-        while window[0][0] <= horizon:
-            self._saturated_count -= window.popleft()[1]
+        while times[0] <= horizon:
+            times.popleft()
+        while saturated_times and saturated_times[0] <= horizon:
+            saturated_times.popleft()
+        if not saturated_times:
+            return None
         # Judged only over a full window (the first update of it at least a window ago).
-        full = now - window[0][0] >= 0.9 * cfg.saturation_window_s
-        share = self._saturated_count / len(window)
+        full = now - times[0] >= 0.9 * cfg.saturation_window_s
+        share = len(saturated_times) / len(times)
         if full and share > cfg.max_saturated_share:
             return f"persistent saturation: {share:.0%} of the updates in {cfg.saturation_window_s:g} s at the torque limit"
         return None
@@ -82,6 +90,8 @@ class Supervisor:
             return None
         names = at_bounds(out.d_hat, out.phi_hat, proj, self._adapt_d)
         held = self._bound_updates
+        if not names and not held:
+            return None
         for name in list(held):
             if name not in names:
                 del held[name]
@@ -96,7 +106,8 @@ class Supervisor:
         if e > cfg.max_posture_error:
             return f"posture error {e:.4g} > max_posture_error {cfg.max_posture_error:g}"
         if now < self._window_end:
-            self._window_peak = max(self._window_peak, e)
+            if e > self._window_peak:
+                self._window_peak = e
             return None
         if self._window_end > -math.inf:
             self._peaks.append(self._window_peak)

@@ -99,6 +99,26 @@ def test_every_preset_bounds_its_estimates_around_the_true_robot(name: str, kind
     assert not at_bounds(plant.d_m, phi, law.projection)  # inside, not on a bound
 
 
+@pytest.mark.parametrize(
+    ("d_hat", "phi_hat", "adapt_d", "expected"),
+    [
+        (0.25, (5.0, 2.0, 1.0), True, ()),  # strictly inside
+        (0.0, (5.0, 2.0, 1.0), True, ("d_hat",)),
+        (0.5, (5.0, 2.0, 1.0), False, ()),  # d_hat known: its bound is not the law's
+        (0.25, (0.5, 2.0, 1.0), True, ("phi_hat[0]",)),
+        (0.25, (10.0, 4.0, 2.0), True, ("phi_hat[0]", "phi_hat[1]", "phi_hat[2]")),
+        (0.25, (5.0, 1.5, 1.0), True, ("phi_hat[1]-phi_hat[2]",)),  # on the half-plane J_min
+        (0.25, (5.0, 1.4, 1.0), True, ("phi_hat[1]-phi_hat[2]",)),  # beyond it
+        (0.6, (11.0, 2.0, 1.0), True, ()),  # outside the box is not on a bound (the projection never leaves one there)
+        (math.nan, (5.0, 2.0, 1.0), True, ()),
+    ],
+)
+def test_at_bounds_names_the_estimates_on_a_bound(
+    d_hat: float, phi_hat: tuple[float, float, float], adapt_d: bool, expected: tuple[str, ...]
+) -> None:
+    assert at_bounds(d_hat, phi_hat, BOX, adapt_d) == expected
+
+
 def test_the_default_law_is_bounded_and_off_is_explicit() -> None:
     config = AdaptiveConfig()
     assert config.projection == Projection()
