@@ -1,0 +1,88 @@
+"""Fixed workloads for the instruction counts (``bench.bench_instructions``), one per process.
+
+``python -m bench.workloads service N``: the service's ``ControlLoop.handle`` of N feedback sets
+(a pose and an encoder frame each: one law update, one torque frame) on a bus that takes the frame
+and hands nothing back, the clocks following the frames' receive times (every set reaches the law).
+
+``python -m bench.workloads hil N``: N cycles of ``make demo``'s lockstep HIL (paper circle, the
+rig's defaults, in-process bus, every frame logged, the trace streamed to disk) in this process,
+the plant stepped in the drive's thread (a count under callgrind, which runs one thread at a
+time, must not include a thread spinning for the next step).
+
+Each checks that its work was done (every set reached the law; the run made its N cycles) and
+exits 1 otherwise, so that a count is never of a workload that stopped early.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+from bench.bench_service import _feedback_frames
+from bench.common import NullBus
+from bench.service_responder import SERVICE_CONFIG, quiet_logger
+
+REPO = Path(__file__).resolve().parents[1]
+FMU = REPO / "build" / "RobotPlant.fmu"
+CONTROL_RATE_HZ = 1000.0
+SERVICE_POOL = 2500
+"""Feedback sets built before the service workload starts, whatever its length (building them is not its work)."""
+
+
+def service(n: int) -> None:
+    """``handle`` of ``n`` (<= SERVICE_POOL) feedback sets; raises RuntimeError unless every one reached the law."""
+    from controller_service.service.config import ServiceConfig
+    from controller_service.service.loop import ControlLoop
+
+    config = ServiceConfig.from_dict(SERVICE_CONFIG)
+    now = [0.0]
+    if n > SERVICE_POOL:
+        raise ValueError(f"n = {n}: at most SERVICE_POOL = {SERVICE_POOL} feedback sets")
+    frames = _feedback_frames(SERVICE_POOL)[:n]
+    for pose, encoder in frames:
+        pose.timestamp = encoder.timestamp = now[0] = now[0] + 1.0 / CONTROL_RATE_HZ
+    with NullBus() as bus:
+        loop = ControlLoop.from_config(config, bus, logger=quiet_logger(), clock=lambda: now[0], wall_clock=lambda: now[0])
+        loop.start()
+        loop.poll()
+        handle = loop.handle
+        for pose, encoder in frames:
+            now[0] = encoder.timestamp
+            handle(pose)
+            handle(encoder)
+    if loop.updates != n:
+        raise RuntimeError(f"{loop.updates} of {n} feedback sets reached the law (stops: {dict(loop.stops)})")
+
+
+def hil(n: int) -> None:
+    """``n`` cycles of the demo's lockstep HIL in this process; raises RuntimeError if fewer ran."""
+    from robot_hil import in_process
+    from robot_hil.config import RigConfig
+    from robot_hil.drive_options import default_drive_config
+    from robot_sim.scenario import scenario_preset
+
+    sc = replace(scenario_preset("paper-circle"), duration_s=n / CONTROL_RATE_HZ)
+    cfg = RigConfig(sc, FMU, default_drive_config(sc), clock="lockstep", interface="inprocess", plant_thread=False)
+    if cfg.n_cycles != n:
+        raise RuntimeError(f"the rig would run {cfg.n_cycles} cycles, not {n}")
+    with tempfile.TemporaryDirectory() as tmp:
+        cycles = len(in_process.run_in_process(cfg, Path(tmp)).drive)
+    if cycles != n:
+        raise RuntimeError(f"the run made {cycles} of {n} cycles")
+
+
+WORKLOADS = {"service": service, "hil": hil}
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2 or argv[0] not in WORKLOADS or not argv[1].isdigit():
+        print(f"usage: python -m bench.workloads {{{','.join(WORKLOADS)}}} N", file=sys.stderr)
+        return 2
+    WORKLOADS[argv[0]](int(argv[1]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
