@@ -315,9 +315,8 @@ class DriveEmulator:
             wheel_l += self._rng_noise.gauss(0.0, std)
         return wheel_r, wheel_l
 
-    @property
     def sim_time_s(self) -> float:
-        """Simulated time of the current cycle, k T [s]."""
+        """Simulated time of the current cycle, k T [s] (a method: the lockstep service's clock)."""
         return self._k * self.config.control_period_s
 
     def wait_for_controller(self, timeout_s: float) -> None:

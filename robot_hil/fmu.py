@@ -44,12 +44,6 @@ class PlantOutputs(NamedTuple):
 _OUTPUT_NAMES = ("x", "y", "theta", "v", "omega", "wheel_speed_right", "wheel_speed_left", "phi_right", "phi_left")
 
 
-def _check(function: str, status: int) -> None:
-    """Raise fmpy's FMICallException for a status worse than fmi2Warning, as fmpy's wrappers do."""
-    if status > fmi2Warning:
-        raise FMICallException(function=function, status=status)
-
-
 class FmuPlant:
     """One instance of the plant FMU, initialised with ``params`` and ``initial`` and ready to step.
 
@@ -158,8 +152,11 @@ class FmuPlant:
         self._in_val[0] = tau_right_Nm
         self._in_val[1] = tau_left_Nm
         component = self._fmu.component
-        _check("fmi2SetReal", self._set_real(component, self._in_vr, 2, self._in_val))
-        _check("fmi2DoStep", self._do_step(component, self.t_s, dt_s, 1))
+        # A status worse than fmi2Warning raises fmpy's FMICallException, as fmpy's wrappers do.
+        if (status := self._set_real(component, self._in_vr, 2, self._in_val)) > fmi2Warning:
+            raise FMICallException(function="fmi2SetReal", status=status)
+        if (status := self._do_step(component, self.t_s, dt_s, 1)) > fmi2Warning:
+            raise FMICallException(function="fmi2DoStep", status=status)
         self.t_s += dt_s
 
     def end_step(self) -> None:
@@ -175,7 +172,8 @@ class FmuPlant:
         """The current outputs (one fmi2GetReal; none after a step on the thread, which got them)."""
         if self._outputs_fresh:
             return PlantOutputs._make(self._out_val[:])
-        _check("fmi2GetReal", self._get_real(self._fmu.component, self._out_vr, len(_OUTPUT_NAMES), self._out_val))
+        if (status := self._get_real(self._fmu.component, self._out_vr, len(_OUTPUT_NAMES), self._out_val)) > fmi2Warning:
+            raise FMICallException(function="fmi2GetReal", status=status)
         return PlantOutputs._make(self._out_val[:])
 
     def close(self) -> None:

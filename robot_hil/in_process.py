@@ -102,7 +102,7 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
     )
     # Lockstep: the service's timers (feedback timeout, heartbeat) run on simulated time, so that a
     # stall of this machine cannot change the run; real time: the wall clock, as on a robot.
-    service_clock = (lambda: drive.sim_time_s) if cfg.clock == "lockstep" else time.monotonic
+    service_clock = drive.sim_time_s if cfg.clock == "lockstep" else time.monotonic
     frames = FrameRecorder(out_dir / FRAME_LOG, protocol, channel=cfg.interface)
     controller, reference = recording(
         sc.make_controller(), sc.make_reference(), NpyRowWriter(out_dir / CONTROLLER_TRACE, CONTROLLER_COLUMNS)

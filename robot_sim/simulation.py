@@ -38,8 +38,8 @@ _N_REF = 5
 
 def trace_row(t_s: float, meas: Measurement, ref: ReferenceSample, out: ControlOutput) -> tuple[float, ...]:
     """The TRACE_COLUMNS row of one law update at time ``t_s``."""
-    before, after = cast(tuple[float, ...], out[:_PHI_AT]), cast(tuple[float, ...], out[_PHI_AT + 1 :])
-    return (t_s, *meas, *ref[:_N_REF], *before, *out.phi_hat, *after)
+    row = (t_s, *meas, *ref[:_N_REF], *out[:_PHI_AT], *out.phi_hat, *out[_PHI_AT + 1 :])
+    return cast("tuple[float, ...]", row)  # the slices hold no phi_hat; a string: no type built per row
 
 
 @dataclass(frozen=True)
