@@ -5,7 +5,8 @@
 and hands nothing back, the clocks following the frames' receive times (every set reaches the law).
 
 ``python -m bench.workloads hil N``: N cycles of ``make demo``'s lockstep HIL (paper circle, the
-rig's defaults, in-process bus, every frame logged, the trace streamed to disk) in this process,
+rig's defaults, in-process bus, every frame logged, the trace streamed to disk) in this process as
+``robot-hil run`` sets it up (``tuned_process``: no cyclic garbage collection),
 the plant stepped in the drive's thread (a count under callgrind, which runs one thread at a
 time, must not include a thread spinning for the next step).
 
@@ -59,6 +60,7 @@ def service(n: int) -> None:
 def hil(n: int) -> None:
     """``n`` cycles of the demo's lockstep HIL in this process; raises RuntimeError if fewer ran."""
     from robot_hil import in_process
+    from robot_hil.cli import tuned_process
     from robot_hil.config import RigConfig
     from robot_hil.drive_options import default_drive_config
     from robot_sim.scenario import scenario_preset
@@ -67,7 +69,7 @@ def hil(n: int) -> None:
     cfg = RigConfig(sc, FMU, default_drive_config(sc), clock="lockstep", interface="inprocess", plant_thread=False)
     if cfg.n_cycles != n:
         raise RuntimeError(f"the rig would run {cfg.n_cycles} cycles, not {n}")
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, tuned_process(cfg):  # as `robot-hil run` runs it (no cyclic GC)
         cycles = len(in_process.run_in_process(cfg, Path(tmp)).drive)
     if cycles != n:
         raise RuntimeError(f"the run made {cycles} of {n} cycles")
