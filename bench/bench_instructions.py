@@ -85,5 +85,5 @@ def run() -> list[Row]:
         if spread > REPEAT_TOLERANCE:
             raise RuntimeError(f"{workload}: two counts per unit differ by {spread:.2%} (> {REPEAT_TOLERANCE:.1%})")
         note = f"callgrind, (count of {n2} - count of {n1}) / {n2 - n1}, mean of two; they differ by {spread:.2%}"
-        rows.append(Row(NAMES[workload], (first + again) / 2000.0, "k instr", note=note))
+        rows.append(Row(NAMES[workload], (first + again) / 2.0 / 1000.0, "k instr", note=note))
     return rows

@@ -138,30 +138,37 @@ def _feedback_frames(n: int) -> list[tuple[can.Message, can.Message]]:
     return frames
 
 
+def handle_feedback_sets(config: ServiceConfig, logger: logging.Logger, frames: list[tuple[can.Message, can.Message]]) -> float:
+    """``ControlLoop.handle`` of every (pose, encoder) pair of ``frames`` on a bus that takes the
+    torque frames and hands nothing back; the seconds the handling took. The frames are stamped 1 ms
+    apart and the loop's clocks follow them (a frame stamped 0 would be stale on the wall clock:
+    refused before the law, which is not what a feedback set costs). Raises RuntimeError unless
+    every set reached the law."""
+    now = [0.0]
+    for pose, encoder in frames:
+        pose.timestamp = encoder.timestamp = now[0] = now[0] + 1e-3
+    with NullBus() as bus:
+        loop = ControlLoop.from_config(config, bus, logger=logger, clock=lambda: now[0], wall_clock=lambda: now[0])
+        loop.start()
+        loop.poll()
+        handle = loop.handle
+        t0 = time.perf_counter()
+        for pose, encoder in frames:
+            now[0] = encoder.timestamp
+            handle(pose)
+            handle(encoder)
+        elapsed_s = time.perf_counter() - t0
+    if loop.updates != len(frames):
+        raise RuntimeError(f"{loop.updates} of {len(frames)} feedback sets reached the law (stops: {dict(loop.stops)})")
+    return elapsed_s
+
+
 def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, float, float, float]:
     """Median per-set cost [us] in one thread: whole ``handle``, protocol codec, law + reference, pose estimator."""
     n = CYCLES
 
     def handle() -> float:
-        # The loop's clocks follow the frames' receive times (a frame stamped 0 would be stale on the
-        # wall clock: refused before the law, which is not what a feedback set costs).
-        now = [0.0]
-        frames = _feedback_frames(n)
-        for pose, encoder in frames:
-            pose.timestamp = encoder.timestamp = now[0] = now[0] + 1e-3
-        with NullBus() as bus:
-            loop = ControlLoop.from_config(config, bus, logger=logger, clock=lambda: now[0], wall_clock=lambda: now[0])
-            loop.start()
-            loop.poll()
-            t0 = time.perf_counter()
-            for pose, encoder in frames:
-                now[0] = encoder.timestamp
-                loop.handle(pose)
-                loop.handle(encoder)
-            per_set_s = (time.perf_counter() - t0) / n
-        if loop.updates != n:
-            raise RuntimeError(f"{loop.updates} of {n} feedback sets reached the law (stops: {dict(loop.stops)})")
-        return per_set_s
+        return handle_feedback_sets(config, logger, _feedback_frames(n)) / n
 
     def codec() -> float:
         protocol = CanProtocol()

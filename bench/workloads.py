@@ -1,8 +1,8 @@
 """Fixed workloads for the instruction counts (``bench.bench_instructions``), one per process.
 
 ``python -m bench.workloads service N``: the service's ``ControlLoop.handle`` of N feedback sets
-(a pose and an encoder frame each: one law update, one torque frame) on a bus that takes the frame
-and hands nothing back, the clocks following the frames' receive times (every set reaches the law).
+(a pose and an encoder frame each: one law update, one torque frame), as bench_service times it
+(``handle_feedback_sets``).
 
 ``python -m bench.workloads hil N``: N cycles of ``make demo``'s lockstep HIL (paper circle, the
 rig's defaults, in-process bus, every frame logged, the trace streamed to disk) in this process as
@@ -21,8 +21,7 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-from bench.bench_service import _feedback_frames
-from bench.common import NullBus
+from bench.bench_service import _feedback_frames, handle_feedback_sets
 from bench.service_responder import SERVICE_CONFIG, quiet_logger
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,26 +34,10 @@ SERVICE_POOL = 2500
 def service(n: int) -> None:
     """``handle`` of ``n`` (<= SERVICE_POOL) feedback sets; raises RuntimeError unless every one reached the law."""
     from controller_service.service.config import ServiceConfig
-    from controller_service.service.loop import ControlLoop
 
-    config = ServiceConfig.from_dict(SERVICE_CONFIG)
-    now = [0.0]
     if n > SERVICE_POOL:
         raise ValueError(f"n = {n}: at most SERVICE_POOL = {SERVICE_POOL} feedback sets")
-    frames = _feedback_frames(SERVICE_POOL)[:n]
-    for pose, encoder in frames:
-        pose.timestamp = encoder.timestamp = now[0] = now[0] + 1.0 / CONTROL_RATE_HZ
-    with NullBus() as bus:
-        loop = ControlLoop.from_config(config, bus, logger=quiet_logger(), clock=lambda: now[0], wall_clock=lambda: now[0])
-        loop.start()
-        loop.poll()
-        handle = loop.handle
-        for pose, encoder in frames:
-            now[0] = encoder.timestamp
-            handle(pose)
-            handle(encoder)
-    if loop.updates != n:
-        raise RuntimeError(f"{loop.updates} of {n} feedback sets reached the law (stops: {dict(loop.stops)})")
+    handle_feedback_sets(ServiceConfig.from_dict(SERVICE_CONFIG), quiet_logger(), _feedback_frames(SERVICE_POOL)[:n])
 
 
 def hil(n: int) -> None:
