@@ -159,7 +159,7 @@ def plant_thread_wanted(choice: str, cfg: RigConfig) -> bool:
 def cmd_run(args: argparse.Namespace) -> int:
     """Run a scenario closed-loop: the drive emulator (plant FMU) against the controller service over CAN,
     then write frames.log, metrics.json and hil.png into --out and print a summary."""
-    from robot_hil.report import summary, write_outputs
+    from robot_hil.report import plot_process, summary, write_outputs
 
     interface = args.interface or args.bus
     if args.bus not in IN_PROCESS_INTERFACES and args.interface is None:
@@ -180,9 +180,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
     cfg = dataclasses.replace(cfg, plant_thread=plant_thread_wanted(args.plant_thread, cfg))
     args.out.mkdir(parents=True, exist_ok=True)
-    with tuned_process(cfg):
-        result = run_rig(cfg, args.out, progress=args.progress and cfg.n_cycles >= 5000, same_core=cfg.clock == "lockstep")
-    metrics = write_outputs(result, args.out, plots=args.plots)
+    with plot_process(enabled=args.plots) as plotter:  # loads the plotting stack while the run goes
+        with tuned_process(cfg):
+            result = run_rig(cfg, args.out, progress=args.progress and cfg.n_cycles >= 5000, same_core=cfg.clock == "lockstep")
+        metrics = write_outputs(result, args.out, plots=args.plots, plotter=plotter)
     print(summary(metrics, args.out, plots=args.plots))
     return EXIT_OK
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +20,7 @@ from robot_hil.result import RigResult
 from robot_sim.metrics import (
     tracking_metrics,
 )
+from robot_sim.plot_process import PlotProcess
 from robot_sim.plots import plot_error_norms, plot_trajectory
 from robot_sim.simulation import Trace, TraceTable
 from robot_sim.table import chunks, decimated, search_sorted
@@ -129,51 +132,96 @@ def _excerpt(ctrl: TraceTable) -> Trace:
     return Trace.from_rows(ctrl.controller, rows)
 
 
-def plot(result: RigResult, path: Path) -> Path:
-    """One figure of the run: trajectory against the reference (first laps and last lap, from the
-    controller's measurements: the pose frames), posture and velocity errors, torques, d_hat."""
-    import matplotlib
+@dataclass(frozen=True)
+class HilFigure:
+    """What the HIL figure draws, decimated to at most PLOT_POINTS per curve: small and picklable
+    (drawn in the plot process, ``robot_sim.plot_process``)."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    controller: Trace
+    """The controller's view of the run (from its measurements: the pose frames)."""
+    laps: Trace
+    """The first two laps and the last lap of it (``_excerpt``)."""
+    t_s: np.ndarray
+    tau_right_Nm: np.ndarray
+    tau_left_Nm: np.ndarray
+    """The torques the drives applied, at their times [s]."""
+    d_m: float
+    """The plant's true offset d [m]."""
+    title: str
 
-    ctrl = Trace.from_rows(result.controller.controller, decimated(result.controller.table, PLOT_POINTS))
+
+def hil_figure(result: RigResult) -> HilFigure:
+    """The figure's data from ``result``'s streamed traces."""
+    cfg = result.config
     t, tau_r, tau_l = decimated(result.drive.table, PLOT_POINTS, ("t_s", "tau_right_Nm", "tau_left_Nm")).T
+    return HilFigure(
+        controller=Trace.from_rows(result.controller.controller, decimated(result.controller.table, PLOT_POINTS)),
+        laps=_excerpt(result.controller),
+        t_s=t,
+        tau_right_Nm=tau_r,
+        tau_left_Nm=tau_l,
+        d_m=cfg.scenario.plant.d_m,
+        title=(
+            f"HIL: {cfg.scenario.name}, {cfg.scenario.controller}, {cfg.clock} clock, "
+            f"{cfg.interface} bus, {1.0 / cfg.scenario.control_period_s:g} Hz"
+        ),
+    )
+
+
+def draw(figure: HilFigure, path: Path) -> None:
+    """One figure of the run into ``path`` (PNG): trajectory against the reference (first laps and
+    last lap), posture and velocity errors, torques, d_hat."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 8))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots(2, 2)
     # Fixed margins for this figure's size and labels: a layout engine measures every tick label's
     # extent in an extra draw, about half the plot's time (bench/bench_hil.py: outside the loop).
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8))
     fig.subplots_adjust(left=0.075, right=0.985, bottom=0.065, top=0.91, wspace=0.22, hspace=0.3)
-    plot_trajectory(ax[0, 0], _excerpt(result.controller), robot="robot (M) as measured")
+    plot_trajectory(ax[0, 0], figure.laps, robot="robot (M) as measured")
     ax[0, 0].set_title("Trajectory (as the paper's Fig. 2)")
     # The velocity error carries the protocol's quantization as a band; the posture error is drawn over it.
-    plot_error_norms(ax[0, 1], ctrl, xlabel="t [s] (controller's reference time)")
+    plot_error_norms(ax[0, 1], figure.controller, xlabel="t [s] (controller's reference time)")
     a = ax[1, 0]
-    a.plot(t, tau_r, lw=1, label=r"$\tau_R$")
-    a.plot(t, tau_l, lw=1, label=r"$\tau_L$")
+    a.plot(figure.t_s, figure.tau_right_Nm, lw=1, label=r"$\tau_R$")
+    a.plot(figure.t_s, figure.tau_left_Nm, lw=1, label=r"$\tau_L$")
     a.set(xlabel="t [s]", ylabel="torque [N m]", title="Torques applied by the drives")
     a.legend(loc="upper right")
     a = ax[1, 1]
-    a.plot(ctrl.t_s, ctrl.d_hat, lw=1.2, label=r"$\hat d$")
-    a.axhline(result.config.scenario.plant.d_m, color="k", ls="--", lw=1, label="true d")
+    a.plot(figure.controller.t_s, figure.controller.d_hat, lw=1.2, label=r"$\hat d$")
+    a.axhline(figure.d_m, color="k", ls="--", lw=1, label="true d")
     a.set(xlabel="t [s]", ylabel="[m]", title=r"Offset estimate $\hat d$ (29)")
     a.legend(loc="lower right")
-    cfg = result.config
-    fig.suptitle(
-        f"HIL: {cfg.scenario.name}, {cfg.scenario.controller}, {cfg.clock} clock, "
-        f"{cfg.interface} bus, {1.0 / cfg.scenario.control_period_s:g} Hz"
-    )
+    fig.suptitle(figure.title)
     for a in ax.flat:  # titles at a fixed place: placing them clear of the axes measures every tick label
         a.set_title(a.get_title(), y=1.0)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+
+
+def plot(result: RigResult, path: Path, plotter: PlotProcess | None = None) -> Path:
+    """Draw ``result``'s figure into ``path``: in ``plotter``'s process where one is given."""
+    figure = hil_figure(result)
+    if plotter is None:
+        draw(figure, path)
+    else:
+        plotter.draw(draw, figure, path)
     return path
 
 
-def write_outputs(result: RigResult, out_dir: Path, plots: bool = True) -> dict[str, Any]:
-    """Write metrics.json (and the plot) into ``out_dir``; return the metrics."""
+def plot_process(enabled: bool = True) -> PlotProcess:
+    """A plot process for ``plot``, started now to load the plotting stack while the run goes:
+    where this process may use a second CPU (else it would take the run's)."""
+    return PlotProcess(preload=(__name__,), enabled=enabled and len(os.sched_getaffinity(0)) >= 2)
+
+
+def write_outputs(result: RigResult, out_dir: Path, plots: bool = True, plotter: PlotProcess | None = None) -> dict[str, Any]:
+    """Write metrics.json (and the plot, in ``plotter``'s process where one is given) into ``out_dir``;
+    return the metrics."""
     metrics = rig_metrics(result)
     if plots:
-        plot(result, out_dir / PLOT_FILE)
+        plot(result, out_dir / PLOT_FILE, plotter)
     peak_mb = rss_mb(peak=True)  # the run, its metrics and the plot: this process so far
     metrics["peak_rss_mb"] = peak_mb if math.isfinite(peak_mb) else None  # no /proc: unknown (JSON has no NaN)
     (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2, allow_nan=False, default=_json_default) + "\n")

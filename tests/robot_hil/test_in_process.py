@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tomllib
@@ -25,6 +26,7 @@ from robot_hil.drive_options import default_drive_config
 from robot_hil.frame_log import FRAME_LOG
 from robot_hil.in_process import run_in_process
 from robot_hil.replay import replay_controller
+from robot_hil.report import draw, hil_figure, plot_process
 from robot_hil.result import CONTROLLER_TRACE, DRIVE_TRACE
 from robot_sim.metrics import posture_error_norm, tracking_metrics
 from robot_sim.scenario import scenario_preset
@@ -148,6 +150,16 @@ def test_a_long_run_keeps_a_bounded_number_of_rows_in_memory(fmu_path: Path, tmp
     assert (controller.columns, drive.columns) == (TRACE_COLUMNS, DRIVE_COLUMNS)
     assert 0 < controller.most <= 4096 and 0 < drive.most <= 4096
     assert np.load(tmp_path / CONTROLLER_TRACE).shape[0] == np.load(tmp_path / DRIVE_TRACE).shape[0] == cycles
+
+
+def test_the_plot_process_draws_the_figure_drawn_here(clean_run, tmp_path: Path) -> None:
+    result, _ = clean_run
+    figure = hil_figure(result)
+    draw(figure, tmp_path / "here.png")
+    with plot_process() as plotter:
+        assert (plotter.pid is not None) == (len(os.sched_getaffinity(0)) >= 2)  # a helper where a CPU is spare
+        plotter.draw(draw, figure, tmp_path / "helper.png")
+    assert (tmp_path / "helper.png").read_bytes() == (tmp_path / "here.png").read_bytes()
 
 
 def test_frame_log_has_every_frame_and_replays_to_the_same_controller(clean_run) -> None:
