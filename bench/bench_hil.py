@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import statistics
@@ -76,6 +77,12 @@ class Run:
         """The process's own peak RSS (VmHWM, written into metrics.json at its end, plot included);
         not wait4's ru_maxrss, which Linux carries across exec from this bench's large process."""
         return float(self.metrics["peak_rss_mb"])
+
+    @property
+    def plot_process_peak_rss_mb(self) -> float:
+        """The plot process's own peak RSS (NaN: the run's process drew the figure itself)."""
+        helper = self.metrics.get("plot_process_peak_rss_mb")
+        return math.nan if helper is None else float(helper)
 
     @property
     def simulated_s(self) -> float:
@@ -179,6 +186,14 @@ def demo_rows(runs_inprocess: list[Run], runs_virtual: list[Run], runs_here: lis
             "interpreter, imports, FMU set-up, metrics.json and the plot",
         ),
         Row("HIL `make demo` max RSS", med(r.peak_rss_mb for r in runs_inprocess), "MB", "", None, "whole process (VmHWM)"),
+        Row(
+            "HIL `make demo` plot process max RSS",
+            med(r.plot_process_peak_rss_mb for r in runs_inprocess),
+            "MB",
+            "",
+            None,
+            "its own VmHWM (robot_sim.plot_process: matplotlib, the figure); NaN: the run drew it",
+        ),
     ]
 
 
@@ -200,11 +215,13 @@ def import_rows() -> list[Row]:
 def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
     """Max RSS of one lockstep demo run per duration; the last over the first, for flat memory."""
     rss: dict[float, float] = {}
+    helper: dict[float, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for d in durations_s:
             out = Path(tmp) / f"rss{d:g}"
             run = run_process(demo_command(out, duration_s=d, plots=plots), out)
             rss[d] = run.peak_rss_mb
+            helper[d] = run.plot_process_peak_rss_mb
             print(f"  {d:g} s run: max RSS {rss[d]:.1f} MB, {run.whole_rtf:.1f}x real time", file=sys.stderr, flush=True)
             shutil.rmtree(out)
     rows = [
@@ -214,7 +231,7 @@ def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
             "MB",
             f"< {RSS_TARGET_MB:g}",
             mb < RSS_TARGET_MB,
-            "paper circle 1 kHz, plots",
+            f"paper circle 1 kHz, the run's process; its plot process {helper[d]:.1f} MB" if plots else "paper circle 1 kHz",
         )
         for d, mb in rss.items()
     ]

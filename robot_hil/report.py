@@ -15,8 +15,8 @@ from can_protocol import DriveFault
 from robot_hil.bus_load import bus_load_report
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveTrace
 from robot_hil.frame_log import FRAME_LOG
-from robot_hil.memory import rss_mb
 from robot_hil.result import RigResult
+from robot_sim.memory import rss_mb
 from robot_sim.metrics import (
     tracking_metrics,
 )
@@ -200,14 +200,14 @@ def draw(figure: HilFigure, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def plot(result: RigResult, path: Path, plotter: PlotProcess | None = None) -> Path:
-    """Draw ``result``'s figure into ``path``: in ``plotter``'s process where one is given."""
+def plot(result: RigResult, path: Path, plotter: PlotProcess | None = None) -> float | None:
+    """Draw ``result``'s figure into ``path``: in ``plotter``'s process where one is given (then
+    its peak RSS [MB] is returned, see ``PlotProcess.draw``), else here (None)."""
     figure = hil_figure(result)
     if plotter is None:
         draw(figure, path)
-    else:
-        plotter.draw(draw, figure, path)
-    return path
+        return None
+    return plotter.draw(draw, figure, path)
 
 
 def plot_process(enabled: bool = True) -> PlotProcess:
@@ -220,12 +220,16 @@ def write_outputs(result: RigResult, out_dir: Path, plots: bool = True, plotter:
     """Write metrics.json (and the plot, in ``plotter``'s process where one is given) into ``out_dir``;
     return the metrics."""
     metrics = rig_metrics(result)
-    if plots:
-        plot(result, out_dir / PLOT_FILE, plotter)
-    peak_mb = rss_mb(peak=True)  # the run, its metrics and the plot: this process so far
-    metrics["peak_rss_mb"] = peak_mb if math.isfinite(peak_mb) else None  # no /proc: unknown (JSON has no NaN)
+    helper_mb = plot(result, out_dir / PLOT_FILE, plotter) if plots else None
+    peak_mb = rss_mb(peak=True)  # the run, its metrics and the plot where not drawn by the plot process
+    metrics["peak_rss_mb"] = _finite_or_none(peak_mb)  # no /proc: unknown (JSON has no NaN)
+    metrics["plot_process_peak_rss_mb"] = _finite_or_none(helper_mb)  # None: no plot process drew it
     (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2, allow_nan=False, default=_json_default) + "\n")
     return metrics
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    return value if value is not None and math.isfinite(value) else None
 
 
 def _json_default(value: object) -> object:
@@ -280,7 +284,8 @@ def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
             f"  loop latency (encoder frame -> torque frame): p50 {_fmt(lat['p50'], ' us', 3)}, "
             f"p99 {_fmt(lat['p99'], ' us', 3)}; "
             f"watchdog cycles {metrics['drive']['watchdog_cycles']}; peak RSS "
-            + (f"{metrics['peak_rss_mb']:.4g} MB" if metrics["peak_rss_mb"] is not None else "unknown"),
+            + (f"{metrics['peak_rss_mb']:.4g} MB" if metrics["peak_rss_mb"] is not None else "unknown")
+            + (f" (plot process {helper_mb:.4g} MB)" if (helper_mb := metrics.get("plot_process_peak_rss_mb")) else ""),
             f"  wrote {', '.join(str(out_dir / f) for f in files)}",
         ]
     )

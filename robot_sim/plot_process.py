@@ -29,8 +29,10 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-DONE = b"done\n"
-"""What the helper writes when the job ran."""
+from robot_sim.memory import rss_mb
+
+DONE = b"done "
+"""What the helper writes when the job ran, followed by its peak RSS [MB] and a newline."""
 JOB_TIMEOUT_S = 300.0
 """Longest wait for the helper's job [s], warm-up included; then it is killed and the caller draws."""
 NICE = 10
@@ -79,14 +81,18 @@ class PlotProcess:
         """The helper's process id until ``draw`` or ``close`` ends it; None without one."""
         return None if self._proc is None else self._proc.pid
 
-    def draw(self, function: Callable[..., object], *args: object) -> None:
+    def draw(self, function: Callable[..., object], *args: object) -> float | None:
         """``function(*args)`` in the helper (``function`` a module-level function, ``args`` picklable),
-        waiting for it to end; in this process if the helper is gone or fails. Ends the helper."""
+        waiting for it to end; in this process if the helper is gone or fails. Ends the helper.
+
+        Returns the helper's peak RSS [MB] (its VmHWM, NaN where unknown) when it drew, else None.
+        """
         proc, self._proc = self._proc, None
         job = (function.__module__, function.__qualname__, args)
-        if proc is not None and _run_job(proc, pickle.dumps(job, pickle.HIGHEST_PROTOCOL)):
-            return
+        if proc is not None and (peak_mb := _run_job(proc, pickle.dumps(job, pickle.HIGHEST_PROTOCOL))) is not None:
+            return peak_mb
         function(*args)
+        return None
 
     def close(self) -> None:
         """End the helper without a job (idempotent)."""
@@ -102,21 +108,26 @@ class PlotProcess:
         self.close()
 
 
-def _run_job(proc: subprocess.Popen[bytes], job: bytes) -> bool:
+def _run_job(proc: subprocess.Popen[bytes], job: bytes) -> float | None:
     """Hand ``job`` to the helper and wait for it (its DONE, then its exit, at once after it: see
-    ``main``); True when it ran, False if the helper failed or did not finish within JOB_TIMEOUT_S
-    (then it is killed)."""
+    ``main``); its peak RSS [MB] when it ran, None if it failed or did not finish within
+    JOB_TIMEOUT_S (then it is killed)."""
     try:
         out, _ = proc.communicate(job, timeout=JOB_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
-        return False
+        return None
     except OSError:  # gone before it read the job
         proc.kill()
         proc.wait()
-        return False
-    return proc.returncode == 0 and out == DONE
+        return None
+    if proc.returncode != 0 or not out.startswith(DONE) or not out.endswith(b"\n"):
+        return None
+    try:
+        return float(out[len(DONE) :])
+    except ValueError:
+        return None
 
 
 def main(preload: Sequence[str]) -> int:
@@ -144,7 +155,7 @@ def main(preload: Sequence[str]) -> int:
         function(*args)
     except Exception:  # see the docstring
         return 1
-    result.write(DONE)
+    result.write(DONE + f"{rss_mb(peak=True)}\n".encode())
     result.flush()
     os._exit(0)  # the figure is written: nothing to tear down (matplotlib's is most of a second)
 

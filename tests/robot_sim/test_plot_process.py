@@ -57,8 +57,9 @@ def test_a_job_runs_in_the_helper_which_then_ends(jobs, tmp_path: Path) -> None:
     plotter = PlotProcess(preload=("plot_jobs",))
     helper = plotter.pid
     assert helper is not None and helper != os.getpid()
-    plotter.draw(jobs.record_pid, str(out))
+    peak_mb = plotter.draw(jobs.record_pid, str(out))
     assert ran_in(out) == helper
+    assert peak_mb is not None and 10.0 < peak_mb < 1000.0  # its own VmHWM: an interpreter with matplotlib
     assert plotter.pid is None
     with pytest.raises(ProcessLookupError):  # reaped, not left behind
         os.kill(helper, 0)
@@ -71,7 +72,7 @@ def test_a_helper_that_dies_or_hangs_in_the_job_leaves_it_to_the_caller(jobs, tm
     plotter = PlotProcess()
     helper = plotter.pid
     assert helper is not None
-    plotter.draw(getattr(jobs, job), str(out), os.getpid())
+    assert plotter.draw(getattr(jobs, job), str(out), os.getpid()) is None  # drawn here
     assert ran_in(out) == os.getpid()
     with pytest.raises(ProcessLookupError):
         os.kill(helper, 0)
@@ -89,7 +90,7 @@ def test_without_a_helper_the_caller_runs_the_job(jobs, tmp_path: Path, monkeypa
         monkeypatch.setattr(sys, "executable", str(tmp_path / "no-such-python"))
     plotter = PlotProcess(enabled=how != "disabled")
     assert plotter.pid is None
-    plotter.draw(jobs.record_pid, str(tmp_path / "pid"))
+    assert plotter.draw(jobs.record_pid, str(tmp_path / "pid")) is None
     assert ran_in(tmp_path / "pid") == os.getpid()
 
 

@@ -1,4 +1,4 @@
-"""Memory of a rig process, from Linux's /proc (NaN elsewhere).
+"""Memory of a process (a rig, the plot process), from Linux's /proc (NaN elsewhere).
 
 The peak is the kernel's VmHWM of the process's own address space: unlike ``getrusage``'s
 ``ru_maxrss``, which Linux carries across ``execve`` from the process that forked it (a large
