@@ -23,6 +23,7 @@ reported too, and its cost per set in one thread without a bus, split by part.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import socket
@@ -205,6 +206,13 @@ def _split_us(config: ServiceConfig, logger: logging.Logger) -> tuple[float, flo
     return tuple(statistics.median(f() for _ in range(5)) * 1e6 for f in (handle, codec, law, odometry))  # type: ignore[return-value]
 
 
+def _collection_pauses_ms() -> tuple[float, float]:
+    """``bench.service_responder.collection_pauses_ms`` in a fresh process."""
+    cmd = [sys.executable, "-m", "bench.service_responder", "gc"]
+    before, after = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=REPO).stdout)
+    return float(before), float(after)
+
+
 def _latency_rows(arrangement: str, echo_s: list[float], service_s: list[float], note: str, judged: bool) -> list[Row]:
     """Round trips of the echo and the service [us], and the service's added latency in frame times
     (against the targets when ``judged``)."""
@@ -255,6 +263,7 @@ def run() -> list[Row]:
         own_service_s += _process_round("service")
         echo_s += _round(echo)
         service_s += _round(service)
+    before_ms, after_ms = _collection_pauses_ms()
     own = f"udp_multicast, responder in its own process, {ROUNDS}x{CYCLES} cycles"
     one = f"virtual bus, responder in a thread beside the drive, {ROUNDS}x{CYCLES} cycles"
     return [
@@ -268,6 +277,13 @@ def run() -> list[Row]:
         ),
         Row("service: loop time p99", percentile(loop_times, 99) * 1e6, "us"),
         Row("service: handle() per feedback set, one thread", handle_us, "us", note="pose + encoder frame, no bus"),
+        Row(
+            "service process: a full cyclic collection, heap as imported",
+            before_ms,
+            "ms",
+            note="the loop built, as `controller-service run`; fresh process, median of 7",
+        ),
+        Row("service process: a full cyclic collection, after settle_heap", after_ms, "ms", note="same process, gc.freeze"),
         Row("service: of which protocol codec", codec_us, "us", note="2 decodes + 1 encode (can_protocol)"),
         Row("service: of which law update + reference", law_us, "us"),
         Row("service: of which pose estimator", odometry_us, "us", note="pose frame + advance (odometry)"),

@@ -7,20 +7,28 @@ answers every encoder frame: ``echo`` with a fixed torque frame, ``service`` wit
 service's ``ControlLoop.run``. It receives only the drive's frames (multicast loops every frame
 back to its sender, so its own torque frames would look like another controller's), and it ends
 on SIGTERM (the service through its shutdown).
+
+``python -m bench.service_responder gc`` prints, as JSON, a full cyclic collection's pause [ms] in
+the service's process before and after ``settle_heap`` (``collection_pauses_ms``).
 """
 
 from __future__ import annotations
 
+import gc
+import json
 import logging
 import signal
+import statistics
 import sys
 import threading
+import time
 from typing import Any
 
 import can
 from can.interfaces.udp_multicast import UdpMulticastBus
 
 from can_protocol import CanProtocol, EncoderFeedback, PoseMeasurement, TorqueCommand
+from controller_service.service.cli import settle_heap
 from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 
@@ -61,10 +69,37 @@ def quiet_logger() -> logging.Logger:
 
 
 def service(bus: can.BusABC, stop: threading.Event) -> None:
-    ControlLoop.from_config(ServiceConfig.from_dict(SERVICE_CONFIG), bus, logger=quiet_logger()).run(stop)
+    loop = ControlLoop.from_config(ServiceConfig.from_dict(SERVICE_CONFIG), bus, logger=quiet_logger())
+    settle_heap()  # as `controller-service run` does
+    loop.run(stop)
+
+
+def collection_pauses_ms(repeats: int = 7) -> tuple[float, float]:
+    """A full cyclic collection [ms] in this process with the service's loop built, before and after
+    ``settle_heap`` (medians of ``repeats``); run in a fresh process (``main``'s ``gc``)."""
+
+    def pause_ms() -> float:
+        pauses = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            gc.collect()
+            pauses.append(time.perf_counter() - t0)
+        return statistics.median(pauses) * 1e3
+
+    bus = can.Bus(interface="virtual", channel="bench-gc")
+    try:
+        ControlLoop.from_config(ServiceConfig.from_dict(SERVICE_CONFIG), bus, logger=quiet_logger())
+        before = pause_ms()
+        settle_heap()
+        return before, pause_ms()
+    finally:
+        bus.shutdown()
 
 
 def main(argv: list[str]) -> int:
+    if argv == ["gc"]:
+        print(json.dumps(collection_pauses_ms()))
+        return 0
     kind, port = argv[0], int(argv[1])
     responder = {"echo": echo, "service": service}[kind]
     stop = threading.Event()

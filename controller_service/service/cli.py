@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import gc
 import logging
 import os
 import signal
@@ -124,6 +125,18 @@ def _sd_notify(state: str) -> None:
         logging.getLogger(__name__).debug("sd_notify failed: %s", error)
 
 
+def settle_heap() -> int:
+    """Collect once, then keep every object alive now (the imported modules, the config, the loop)
+    out of the cyclic collector's scans (``gc.freeze``): a full collection during the run then
+    scans only what the run made since. The loop's steady state allocates nothing that outlives a
+    frame, so one seldom comes; when one does (after a burst of log records, say), it must not
+    scan the 30,000 objects of the imports: 5 ms on the bench's machine, five control periods
+    at 1 kHz (``bench/bench_service.py``). Returns the number of objects kept out (frozen)."""
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
+
+
 def run(args: argparse.Namespace) -> int:
     """Load and validate the config, open the bus, run the loop until SIGTERM/SIGINT."""
     try:
@@ -155,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
         if config.logging.frame_log is not None:
             writer = open_writer(config.logging.frame_log, config.logging.frame_log_max_bytes)
         loop = ControlLoop.from_config(config, bus, protocol=protocol, frame_log=writer, logger=log, link_state=_link_of(bus))
+        log_event(log, "heap_settled", frozen_objects=settle_heap())
         _sd_notify("READY=1")
         loop.run(stop)
     except (OSError, DriveBringUpError) as error:  # the frame log, or the drives' bring-up (e.g. no SDO answer)

@@ -61,6 +61,9 @@ def start_service(*extra: str) -> subprocess.Popen[str]:
         text=True,
     )
     assert proc.stderr is not None
+    settled = json.loads(proc.stderr.readline())
+    # Its heap settled before the loop starts: the imports' objects are out of the collector's scans.
+    assert settled["event"] == "heap_settled" and settled["frozen_objects"] > 10_000
     first = json.loads(proc.stderr.readline())
     assert first["event"] == "started" and first["state"] == "INIT"
     return proc
