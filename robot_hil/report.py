@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,6 +14,7 @@ from can_protocol import DriveFault
 from robot_hil.bus_load import bus_load_report
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveTrace
 from robot_hil.frame_log import FRAME_LOG
+from robot_hil.plant_thread import cpus_available
 from robot_hil.result import RigResult
 from robot_sim.memory import rss_mb
 from robot_sim.metrics import (
@@ -213,7 +213,7 @@ def plot(result: RigResult, path: Path, plotter: PlotProcess | None = None) -> f
 def plot_process(enabled: bool = True) -> PlotProcess:
     """A plot process for ``plot``, started now to load the plotting stack while the run goes:
     where this process may use a second CPU (else it would take the run's)."""
-    return PlotProcess(preload=(__name__,), enabled=enabled and len(os.sched_getaffinity(0)) >= 2)
+    return PlotProcess(preload=(__name__,), enabled=enabled and cpus_available() >= 2)
 
 
 def write_outputs(result: RigResult, out_dir: Path, plots: bool = True, plotter: PlotProcess | None = None) -> dict[str, Any]:

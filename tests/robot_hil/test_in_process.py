@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import tomllib
@@ -25,6 +24,7 @@ from robot_hil.drive_emulator import TRACE_COLUMNS as DRIVE_COLUMNS
 from robot_hil.drive_options import default_drive_config
 from robot_hil.frame_log import FRAME_LOG
 from robot_hil.in_process import run_in_process
+from robot_hil.plant_thread import cpus_available
 from robot_hil.replay import replay_controller
 from robot_hil.report import draw, hil_figure, plot_process
 from robot_hil.result import CONTROLLER_TRACE, DRIVE_TRACE
@@ -157,7 +157,7 @@ def test_the_plot_process_draws_the_figure_drawn_here(clean_run, tmp_path: Path)
     figure = hil_figure(result)
     draw(figure, tmp_path / "here.png")
     with plot_process() as plotter:
-        assert (plotter.pid is not None) == (len(os.sched_getaffinity(0)) >= 2)  # a helper where a CPU is spare
+        assert (plotter.pid is not None) == (cpus_available() >= 2)  # a helper where a CPU is spare
         plotter.draw(draw, figure, tmp_path / "helper.png")
     assert (tmp_path / "helper.png").read_bytes() == (tmp_path / "here.png").read_bytes()
 
