@@ -214,16 +214,14 @@ def import_rows() -> list[Row]:
 
 def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
     """Max RSS of one lockstep demo run per duration; the last over the first, for flat memory."""
-    rss: dict[float, float] = {}
-    helper: dict[float, float] = {}
+    runs: dict[float, Run] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for d in durations_s:
             out = Path(tmp) / f"rss{d:g}"
-            run = run_process(demo_command(out, duration_s=d, plots=plots), out)
-            rss[d] = run.peak_rss_mb
-            helper[d] = run.plot_process_peak_rss_mb
-            print(f"  {d:g} s run: max RSS {rss[d]:.1f} MB, {run.whole_rtf:.1f}x real time", file=sys.stderr, flush=True)
+            run = runs[d] = run_process(demo_command(out, duration_s=d, plots=plots), out)
+            print(f"  {d:g} s run: max RSS {run.peak_rss_mb:.1f} MB, {run.whole_rtf:.1f}x real time", file=sys.stderr, flush=True)
             shutil.rmtree(out)
+    rss = {d: run.peak_rss_mb for d, run in runs.items()}
     rows = [
         Row(
             f"HIL max RSS, {d:g} s lockstep run",
@@ -231,7 +229,9 @@ def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
             "MB",
             f"< {RSS_TARGET_MB:g}",
             mb < RSS_TARGET_MB,
-            f"paper circle 1 kHz, the run's process; its plot process {helper[d]:.1f} MB" if plots else "paper circle 1 kHz",
+            f"paper circle 1 kHz, the run's process; its plot process {runs[d].plot_process_peak_rss_mb:.1f} MB"
+            if plots
+            else "paper circle 1 kHz",
         )
         for d, mb in rss.items()
     ]

@@ -68,8 +68,13 @@ def quiet_logger() -> logging.Logger:
     return log
 
 
+def service_loop(bus: can.BusABC) -> ControlLoop:
+    """The service's loop on ``bus`` as the bench runs it (``SERVICE_CONFIG``, no log)."""
+    return ControlLoop.from_config(ServiceConfig.from_dict(SERVICE_CONFIG), bus, logger=quiet_logger())
+
+
 def service(bus: can.BusABC, stop: threading.Event) -> None:
-    loop = ControlLoop.from_config(ServiceConfig.from_dict(SERVICE_CONFIG), bus, logger=quiet_logger())
+    loop = service_loop(bus)
     settle_heap()  # as `controller-service run` does
     loop.run(stop)
 
@@ -88,7 +93,7 @@ def collection_pauses_ms(repeats: int = 7) -> tuple[float, float]:
 
     bus = can.Bus(interface="virtual", channel="bench-gc")
     try:
-        ControlLoop.from_config(ServiceConfig.from_dict(SERVICE_CONFIG), bus, logger=quiet_logger())
+        service_loop(bus)
         before = pause_ms()
         settle_heap()
         return before, pause_ms()

@@ -65,7 +65,8 @@ class PlotProcess:
         self._proc: subprocess.Popen[bytes] | None = None
         if not enabled:
             return
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(_PACKAGE_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+        path = (str(_PACKAGE_ROOT), os.environ.get("PYTHONPATH", ""))  # this code first, then the caller's
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in path if p)}
         try:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", __name__, *preload],

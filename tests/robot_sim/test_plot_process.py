@@ -52,6 +52,12 @@ def ran_in(path: Path) -> int:
     return int(path.read_text())
 
 
+def assert_reaped(pid: int) -> None:
+    """The helper ``pid`` has ended and was waited for (not left behind)."""
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+
+
 def test_a_job_runs_in_the_helper_which_then_ends(jobs, tmp_path: Path) -> None:
     out = tmp_path / "pid"
     plotter = PlotProcess(preload=("plot_jobs",))
@@ -61,8 +67,7 @@ def test_a_job_runs_in_the_helper_which_then_ends(jobs, tmp_path: Path) -> None:
     assert ran_in(out) == helper
     assert peak_mb is not None and 10.0 < peak_mb < 1000.0  # its own VmHWM: an interpreter with matplotlib
     assert plotter.pid is None
-    with pytest.raises(ProcessLookupError):  # reaped, not left behind
-        os.kill(helper, 0)
+    assert_reaped(helper)
 
 
 @pytest.mark.parametrize("job", ["record_pid_in", "slow_elsewhere"])
@@ -74,8 +79,7 @@ def test_a_helper_that_dies_or_hangs_in_the_job_leaves_it_to_the_caller(jobs, tm
     assert helper is not None
     assert plotter.draw(getattr(jobs, job), str(out), os.getpid()) is None  # drawn here
     assert ran_in(out) == os.getpid()
-    with pytest.raises(ProcessLookupError):
-        os.kill(helper, 0)
+    assert_reaped(helper)
 
 
 def test_an_error_of_the_job_raises_in_the_caller_once(jobs, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
@@ -99,6 +103,5 @@ def test_closing_without_a_job_ends_the_helper(jobs) -> None:
         helper = plotter.pid
         assert helper is not None
     assert plotter.pid is None
-    with pytest.raises(ProcessLookupError):
-        os.kill(helper, 0)
+    assert_reaped(helper)
     plotter.close()  # idempotent
