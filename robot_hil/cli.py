@@ -180,7 +180,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
     cfg = dataclasses.replace(cfg, plant_thread=plant_thread_wanted(args.plant_thread, cfg))
     args.out.mkdir(parents=True, exist_ok=True)
-    with plot_process(enabled=args.plots) as plotter:  # loads the plotting stack while the run goes
+    with plot_process(cfg, enabled=args.plots) as plotter:  # loads the plotting stack while the run goes
         with tuned_process(cfg):
             result = run_rig(cfg, args.out, progress=args.progress and cfg.n_cycles >= 5000, same_core=cfg.clock == "lockstep")
         metrics = write_outputs(result, args.out, plots=args.plots, plotter=plotter)

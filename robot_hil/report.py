@@ -12,6 +12,7 @@ import numpy as np
 
 from can_protocol import DriveFault
 from robot_hil.bus_load import bus_load_report
+from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveTrace
 from robot_hil.frame_log import FRAME_LOG
 from robot_hil.plant_thread import cpus_available
@@ -210,10 +211,12 @@ def plot(result: RigResult, path: Path, plotter: PlotProcess | None = None) -> f
     return plotter.draw(draw, figure, path)
 
 
-def plot_process(enabled: bool = True) -> PlotProcess:
-    """A plot process for ``plot``, started now to load the plotting stack while the run goes:
+def plot_process(cfg: RigConfig, enabled: bool = True) -> PlotProcess:
+    """A plot process for ``plot``, started now to load the plotting stack while ``cfg``'s run goes:
+    in lockstep only (a real-time run's timing must not share the machine with the warm-up: it
+    stalls the drive's cycles; a run's figure is a small part of a run in real time anyway) and
     where this process may use a second CPU (else it would take the run's)."""
-    return PlotProcess(preload=(__name__,), enabled=enabled and cpus_available() >= 2)
+    return PlotProcess(preload=(__name__,), enabled=enabled and cfg.clock == "lockstep" and cpus_available() >= 2)
 
 
 def write_outputs(result: RigResult, out_dir: Path, plots: bool = True, plotter: PlotProcess | None = None) -> dict[str, Any]:

@@ -156,10 +156,16 @@ def test_the_plot_process_draws_the_figure_drawn_here(clean_run, tmp_path: Path)
     result, _ = clean_run
     figure = hil_figure(result)
     draw(figure, tmp_path / "here.png")
-    with plot_process() as plotter:
+    with plot_process(result.config) as plotter:
         assert (plotter.pid is not None) == (cpus_available() >= 2)  # a helper where a CPU is spare
         plotter.draw(draw, figure, tmp_path / "helper.png")
     assert (tmp_path / "helper.png").read_bytes() == (tmp_path / "here.png").read_bytes()
+
+
+@pytest.mark.parametrize(("clock", "plots"), [("realtime", True), ("lockstep", False)])
+def test_no_plot_process_beside_a_real_time_run_or_without_plots(fmu_path: Path, clock: str, plots: bool) -> None:
+    with plot_process(replace(rig(fmu_path), clock=clock), enabled=plots) as plotter:
+        assert plotter.pid is None
 
 
 def test_frame_log_has_every_frame_and_replays_to_the_same_controller(clean_run) -> None:
