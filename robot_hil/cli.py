@@ -26,6 +26,7 @@ from typing import Any
 import can
 
 from controller_service.law.presets import CONTROLLER_PRESETS, controller_preset
+from controller_service.service.config import ODOMETRY_OFFSETS
 from robot_hil import plant_thread
 from robot_hil.clocks import make_clock
 from robot_hil.config import IN_PROCESS_INTERFACES, RigConfig
@@ -175,6 +176,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         interface=interface,
         channel=args.channel,
         drive_profile=args.drive_profile,
+        odometry_offset=args.odometry_offset,
     )
     if not cfg.fmu_path.is_file():
         raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
@@ -288,6 +290,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("-i", "--interface", help="python-can interface (e.g. socketcan): each side its own process")
     b.add_argument("-c", "--channel", help="python-can channel (e.g. vcan0)")
     _add_drive_options(run)
+    run.add_argument(
+        "--odometry-offset",
+        choices=ODOMETRY_OFFSETS,
+        default="fitted",
+        help="the service's pose.odometry_offset: the d that places M between pose frames, fitted to the frames "
+        "and the wheels, or the law's d_hat (docs/deployment.md)",
+    )
     run.add_argument(
         "--plant-thread",
         choices=("auto", "on", "off"),

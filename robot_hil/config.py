@@ -8,6 +8,7 @@ from typing import Any
 
 import tomli_w
 
+from controller_service.service.config import ODOMETRY_OFFSETS
 from robot_hil.clocks import Clock, make_clock
 from robot_hil.drive_emulator import DriveConfig
 from robot_hil.emulated_drives import DRIVE_PROFILES, service_drive_table
@@ -41,6 +42,10 @@ class RigConfig:
     separate processes they run on the wall clock, where a lockstep cycle may take any time (a
     loaded machine, a VM), hence the long default."""
 
+    odometry_offset: str = "fitted"
+    """The service's ``pose.odometry_offset``: "fitted" (d fitted to the pose frames and the wheels
+    between frames) or "d_hat" (the law's estimate; docs/deployment.md)."""
+
     plant_thread: bool = False
     """Lockstep in one process: the plant FMU steps on a thread of its own (``robot_hil.plant_thread``),
     which another core runs while this one waits. Off by default: it keeps a core busy during the
@@ -54,6 +59,9 @@ class RigConfig:
                 f"drive.control_period_s = {self.drive.control_period_s!r} differs from the scenario's "
                 f"control_period_s = {self.scenario.control_period_s!r}"
             )
+        if self.odometry_offset not in ODOMETRY_OFFSETS:
+            allowed = ", ".join(repr(o) for o in ODOMETRY_OFFSETS)
+            raise ValueError(f"odometry_offset = {self.odometry_offset!r} is out of range (allowed: {allowed})")
         if self.drive_profile not in DRIVE_PROFILES:
             raise ValueError(f"drive_profile = {self.drive_profile!r} is out of range (allowed: {', '.join(DRIVE_PROFILES)})")
         if self.plant_thread and not self.plant_thread_allowed:
@@ -101,7 +109,11 @@ def service_config_dict(cfg: RigConfig) -> dict[str, Any]:
             "reference_y0_m": y0,
             "reference_theta0_rad": th0,
         },
-        "pose": {"source": "frames", "max_propagation_s": max(0.1, 5.0 * cfg.drive.pose_every_n_cycles * T)},
+        "pose": {
+            "source": "frames",
+            "max_propagation_s": max(0.1, 5.0 * cfg.drive.pose_every_n_cycles * T),
+            "odometry_offset": cfg.odometry_offset,
+        },
         # Lockstep: frames wait for a slow simulator (or VM) by design, their age bounded by the timeout;
         # real time: the service default (20 ms), at least two periods.
         "safety": {

@@ -42,6 +42,9 @@ from controller_service.law.validation import (
 FRAME_LOG_SUFFIXES = (".log", ".asc", ".blf")
 LOG_LEVELS = ("debug", "info", "warning", "error")
 MAX_CONFIG_BYTES = 1 << 20
+OdometryOffset = Literal["fitted", "d_hat"]
+ODOMETRY_OFFSETS: tuple[str, ...] = typing.get_args(OdometryOffset)
+"""The values of ``pose.odometry_offset`` (``PoseConfig``)."""
 """Largest config file read [bytes]; the documented example is about 8 KiB."""
 CONFIG_FILE = "--config"
 """The field name under which a problem with the config file itself (not one key) is reported."""
@@ -200,13 +203,18 @@ class PoseConfig(_Section):
     """Where the pose of M comes from (see ``controller_service.service.odometry``).
 
     ``max_propagation_s``: in "frames" mode, how long the pose may be propagated by odometry
-    after the last pose frame before feedback sets count as incomplete. The initial axle-center
-    pose is the start of dead reckoning in "odometry" mode (unused in "frames" mode).
+    after the last pose frame before feedback sets count as incomplete. ``odometry_offset``: in
+    "frames" mode, the d that places M on the propagated axle center between frames: "fitted" (d
+    fitted to the pose frames and the wheels' displacement, within the law's projection bounds of
+    d_hat, once the turns have excited it; the law's d_hat before) or "d_hat" (always the law's).
+    The initial axle-center pose is the start of dead reckoning in "odometry" mode (unused in
+    "frames" mode).
     """
 
     NAME: ClassVar[str] = "pose"
     source: Literal["frames", "odometry"] = "frames"
     max_propagation_s: float = 0.1
+    odometry_offset: OdometryOffset = "fitted"
     initial_axle_x_m: float = 0.0
     initial_axle_y_m: float = 0.0
     initial_theta_rad: float = 0.0
@@ -498,6 +506,16 @@ class ServiceConfig:
         """Wheel radius r and half track R the controller assumes (to turn wheel speeds into V)."""
         law = self.controller.law if isinstance(self.controller, KnownOffsetConfig) else self.controller
         return law.geometry
+
+    @property
+    def odometry_offset_bounds_m(self) -> tuple[float, float] | None:
+        """Where the odometry fits d between pose frames (``pose.odometry_offset = "fitted"``): the law's
+        projection bounds of d_hat [m]; None where it places M with the law's d (a law without bounds
+        of d, dead reckoning alone, or ``"d_hat"``)."""
+        law = self.law
+        if self.pose.source != "frames" or self.pose.odometry_offset != "fitted" or law is None or law.projection is None:
+            return None
+        return (law.projection.d_min_m, law.projection.d_max_m)
 
     @property
     def d_hat0_m(self) -> float:

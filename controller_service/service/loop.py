@@ -163,6 +163,7 @@ class ControlLoop:
             pose.max_propagation_s,
             Pose(pose.initial_axle_x_m, pose.initial_axle_y_m, pose.initial_theta_rad),
             initial_theta_hint_rad=reference.sample(0.0).theta_rad,
+            offset_bounds_m=config.odometry_offset_bounds_m,
         )
         safety = config.safety
         self.state_machine = StateMachine(safety.allow_recovery, safety.recovery_sets, self._on_transition)
@@ -723,6 +724,9 @@ class ControlLoop:
             "transitions": self.transition_count,
             "stops": dict(self.stops),
             "d_hat_m": self._d_hat_m,
+            "odometry_offset_m": self.estimator.fitted_offset_m,
+            "odometry_offset_pairs": self.estimator.offset_fit.pairs,
+            "odometry_offset_rejected_pairs": self.estimator.offset_fit.rejected,
             "phi_hat": list(self.last_output.phi_hat) if self.last_output is not None else None,
             "bus": self.bus_health.condition.value,
             "error_frames": dict(self.bus_health.error_frames),

@@ -3,15 +3,22 @@
 Geometry (paper, eq. 2): M lies at distance d ahead of the axle center C along the heading,
 M = C + d (cos theta, sin theta). The wheels measure the motion of C (a unicycle:
 x_C' = v cos theta, y_C' = v sin theta, theta' = w), so odometry integrates C and places M
-with the current estimate d_hat.
+ahead of it.
 
-Both sources keep C as the integrated state and output M = C + d_hat (cos theta, sin theta):
+Both sources keep C as the integrated state and output M = C + d (cos theta, sin theta), with d
+the law's d_hat or, between pose frames, a fit of d to them:
 
 - ``"frames"``: each pose frame (of M, from a localization unit) resets the estimate; between
   frames the pose is propagated with the wheel speeds, for at most ``max_propagation_s``.
   A pose frame is taken as the pose at the next feedback set (the service does not know the
   localization latency), so a source that publishes a pose for the same instant as the
-  encoder feedback must send the pose frame first.
+  encoder feedback must send the pose frame first. Propagated with the law's d_hat, M is off by
+  about (d - d_hat) times the heading change since the frame (5 mm at 10 rad/s, 10 ms, 5 cm
+  off): an error the law sees at every cycle between frames and adapts on. But between two
+  frames d *is* observable: M_k - M_a = (C_k - C_a) + d (e(theta_k) - e(theta_a)) with the
+  displacement of C from the wheels, so with ``offset_bounds_m`` the estimator fits d to the
+  frame pairs by least squares (:class:`OffsetFit`) and places M with that fit once the turns
+  have excited it (``MIN_OFFSET_EXCITATION_RAD2``), with d_hat before.
 - ``"odometry"``: dead reckoning of C from ``initial_axle_pose``; no pose frames are needed.
   Its bias: the law sees M_hat = C_odo + d_hat e(theta) while the robot's M is
   C + d e(theta), an error of (C_odo - C) + (d_hat - d) e(theta). The first term is the
@@ -32,6 +39,13 @@ PoseSource = Literal["frames", "odometry"]
 
 # Below this |w dt| the arc integral uses its series expansion (sin(x)/x = 1 - x^2/6 + ...).
 _SMALL_ANGLE_RAD = 1e-6
+MIN_OFFSET_EXCITATION_RAD2 = 0.25
+"""Sum over the frame pairs of |e(theta_k) - e(theta_a)|^2 (about the squared heading change per pair)
+before the fit of d is used: with the protocol's 1 mm pose resolution its standard error is then about
+1 mm (25 pairs of 0.1 rad; a slow turn takes longer, and its propagation error is as much smaller)."""
+OFFSET_RESIDUAL_TOLERANCE_M = 0.005
+"""A frame pair that no d within the bounds explains to this distance [m] is not fitted (counted in
+``OffsetFit.rejected``): a localization glitch, wheel slip, or a frame not of its set's instant."""
 
 
 class Pose(NamedTuple):
@@ -53,6 +67,44 @@ class PoseLike(Protocol):
 
     @property
     def theta_rad(self) -> float: ...
+
+
+class OffsetFit(NamedTuple):
+    """Least-squares fit of d over pairs of consecutive pose frames (a, k), immutable.
+
+    Each pair gives ``r = (M_k - M_a) - (C_k - C_a) = d g`` with ``g = e(theta_k) - e(theta_a)``,
+    e(theta) = (cos theta, sin theta), and ``C_k - C_a`` the wheels' displacement of the axle center
+    between the frames; d = sum(r . g) / sum(g . g). Straight driving (g = 0) adds nothing.
+    """
+
+    sum_rg_m: float = 0.0
+    sum_gg: float = 0.0
+    pairs: int = 0
+    rejected: int = 0
+
+    def add(self, r: tuple[float, float], g: tuple[float, float], bounds_m: tuple[float, float]) -> OffsetFit:
+        """The fit with one more pair, or with it counted as rejected: its residual with the fitted d
+        (before the fit is excited: with the pair's own best d within the bounds) exceeds
+        ``OFFSET_RESIDUAL_TOLERANCE_M``."""
+        (rx, ry), (gx, gy) = r, g
+        rg, gg = rx * gx + ry * gy, gx * gx + gy * gy
+        d_m = self.d_m(bounds_m)
+        if d_m is None:
+            d_m = _clamp(rg / gg, bounds_m) if gg > 0.0 else 0.0
+        if math.hypot(rx - d_m * gx, ry - d_m * gy) > OFFSET_RESIDUAL_TOLERANCE_M:
+            return self._replace(rejected=self.rejected + 1)
+        return OffsetFit(self.sum_rg_m + rg, self.sum_gg + gg, self.pairs + 1, self.rejected)
+
+    def d_m(self, bounds_m: tuple[float, float]) -> float | None:
+        """The fitted d [m] within ``bounds_m``; None until the pairs' excitation reaches MIN_OFFSET_EXCITATION_RAD2."""
+        if self.sum_gg < MIN_OFFSET_EXCITATION_RAD2:
+            return None
+        return _clamp(self.sum_rg_m / self.sum_gg, bounds_m)
+
+
+def _clamp(value: float, bounds: tuple[float, float]) -> float:
+    lo, hi = bounds
+    return lo if value < lo else hi if value > hi else value
 
 
 def integrate_unicycle(pose: Pose, v_mps: float, w_radps: float, dt_s: float) -> Pose:
@@ -85,6 +137,13 @@ class PoseEstimator:
     (the reference's initial heading). The speeds are integrated with the trapezoidal rule: between two feedback sets the body
     velocities are taken as the mean of the two measured ones (the drive's speed changes
     nearly linearly within a control period under a zero-order-hold torque).
+
+    ``offset_bounds_m`` (``"frames"`` only): fit d to the frame pairs (see the module docstring)
+    within these bounds [m] and place M with the fit once it is excited; None: always with d_hat.
+    Pairs are of consecutive frames at most ``max_propagation_s`` apart with no feedback gap
+    between, and with M propagated between them: frames that come with every feedback set need no
+    fit (and give little: a 1 ms pair turns by little), and skip its cost. The fit changes only at
+    a pose frame, so M is propagated with one d between frames.
     """
 
     def __init__(
@@ -93,13 +152,22 @@ class PoseEstimator:
         max_propagation_s: float,
         initial_axle_pose: Pose | None = None,
         initial_theta_hint_rad: float = 0.0,
+        offset_bounds_m: tuple[float, float] | None = None,
     ) -> None:
         if source == "odometry" and initial_axle_pose is None:
             raise ValueError("odometry pose source needs initial_axle_pose")
+        if offset_bounds_m is not None and not offset_bounds_m[0] <= offset_bounds_m[1]:
+            raise ValueError(f"offset_bounds_m={offset_bounds_m!r}: the lower bound exceeds the upper")
         self.source: PoseSource = source
         self.theta_hint_rad = initial_theta_hint_rad
         self.max_propagation_s = max_propagation_s
+        self.offset_bounds_m = offset_bounds_m if source == "frames" else None
+        self.offset_fit = OffsetFit()
+        self.fitted_offset_m: float | None = None
+        """The d [m] M is placed with between pose frames, while the fit is excited (None: d_hat)."""
         self._axle: Pose | None = initial_axle_pose if source == "odometry" else None
+        self._anchor: tuple[Pose, Pose] | None = None
+        """(M, C) at the last pose frame, the start of the next pair (None: no pair can start there)."""
         self._pending: PoseLike | None = None
         self._since_frame_s = 0.0
         self._last_v: tuple[float, float] | None = None
@@ -117,6 +185,7 @@ class PoseEstimator:
         alone, dead reckoning has nothing to restart from: the pose stays unknown for good.
         """
         self._axle = None
+        self._anchor = None
         self._last_v = None
         if not keep_pending:
             self._pending = None
@@ -133,7 +202,12 @@ class PoseEstimator:
             frame, self._pending = self._pending, None
             near = self._axle.theta_rad if self._axle is not None else self.theta_hint_rad
             m = Pose(frame.x_m, frame.y_m, unwrap_angle(near, frame.theta_rad))
-            self._axle = axle_center(m, d_hat_m)
+            bounds, anchor, since_s = self.offset_bounds_m, self._anchor, self._since_frame_s
+            if bounds is not None and anchor is not None and since_s > 0.0 and since_s + dt_s <= self.max_propagation_s:
+                assert self._axle is not None  # a gap clears the anchor with the axle
+                self._fit(anchor, m, self._axle, bounds)
+            self._axle = axle_center(m, self.offset_m(d_hat_m))
+            self._anchor = (m, self._axle) if bounds is not None else None
             self._since_frame_s = 0.0
             return m
         if self._axle is None:
@@ -142,4 +216,18 @@ class PoseEstimator:
             self._since_frame_s += dt_s
             if self._since_frame_s > self.max_propagation_s:
                 return None
-        return mass_center(self._axle, d_hat_m)
+        return mass_center(self._axle, self.offset_m(d_hat_m))
+
+    def offset_m(self, d_hat_m: float) -> float:
+        """The d [m] that places M on the axle: the fit where it is excited, else ``d_hat_m``."""
+        fitted = self.fitted_offset_m
+        return d_hat_m if fitted is None else fitted
+
+    def _fit(self, anchor: tuple[Pose, Pose], m: Pose, axle: Pose, bounds: tuple[float, float]) -> None:
+        """Add the pair from ``anchor`` (M, C at the last frame) to ``m``; ``axle``: C propagated by the
+        wheels to ``m``'s set."""
+        m_a, axle_a = anchor
+        r = (m.x_m - m_a.x_m - (axle.x_m - axle_a.x_m), m.y_m - m_a.y_m - (axle.y_m - axle_a.y_m))
+        g = (math.cos(m.theta_rad) - math.cos(m_a.theta_rad), math.sin(m.theta_rad) - math.sin(m_a.theta_rad))
+        self.offset_fit = self.offset_fit.add(r, g, bounds)
+        self.fitted_offset_m = self.offset_fit.d_m(bounds)

@@ -22,6 +22,7 @@ def test_robot_hil_run_takes_a_preset_then_the_controller_params() -> None:
         scenario_from_args(bad)
 
 
+@pytest.mark.parametrize("pose_every", [1, 10], ids=["pose-1kHz", "pose-100Hz"])
 @pytest.mark.parametrize(
     "plant",
     [
@@ -30,10 +31,13 @@ def test_robot_hil_run_takes_a_preset_then_the_controller_params() -> None:
     ],
     ids=["paper-plant", "heavy-high-friction"],
 )
-def test_the_hil_confirms_the_tuned_preset(fmu_path: Path, tmp_path: Path, plant: list[str]) -> None:
-    """The FMU as the drives and the service over CAN (frame quantization), 1 kHz, lockstep."""
-    args = ["run", "--controller-preset", "tuned", "--duration-s", "4", "--pose-every", "1", "--fmu", str(fmu_path)]
-    args += ["--out", str(tmp_path)]  # a pose frame every cycle: 1 kHz (the drive's default is 100 Hz)
+def test_the_hil_confirms_the_tuned_preset(fmu_path: Path, tmp_path: Path, plant: list[str], pose_every: int) -> None:
+    """The FMU as the drives and the service over CAN (frame quantization), 1 kHz, lockstep, a pose frame
+    every cycle or at the drive's default 100 Hz with the service's odometry between. At 100 Hz the
+    heavy corner (d = 0.325 m, d_hat 0.2 m) settles because the odometry fits d: placed with d_hat, M is
+    off by up to 1 cm between frames and the run ends at a posture error of 0.0147."""
+    args = ["run", "--controller-preset", "tuned", "--duration-s", "4", "--pose-every", str(pose_every)]
+    args += ["--fmu", str(fmu_path), "--out", str(tmp_path)]
     for assignment in plant:
         args += ["--plant", assignment]
     assert robot_hil([*args, "--no-plots", "--no-progress"]) == 0

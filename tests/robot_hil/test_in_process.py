@@ -116,6 +116,14 @@ def test_the_plant_thread_is_for_lockstep_in_one_process(fmu_path: Path, changes
         replace(rig(fmu_path), plant_thread=True, **changes)
 
 
+@pytest.mark.parametrize("offset", ["fitted", "d_hat"])
+def test_the_rig_passes_the_odometry_offset_to_the_service(fmu_path: Path, offset: str) -> None:
+    config = ServiceConfig.from_dict(service_config_dict(replace(rig(fmu_path), odometry_offset=offset)))
+    assert config.pose.odometry_offset == offset
+    with pytest.raises(ValueError, match="odometry_offset = 'true' is out of range"):
+        replace(rig(fmu_path), odometry_offset="true")
+
+
 def test_the_streamed_traces_are_the_files_in_the_output_directory(clean_run) -> None:
     result, out = clean_run
     np.testing.assert_array_equal(np.load(out / DRIVE_TRACE), result.drive.rows)

@@ -57,6 +57,22 @@ def test_controller_kinds(kind: str, table: dict, expected_type: type, d_hat0: f
     assert config.d_hat0_m == d_hat0
 
 
+@pytest.mark.parametrize(
+    ("data", "bounds"),
+    [
+        ({}, (0.0, 0.75)),
+        ({"controller": {"projection": {"d_min_m": 0.05, "d_max_m": 0.4}}}, (0.05, 0.4)),
+        ({"controller": {"kind": "known-offset", "d_m": 0.3}}, (0.0, 0.75)),
+        ({"pose": {"odometry_offset": "d_hat"}}, None),
+        ({"pose": {"source": "odometry"}}, None),
+        ({"controller": {"kind": "fierro-lewis", "d_m": 0.2}}, None),
+    ],
+    ids=["default", "law-bounds", "known-offset", "d_hat", "dead-reckoning", "no-bounds-of-d"],
+)
+def test_the_odometry_fits_d_within_the_laws_bounds(data: dict, bounds: tuple[float, float] | None) -> None:
+    assert ServiceConfig.from_dict(data).odometry_offset_bounds_m == bounds
+
+
 def test_integer_accepted_for_float_field() -> None:
     config = ServiceConfig.from_dict({"safety": {"feedback_timeout_s": 1}})
     assert config.safety.feedback_timeout_s == 1.0 and isinstance(config.safety.feedback_timeout_s, float)
@@ -86,6 +102,7 @@ BAD = [
     ({"control": {"rate_hz": 1000}}, "control.rate_hz"),
     ({"pose": {"source": "gps"}}, "pose.source"),
     ({"pose": {"max_propagation_s": -1.0}}, "pose.max_propagation_s"),
+    ({"pose": {"odometry_offset": "true"}}, "pose.odometry_offset"),
     ({"pose": {"initial_theta_rad": math.nan}}, "pose.initial_theta_rad"),
     ({"safety": {"feedback_timeout_s": 0.0}}, "safety.feedback_timeout_s"),
     ({"safety": {"feedback_timeout_s": 0.0005}}, "safety.feedback_timeout_s"),

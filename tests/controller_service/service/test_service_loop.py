@@ -670,6 +670,28 @@ def test_odometry_source_runs_without_pose_frames(rig, clock: FakeClock) -> None
     assert loop.state is ControllerState.RUNNING
 
 
+@pytest.mark.parametrize("odometry_offset", ["fitted", "d_hat"])
+def test_the_service_fits_d_between_pose_frames_as_configured(rig, clock: FakeClock, odometry_offset: str) -> None:
+    """Pose frames every 10 sets of an M 0.3 m ahead of an axle center that turns at 1 m/s and 5 rad/s,
+    with the wheel speeds of that motion: the status reports d fitted to them (the law's d_hat starts
+    at 0.2 m and stays near it); with ``odometry_offset = "d_hat"`` nothing is fitted."""
+    loop, drive = rig(make_config(pose={"odometry_offset": odometry_offset}))
+    g = loop.config.geometry
+    v, w = 1.0, 5.0
+    speeds = ((v + g.R_m * w) / g.r_m, (v - g.R_m * w) / g.r_m)
+    axle = Pose(0.0, 0.0, 0.1)
+    for k in range(2000):
+        axle = integrate_unicycle(axle, v, w, T) if k else axle
+        feed(loop, clock, drive.frames(mass_center(axle, 0.3) if k % 10 == 0 else None, *speeds))
+    status = loop.status()
+    if odometry_offset == "fitted":
+        assert status["odometry_offset_m"] == pytest.approx(0.3, abs=2e-3)
+        assert status["odometry_offset_pairs"] == 199 and status["odometry_offset_rejected_pairs"] == 0
+    else:
+        assert status["odometry_offset_m"] is None and status["odometry_offset_pairs"] == 0
+    assert loop.updates == 2000
+
+
 def stop_by_silence(loop: ControlLoop, drive: FakeDrive, clock: FakeClock, gap_s: float = 10.0) -> None:
     clock.advance(gap_s)
     loop.poll()
