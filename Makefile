@@ -65,8 +65,10 @@ bench-vcan: fmu
 
 # The real-time soak (not part of `make test`: it needs wall time): SOAK_S of the closed loop on
 # the wall clock, a report line every minute, exit 1 unless it converged and stayed converged
-# (docs/adaptation.md). The pose at 1 kHz, as in `make demo`: the paper circle turns at 10 rad/s, and
-# odometry between 100 Hz pose frames with d_hat != d leaves a 0.012 floor, above the 0.01 verdict. soak-vcan: over vcan0 in the VM (or natively), shorter, the small robot's
+# (docs/adaptation.md). The pose at 1 kHz: at the protocol's 100 Hz (the HIL default; the odometry fits d
+# between frames, so lockstep tracks as at 1 kHz) a 10-minute real-time soak on 2026-12-24 peaked at
+# 0.014-0.015 in most minutes (once 0.072), above the 0.01 verdict, cause not found yet (docs/adaptation.md).
+# soak-vcan: over vcan0 in the VM (or natively), shorter, the small robot's
 # slow circle at 100 Hz (the software-emulated VM cannot hold 1 kHz in real time).
 SOAK_S ?= 3600
 SOAK_VCAN_S ?= 600
