@@ -42,10 +42,10 @@ from controller_service.law.validation import (
 FRAME_LOG_SUFFIXES = (".log", ".asc", ".blf")
 LOG_LEVELS = ("debug", "info", "warning", "error")
 MAX_CONFIG_BYTES = 1 << 20
+"""Largest config file read [bytes]; the documented example is about 8 KiB."""
 OdometryOffset = Literal["fitted", "d_hat"]
 ODOMETRY_OFFSETS: tuple[str, ...] = typing.get_args(OdometryOffset)
 """The values of ``pose.odometry_offset`` (``PoseConfig``)."""
-"""Largest config file read [bytes]; the documented example is about 8 KiB."""
 CONFIG_FILE = "--config"
 """The field name under which a problem with the config file itself (not one key) is reported."""
 
