@@ -18,13 +18,14 @@ from __future__ import annotations
 from controller_service.law.params import Projection, Vector3
 
 
-def _clip(x: float, lo: float, hi: float) -> float:
+def clip(x: float, lo: float, hi: float) -> float:
+    """``x`` limited to [lo, hi]."""
     return lo if x < lo else hi if x > hi else x
 
 
 def project_d_hat(d_hat: float, proj: Projection) -> float:
     """d_hat clipped to [d_min_m, d_max_m] (the a-weighted projection of a scalar is the clip)."""
-    return _clip(d_hat, proj.d_min_m, proj.d_max_m)
+    return clip(d_hat, proj.d_min_m, proj.d_max_m)
 
 
 def project_phi_hat(phi_hat: Vector3, gamma_diag: Vector3, proj: Projection) -> Vector3:
@@ -36,15 +37,15 @@ def project_phi_hat(phi_hat: Vector3, gamma_diag: Vector3, proj: Projection) -> 
     p2 - p3 = J_min inside the box is the unconstrained one clipped to the segment.
     """
     lo, hi = proj.phi_min, proj.phi_max
-    p1 = _clip(phi_hat[0], lo[0], hi[0])
+    p1 = clip(phi_hat[0], lo[0], hi[0])
     x2, x3 = phi_hat[1], phi_hat[2]
-    p2, p3 = _clip(x2, lo[1], hi[1]), _clip(x3, lo[2], hi[2])
+    p2, p3 = clip(x2, lo[1], hi[1]), clip(x3, lo[2], hi[2])
     J = proj.yaw_inertia_min_kgm2
     if p2 - p3 >= J:
         return (p1, p2, p3)
     w2, w3 = 1.0 / gamma_diag[1], 1.0 / gamma_diag[2]
     s = (w2 * x2 + w3 * (x3 + J)) / (w2 + w3)
-    s = _clip(s, max(lo[1], lo[2] + J), min(hi[1], hi[2] + J))
+    s = clip(s, max(lo[1], lo[2] + J), min(hi[1], hi[2] + J))
     return (p1, s, s - J)
 
 

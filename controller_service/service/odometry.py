@@ -34,6 +34,7 @@ import math
 from typing import Literal, NamedTuple, Protocol
 
 from can_protocol import unwrap_angle
+from controller_service.law.projection import clip
 
 PoseSource = Literal["frames", "odometry"]
 
@@ -90,7 +91,7 @@ class OffsetFit(NamedTuple):
         rg, gg = rx * gx + ry * gy, gx * gx + gy * gy
         d_m = self.d_m(bounds_m)
         if d_m is None:
-            d_m = _clamp(rg / gg, bounds_m) if gg > 0.0 else 0.0
+            d_m = clip(rg / gg, *bounds_m) if gg > 0.0 else 0.0
         if math.hypot(rx - d_m * gx, ry - d_m * gy) > OFFSET_RESIDUAL_TOLERANCE_M:
             return self._replace(rejected=self.rejected + 1)
         return OffsetFit(self.sum_rg_m + rg, self.sum_gg + gg, self.pairs + 1, self.rejected)
@@ -99,12 +100,7 @@ class OffsetFit(NamedTuple):
         """The fitted d [m] within ``bounds_m``; None until the pairs' excitation reaches MIN_OFFSET_EXCITATION_RAD2."""
         if self.sum_gg < MIN_OFFSET_EXCITATION_RAD2:
             return None
-        return _clamp(self.sum_rg_m / self.sum_gg, bounds_m)
-
-
-def _clamp(value: float, bounds: tuple[float, float]) -> float:
-    lo, hi = bounds
-    return lo if value < lo else hi if value > hi else value
+        return clip(self.sum_rg_m / self.sum_gg, *bounds_m)
 
 
 def integrate_unicycle(pose: Pose, v_mps: float, w_radps: float, dt_s: float) -> Pose:
