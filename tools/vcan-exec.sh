@@ -14,6 +14,8 @@
 #   ROBOT_VCAN_VM_MEMORY=2G    guest memory
 #   ROBOT_VCAN_VM_CPUS=N       guest cpus (default: all host cpus)
 #   ROBOT_VCAN_VM_TIMEOUT=3600 seconds before the VM is killed
+#   ROBOT_VCAN_IMAGES=0        VM only: read Python's standard library and the venv over 9p instead of from
+#                              their disk images (slower; see "Python from disk images" in docs/vcan.md)
 #   ROBOT_VCAN_RUN_DIR=DIR     VM only: where the run keeps argv, env, guest exit status and timings, shared
 #                              read-write with the guest, whose TMPDIR and HOME are in it (default: a fresh
 #                              $TMPDIR/robot-vcan.XXXXXX, removed at exit; outside the work tree so a `make clean`
@@ -23,7 +25,8 @@ set -euo pipefail
 
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 PY="$REPO/.venv/bin/python"
-APT_PACKAGES=(qemu-system-x86 linux-image-amd64 busybox-static file iproute2 kmod)
+APT_PACKAGES=(qemu-system-x86 linux-image-amd64 busybox-static file iproute2 kmod e2fsprogs)
+IMAGE_DIR="$REPO/build/vcan-images"
 
 say() { echo "vcan-exec: $*" >&2; }
 die() { say "error: $*"; exit 2; }
@@ -61,6 +64,7 @@ missing_host_tools() {
   file -L "$(command -v busybox || echo /nonexistent)" 2>/dev/null | grep -q 'static' || echo busybox-static
   [ -x /usr/sbin/ip ] && [ -x /usr/sbin/tc ] || echo iproute2
   [ -x /usr/sbin/modprobe ] || [ -x /sbin/modprobe ] || echo kmod
+  command -v mke2fs >/dev/null || echo e2fsprogs
 }
 
 install_host_tools() {
@@ -112,6 +116,45 @@ if [ "${ROBOT_VCAN_KVM:-0}" = 1 ]; then
 else
   vng_args+=(--disable-kvm)
   kvm_note="KVM off (ROBOT_VCAN_KVM=1 enables it)"
+fi
+
+# Python from disk images: over the guest's 9p root every stat and open of an import is a round trip to the
+# host (no cache), so a process spends tens of seconds importing python-can and the service. The standard
+# library and the venv go to the guest instead as ext4 images on virtio-blk disks, mounted read-only over
+# their own paths by tools/vcan-guest.sh (the guest's page cache keeps them). Built without mounting
+# (`mke2fs -d`) into build/vcan-images, rebuilt when anything under the tree is newer than its image; the
+# lock keeps a second VM from rebuilding them under this one (it reads over 9p instead).
+image_of() {  # image_of DIR LABEL: the path of an up-to-date ext4 image of DIR
+  local dir=$1 img="$IMAGE_DIR/$2.img" kib files
+  if [ ! -f "$img" ] || [ -n "$(find "$dir" -newer "$img" -print -quit)" ]; then
+    kib=$(du -sk "$dir" | cut -f1)
+    files=$(find "$dir" | wc -l)
+    say "building $img from $dir ($(( kib / 1024 )) MiB, $files files)"
+    rm -f "$img" "$img.tmp"
+    mke2fs -q -t ext4 -O ^has_journal -L "$2" -N "$(( files * 5 / 4 + 4096 ))" -d "$dir" \
+      "$img.tmp" "$(( kib * 5 / 4 + 65536 ))k" >&2 ||
+      die "mke2fs could not build an image of $dir"
+    mv "$img.tmp" "$img"
+  fi
+  echo "$img"
+}
+
+rm -f "$RUN_DIR/disks"
+if [ "${ROBOT_VCAN_IMAGES:-1}" = 1 ]; then
+  mkdir -p "$IMAGE_DIR"
+  exec 9>"$IMAGE_DIR/lock"
+  if flock -n 9; then
+    stdlib=$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["stdlib"])')
+    stdlib=$(realpath "$stdlib")
+    for mount in "python-stdlib $stdlib" "venv $REPO/.venv"; do
+      read -r label dir <<<"$mount"
+      img=$(image_of "$dir" "$label")
+      vng_args+=(--disk "$img")
+      echo "$label $dir" >>"$RUN_DIR/disks"
+    done
+  else
+    say "another VM holds $IMAGE_DIR: this one reads Python over 9p (slower)"
+  fi
 fi
 
 # The command and the variables to pass, NUL-separated: no quoting through the kernel command line.

@@ -14,6 +14,21 @@ fail() { echo "vcan-guest: $*" >&2; echo 3 >"$RUN_DIR/guest-rc"; echo "$up_s 0" 
 /usr/sbin/ip link add dev vcan0 type vcan || fail "ip link add vcan0 failed"
 /usr/sbin/ip link set up vcan0 || fail "ip link set up vcan0 failed"
 
+# The disk images of tools/vcan-exec.sh ("LABEL PATH" per line, in the order of the disks: /dev/vda, vdb, ...),
+# each mounted read-only over its path.
+if [ -s "$RUN_DIR/disks" ]; then
+  /usr/sbin/modprobe ext4 || fail "modprobe ext4 failed"
+  letters=(a b c d e f g h)
+  i=0
+  while read -r label target; do
+    dev=/dev/vd${letters[i]}
+    i=$((i + 1))
+    found=$(/usr/sbin/e2label "$dev" 2>&1) || fail "no image on $dev ($found)"
+    [ "$found" = "$label" ] || fail "$dev holds image '$found', expected '$label'"
+    /usr/bin/mount -t ext4 -o ro,noatime "$dev" "$target" || fail "cannot mount $dev ($label) on $target"
+  done <"$RUN_DIR/disks"
+fi
+
 [ -s "$RUN_DIR/argv" ] || fail "no command in $RUN_DIR/argv"
 mkdir -p "$RUN_DIR/tmp" "$RUN_DIR/home"
 mapfile -d '' -t argv <"$RUN_DIR/argv"
