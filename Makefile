@@ -65,15 +65,15 @@ bench-vcan: fmu
 
 # The real-time soak (not part of `make test`: it needs wall time): SOAK_S of the closed loop on
 # the wall clock, a report line every minute, exit 1 unless it converged and stayed converged
-# (docs/adaptation.md). The pose at 1 kHz: at the protocol's 100 Hz (the HIL default; the odometry fits d
-# between frames, so lockstep tracks as at 1 kHz) a 10-minute real-time soak on 2026-12-24 peaked at
-# 0.014-0.015 in most minutes (once 0.072), above the 0.01 verdict, cause not found yet (docs/adaptation.md).
+# (docs/adaptation.md). The rig's default pose, the protocol's 100 Hz with odometry between frames: two
+# 10-minute soaks on 2026-12-24 peaked at 0.0019 and 0.0020 after the first minute (the hour-long soaks
+# before ran the 1 kHz pose: add --pose-every-n-cycles 1).
 # soak-vcan: over vcan0 in the VM (or natively), shorter, the small robot's
 # slow circle at 100 Hz (the software-emulated VM cannot hold 1 kHz in real time).
 SOAK_S ?= 3600
 SOAK_VCAN_S ?= 600
 soak: fmu
-	$(VENV)/bin/robot-hil soak --bus virtual --duration-s $(SOAK_S) --pose-every-n-cycles 1 --fmu $(FMU) --out $(OUT)/soak
+	$(VENV)/bin/robot-hil soak --bus virtual --duration-s $(SOAK_S) --fmu $(FMU) --out $(OUT)/soak
 
 soak-vcan: fmu
 	tools/vcan-exec.sh $(CURDIR)/$(VENV)/bin/python -m robot_hil.cli soak -i socketcan -c vcan0 \

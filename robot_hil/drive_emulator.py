@@ -40,7 +40,7 @@ from can_protocol import CanProtocol, ControllerHeartbeat, DriveFault, DriveStat
 from controller_service.law.validation import ValidationError, check, check_real
 from fmu_plant.model import PlantParams, PlantState
 from robot_hil.clocks import Clock
-from robot_hil.emulated_drives import Applied, EmulatedPair, NativePair
+from robot_hil.emulated_drives import Applied, EmulatedPair, Frames, NativePair
 from robot_hil.fmu import FmuPlant, PlantOutputs
 from robot_sim.table import MemoryRowWriter, NpyRowWriter, NpyTable, RowTable, RowWriter, chunks
 
@@ -239,13 +239,21 @@ class DriveEmulator:
             return False
         return self._send(kind, msg)
 
-    def _publish(self, kind: str, msg: can.Message, k: int) -> bool:
-        """``_transmit`` a frame of cycle k while the cycle is within its period (``Clock.on_time``);
-        one the process stalled past is lost late, as the frames of a caught-up cycle."""
+    def _publish(self, frames: Frames, k: int) -> bool:
+        """``_transmit`` the frames of cycle k (its pose first, then its feedback) while the cycle is
+        within its period (``Clock.on_time``), all of them or, when the process stalled past it, none:
+        they are lost late, as the frames of a caught-up cycle. Together because the service takes a
+        pose frame as the pose of the next feedback set: a pose sent without its cycle's feedback would
+        be paired with the next cycle's. True when a feedback frame is on the bus now."""
         if not self.clock.on_time(k, self.config.control_period_s):
-            self._lost[f"{kind} (late)"] += 1
+            for kind, _ in frames:
+                self._lost[f"{kind} (late)"] += 1
             return False
-        return self._transmit(kind, msg, k)
+        sent = False
+        for kind, msg in frames:
+            if self._transmit(kind, msg, k) and kind != "PoseMeasurement":
+                sent = True
+        return sent
 
     def _release_delayed(self, k: int) -> set[str]:
         """Send the delayed frames that are due at cycle k; return their kinds."""
@@ -376,16 +384,13 @@ class DriveEmulator:
                 # A cycle caught up after a stall is encoded (E2E counters move on) but not sent: to the
                 # controller, frames lost on the bus, so that it counts the periods that passed.
                 publish = not clock.behind(k, T)
+                frames: Frames = []
                 if k % cfg.pose_every_n_cycles == 0:
-                    pose = self._sender.encode(PoseMeasurement(out.x_m, out.y_m, out.theta_rad))
-                    if publish:
-                        self._publish("PoseMeasurement", pose, k)
+                    frames.append(("PoseMeasurement", self._sender.encode(PoseMeasurement(out.x_m, out.y_m, out.theta_rad))))
                 self._t_answer = None
                 t_sent = time.perf_counter()
-                sent = False
-                for kind, frame in pair.feedback(wheel_r, wheel_l, out.phi_right_rad, out.phi_left_rad):
-                    if publish:
-                        sent = self._publish(kind, frame, k) or sent
+                frames += pair.feedback(wheel_r, wheel_l, out.phi_right_rad, out.phi_left_rad)
+                sent = publish and self._publish(frames, k)
                 clock.before_step(listen, k, T, sent or bool(released & pair.feedback_names))
                 now_s = clock.now_s(k, T)
                 if now_s >= cfg.fault_at_s and not injected:

@@ -227,7 +227,7 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
                 rss_mb=math.nan,
                 stops=stops_since(stops, marks["stops"]),
                 max_late_ms=clock.max_late_s * 1e3,
-                extra={"period_violations": loop.period_violations},
+                extra={"period_violations": loop.period_violations, "pose_frames_unpaired": loop.estimator.unpaired_frames},
             )
         )
         sup.posture_error_peak = 0.0
@@ -351,7 +351,11 @@ def _interval_from_status(
         phi_hat=status["phi_hat"] or [math.nan] * 3,
         rss_mb=rss,
         stops=stops_since(status["stops"], marks["stops"]),
-        extra={"period_violations": status["period_violations"], "rejected": status["rejected"]},
+        extra={
+            "period_violations": status["period_violations"],
+            "pose_frames_unpaired": status["pose_frames_unpaired"],
+            "rejected": status["rejected"],
+        },
     )
     marks.update(
         updates=status["updates"],

@@ -305,12 +305,15 @@ class ControlLoop:
         if event.feedback is not None and not self.timing.plausible(msg.timestamp, event.lost):
             if event.decoded is not None:
                 self.receiver.revoke(event.decoded)  # a replay, a second drive, or feedback faster than 1/T
+            self.estimator.drop_pending()
             self.rx["rejected"] += 1
             self._on_early(now)
             return
         if event.rejected is not None:
+            encoder = event.label == "EncoderFeedback"
+            if encoder:
+                self.estimator.drop_pending()
             if event.rejected == "WRONGSEQUENCE":
-                encoder = event.label == "EncoderFeedback"
                 self._sequence_lost = self._sequence_lost or encoder
                 periods = self._periods_lost_on_the_bus(event.label, msg.timestamp)
                 if encoder:
@@ -522,6 +525,7 @@ class ControlLoop:
         self.rx["stale"] += 1
         if kind is not EncoderFeedback:
             return
+        self.estimator.drop_pending()
         sm = self.state_machine
         sm.on_incomplete_set()  # the backlog of a stall never counts toward recovery
         self._clock_running = False
@@ -727,6 +731,7 @@ class ControlLoop:
             "odometry_offset_m": self.estimator.fitted_offset_m,
             "odometry_offset_pairs": self.estimator.offset_fit.pairs,
             "odometry_offset_rejected_pairs": self.estimator.offset_fit.rejected,
+            "pose_frames_unpaired": self.estimator.unpaired_frames,
             "phi_hat": list(self.last_output.phi_hat) if self.last_output is not None else None,
             "bus": self.bus_health.condition.value,
             "error_frames": dict(self.bus_health.error_frames),

@@ -12,7 +12,8 @@ the law's d_hat or, between pose frames, a fit of d to them:
   frames the pose is propagated with the wheel speeds, for at most ``max_propagation_s``.
   A pose frame is taken as the pose at the next feedback set (the service does not know the
   localization latency), so a source that publishes a pose for the same instant as the
-  encoder feedback must send the pose frame first. Propagated with the law's d_hat, M is off by
+  encoder feedback must send the pose frame first; when that set's feedback frame is refused,
+  the pose is dropped with it (``drop_pending``). Propagated with the law's d_hat, M is off by
   about (d - d_hat) times the heading change since the frame (5 mm at 10 rad/s, 10 ms, 5 cm
   off): an error the law sees at every cycle between frames and adapts on. But between two
   frames d *is* observable: M_k - M_a = (C_k - C_a) + d (e(theta_k) - e(theta_a)) with the
@@ -165,6 +166,8 @@ class PoseEstimator:
         self._anchor: tuple[Pose, Pose] | None = None
         """(M, C) at the last pose frame, the start of the next pair (None: no pair can start there)."""
         self._pending: PoseLike | None = None
+        self.unpaired_frames = 0
+        """Pose frames dropped because the feedback frame of their set was refused (``drop_pending``)."""
         self._since_frame_s = 0.0
         self._last_v: tuple[float, float] | None = None
 
@@ -172,6 +175,14 @@ class PoseEstimator:
         """A pose frame of M arrived; it becomes the pose at the next feedback set."""
         if self.source == "frames":
             self._pending = m
+
+    def drop_pending(self) -> None:
+        """The feedback frame that followed the waiting pose frame was refused (implausible, stale, or
+        failed its E2E check): that was the pose's set, so the pose is dropped with it, not taken as the
+        pose of the next set, a period or more later."""
+        if self._pending is not None:
+            self._pending = None
+            self.unpaired_frames += 1
 
     def on_feedback_gap(self, keep_pending: bool) -> None:
         """Encoder feedback stopped for longer than the feedback timeout: odometry cannot bridge it.

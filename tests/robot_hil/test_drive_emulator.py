@@ -334,14 +334,41 @@ class StallingMidCycleClock(RealtimeClock):
 
 
 def test_a_frame_the_drive_stalled_past_is_not_sent_late(drive_against) -> None:
-    """Stalled mid-cycle, past its period: the cycle's remaining frames are lost late, never sent a
-    period or more after their tick (the service's schedule relies on that: no drive does it)."""
+    """Stalled in a cycle before its frames went out, past its period: they are lost late, never sent
+    a period or more after their tick (the service's schedule relies on that: no drive does it)."""
     clock = StallingMidCycleClock(at_k=5, stall_s=0.05)
     trace, ctl = drive_against(lambda n, fb: TorqueCommand(0.01, 0.0), 20, clock, control_period_s=0.02, cmd_timeout_s=0.5)
     late = {kind: n for kind, n in trace.frames_lost.items() if kind.endswith(" (late)")}
     assert clock._stalled and sum(late.values()) >= 1, trace.frames_lost
     assert trace.frames_sent["EncoderFeedback"] == len(ctl.of_type(EncoderFeedback))
     assert trace.frames_sent["EncoderFeedback"] + late.get("EncoderFeedback (late)", 0) + trace.caught_up == 20
+
+
+def test_a_cycles_pose_and_feedback_go_out_together_or_not_at_all(drive_against, monkeypatch) -> None:
+    """Stalled between a cycle's pose frame and its feedback, past its period: the feedback still
+    follows the pose (the service takes a pose frame as the pose of the next feedback set, so a pose
+    without its cycle's feedback would pair with another cycle's); the cycles the stall passed send
+    neither."""
+    transmit = DriveEmulator._transmit
+    stalled: list[int] = []
+
+    def stall_after_the_pose(self: DriveEmulator, kind: str, msg: can.Message, k: int) -> bool:
+        sent = transmit(self, kind, msg, k)
+        if kind == "PoseMeasurement" and k == 5:
+            stalled.append(k)
+            time.sleep(0.05)
+        return sent
+
+    monkeypatch.setattr(DriveEmulator, "_transmit", stall_after_the_pose)
+    trace, ctl = drive_against(
+        lambda n, fb: TorqueCommand(0.01, 0.0), 20, RealtimeClock(), control_period_s=0.02, cmd_timeout_s=0.5
+    )
+    assert stalled == [5] and trace.caught_up >= 1
+    kinds = [type(v) for v in ctl.received if isinstance(v, (PoseMeasurement, EncoderFeedback))]
+    assert kinds == [PoseMeasurement, EncoderFeedback] * (len(kinds) // 2)
+    assert trace.frames_sent["PoseMeasurement"] == trace.frames_sent["EncoderFeedback"] == len(kinds) // 2
+    late = Counter({kind: n for kind, n in trace.frames_lost.items() if kind.endswith(" (late)")})
+    assert late["PoseMeasurement (late)"] == late["EncoderFeedback (late)"]
 
 
 def test_realtime_clock_catches_up_after_a_stall_without_a_burst(drive_against) -> None:

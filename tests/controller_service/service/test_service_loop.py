@@ -654,6 +654,40 @@ def test_period_violations_counted_from_frame_timestamps_and_an_early_frame_is_r
     assert loop.updates == len(stamps) - 1 and loop.k == len(stamps) and loop.state is ControllerState.RUNNING
 
 
+@pytest.mark.parametrize(("refused", "stamp_s", "reason"), [("crc", 0.002, "WRONGCRC"), ("early", 0.0012, "WRONGTIME")])
+def test_a_pose_frame_whose_encoder_frame_is_refused_is_dropped_with_it(
+    buses, clock: FakeClock, refused: str, stamp_s: float, reason: str
+) -> None:
+    """A pose frame is the pose of the next feedback set: when that set's encoder frame is refused (its
+    E2E check fails; it comes 0.8 T early for its place), the pose goes with it instead of becoming the
+    pose of the set after, a period later. The next update sees what it would have seen had neither frame
+    arrived, and the status counts the pose."""
+    config = make_config(control={"check_period": True, "period_tolerance": 0.5})
+
+    def run(deliver: bool) -> tuple[ControlLoop, Recording]:
+        loop, drive, recording = recording_rig(buses, clock, config)
+        for k, stamp in enumerate((0.0, 0.001)):
+            clock.t_s = 1000.0 + stamp
+            feed(loop, clock, drive.frames(*script(k)))
+        if deliver:
+            pose_frame, encoder_frame = drive.frames(*script(2))
+            clock.t_s = 1000.0 + stamp_s
+            feed(loop, clock, [pose_frame, corrupt(encoder_frame, "crc") if refused == "crc" else encoder_frame])
+        else:
+            lose(drive, 1)
+        clock.t_s = 1000.003
+        feed(loop, clock, drive.frames(None, *script(3)[1:]))
+        drive.received()
+        return loop, recording
+
+    (loop, refused_run), (neither, neither_run) = run(deliver=True), run(deliver=False)
+    assert loop.rejected() == {reason: 1} and neither.rejected() == {}
+    assert loop.status()["pose_frames_unpaired"] == 1 and neither.status()["pose_frames_unpaired"] == 0
+    assert len(refused_run.calls) == len(neither_run.calls) == 3
+    assert refused_run.calls[-1] == neither_run.calls[-1]
+    assert refused_run.calls[-1][2].x_m != pytest.approx(quantize(PoseMeasurement(*script(2)[0])).x_m, abs=1e-4)
+
+
 def test_odometry_source_runs_without_pose_frames(rig, clock: FakeClock) -> None:
     config = make_config(pose={"source": "odometry", "initial_axle_x_m": -0.2, "initial_axle_y_m": 0.05})
     loop, drive = rig(config)
