@@ -77,8 +77,9 @@ def test_a_60_s_real_time_run_stays_bounded(fmu_path: Path, tmp_path: Path) -> N
 
 def test_the_soak_command_reports_every_interval_and_gives_its_verdict(fmu_path: Path, tmp_path: Path) -> None:
     """``robot-hil soak`` (what ``make soak`` runs), 2 s: too short to be judged, so exit 1."""
-    args = ["soak", "--duration-s", "2", "--interval-s", "1", "--pose-every-n-cycles", "1", "--controller-preset", "tuned"]
+    args = ["soak", "--duration-s", "2", "--interval-s", "1", "--controller-preset", "tuned"]
     assert robot_hil([*args, "--fmu", str(fmu_path), "--out", str(tmp_path)]) == 1
     lines = [json.loads(line) for line in (tmp_path / SOAK_FILE).read_text().splitlines()]
     assert [line["sim_s"] for line in lines] == [1.0, 2.0]
     assert all(isinstance(line["stops"], dict) for line in lines)
+    assert all(isinstance(line["extra"]["pose_frames_unpaired"], int) for line in lines)
