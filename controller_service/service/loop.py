@@ -45,7 +45,10 @@ The same code path serves a real 1 kHz drive and a lockstep simulator.
 Receive times (``timing``): every frame is judged by the kernel's receive time ``msg.timestamp``
 (on the wall clock ``wall_clock``), not by when the loop gets to it. Encoder or pose frames older
 than ``safety.max_feedback_age_s`` never produce a torque (STALE_FEEDBACK: a stalled process or
-a loop that cannot keep its period; the frames queued meanwhile do not count toward recovery);
+a loop that cannot keep its period; the frames queued meanwhile do not count toward recovery). The
+age is checked on receipt, when the torque is ready, and once more after it went out: a process
+stopped between the last check and the send (no user-space check can close that window) follows
+the late torque with zero at once;
 an encoder frame received too early for its counter jump is a replay (rejected as WRONGTIME,
 E2E state rolled back); a feedback rate outside the tolerance is FEEDBACK_RATE. A torque or
 heartbeat frame on the service's own ids is another controller (SECOND_CONTROLLER, latching).
@@ -332,7 +335,8 @@ class ControlLoop:
         if event.feedback is None and event.pose is None:
             return
         if self.timing.stale(msg.timestamp, self.wall_clock()):
-            self._on_stale(EncoderFeedback if event.feedback is not None else PoseMeasurement, msg.timestamp, now, t0)
+            kind = EncoderFeedback if event.feedback is not None else PoseMeasurement
+            self._on_stale(kind, msg.timestamp, now, t0, "on receipt")
             return
         if event.feedback is not None:
             self._on_encoder(event.feedback, event.lost, msg.timestamp, now, t0, event.ready, event.decoded is not None)
@@ -477,7 +481,7 @@ class ControlLoop:
         self.last_output = out
         self._d_hat_m = out.d_hat
         if self.timing.stale(stamp, self.wall_clock()):  # stopped or starved while computing: never send it late
-            self._on_stale(EncoderFeedback, stamp, now, t0)
+            self._on_stale(EncoderFeedback, stamp, now, t0, "when its torque was ready")
             return
         saturated = self.application.on_command(out.tau_right_Nm, out.tau_left_Nm) or self.application.drive_limited
         diverging = self.supervisor.check(out, saturated, now)
@@ -486,6 +490,9 @@ class ControlLoop:
             self._send_torque(0.0, 0.0, now, t0)
             return
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
+        # A process stopped between that check and the send put the torque out late: take it back at once.
+        if self.timing.stale(stamp, self.wall_clock()):
+            self._on_stale(EncoderFeedback, stamp, now, None, "when its torque went out")
 
     def _counter_jump(self, last: int | None) -> int | None:
         """Periods, modulo the counter's range, from the accepted frame whose alive counter was ``last``
@@ -520,8 +527,9 @@ class ControlLoop:
             return None
         return counter_agreeing_with_place(place, self._counter_jump(last_counter), COUNTER_MODULO)
 
-    def _on_stale(self, kind: type, stamp: float, now: float, t0: float) -> None:
-        """An encoder or pose frame older than the bound: never used; an encoder frame is answered with zero."""
+    def _on_stale(self, kind: type, stamp: float, now: float, t0: float | None, when: str) -> None:
+        """An encoder or pose frame older than the bound (``when``: at which step it was found so): never
+        used further; an encoder frame is answered with zero."""
         self.rx["stale"] += 1
         if kind is not EncoderFeedback:
             return
@@ -531,7 +539,7 @@ class ControlLoop:
         self._clock_running = False
         self.timing.restart()
         if sm.state is ControllerState.RUNNING:
-            sm.fault(StopReason.STALE_FEEDBACK, now, f"feedback {self.wall_clock() - stamp:.4g} s old on receipt")
+            sm.fault(StopReason.STALE_FEEDBACK, now, f"feedback {self.wall_clock() - stamp:.4g} s old {when}")
         self._send_torque(0.0, 0.0, now, t0)
 
     def _on_second_controller(self, foreign: tuple[str, str], now: float) -> None:

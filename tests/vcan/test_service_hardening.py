@@ -156,9 +156,9 @@ def events(stderr: str) -> list[dict]:
     return [json.loads(line) for line in stderr.splitlines() if line.startswith("{")]
 
 
-def answers_with_age(frame_log: Path) -> list[tuple[TorqueCommand, float]]:
-    """Each torque frame the service sent, with the age of the encoder frame it answered
-    (its send time minus the kernel receive time of the last encoder frame before it in the log)."""
+def answers_with_age(frame_log: Path) -> list[tuple[TorqueCommand, float, float]]:
+    """Each torque frame the service sent: its value, the age of the encoder frame it answered (its
+    send time minus the kernel receive time of the last encoder frame before it in the log), its send time."""
     receiver = PROTOCOL.receiver()
     out, last_encoder_s = [], None
     for msg in can.LogReader(str(frame_log)):
@@ -167,7 +167,7 @@ def answers_with_age(frame_log: Path) -> list[tuple[TorqueCommand, float]]:
         elif msg.arbitration_id == TORQUE_ID and last_encoder_s is not None:
             d = receiver.decode(msg)
             if d is not None and isinstance(d.value, TorqueCommand):
-                out.append((d.value, msg.timestamp - last_encoder_s))
+                out.append((d.value, msg.timestamp - last_encoder_s, msg.timestamp))
     return out
 
 
@@ -175,7 +175,9 @@ def test_a_stalled_service_never_answers_old_feedback_with_torque(
     tmp_path: Path, vcan_channel: str, open_bus: BusFactory, start_service
 ) -> None:
     """SIGSTOP for 4 s with a drive that sends no status: the frames queued in the service's socket
-    carry their kernel receive times and are answered with zero; recovery needs fresh sets."""
+    carry their kernel receive times and are answered with zero; recovery needs fresh sets. The
+    signal may land between the service's last age check and its send: that one torque goes out
+    late and is followed by zero at once (within the period, before any other frame is handled)."""
     log = tmp_path / "frames.log"
     proc = start_service(service_toml(tmp_path, vcan_channel), "--frame-log", str(log))
     zero = TorqueCommand(0.0, 0.0)
@@ -192,11 +194,11 @@ def test_a_stalled_service_never_answers_old_feedback_with_torque(
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     stamped = answers_with_age(log)
-    old = [(t, age) for t, age in stamped if age > MAX_AGE_S]
-    assert len(old) >= 30, "the stall left no backlog: the test shows nothing"
-    assert all(t == zero for t, _ in old), (
-        f"{sum(t != zero for t, _ in old)} non-zero torques answered feedback older than {MAX_AGE_S} s"
-    )
+    assert sum(age > MAX_AGE_S for _, age, _ in stamped) >= 30, "the stall left no backlog: the test shows nothing"
+    late = [i for i, (t, age, _) in enumerate(stamped) if age > MAX_AGE_S and t != zero]
+    assert len(late) <= 1, f"{len(late)} non-zero torques answered feedback older than {MAX_AGE_S} s"
+    for i in late:  # the one in flight when the process was stopped
+        assert stamped[i + 1][0] == zero and stamped[i + 1][2] - stamped[i][2] < T, "a late torque was not taken back"
     stopped = {e["event"]: e for e in events(err)}["stopped"]
     assert stopped["rx"]["stale"] >= 30
 

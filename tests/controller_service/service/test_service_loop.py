@@ -1275,16 +1275,52 @@ class StallingController:
         self.law.reset()
 
 
-def test_a_torque_computed_from_fresh_feedback_is_not_sent_once_it_is_late(buses, clock: FakeClock) -> None:
+class StallingBus(can.BusABC):
+    """A bus whose ``send`` puts the frame out, then the process is stopped for ``stall_s`` (once)."""
+
+    def __init__(self, inner: can.BusABC, clock: FakeClock) -> None:
+        super().__init__(channel=inner.channel_info)
+        self.inner, self.clock, self.stall_s = inner, clock, 0.0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+        self.clock.advance(self.stall_s)
+        self.stall_s = 0.0
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.inner.recv(timeout), False
+
+
+@pytest.fixture
+def stalling_bus(buses: tuple[can.BusABC, can.BusABC], clock: FakeClock) -> Iterator[StallingBus]:
+    bus = StallingBus(buses[0], clock)
+    yield bus
+    bus.shutdown()
+
+
+@pytest.mark.parametrize(
+    ("stalled", "expected"),
+    [
+        ("computing", ["zero"]),  # late before it went out: never sent
+        ("sending", ["torque", "zero"]),  # stopped after the last check, before the send: taken back at once
+    ],
+)
+def test_a_torque_that_is_late_is_not_sent_or_taken_back_at_once(
+    buses, stalling_bus: StallingBus, clock: FakeClock, stalled: str, expected: list[str]
+) -> None:
     config = realtime_config()
     c = config.control
     law = StallingController(make_controller(config.controller_kind, config.controller), clock, stall_s=0.0)
-    loop = ControlLoop(config, buses[0], law, make_reference(c.reference, c.reference_d_m), clock=clock, wall_clock=clock)
+    bus = stalling_bus
+    loop = ControlLoop(config, bus, law, make_reference(c.reference, c.reference_d_m), clock=clock, wall_clock=clock)
     drive = FakeDrive(buses[1])
     for k in range(5):
         feed(loop, clock, drive.frames(*script(k)))
     assert all(t != TorqueCommand(0.0, 0.0) for t in drive.torques())
-    law.stall_s = 2.0
+    if stalled == "computing":
+        law.stall_s = 2.0
+    else:
+        bus.stall_s = 2.0
     feed(loop, clock, drive.frames(*script(5)))
-    assert drive.torques() == [TorqueCommand(0.0, 0.0)]
+    assert ["zero" if t == TorqueCommand(0.0, 0.0) else "torque" for t in drive.torques()] == expected
     assert loop.reason is StopReason.STALE_FEEDBACK
