@@ -480,7 +480,8 @@ class ControlLoop:
         self._clock_running = True
         self.last_output = out
         self._d_hat_m = out.d_hat
-        if self.timing.stale(stamp, self.wall_clock()):  # stopped or starved while computing: never send it late
+        wall_clock, max_age_s = self.wall_clock, self.timing.max_age_s  # timing.stale, inlined on the hot path
+        if wall_clock() - stamp > max_age_s:  # stopped or starved while computing: never send it late
             self._on_stale(EncoderFeedback, stamp, now, t0, "when its torque was ready")
             return
         saturated = self.application.on_command(out.tau_right_Nm, out.tau_left_Nm) or self.application.drive_limited
@@ -491,7 +492,7 @@ class ControlLoop:
             return
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
         # A process stopped between that check and the send put the torque out late: take it back at once.
-        if self.timing.stale(stamp, self.wall_clock()):
+        if wall_clock() - stamp > max_age_s:
             self._on_stale(EncoderFeedback, stamp, now, None, "when its torque went out")
 
     def _counter_jump(self, last: int | None) -> int | None:
