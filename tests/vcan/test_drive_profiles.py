@@ -20,6 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import can
+import cantools
 import numpy as np
 import pytest
 
@@ -98,11 +99,26 @@ def test_closed_loop_converges_within_ten_percent_of_the_simulation(runs, profil
     assert result.service_rejected == {} and dict(result.drive.rejected) == {}
 
 
-def test_the_odrive_candump_log_decodes_with_cantools(runs, cantools_decode) -> None:
+def dbc_names(log: Path, dbc: Path) -> Counter[str]:
+    """The DBC message of every frame of the candump ``log``, read the way ``cantools decode`` reads
+    one (``cantools.logreader``) and decoded with ``dbc`` (a frame that does not decode raises); every
+    line must parse. In this process: the command itself is run on such a log in the host suite
+    (tests/robot_hil/test_drive_profiles.py); in the emulated VM its per-line formatting took 46 s."""
+    database = cantools.database.load_file(str(dbc))
+    known = {m.frame_id for m in database.messages}
+    names: Counter[str] = Counter()
+    with log.open() as stream:
+        for line, frame in cantools.logreader.Parser(stream).iterlines(keep_unknowns=True):
+            assert frame is not None, f"cantools cannot parse {line!r}"
+            if frame.frame_id in known:
+                database.decode_message(frame.frame_id, frame.data)
+                names[database.get_message_by_frame_id(frame.frame_id).name] += 1
+    return names
+
+
+def test_the_odrive_candump_log_decodes_with_cantools(runs) -> None:
     result, out = runs("odrive")
-    dbc = Path(od.__file__).with_name("odrive_cansimple.dbc")
-    lines = cantools_decode(out / FRAME_LOG, dbc)
-    names = Counter(line.split("::")[1].split("(")[0].strip() for line in lines if "::" in line)
+    names = dbc_names(out / FRAME_LOG, Path(od.__file__).with_name("odrive_cansimple.dbc"))
     n = len(result.drive.rows)
     assert names["Axis0_Get_Encoder_Estimates"] == names["Axis1_Get_Encoder_Estimates"] == n
     assert names["Axis0_Set_Input_Torque"] >= n and names["Axis1_Set_Input_Torque"] >= n
