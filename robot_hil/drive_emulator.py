@@ -186,6 +186,11 @@ class DriveTrace:
         )
 
 
+def late(kind: str) -> str:
+    """The ``frames_lost`` key of the frames of ``kind`` lost to a stall (the cycle was past its period)."""
+    return f"{kind} (late)"
+
+
 class DriveEmulator:
     """The two wheel drives and the localization source, around one instance of the plant FMU
     (``plant_thread``: stepped on a thread of its own, ``robot_hil.plant_thread``)."""
@@ -247,7 +252,7 @@ class DriveEmulator:
         be paired with the next cycle's. True when a feedback frame is on the bus now."""
         if not self.clock.on_time(k, self.config.control_period_s):
             for kind, _ in frames:
-                self._lost[f"{kind} (late)"] += 1
+                self._lost[late(kind)] += 1
             return False
         sent = False
         for kind, msg in frames:
@@ -295,6 +300,10 @@ class DriveEmulator:
                 self._lost[self.pair.command_name] += 1
                 return True
         return self.pair.handle(msg, self.clock.now_s(self._k, self.config.control_period_s)) == "command"
+
+    def frames_lost(self, kind: str) -> int:
+        """Frames of ``kind`` not sent so far (``late(kind)``: lost to a stall, see ``_publish``)."""
+        return self._lost[kind]
 
     @property
     def interleaved(self) -> bool:

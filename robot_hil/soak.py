@@ -43,7 +43,7 @@ from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 from robot_hil.clocks import RealtimeClock
 from robot_hil.config import RigConfig, service_config_dict
-from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator, DriveTrace
+from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator, DriveTrace, late
 from robot_hil.in_process import CONTROLLER_WAIT_S, private_channel, service_logger
 from robot_hil.processes import ProcessRig
 from robot_sim.memory import rss_mb
@@ -54,6 +54,8 @@ LATCHED = ("SUPERVISOR", "NON_FINITE_OUTPUT")
 STATUS_MARGIN_S = 1.0
 """Processes: each interval is read this long after the service's status line is due."""
 _FLAGS = TRACE_COLUMNS.index("fault_flags")
+LATE_POSE = late("PoseMeasurement")
+"""The drive's count of pose frames lost to a stall (with their cycle's feedback)."""
 
 
 @dataclass
@@ -227,7 +229,11 @@ def soak_virtual(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stream
                 rss_mb=math.nan,
                 stops=stops_since(stops, marks["stops"]),
                 max_late_ms=clock.max_late_s * 1e3,
-                extra={"period_violations": loop.period_violations, "pose_frames_unpaired": loop.estimator.unpaired_frames},
+                extra={
+                    "period_violations": loop.period_violations,
+                    "pose_frames_unpaired": loop.estimator.unpaired_frames,
+                    "pose_frames_late": drive.frames_lost(LATE_POSE),
+                },
             )
         )
         sup.posture_error_peak = 0.0
@@ -265,8 +271,8 @@ def soak_processes(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stre
 
     Per interval: the service's JSON status line (posture error, saturation, transitions, frozen
     updates), the service process's RSS, and the CMD_TIMEOUT DriveStatus frames seen on the bus
-    (one per watchdog trip, not per cycle); the drive's watchdog cycles and overruns are added
-    from its trace at the end, to the last interval.
+    (one per watchdog trip, not per cycle); the drive's watchdog cycles, overruns and pose frames
+    lost to stalls are added from its trace at the end, to the last interval.
     """
     report = _Report(out_dir / SOAK_FILE, stream)
     receiver = CanProtocol().receiver()
@@ -309,6 +315,7 @@ def soak_processes(cfg: RigConfig, out_dir: Path, interval_s: float = 60.0, stre
         flags = trace.column("fault_flags").astype(int)
         last.extra["drive_watchdog_cycles_total"] = int((flags & DriveFault.CMD_TIMEOUT).astype(bool).sum())
         last.extra["drive_overruns_total"] = trace.overruns
+        last.extra["pose_frames_late_total"] = trace.frames_lost[LATE_POSE]
     return report.intervals
 
 

@@ -82,4 +82,6 @@ def test_the_soak_command_reports_every_interval_and_gives_its_verdict(fmu_path:
     lines = [json.loads(line) for line in (tmp_path / SOAK_FILE).read_text().splitlines()]
     assert [line["sim_s"] for line in lines] == [1.0, 2.0]
     assert all(isinstance(line["stops"], dict) for line in lines)
-    assert all(isinstance(line["extra"]["pose_frames_unpaired"], int) for line in lines)
+    for key in ("pose_frames_unpaired", "pose_frames_late"):  # counted since the start, by the service and the drive
+        counts = [line["extra"][key] for line in lines]
+        assert all(isinstance(n, int) and n >= 0 for n in counts) and counts == sorted(counts)
