@@ -156,18 +156,19 @@ def events(stderr: str) -> list[dict]:
     return [json.loads(line) for line in stderr.splitlines() if line.startswith("{")]
 
 
-def answers_with_age(frame_log: Path) -> list[tuple[TorqueCommand, float, float]]:
+def answers_with_age(frame_log: Path) -> list[tuple[TorqueCommand, float, int]]:
     """Each torque frame the service sent: its value, the age of the encoder frame it answered (its
-    send time minus the kernel receive time of the last encoder frame before it in the log), its send time."""
+    send time minus the kernel receive time of the last encoder frame before it in the log), and its
+    place in the log (the service logs each frame it receives or sends, in order)."""
     receiver = PROTOCOL.receiver()
     out, last_encoder_s = [], None
-    for msg in can.LogReader(str(frame_log)):
+    for place, msg in enumerate(can.LogReader(str(frame_log))):
         if msg.arbitration_id == ENCODER_ID:
             last_encoder_s = msg.timestamp
         elif msg.arbitration_id == TORQUE_ID and last_encoder_s is not None:
             d = receiver.decode(msg)
             if d is not None and isinstance(d.value, TorqueCommand):
-                out.append((d.value, msg.timestamp - last_encoder_s, msg.timestamp))
+                out.append((d.value, msg.timestamp - last_encoder_s, place))
     return out
 
 
@@ -177,7 +178,7 @@ def test_a_stalled_service_never_answers_old_feedback_with_torque(
     """SIGSTOP for 4 s with a drive that sends no status: the frames queued in the service's socket
     carry their kernel receive times and are answered with zero; recovery needs fresh sets. The
     signal may land between the service's last age check and its send: that one torque goes out
-    late and is followed by zero at once (within the period, before any other frame is handled)."""
+    late and is followed by zero at once (the next frame the service logs, before it handles another)."""
     log = tmp_path / "frames.log"
     proc = start_service(service_toml(tmp_path, vcan_channel), "--frame-log", str(log))
     zero = TorqueCommand(0.0, 0.0)
@@ -198,7 +199,7 @@ def test_a_stalled_service_never_answers_old_feedback_with_torque(
     late = [i for i, (t, age, _) in enumerate(stamped) if age > MAX_AGE_S and t != zero]
     assert len(late) <= 1, f"{len(late)} non-zero torques answered feedback older than {MAX_AGE_S} s"
     for i in late:  # the one in flight when the process was stopped
-        assert stamped[i + 1][0] == zero and stamped[i + 1][2] - stamped[i][2] < T, "a late torque was not taken back"
+        assert stamped[i + 1][0] == zero and stamped[i + 1][2] == stamped[i][2] + 1, "a late torque was not taken back"
     stopped = {e["event"]: e for e in events(err)}["stopped"]
     assert stopped["rx"]["stale"] >= 30
 
