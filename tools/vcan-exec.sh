@@ -124,16 +124,23 @@ fi
 # their own paths by tools/vcan-guest.sh (the guest's page cache keeps them). Built without mounting
 # (`mke2fs -d`) into build/vcan-images, rebuilt when anything under the tree is newer than its image; the
 # lock keeps a second VM from rebuilding them under this one (it reads over 9p instead).
-image_of() {  # image_of DIR LABEL: the path of an up-to-date ext4 image of DIR
-  local dir=$1 img="$IMAGE_DIR/$2.img" kib files
+image_of() {  # image_of DIR LABEL [SKIP]: the path of an up-to-date ext4 image of DIR, without DIR/SKIP's contents
+  local dir=$1 img="$IMAGE_DIR/$2.img" skip=${3:-} tree kib files
   if [ ! -f "$img" ] || [ -n "$(find "$dir" -newer "$img" -print -quit)" ]; then
-    kib=$(du -sk "$dir" | cut -f1)
-    files=$(find "$dir" | wc -l)
-    say "building $img from $dir ($(( kib / 1024 )) MiB, $files files)"
+    tree=$dir
+    if [ -n "$skip" ]; then  # mke2fs -d takes a directory as it is: stage a copy without SKIP (kept empty)
+      tree="$IMAGE_DIR/$2.stage"
+      rm -rf "$tree" && mkdir -p "$tree/$skip"
+      tar -C "$dir" --exclude="./$skip" -cf - . | tar -C "$tree" -xf - || die "cannot stage $dir for its image"
+    fi
+    kib=$(du -sk "$tree" | cut -f1)
+    files=$(find "$tree" | wc -l)
+    say "building $img from $dir ($(( kib / 1024 )) MiB, $files files${skip:+, without $skip})"
     rm -f "$img" "$img.tmp"
-    mke2fs -q -t ext4 -O ^has_journal -L "$2" -N "$(( files * 5 / 4 + 4096 ))" -d "$dir" \
+    mke2fs -q -t ext4 -O ^has_journal -L "$2" -N "$(( files * 5 / 4 + 4096 ))" -d "$tree" \
       "$img.tmp" "$(( kib * 5 / 4 + 65536 ))k" >&2 ||
       die "mke2fs could not build an image of $dir"
+    [ "$tree" = "$dir" ] || rm -rf "$tree"
     mv "$img.tmp" "$img"
   fi
   echo "$img"
@@ -146,9 +153,11 @@ if [ "${ROBOT_VCAN_IMAGES:-1}" = 1 ]; then
   if flock -n 9; then
     stdlib=$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["stdlib"])')
     stdlib=$(realpath "$stdlib")
-    for mount in "python-stdlib $stdlib" "venv $REPO/.venv"; do
-      read -r label dir <<<"$mount"
-      img=$(image_of "$dir" "$label")
+    # The interpreter's own site-packages stays out: the venv does not read it (no system site packages).
+    [ "$(sed -n 's/^include-system-site-packages *= *//p' "$REPO/.venv/pyvenv.cfg")" = false ] && skip=site-packages || skip=
+    for mount in "python-stdlib $stdlib $skip" "venv $REPO/.venv"; do
+      read -r label dir skip <<<"$mount"
+      img=$(image_of "$dir" "$label" "$skip")
       vng_args+=(--disk "$img")
       echo "$label $dir" >>"$RUN_DIR/disks"
     done
