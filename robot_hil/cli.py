@@ -30,12 +30,10 @@ from controller_service.service.config import ODOMETRY_OFFSETS
 from robot_hil import plant_thread
 from robot_hil.clocks import make_clock
 from robot_hil.config import IN_PROCESS_INTERFACES, RigConfig
-from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator
+from robot_hil.drive_emulator import CONTROLLER_WAIT_S, TRACE_COLUMNS, DriveEmulator
 from robot_hil.drive_options import add_drive_options, drive_config_from_args
 from robot_hil.emulated_drives import DRIVE_PROFILES, make_emulated_pair
-from robot_hil.in_process import CONTROLLER_WAIT_S
 from robot_hil.progress import progress_bar
-from robot_hil.rig import run_rig
 from robot_sim.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
 from robot_sim.table import NpyRowWriter
 
@@ -161,6 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Run a scenario closed-loop: the drive emulator (plant FMU) against the controller service over CAN,
     then write frames.log, metrics.json and hil.png into --out and print a summary."""
     from robot_hil.report import plot_process, summary, write_outputs
+    from robot_hil.rig import run_rig  # the service's loop and the rigs: not what `robot-hil drive` loads
 
     interface = args.interface or args.bus
     if args.bus not in IN_PROCESS_INTERFACES and args.interface is None:

@@ -68,6 +68,8 @@ command, torque applied over [t_k, t_k + T], status, and the wall time from the 
 sent to its answer received (NaN without an answer in that cycle)."""
 
 
+CONTROLLER_WAIT_S = 30.0
+"""How long the drive waits for the controller's first heartbeat (wall time; the VM is slow to start)."""
 DEFAULT_CMD_TIMEOUT_S = 0.1
 """The drive's default command watchdog [s], as real drives set it: ODrive's
 ``axis.config.watchdog_timeout`` and the CiA 402 heartbeat consumer time (0x1016) are tens to

@@ -28,7 +28,7 @@ from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 from robot_hil.clocks import LockstepClock
 from robot_hil.config import RigConfig, service_config_dict
-from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator
+from robot_hil.drive_emulator import CONTROLLER_WAIT_S, TRACE_COLUMNS, DriveEmulator
 from robot_hil.emulated_drives import make_emulated_pair
 from robot_hil.frame_log import FRAME_LOG, FrameRecorder
 from robot_hil.progress import progress_bar
@@ -37,8 +37,6 @@ from robot_hil.result import CONTROLLER_TRACE, DRIVE_TRACE, RigResult, transitio
 from robot_sim.simulation import TRACE_COLUMNS as CONTROLLER_COLUMNS
 from robot_sim.table import NpyRowWriter
 
-CONTROLLER_WAIT_S = 30.0
-"""How long the drive waits for the controller's first heartbeat (wall time; the VM is slow to start)."""
 _channels = itertools.count()
 
 

@@ -43,8 +43,8 @@ from controller_service.service.config import ServiceConfig
 from controller_service.service.loop import ControlLoop
 from robot_hil.clocks import RealtimeClock
 from robot_hil.config import RigConfig, service_config_dict
-from robot_hil.drive_emulator import TRACE_COLUMNS, DriveEmulator, DriveTrace, late
-from robot_hil.in_process import CONTROLLER_WAIT_S, private_channel, service_logger
+from robot_hil.drive_emulator import CONTROLLER_WAIT_S, TRACE_COLUMNS, DriveEmulator, DriveTrace, late
+from robot_hil.in_process import private_channel, service_logger
 from robot_hil.processes import ProcessRig
 from robot_sim.memory import rss_mb
 from robot_sim.table import MemoryRowWriter, RowTable
