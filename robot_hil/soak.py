@@ -394,6 +394,7 @@ def run_soak(
         "interval_s": interval_s,
         "cmd_timeout_s": cfg.drive.cmd_timeout_s,
         **verdict(intervals, settle_s, threshold),
+        "extra": intervals[-1].extra if intervals else {},  # counters since the start, and the drive's totals
     }
     (out_dir / "soak.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
     return summary

@@ -85,3 +85,4 @@ def test_the_soak_command_reports_every_interval_and_gives_its_verdict(fmu_path:
     for key in ("pose_frames_unpaired", "pose_frames_late"):  # counted since the start, by the service and the drive
         counts = [line["extra"][key] for line in lines]
         assert all(isinstance(n, int) and n >= 0 for n in counts) and counts == sorted(counts)
+    assert json.loads((tmp_path / "soak.json").read_text())["extra"] == lines[-1]["extra"]
