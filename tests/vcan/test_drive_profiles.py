@@ -111,8 +111,9 @@ def dbc_names(log: Path, dbc: Path) -> Counter[str]:
         for line, frame in cantools.logreader.Parser(stream).iterlines(keep_unknowns=True):
             assert frame is not None, f"cantools cannot parse {line!r}"
             if frame.frame_id in known:
-                database.decode_message(frame.frame_id, frame.data)
-                names[database.get_message_by_frame_id(frame.frame_id).name] += 1
+                message = database.get_message_by_frame_id(frame.frame_id)
+                message.decode(frame.data)
+                names[message.name] += 1
     return names
 
 

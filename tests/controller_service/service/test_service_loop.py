@@ -1311,8 +1311,7 @@ def test_a_torque_that_is_late_is_not_sent_or_taken_back_at_once(
     config = realtime_config()
     c = config.control
     law = StallingController(make_controller(config.controller_kind, config.controller), clock, stall_s=0.0)
-    bus = stalling_bus
-    loop = ControlLoop(config, bus, law, make_reference(c.reference, c.reference_d_m), clock=clock, wall_clock=clock)
+    loop = ControlLoop(config, stalling_bus, law, make_reference(c.reference, c.reference_d_m), clock=clock, wall_clock=clock)
     drive = FakeDrive(buses[1])
     for k in range(5):
         feed(loop, clock, drive.frames(*script(k)))
@@ -1320,7 +1319,7 @@ def test_a_torque_that_is_late_is_not_sent_or_taken_back_at_once(
     if stalled == "computing":
         law.stall_s = 2.0
     else:
-        bus.stall_s = 2.0
+        stalling_bus.stall_s = 2.0
     feed(loop, clock, drive.frames(*script(5)))
     assert ["zero" if t == TorqueCommand(0.0, 0.0) else "torque" for t in drive.torques()] == expected
     assert loop.reason is StopReason.STALE_FEEDBACK
