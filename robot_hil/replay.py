@@ -56,7 +56,7 @@ def replay_controller(
         )
         drives = loop.drives
         now[0] = frames[0].timestamp if frames else 0.0
-        for started in drives.replay_start(frames, now[0]):
+        for started in loop.replay_start(frames):
             replayed.extend(drives.torque_values(started) or ())
         for msg in frames:
             if drives.is_own(msg) or msg.arbitration_id == own_heartbeat:

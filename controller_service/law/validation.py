@@ -63,14 +63,18 @@ def check(field: str, value: object, ok: bool, allowed: str) -> None:
 
 def describe_range(lo: float, hi: float, lo_open: bool, hi_open: bool, integer: bool, allow_inf: bool) -> str:
     """Text of an allowed range, e.g. ``(0, 1]``, ``> 0 (inf = off)``, ``an integer in [1, 14]``."""
+
+    def bound(x: float) -> str:  # every digit of an integer bound (4294967295, not 4.29497e+09)
+        return str(int(x)) if integer else f"{x:.15g}"
+
     if lo == -math.inf and hi == math.inf:
         text = "any"
     elif hi == math.inf:
-        text = f"{'>' if lo_open else '>='} {lo:g}"
+        text = f"{'>' if lo_open else '>='} {bound(lo)}"
     elif lo == -math.inf:
-        text = f"{'<' if hi_open else '<='} {hi:g}"
+        text = f"{'<' if hi_open else '<='} {bound(hi)}"
     else:
-        text = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+        text = f"{'(' if lo_open else '['}{bound(lo)}, {bound(hi)}{')' if hi_open else ']'}"
     if integer:
         return "an integer" if text == "any" else f"an integer {'in ' if text[0] in '[(' else ''}{text}"
     suffix = " (inf = off)" if allow_inf else ""

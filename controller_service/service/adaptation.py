@@ -38,10 +38,10 @@ class TorqueApplication:
 
     def __init__(self, tau_max_Nm: float, use_drive_status: bool = True) -> None:
         self.tau_max_Nm = tau_max_Nm
+        """Largest torque [N.m] that is applied as commanded: the smaller of the law's tau_max_Nm
+        and the drive profile's torque frames' range (``DrivePair.tau_max_Nm``: they saturate beyond it)."""
         self.use_drive_status = use_drive_status
         """False: the drive's status frames do not freeze the adaptation (saturation still does)."""
-        """Largest torque [N.m] that is applied as commanded: the smaller of the law's tau_max_Nm
-        and the torque frame's range (the sender saturates beyond it)."""
         self.drive_detail: str | None = None
         """Why the latest drive status says the torque is not applied (None: it is, or no status yet)."""
         self.last_saturated = False

@@ -42,6 +42,10 @@ from controller_service.law.validation import (
 FRAME_LOG_SUFFIXES = (".log", ".asc", ".blf")
 LOG_LEVELS = ("debug", "info", "warning", "error")
 MAX_CONFIG_BYTES = 1 << 20
+MIN_PERIOD_S = 1e-4
+"""Shortest control period [s] (10 kHz). A classic CAN bus could not carry a feedback set and its
+torque frame that fast (270 us at 1 Mbit/s); the bound refuses only periods no loop can run at
+(1e-310 would overflow the supervisor's rates)."""
 """Largest config file read [bytes]; the documented example is about 8 KiB."""
 OdometryOffset = Literal["fitted", "d_hat"]
 ODOMETRY_OFFSETS: tuple[str, ...] = typing.get_args(OdometryOffset)
@@ -188,7 +192,7 @@ class ControlConfig(_Section):
     resume_reference: Literal["nearest", "pause"] = "nearest"
 
     def _check(self) -> None:
-        _in_range("period_s", self.period_s, 0.0, 1.0, lo_open=True)
+        _in_range("period_s", self.period_s, MIN_PERIOD_S, 1.0)
         _in_range("period_tolerance", self.period_tolerance, 0.0, 10.0, lo_open=True)
         _in_range("rate_window_sets", self.rate_window_sets, 2, 100_000)
         _in_range("reference_d_m", self.reference_d_m, -10.0, 10.0)
@@ -281,7 +285,11 @@ class SupervisorConfig(_Section):
 
 @dataclass(frozen=True)
 class LoggingConfig(_Section):
-    """Log format and level, status-line interval (0 = off), optional log of every frame."""
+    """Log format and level, status-line interval (0 = off), optional log of every frame.
+
+    The frame log's buffer is written out every ``frame_log_flush_interval_s`` of the loop's
+    clock (0: after every frame, one write call per frame).
+    """
 
     NAME: ClassVar[str] = "logging"
     format: Literal["human", "json"] = "human"
@@ -294,7 +302,8 @@ class LoggingConfig(_Section):
 
     def _check(self) -> None:
         if self.status_interval_s != 0.0:
-            _in_range("status_interval_s", self.status_interval_s, 0.01, 86400.0)
+            interval = self.status_interval_s
+            check("status_interval_s", interval, 0.01 <= interval <= 86400.0, "0 (off) or a finite number in [0.01, 86400]")
         if self.frame_log is not None:
             ok = "\0" not in self.frame_log and Path(self.frame_log).suffix.lower() in FRAME_LOG_SUFFIXES
             check("frame_log", self.frame_log, ok, "a path ending in " + ", ".join(FRAME_LOG_SUFFIXES))
@@ -320,7 +329,7 @@ def _check_wheel_pair(section: ODriveConfig | Cia402Config, node_lo: int, node_h
     check("node_id_left", left, right != left, f"a node id other than node_id_right = {right}")
     _check_sign("direction_right", section.direction_right)
     _check_sign("direction_left", section.direction_left)
-    _in_range("gear_ratio", section.gear_ratio, 0.0, 1000.0, lo_open=True)
+    _in_range("gear_ratio", section.gear_ratio, 0.01, 1000.0)
     _in_range("heartbeat_timeout_s", section.heartbeat_timeout_s, 0.0, 60.0, lo_open=True)
     _in_range("rearm_after_s", section.rearm_after_s, 0.0, 3600.0)
     _in_range("max_speed_radps", section.max_speed_radps, 0.0, 1e5, lo_open=True)

@@ -5,8 +5,8 @@ log rotates by size). A failed write (full disk, I/O error, the file gone) is co
 reported, never raised into the loop: with ``on_failure = "continue"`` control goes on and the
 log keeps trying (writes succeed again once there is room); with ``"stop"`` the loop latches a
 stop with reason FRAME_LOG. The writer's buffer is flushed every ``flush_interval_s`` of the
-loop's clock, which bounds what a SIGKILL loses to that interval (plus what the kernel has not
-written back: a crash of the machine is not covered).
+loop's clock (0: after every frame), which bounds what a SIGKILL loses to that interval (plus what
+the kernel has not written back: a crash of the machine is not covered).
 """
 
 from __future__ import annotations
@@ -58,12 +58,22 @@ class FrameLog:
             self._failed(error)
         else:
             self.written += 1
+            if not self.flush_interval_s:
+                self._flush()
+
+    @property
+    def flush_deadline_s(self) -> float:
+        """When ``flush`` is due next on the loop's clock (inf with a zero interval: every frame is flushed as written)."""
+        return self._next_flush_s if self.flush_interval_s else float("inf")
 
     def flush(self, now_s: float) -> None:
         """Write the buffered frames out when the flush interval has passed (``now_s``: the loop's clock)."""
-        if now_s < self._next_flush_s:
+        if now_s < self._next_flush_s or not self.flush_interval_s:
             return
         self._next_flush_s = now_s + self.flush_interval_s
+        self._flush()
+
+    def _flush(self) -> None:
         file = _file_of(self.writer)
         if file is None:
             return

@@ -72,12 +72,12 @@ import math
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import can
 
-from can_protocol import CanProtocol, ControllerHeartbeat, EncoderFeedback, PoseMeasurement, TorqueCommand
+from can_protocol import CanProtocol, ControllerHeartbeat, EncoderFeedback, PoseMeasurement
 from can_protocol.e2e import COUNTER_MODULO
 from can_protocol.messages import ControllerState, StopReason
 from controller_service.law import make_controller, make_reference
@@ -181,9 +181,10 @@ class ControlLoop:
         self._send_timeout_s = safety.send_timeout_s
         self._feedback_timeout_s = safety.feedback_timeout_s
         self._check_period = config.control.check_period
-        frame_max = min(s.maximum for s in self.protocol.codec(TorqueCommand).layouts if s.name.startswith("tau_"))
-        law_max = getattr(config.law or config.controller, "tau_max_Nm", math.inf)
-        self.application = TorqueApplication(min(law_max, frame_max), config.supervisor.freeze_on_drive_status)
+        self._law_tau_max_Nm: float = getattr(config.law or config.controller, "tau_max_Nm", math.inf)
+        self.application = TorqueApplication(
+            min(self._law_tau_max_Nm, self.drives.tau_max_Nm), config.supervisor.freeze_on_drive_status
+        )
         law = config.law
         self.supervisor = Supervisor(
             config.supervisor, law.projection if law is not None else None, config.controller_kind == "adaptive", self.period_s
@@ -701,7 +702,7 @@ class ControlLoop:
             self._next_status_s += self._status_interval_s
         stale_s = self._last_valid_s + timeout_s
         # A valid set arriving later only moves the stale deadline later: one early poll, no miss.
-        flush_s = now + self.config.logging.frame_log_flush_interval_s if self.frame_log is not None else math.inf
+        flush_s = self.frame_log.flush_deadline_s if self.frame_log is not None else math.inf
         self.deadline_s = min(
             self._next_heartbeat_s,
             self._next_status_s,
@@ -785,8 +786,20 @@ class ControlLoop:
         """Bring the drives up (the profile's bring-up; may block, e.g. SDO); ``run`` calls it first,
         a driver of ``step`` calls it once before the first frame. Raises DriveBringUpError."""
         self.drives.start(self.bus, self.clock(), self.frame_log)
+        self._take_torque_limit()
         if self.drives.profile != "native":  # the native drives need no bring-up
-            log_event(self.log, "drives_up", profile=self.drives.profile)
+            log_event(self.log, "drives_up", profile=self.drives.profile, tau_max_Nm=self.drives.tau_max_Nm)
+
+    def replay_start(self, logged: Sequence[can.Message]) -> Sequence[can.Message]:
+        """``start`` for a replay of the frame log ``logged``: the drives take the state its bring-up
+        left, sending nothing (``DrivePair.replay_start``); returns the frames ``start`` would have sent."""
+        started = self.drives.replay_start(logged, self.clock())
+        self._take_torque_limit()
+        return started
+
+    def _take_torque_limit(self) -> None:
+        """The torque applied as commanded: the law's limit and the drives' frames' (known after bring-up)."""
+        self.application.tau_max_Nm = min(self._law_tau_max_Nm, self.drives.tau_max_Nm)
 
     def shutdown(self) -> None:
         """Command zero torque, enter SAFE_STOP (OPERATOR) and log the final status.

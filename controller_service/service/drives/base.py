@@ -84,6 +84,10 @@ class DrivePair(ABC):
     profile: str = ""
     deadline_s: float = float("inf")
     """Monotonic time of this pair's next timer (SYNC, master heartbeat, re-arm); inf: none."""
+    tau_max_Nm: float = float("inf")
+    """Largest wheel torque [N·m] this pair's torque frames carry as commanded: ``torque_frames``
+    saturates beyond it, and the loop counts a torque at it as saturated (the adaptation freezes).
+    A profile that learns its range at bring-up (the CiA 402 rated torque) sets it in ``start``."""
 
     def __init__(self) -> None:
         self.rejected: Counter[str] = Counter()
@@ -112,7 +116,8 @@ class DrivePair(ABC):
 
     @abstractmethod
     def torque_frames(self, tau_right_Nm: float, tau_left_Nm: float) -> Sequence[can.Message]:
-        """The frames that command these wheel torques [N·m] (finite, checked by the loop)."""
+        """The frames that command these wheel torques [N·m] (finite, checked by the loop), each
+        saturated to +-``tau_max_Nm``."""
 
     def on_state(self, new: ControllerState, can_recover: bool, now: float) -> Sequence[can.Message]:
         """Frames to send when the service enters ``new`` (after its heartbeat)."""

@@ -41,6 +41,8 @@ class NativePair(DrivePair):
         self._torque_codec = protocol.codec(TorqueCommand)
         self._own_ids = {self._torque_id, protocol.frame_id(ControllerHeartbeat)}
         self._own_types = (TorqueCommand, ControllerHeartbeat)
+        self.tau_max_Nm = min(s.maximum for s in self._torque_codec.layouts if s.name.startswith("tau_"))
+        """The TorqueCommand signals' DBC range (the codec saturates to it)."""
 
     def is_own(self, msg: can.Message) -> bool:
         return msg.arbitration_id in self._own_ids and not msg.is_extended_id and not msg.is_error_frame

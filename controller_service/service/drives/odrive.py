@@ -56,6 +56,8 @@ class _Axis:
         self.wheel = wheel
         self.node_id = node_id
         self.torque_scale = direction / gear_ratio  # motor torque per wheel torque
+        self.tau_max_Nm = od.F32_MAX * gear_ratio
+        """The wheel torque [N·m] of the largest finite float32 motor torque."""
         self.speed_scale = direction * 2.0 * math.pi / gear_ratio  # wheel rad/s per motor rev/s
         self.beat: od.Heartbeat | None = None
         self.beat_s = -math.inf
@@ -82,6 +84,7 @@ class ODrivePair(DrivePair):
             _Axis("right", config.node_id_right, config.direction_right, config.gear_ratio),
             _Axis("left", config.node_id_left, config.direction_left, config.gear_ratio),
         )
+        self.tau_max_Nm = min(axis.tau_max_Nm for axis in self._axes)
         self._routes: dict[int, tuple[_Axis, od.Cmd]] = {}
         for axis in self._axes:
             for cmd in _DRIVE_TO_HOST:
@@ -178,6 +181,9 @@ class ODrivePair(DrivePair):
     # -- frames out -----------------------------------------------------------------------
     def torque_frames(self, tau_right_Nm: float, tau_left_Nm: float) -> Sequence[can.Message]:
         right, left = self._axes
+        limit = self.tau_max_Nm  # a float32 set-point, finite: a torque beyond it would not pack
+        tau_right_Nm = max(-limit, min(limit, tau_right_Nm))
+        tau_left_Nm = max(-limit, min(limit, tau_left_Nm))
         return (
             od.set_input_torque(right.node_id, tau_right_Nm * right.torque_scale + 0.0),  # + 0.0: no -0.0 on the wire
             od.set_input_torque(left.node_id, tau_left_Nm * left.torque_scale + 0.0),
@@ -205,7 +211,7 @@ class ODrivePair(DrivePair):
             return DriveEvent(label + " (RTR)")
         data = msg.data
         if len(data) != od.LENGTHS[cmd] or msg.dlc != od.LENGTHS[cmd]:
-            return self.reject(label, f"wrong length {len(data)} (expected {od.LENGTHS[cmd]})")
+            return self.reject(label, f"wrong length: DLC {msg.dlc}, {len(data)} data bytes (expected {od.LENGTHS[cmd]})")
         if cmd is od.Cmd.HEARTBEAT:
             return self._on_heartbeat(axis, od.decode_heartbeat(data), now, label)
         return self._on_estimates(axis, data, msg.timestamp, now, label)

@@ -110,6 +110,8 @@ def split_id(arbitration_id: int) -> tuple[int, int]:
 _U32 = struct.Struct("<I")
 _U32U32 = struct.Struct("<II")
 _F32 = struct.Struct("<f")
+F32_MAX = 3.4028234663852886e38
+"""Largest finite float32: the largest set-point a Set_Input_Torque frame carries."""
 _F32F32 = struct.Struct("<ff")
 _HEARTBEAT = struct.Struct("<IBBBx")
 

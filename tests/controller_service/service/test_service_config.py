@@ -95,6 +95,10 @@ BAD = [
     ({"control": {"period_s": math.nan}}, "control.period_s"),
     ({"control": {"period_s": math.inf}}, "control.period_s"),
     ({"control": {"period_s": True}}, "control.period_s"),
+    ({"control": {"period_s": 1e-310}}, "control.period_s"),  # subnormal: would overflow the supervisor's rates
+    ({"control": {"period_s": 5e-5}}, "control.period_s"),
+    ({"drive": {"odrive": {"gear_ratio": 1e-310}}}, "drive.odrive.gear_ratio"),  # a zero torque times an infinite scale is NaN
+    ({"drive": {"cia402": {"gear_ratio": 0.001}}}, "drive.cia402.gear_ratio"),
     ({"control": {"check_period": 1}}, "control.check_period"),
     ({"control": {"period_tolerance": 0.0}}, "control.period_tolerance"),
     ({"control": {"reference": "square"}}, "control.reference"),
@@ -135,11 +139,21 @@ def test_bad_config_names_the_key(data: dict, key: str) -> None:
     assert str(info.value).startswith(f"{key} = ")
 
 
-def test_error_names_value_and_allowed_range() -> None:
+@pytest.mark.parametrize(
+    ("data", "value", "allowed"),
+    [
+        ({"control": {"period_s": 2.0}}, 2.0, "a finite number in [0.0001, 1]"),
+        ({"bus": {"bitrate": 0}}, 0, "an integer in [1, 1000000]"),  # every digit of an integer bound
+        ({"drive": {"cia402": {"rated_torque_mNm": 1 << 32}}}, 1 << 32, "an integer in [0, 4294967295]"),
+        ({"logging": {"status_interval_s": 0.001}}, 0.001, "0 (off) or a finite number in [0.01, 86400]"),
+        ({"drive": {"odrive": {"gear_ratio": 0.0}}}, 0.0, "a finite number in [0.01, 1000]"),
+    ],
+)
+def test_error_names_value_and_allowed_range(data: dict, value: object, allowed: str) -> None:
     with pytest.raises(ValidationError) as info:
-        ServiceConfig.from_dict({"control": {"period_s": 2.0}})
-    assert info.value.value == 2.0
-    assert "(0, 1]" in str(info.value)
+        ServiceConfig.from_dict(data)
+    assert info.value.value == value
+    assert info.value.allowed == allowed
 
 
 @pytest.mark.parametrize(

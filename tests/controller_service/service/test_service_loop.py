@@ -798,6 +798,27 @@ def test_frame_log_holds_every_frame_in_and_out(rig, clock: FakeClock, tmp_path:
     assert ids.count(0x100) == 3 and ids.count(0x101) == 3 and ids.count(0x102) == 3
 
 
+@pytest.mark.parametrize("flush_interval_s", [0.0, 0.05])
+def test_the_frame_log_is_on_disk_within_its_flush_interval_and_the_loop_does_not_spin(
+    rig, clock: FakeClock, tmp_path: Path, flush_interval_s: float
+) -> None:
+    """0: every frame is written out as it is logged, with no timer (a deadline of "now" would spin the loop)."""
+    path = tmp_path / "frames.log"
+    writer = can.Logger(path)
+    loop, drive = rig(make_config(logging={"frame_log_flush_interval_s": flush_interval_s}), frame_log=writer)
+    for k in range(100):  # 0.1 s of the loop's clock
+        feed(loop, clock, drive.frames(*script(k)))
+        loop.poll()
+        assert loop.next_deadline_s > clock()  # the timers just ran: the next is later
+    on_disk = len(list(can.LogReader(path)))  # read before the writer is stopped (and flushed)
+    frames = sum(loop.rx.values()) + sum(loop.tx.values())
+    if flush_interval_s:
+        assert 0 < on_disk < frames
+    else:
+        assert on_disk == frames
+    writer.stop()
+
+
 def test_status_line_in_json(rig, clock: FakeClock) -> None:
     stream = io.StringIO()
     logger = configure_logging("json", "info", stream)

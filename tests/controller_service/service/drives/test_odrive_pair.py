@@ -214,7 +214,7 @@ def test_leaving_closed_loop_and_a_silent_heartbeat_are_faults(axes) -> None:
     [
         (
             can.Message(arbitration_id=od.frame_id(RIGHT, od.Cmd.GET_ENCODER_ESTIMATES), data=bytes(4), is_extended_id=False),
-            "wrong length 4 (expected 8)",
+            "wrong length: DLC 4, 4 data bytes (expected 8)",
         ),
         (od.encoder_estimates(LEFT, 0.0, math.nan), "implausible velocity estimate"),
         (od.encoder_estimates(LEFT, 0.0, 1e4), "implausible velocity estimate"),
@@ -222,7 +222,11 @@ def test_leaving_closed_loop_and_a_silent_heartbeat_are_faults(axes) -> None:
         (od.encoder_estimates(9, 0.0, 1.0), "unexpected node 9"),
         (
             can.Message(arbitration_id=od.frame_id(LEFT, od.Cmd.HEARTBEAT), data=bytes(7), is_extended_id=False),
-            "wrong length 7 (expected 8)",
+            "wrong length: DLC 7, 7 data bytes (expected 8)",
+        ),
+        (
+            can.Message(arbitration_id=od.frame_id(LEFT, od.Cmd.HEARTBEAT), data=bytes(8), dlc=7, is_extended_id=False),
+            "wrong length: DLC 7, 8 data bytes (expected 8)",
         ),
     ],
 )
@@ -289,3 +293,22 @@ def test_the_kernel_filters_pass_both_axes_and_the_projects_frames() -> None:
     assert all(passes(od.frame_id(n, c)) for n in (RIGHT, LEFT) for c in od.Cmd)
     assert passes(protocol.frame_id(PoseMeasurement)) and passes(protocol.frame_id(ControllerHeartbeat))
     assert not passes(od.frame_id(5, od.Cmd.HEARTBEAT))
+
+
+@pytest.mark.parametrize("gear_ratio", [0.01, 2.0, 1000.0])
+@pytest.mark.parametrize(("tau_right_Nm", "tau_left_Nm"), [(1e40, -1e40), (-1e300, 3.0), (0.0, -0.0)])
+def test_the_motor_torque_on_the_wire_is_a_finite_float32_whatever_the_wheel_torque(
+    axes, gear_ratio: float, tau_right_Nm: float, tau_left_Nm: float
+) -> None:
+    """Set_Input_Torque carries a float32: beyond its range the wheel torque saturates (counted as
+    saturated by the loop, which freezes the adaptation) instead of raising out of the loop."""
+    a = axes(gear_ratio=gear_ratio)
+    drives = a.loop.drives
+    assert drives.tau_max_Nm == od.F32_MAX * gear_ratio
+    assert a.loop.application.tau_max_Nm == min(drives.tau_max_Nm, a.loop.config.law.tau_max_Nm)
+    motor = [od.decode_f32(bytes(f.data)) for f in drives.torque_frames(tau_right_Nm, tau_left_Nm)]
+    signed = ((tau_right_Nm, 1), (tau_left_Nm, -1))  # the left axis is mirrored
+    expected = [max(-od.F32_MAX, min(od.F32_MAX, tau / gear_ratio)) * sign for tau, sign in signed]
+    assert all(math.isfinite(m) for m in motor)
+    assert motor == pytest.approx(expected, rel=1e-6)
+    assert [math.copysign(1.0, m) for m in motor if m == 0.0] == [1.0] * sum(m == 0.0 for m in motor)  # no -0.0
