@@ -136,7 +136,7 @@ class BusHealth:
         self.condition = BusCondition.ERROR_ACTIVE
         self.stop_on_error_passive = stop_on_error_passive
         self.max_errors_in_window = max_errors_in_window
-        self.errors = WindowCounter(window_s)
+        self.errors = WindowCounter(window_s, max_errors_in_window + 1)
         self.error_frames: Counter[str] = Counter()
         self.tx_failures: Counter[str] = Counter()
         self.rx_failures: Counter[str] = Counter()

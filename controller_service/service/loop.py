@@ -173,9 +173,9 @@ class ControlLoop:
         self.bus_health = BusHealth(
             safety.bus_error_window_s, safety.max_bus_errors_in_window, safety.stop_on_error_passive, link_state
         )
-        self._rejects = WindowCounter(safety.reject_window_s)
+        self._rejects = WindowCounter(safety.reject_window_s, safety.max_rejected_in_window + 1)
         self._reject_reasons: Counter[str] = Counter()
-        self._early = WindowCounter(safety.reject_window_s)
+        self._early = WindowCounter(safety.reject_window_s, safety.max_rejected_in_window + 1)
         """Encoder frames refused as too early for their counter (WRONGTIME): a replay or a rate fault."""
         self._drive_fault: str | None = None
         self._send_timeout_s = safety.send_timeout_s

@@ -6,13 +6,20 @@ from collections import deque
 
 
 class WindowCounter:
-    """Number of events within the last ``window_s`` seconds (times are monotonic seconds)."""
+    """Number of events within the last ``window_s`` seconds (times are monotonic seconds), up to ``limit``.
 
-    def __init__(self, window_s: float) -> None:
+    Only the newest ``limit`` events are kept, so a flood (every frame on the bus bad, for an
+    hour's window) holds at most ``limit`` times: a count is exact up to ``limit``, which is all a
+    threshold check ``count > max`` needs with ``limit = max + 1``.
+    """
+
+    def __init__(self, window_s: float, limit: int) -> None:
         if not window_s > 0.0:
             raise ValueError(f"window_s = {window_s!r}: must be > 0")
+        if limit < 1:
+            raise ValueError(f"limit = {limit!r}: must be >= 1")
         self.window_s = window_s
-        self._times: deque[float] = deque()
+        self._times: deque[float] = deque(maxlen=limit)
 
     def add(self, t_s: float) -> None:
         self._times.append(t_s)
