@@ -369,8 +369,10 @@ class ODriveConfig(_Section):
 class Cia402Config(_Section):
     """CiA 402 drives over CANopen (the ``canopen`` library, extra ``[cia402]``); see docs/drives.md.
 
-    ``eds``: the drives' EDS file (empty: the project's generic CST drive,
-    ``controller_service/service/drives/cia402_drive.eds``). ``rated_torque_mNm``: 0x6076, used
+    ``eds``: the drives' EDS (or DCF) file (empty: the project's generic CST drive,
+    ``controller_service/service/drives/cia402_drive.eds``); it must describe every object the
+    profile uses (``eds_objects``), checked here when the config is loaded, before the bus is
+    opened. ``rated_torque_mNm``: 0x6076, used
     when the drive does not answer it by SDO (0: read it, required). Target torque 0x6071 is
     tau / (direction * gear_ratio) in per-mille of the rated torque. ``velocity_units_per_rev_s``:
     drive velocity units (0x606C) per motor revolution per second (60 for rpm, the counts per
@@ -378,11 +380,19 @@ class Cia402Config(_Section):
     does not use it; off saves two frames per cycle). ``sync``: "service" sends SYNC every control period,
     "external" leaves it to another producer. The master produces its NMT heartbeat (node id
     ``master_node_id``) every ``master_heartbeat_period_s`` for the drives' consumer (0x1016,
-    ``consumer_time_s``); the drives' own heartbeats older than ``heartbeat_timeout_s`` are a
-    DRIVE_FAULT.
+    ``consumer_time_s``); the drives' own heartbeats (every ``drive_heartbeat_period_s``, 0x1017)
+    older than ``heartbeat_timeout_s``, or none within ``heartbeat_timeout_s`` of the bring-up,
+    are a DRIVE_FAULT, so the timeout must exceed the period. The control period
+    (``control.period_s``) must be one the interpolation period 0x60C2 carries exactly
+    (``interpolation_period``); ``Cia402Pair`` refuses another.
     """
 
     NAME: ClassVar[str] = "cia402"
+    EDS_SUFFIXES: ClassVar[tuple[str, ...]] = (".eds", ".dcf")
+    """The file names canopen's ``import_od`` reads as an EDS (INI sections)."""
+    MIN_VELOCITY_UNITS_PER_REV_S: ClassVar[float] = 1e-3
+    """Smallest ``velocity_units_per_rev_s`` (a unit of 1000 rev/s): below it one unit of 0x606C
+    is beyond any wheel speed, and a subnormal value makes the speed scale infinite."""
     node_id_right: int = 1
     node_id_left: int = 2
     master_node_id: int = 127
@@ -419,16 +429,135 @@ class Cia402Config(_Section):
             not self.eds or ("\0" not in self.eds and Path(self.eds).is_file()),
             "a readable EDS file, or empty for the shipped one",
         )
+        problem = self._eds_problem() if self.eds else None
+        if problem is not None:
+            raise ValidationError("eds", self.eds, problem)
         _in_range("rated_torque_mNm", self.rated_torque_mNm, 0, 0xFFFFFFFF)
-        _in_range("velocity_units_per_rev_s", self.velocity_units_per_rev_s, 0.0, 1e9, lo_open=True)
+        _in_range("velocity_units_per_rev_s", self.velocity_units_per_rev_s, self.MIN_VELOCITY_UNITS_PER_REV_S, 1e9)
         _in_range("master_heartbeat_period_s", self.master_heartbeat_period_s, 0.001, 65.535)
         _in_range("consumer_time_s", self.consumer_time_s, 0.001, 65.535)
         allowed = f"> master_heartbeat_period_s = {self.master_heartbeat_period_s}"
         check("consumer_time_s", self.consumer_time_s, self.consumer_time_s > self.master_heartbeat_period_s, allowed)
         _in_range("drive_heartbeat_period_s", self.drive_heartbeat_period_s, 0.001, 65.535)
+        allowed = f"> drive_heartbeat_period_s = {self.drive_heartbeat_period_s} (and <= 60)"
+        check("heartbeat_timeout_s", self.heartbeat_timeout_s, self.heartbeat_timeout_s > self.drive_heartbeat_period_s, allowed)
         _in_range("sdo_timeout_s", self.sdo_timeout_s, 0.0, 60.0, lo_open=True)
         _in_range("boot_timeout_s", self.boot_timeout_s, 0.0, 600.0)
         _in_range("enable_timeout_s", self.enable_timeout_s, 0.0, 60.0, lo_open=True)
+
+    def eds_objects(self, indices: Mapping[int, object]) -> list[tuple[int, int | None, str]]:
+        """The objects the profile's bring-up and PDOs use (``Cia402Pair._bring_up``), as (index,
+        sub-index or None for a plain variable, name): what the EDS must describe. ``indices``: the
+        indices the EDS has; a PDO there that the bring-up disables needs its COB-ID and mapping count."""
+        objects: list[tuple[int, int | None, str]] = [
+            (0x6502, None, "supported drive modes"),
+            (0x1017, None, "producer heartbeat time"),
+            (0x1016, 1, "consumer heartbeat time"),
+            (0x6060, None, "modes of operation"),
+            (0x6061, None, "modes of operation display"),
+            (0x60C2, 1, "interpolation time period value"),
+            (0x60C2, 2, "interpolation time index"),
+            (0x6040, None, "controlword"),
+            (0x6071, None, "target torque"),
+            (0x6041, None, "statusword"),
+            (0x606C, None, "velocity actual value"),
+        ]
+        if self.rated_torque_mNm == 0:
+            objects.append((0x6076, None, "rated torque"))
+        if self.position_pdo:
+            objects.append((0x6064, None, "position actual value"))
+        # The communication parameter index of each PDO the profile maps -> how many objects it maps.
+        mapped = {0x1400: 2, 0x1800: 2, **({0x1801: 1} if self.position_pdo else {})}
+        for com in (*range(0x1400, 0x1404), *range(0x1800, 0x1804)):
+            name = f"{'RPDO' if com < 0x1800 else 'TPDO'}{com % 0x100 + 1}"
+            if com in mapped:
+                objects += [(com, 1, f"{name} COB-ID"), (com, 2, f"{name} transmission type")]
+                objects += [(com + 0x200, sub, f"{name} mapping entry {sub}") for sub in range(mapped[com] + 1)]
+            elif com in indices:  # disabled by the bring-up
+                objects += [(com, 1, f"{name} COB-ID"), (com + 0x200, 0, f"{name} number of mapped objects")]
+        return objects
+
+    def _eds_problem(self) -> str | None:
+        """What the ``eds`` file lacks for this profile (None: nothing). Read as canopen reads an EDS
+        (``RawConfigParser``, ``;`` comments, sections ``[6041]``, ``[1016sub1]``) but without importing
+        canopen, which the bare service never does; the library's own reading follows in ``Cia402Pair``."""
+        import configparser
+        import re
+
+        suffix = Path(self.eds).suffix.lower()
+        if suffix not in self.EDS_SUFFIXES:
+            return f"an EDS file: a name ending in {' or '.join(self.EDS_SUFFIXES)} (canopen's import_od reads no other as one)"
+        parser = configparser.RawConfigParser(inline_comment_prefixes=(";",))
+        parser.optionxform = str  # type: ignore[assignment,method-assign]  # keys as canopen reads them
+        try:
+            with open(self.eds) as file:  # canopen opens it with the default encoding too
+                parser.read_file(file)
+        except (OSError, UnicodeDecodeError, configparser.Error) as error:
+            reason = str(error).splitlines()[0] if str(error) else ""
+            return f"an EDS file (INI sections such as [6041]); this one does not read as one: {type(error).__name__}: {reason}"
+        index_section = re.compile(r"^[0-9A-Fa-f]{4}$")  # canopen's patterns of the object sections
+        sub_section = re.compile(r"^([0-9A-Fa-f]{4})[S|s]ub([0-9A-Fa-f]+)$")
+        object_types: dict[int, int | None] = {}  # index -> ObjectType (7 VAR, 2 DOMAIN, 8 ARRAY, 9 RECORD)
+        compact: set[int] = set()
+        subs: set[tuple[int, int]] = set()
+        for section in parser.sections():
+            if index_section.match(section):
+                index = int(section, 16)
+                try:
+                    object_types[index] = int(parser.get(section, "ObjectType", fallback="0x7"), 0)
+                except ValueError:
+                    object_types[index] = None
+                if parser.has_option(section, "CompactSubObj"):
+                    compact.add(index)
+            elif match := sub_section.match(section):
+                subs.add((int(match[1], 16), int(match[2], 16)))
+        orphans = ", ".join(f"[{i:04X}]" for i in sorted({index for index, _ in subs} - object_types.keys()))
+        if orphans:
+            return f"an EDS file whose sub-index sections have their index's section: none for {orphans}"
+        problems = []
+        for index, sub, name in self.eds_objects(object_types):
+            kind = object_types.get(index, -1)
+            if sub is None:
+                if kind not in (2, 7):
+                    problems.append(f"0x{index:04X} {name}" + ("" if kind == -1 else " (as a variable)"))
+            elif kind not in (8, 9) or ((index, sub) not in subs and not (index in compact and sub <= 1)):
+                problems.append(f"0x{index:04X}:{sub:02X} {name}")
+        if not problems:
+            return None
+        shown = ", ".join(problems[:6]) + (f" and {len(problems) - 6} more" if len(problems) > 6 else "")
+        return f"an EDS file describing the objects the cia402 profile uses; missing: {shown}"
+
+    @staticmethod
+    def interpolation_period(period_s: float) -> tuple[int, int] | None:
+        """The interpolation period 0x60C2 of a control period ``period_s`` [s]: (sub1 mantissa, u8
+        1..255; sub2 index, i8) with mantissa * 10**index = period_s within float rounding, None when
+        there is none (0.0256 s, 1/300 s). In units of 100 us (index -4) when exact, else of 1 ms
+        (-3), else of the finest exact unit (e.g. 125 x 10**-5 s for 1.25 ms, 50 x 10**-2 s for 0.5 s)."""
+        exact: list[tuple[int, int]] = []
+        if not (math.isfinite(period_s) and period_s > 0.0):
+            return None
+        for index in range(-128, 128):
+            unit_s = 10.0**index
+            ratio = period_s / unit_s
+            if 0.5 <= ratio < 255.5 and math.isclose(round(ratio) * unit_s, period_s, rel_tol=1e-12, abs_tol=0.0):
+                exact.append((round(ratio), index))
+        for preferred in (-4, -3):
+            if any(index == preferred for _, index in exact):
+                return next(pair for pair in exact if pair[1] == preferred)
+        return max(exact, default=None)  # the largest mantissa: the finest unit
+
+    @classmethod
+    def check_control_period(cls, period_s: float) -> tuple[int, int]:
+        """``interpolation_period`` of ``control.period_s``, or ValidationError naming it: a CST drive
+        interpolates over the period it is told, so one written inexactly would be the wrong one."""
+        encoded = cls.interpolation_period(period_s)
+        if encoded is None:
+            allowed = (
+                "with drive.profile = 'cia402', a period the interpolation period 0x60C2 carries exactly: "
+                "mantissa 1..255 times 10**index s (e.g. 0.001, 0.00125, 0.0025, 0.2; not 0.0256 nor 1/300)"
+            )
+            raise ValidationError("control.period_s", period_s, allowed)
+        return encoded
 
 
 @dataclass(frozen=True)
@@ -502,6 +631,8 @@ class ServiceConfig:
         for key in ("feedback_timeout_s", "max_feedback_age_s"):
             value = getattr(self.safety, key)
             check(f"safety.{key}", value, value >= period_s, f">= control.period_s = {period_s}")
+        if self.drive.profile == "cia402":
+            Cia402Config.check_control_period(period_s)
 
     @property
     def law(self) -> AdaptiveConfig | None:

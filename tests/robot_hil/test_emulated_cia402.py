@@ -38,10 +38,10 @@ class FakeClock:
         return self.t_s
 
 
-def service_config(**cia402: Any) -> ServiceConfig:
+def service_config(period_s: float = T, **cia402: Any) -> ServiceConfig:
     return ServiceConfig.from_dict(
         {
-            "control": {"period_s": T, "check_period": False, "reference": "slow-circle"},
+            "control": {"period_s": period_s, "check_period": False, "reference": "slow-circle"},
             "pose": {"source": "odometry", "initial_axle_x_m": -0.2, "initial_axle_y_m": 0.05},
             "logging": {"status_interval_s": 0},
             "safety": {"feedback_timeout_s": 0.5, "recovery_sets": 3},
@@ -113,7 +113,7 @@ class Bench:
 def bench() -> Iterator[Any]:
     made: list[can.BusABC] = []
 
-    def make(boot_delay_s: float = 0.0, **cia402: Any) -> Bench:
+    def make(boot_delay_s: float = 0.0, period_s: float = T, **cia402: Any) -> Bench:
         channel = f"cia402-{uuid.uuid4().hex}"
         service_bus = can.Bus(interface="virtual", channel=channel)
         drive_bus = can.Bus(interface="virtual", channel=channel)
@@ -121,7 +121,7 @@ def bench() -> Iterator[Any]:
         emulator = Cia402Pair(cmd_timeout_s=0.25, tau_max_Nm=float("inf"), period_s=T, sync_producer=True)
         emulator.attach(drive_bus)
         clock = FakeClock()
-        loop = ControlLoop.from_config(service_config(**cia402), service_bus, clock=clock, wall_clock=clock)
+        loop = ControlLoop.from_config(service_config(period_s, **cia402), service_bus, clock=clock, wall_clock=clock)
         b = Bench(loop, emulator, service_bus, drive_bus)
         b.bring_up(boot_delay_s)
         return b
@@ -154,6 +154,25 @@ def test_bring_up_maps_the_pdos_and_starts_the_nodes(bench) -> None:
     sdo_requests = [m for m in b.log if 0x601 <= m.arbitration_id <= 0x602]
     assert len(sdo_requests) > 20  # by SDO, not from the EDS
     assert b.loop.drives.rated_torques_Nm == (1.0, 1.0)  # 0x6076 read: 1000 mN·m
+
+
+@pytest.mark.parametrize(("period_s", "written"), [(0.001, (10, -4)), (0.0005, (5, -4)), (0.00125, (125, -5)), (0.02, (200, -4))])
+def test_bring_up_writes_the_control_period_to_0x60c2_exactly(bench, period_s: float, written: tuple[int, int]) -> None:
+    """0x60C2: sub1 mantissa (u8), sub2 index (i8), period = mantissa x 10**index s, never rounded."""
+    b = bench(period_s=period_s)
+    for d in b.emulator.drives:
+        mantissa, index = d.od(0x60C2, 1), d.od(0x60C2, 2)
+        assert (mantissa, index) == written
+        assert mantissa * 10.0**index == pytest.approx(period_s, rel=1e-12)
+
+
+def test_the_torque_range_follows_the_rated_torque_read_at_bring_up(bench) -> None:
+    b = bench()
+    assert b.loop.drives.rated_torques_Nm == (1.0, 1.0)
+    assert b.loop.drives.tau_max_Nm == 32.767  # int16 per mille of 1 N·m, gear 1
+    operation_enabled(b)
+    right, left = b.loop.drives.torque_frames(100.0, -100.0)
+    assert b.loop.drives.torque_values(right) == [32.767] and b.loop.drives.torque_values(left) == [-32.767]
 
 
 def test_drives_that_boot_after_the_service_are_brought_up(bench) -> None:

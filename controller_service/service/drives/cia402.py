@@ -9,18 +9,24 @@ stays in the loop's one thread.
 Bring-up (``start``, CiA 301 NMT and SDO, PDO parameters): NMT pre-operational; producer heartbeat
 0x1017 and the heartbeat consumer 0x1016 watching this master; 0x6502 must offer CST (bit 9);
 rated torque 0x6076 read (or configured); modes of operation 0x6060 = 10 (CST), checked on 0x6061;
-interpolation period 0x60C2 = the control period; RPDO1 {0x6040 controlword, 0x6071 target
+interpolation period 0x60C2 = the control period, exactly (``Cia402Config.interpolation_period``: a
+period it cannot carry is refused when the pair is built, and so is an EDS the library cannot read or
+that lacks an object used here, ``Cia402Config.eds_objects``); RPDO1 {0x6040 controlword, 0x6071 target
 torque} synchronous (transmission type 1), TPDO1 {0x6041 statusword, 0x606C velocity actual} and
 TPDO2 {0x6064 position actual} sent on every SYNC (type 1), the other PDOs disabled; NMT start.
 
 Cyclic: SYNC (by this service each control period, or by an external producer); both drives'
 TPDO1 after a SYNC make one feedback set; each torque set is one RPDO1 per drive, target torque in
-per mille of the rated torque (CiA 402-2, cyclic synchronous torque mode) with the controlword that steps the drive's state
+per mille of the rated torque (CiA 402-2, cyclic synchronous torque mode; saturated at int16, i.e.
+``tau_max_Nm`` = 32.767 x rated torque x gear ratio) with the controlword that steps the drive's state
 machine towards OPERATION ENABLED (``State402.TRANSITIONTABLE``, one transition per cycle), or,
-in SAFE_STOP, quick stop then disable voltage. Sets are not ``ready`` until both statuswords show
-OPERATION ENABLED. Health: an EMCY (error code and register in the detail), the statusword's fault
-bit, a drive out of NMT OPERATIONAL or its heartbeat older than ``heartbeat_timeout_s``, or not
-OPERATION ENABLED within ``enable_timeout_s`` of the request. In a recoverable SAFE_STOP the drives
+in SAFE_STOP, quick stop then disable voltage. Sets are not ``ready`` until both drives have sent a
+heartbeat and both statuswords show OPERATION ENABLED. Health: an EMCY (error code and register in
+the detail), the statusword's fault bit, a drive out of NMT OPERATIONAL, its heartbeat older than
+``heartbeat_timeout_s`` or none within ``heartbeat_timeout_s`` of the bring-up (the loop's first
+turn after ``start``), or not OPERATION ENABLED within ``enable_timeout_s`` of the request (counted
+from the same instant after the bring-up). Velocity actual values that scale to a non-finite or
+implausible speed are refused. In a recoverable SAFE_STOP the drives
 are re-armed ``rearm_after_s`` after the stop, once no EMCY is active but the heartbeat
 consumer's (0x8130, which this master caused): fault reset (controlword bit 7, an edge), then the
 state machine up again. A fault the drive reports and does not clear (e.g. over-current) is left
@@ -36,10 +42,12 @@ from importlib import resources
 
 import can
 import canopen
+from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable
 from canopen.profiles.p402 import OperationMode, State402
 
 from can_protocol import EncoderFeedback, FrameReceiver
 from can_protocol.messages import ControllerState
+from controller_service.law.validation import ValidationError
 from controller_service.service.config import Cia402Config
 from controller_service.service.drives.base import (
     HEALTHY,
@@ -54,6 +62,8 @@ SYNC_ID = 0x080
 BOOT_RETRY_S = 0.1
 """Pause between bring-up attempts while a drive does not answer yet [s] (``boot_timeout_s``)."""
 NMT_OPERATIONAL = 0x05
+NMT_START = 0x01
+"""NMT command specifier: start remote node (the bring-up's last step)."""
 CST_SUPPORTED = 0x0200
 """0x6502 bit 9: cyclic synchronous torque mode supported."""
 FAULT_RESET = 0x0080
@@ -61,6 +71,30 @@ EMCY_HEARTBEAT_LOST = 0x8130
 """CiA 301 emergency code of a heartbeat consumer that lost its producer (here: the drive lost this master)."""
 STATUS_FAULT = 0x0008
 INT16_MAX = 0x7FFF
+"""Largest target torque 0x6071 [per mille of the rated torque], either sign."""
+EDS_FIELD = "drive.cia402.eds"
+
+
+def torque_limit_Nm(rated_Nm: Sequence[float], gear_ratio: float) -> float:
+    """The largest wheel torque [N·m] the target torque 0x6071 (int16, per mille of each drive's
+    rated torque ``rated_Nm`` [N·m]) carries on every drive: 32.767 x rated x ``gear_ratio``;
+    inf while a rated torque is unknown (0)."""
+    if not all(rated_Nm):
+        return math.inf
+    return min(INT16_MAX / 1000.0 * rated * gear_ratio for rated in rated_Nm)
+
+
+def eds_missing(config: Cia402Config, od: ObjectDictionary) -> list[str]:
+    """The objects of ``Cia402Config.eds_objects`` the library's reading ``od`` of the EDS lacks
+    (a variable where a record is expected counts as missing)."""
+    missing = []
+    for index, sub, name in config.eds_objects(od.indices):
+        entry = od.indices.get(index)
+        if sub is None and not isinstance(entry, ODVariable):
+            missing.append(f"0x{index:04X} {name}")
+        elif sub is not None and not (isinstance(entry, (ODRecord, ODArray)) and sub in entry):
+            missing.append(f"0x{index:04X}:{sub:02X} {name}")
+    return missing
 
 
 def shipped_eds() -> str:
@@ -149,15 +183,26 @@ class Cia402Pair(DrivePair):
         self.config = config
         self.period_s = period_s
         self._localization = localization
+        self._interpolation = Cia402Config.check_control_period(period_s)
+        """0x60C2 sub1 (mantissa) and sub2 (index): mantissa x 10**index s = the control period."""
         eds = config.eds or shipped_eds()
         self.network = _LoggedNetwork()
-        self._drives = tuple(
-            _Drive(wheel, node_id, canopen.BaseNode402(node_id, eds), direction, config.gear_ratio)  # type: ignore[no-untyped-call]
-            for wheel, node_id, direction in (
-                ("right", config.node_id_right, config.direction_right),
-                ("left", config.node_id_left, config.direction_left),
-            )
+        wheels = (
+            ("right", config.node_id_right, config.direction_right),
+            ("left", config.node_id_left, config.direction_left),
         )
+        try:
+            self._drives = tuple(
+                _Drive(wheel, node_id, canopen.BaseNode402(node_id, eds), direction, config.gear_ratio)  # type: ignore[no-untyped-call]
+                for wheel, node_id, direction in wheels
+            )
+        except Exception as error:  # the library's parser raises whatever it meets (configparser, KeyError, ValueError)
+            allowed = f"an EDS file the canopen library reads ({type(error).__name__}: {error})"
+            raise ValidationError(EDS_FIELD, eds, allowed) from None
+        missing = eds_missing(config, self._drives[0].node.object_dictionary)
+        if missing:
+            allowed = "an EDS file with the objects the cia402 profile uses; missing: " + ", ".join(missing)
+            raise ValidationError(EDS_FIELD, eds, allowed)
         for d in self._drives:
             self.network.add_node(d.node)
             d.velocity_scale = d.direction * 2.0 * math.pi / (config.velocity_units_per_rev_s * config.gear_ratio)
@@ -167,11 +212,16 @@ class Cia402Pair(DrivePair):
         self._started = False
         self._armed = False
         self._armed_s = -math.inf
+        self._up_s = math.inf
+        """When the bring-up ended (the loop's clock): the first heartbeats are due within ``heartbeat_timeout_s``."""
+        self._up_pending = False
+        """True from ``start`` until the loop's first turn, which sets ``_up_s`` and ``_armed_s``."""
         self._can_recover = False
         self._rearm_s = math.inf
         self._next_sync_s = math.inf
         self._next_heartbeat_s = math.inf
         self.unpaired = 0
+        self.tau_max_Nm = torque_limit_Nm([config.rated_torque_mNm / 1000.0] * 2, config.gear_ratio)
 
     @property
     def rated_torques_Nm(self) -> tuple[float, float]:
@@ -194,11 +244,18 @@ class Cia402Pair(DrivePair):
         finally:
             self.network.notifier.stop(1.0)
             self.network.notifier = None
-        self._after_start(now)
+        self._after_start(now, None)
 
     def replay_start(self, logged: Sequence[can.Message], now: float) -> Sequence[can.Message]:
         """The rated torques from the log's SDO upload responses of 0x6076 (or the config), the PDO
-        maps as ``start`` writes them, armed; the SYNC and heartbeat timers as after ``start``."""
+        maps as ``start`` writes them, armed; the SYNC and heartbeat timers as after ``start``; the
+        bring-up ended at the log's last NMT start of the drives (else at the replay's first turn)."""
+        ours = {0, *(d.node_id for d in self._drives)}
+        starts = [
+            msg.timestamp
+            for msg in logged
+            if msg.arbitration_id == 0x000 and len(msg.data) == 2 and msg.data[0] == NMT_START and msg.data[1] in ours
+        ]
         for d in self._drives:
             d.rated_Nm = self.config.rated_torque_mNm / 1000.0
             for msg in logged:
@@ -223,15 +280,27 @@ class Cia402Pair(DrivePair):
                     pdo.add_variable(index)
                 pdo.cob_id, pdo.trans_type, pdo.enabled = pdo.predefined_cob_id, 1, True
                 pdo.subscribe()
-        self._after_start(now)
+        self._after_start(now, starts[-1] if starts else None)
         return ()
 
-    def _after_start(self, now: float) -> None:
+    def _after_start(self, now: float, up_s: float | None) -> None:
+        """Armed, the timers due at ``now``, ``tau_max_Nm`` from the rated torques. ``up_s``: when
+        the bring-up ended on the loop's clock; None: at the loop's first turn after this call
+        (``start`` blocks for its SDO, seconds while a drive boots, and ``now`` is from before it)."""
         self._started = True
-        self._armed, self._armed_s = True, now
+        self._armed = True
+        self._up_s = self._armed_s = now if up_s is None else up_s
+        self._up_pending = up_s is None
         self._next_heartbeat_s = now
         self._next_sync_s = now if self.config.sync == "service" else math.inf
         self.deadline_s = now
+        self.tau_max_Nm = torque_limit_Nm(self.rated_torques_Nm, self.config.gear_ratio)
+
+    def _first_turn(self, now: float) -> None:
+        """The loop's first turn after ``start``: the bring-up is over, the first heartbeats and
+        OPERATION ENABLED are awaited from ``now``."""
+        self._up_s = self._armed_s = now
+        self._up_pending = False
 
     def is_own(self, msg: can.Message) -> bool:
         can_id = msg.arbitration_id
@@ -282,11 +351,7 @@ class Cia402Pair(DrivePair):
         shown = node.sdo[0x6061].raw
         if shown != OperationMode.CYCLIC_SYNCHRONOUS_TORQUE:
             raise DriveBringUpError(f"cia402 {d.name()}: mode of operation display 0x6061 = {shown}, not 10 (CST)")
-        period_100us = round(self.period_s * 1e4)
-        if period_100us <= 255:
-            node.sdo[0x60C2][1].raw, node.sdo[0x60C2][2].raw = period_100us, -4
-        else:
-            node.sdo[0x60C2][1].raw, node.sdo[0x60C2][2].raw = min(round(self.period_s * 1e3), 255), -3
+        node.sdo[0x60C2][1].raw, node.sdo[0x60C2][2].raw = self._interpolation
         self._map(node.rpdo[1], (0x6040, 0x6071))
         self._map(node.tpdo[1], (0x6041, 0x606C))
         position = (2,) if cfg.position_pdo else ()
@@ -310,6 +375,8 @@ class Cia402Pair(DrivePair):
 
     # -- timers and states ----------------------------------------------------------------
     def poll(self, now: float, state: ControllerState) -> Sequence[can.Message]:
+        if self._up_pending:
+            self._first_turn(now)
         frames: list[can.Message] = []
         if now >= self._next_sync_s:
             frames.append(can.Message(arbitration_id=SYNC_ID, is_extended_id=False, dlc=0, data=b""))
@@ -353,10 +420,12 @@ class Cia402Pair(DrivePair):
         if not self._started:
             return ()  # no RPDO mapped yet (bring-up failed or not done): nothing the drives would take
         target = "OPERATION ENABLED" if self._armed else "SWITCH ON DISABLED"
+        limit_Nm = self.tau_max_Nm
         frames = []
-        for d, tau in zip(self._drives, (tau_right_Nm, tau_left_Nm)):
+        for d, commanded_Nm in zip(self._drives, (tau_right_Nm, tau_left_Nm)):
             rpdo = d.node.rpdo[1]
             d.controlword = next_controlword(drive_state(d.statusword), target, d.controlword)
+            tau = max(-limit_Nm, min(limit_Nm, commanded_Nm))
             per_mille = round(tau / (d.direction * d.gear_ratio * d.rated_Nm) * 1000.0) if d.rated_Nm else 0
             rpdo[0].raw = d.controlword
             rpdo[1].raw = max(-INT16_MAX, min(INT16_MAX, per_mille))
@@ -367,6 +436,8 @@ class Cia402Pair(DrivePair):
     def decode(self, msg: can.Message, now: float) -> DriveEvent | None:
         if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             return None
+        if self._up_pending:
+            self._first_turn(now)
         route = self._ids.get(msg.arbitration_id)
         if route is None:
             if self.is_own(msg):
@@ -400,7 +471,7 @@ class Cia402Pair(DrivePair):
         tpdo = d.node.tpdo[1]
         d.statusword = int(tpdo[0].raw)
         speed = int(tpdo[1].raw) * d.velocity_scale
-        if abs(speed) > self.config.max_speed_radps:
+        if not math.isfinite(speed) or abs(speed) > self.config.max_speed_radps:
             return self.reject(label, "implausible velocity actual value")
         if d.speed is not None:
             self.unpaired += 1
@@ -410,7 +481,9 @@ class Cia402Pair(DrivePair):
             return DriveEvent(label)
         feedback = EncoderFeedback(right.speed, left.speed)
         right.speed = left.speed = None
-        ready = self._armed and all(drive_state(x.statusword) == "OPERATION ENABLED" for x in self._drives)
+        ready = self._armed and all(
+            x.heartbeat_s > -math.inf and drive_state(x.statusword) == "OPERATION ENABLED" for x in self._drives
+        )
         return DriveEvent(label, feedback=feedback, ready=ready, condition=self._condition(now))
 
     def _drive_fault(self, d: _Drive, now: float) -> str | None:
@@ -420,7 +493,11 @@ class Cia402Pair(DrivePair):
             return f"cia402 {d.name()}: EMCY {e.code:#06x} ({e.get_desc() or 'no description'}), error register {e.register:#04x}"
         if d.statusword & STATUS_FAULT and drive_state(d.statusword) in ("FAULT", "FAULT REACTION ACTIVE"):
             return f"cia402 {d.name()}: statusword {d.statusword:#06x} shows FAULT"
-        if now - d.heartbeat_s > self.config.heartbeat_timeout_s and d.heartbeat_s > -math.inf:
+        timeout_s = self.config.heartbeat_timeout_s
+        if d.heartbeat_s == -math.inf:
+            if now - self._up_s > timeout_s:
+                return f"cia402 {d.name()}: no heartbeat within heartbeat_timeout_s = {timeout_s} s of the bring-up"
+        elif now - d.heartbeat_s > timeout_s:
             return f"cia402 {d.name()}: no heartbeat for {now - d.heartbeat_s:.3g} s"
         nmt = d.node.nmt.state
         if d.heartbeat_s > -math.inf and nmt != "OPERATIONAL":
