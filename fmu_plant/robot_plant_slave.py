@@ -3,12 +3,17 @@
 Shipped as the FMU's script; only the standard library, pythonfmu (embedded by its builder)
 and the ``fmu_plant`` model modules (shipped in resources/) are imported.
 
-Robustness: bad input in a step (a non-finite torque, a step that would diverge, invalid
-parameters) is logged and ``do_step`` returns False: fmi2Discard with the state unchanged. A
-call that cannot be done at all (restoring a state that is not one of this FMU's) raises
-ValueError before anything changes; the project's linux64 binary
-(:mod:`fmu_plant.embedded`) reports that as fmi2Error and the instance stays usable. (pythonfmu's
-win64 binary turns any exception into fmi2Fatal.)
+Robustness: bad input in a step (a non-finite torque, a step that would diverge) is logged and
+``do_step`` returns False: fmi2Discard with the state unchanged. A call that cannot be done at all
+raises ValueError before anything changes: ending initialization with invalid parameters (the
+instance stays in initialization mode, so they can be corrected), restoring a state that is not
+one of this FMU's. The project's linux64 binary (:mod:`fmu_plant.embedded`) reports that as
+fmi2Error and the instance stays usable. (pythonfmu's win64 binary turns any exception into
+fmi2Fatal.)
+
+FMU states: every state ``_get_fmu_state`` returns restores, also with a NaN torque set (the next
+step refuses it) or parameters that are invalid for the moment (before initialization ends they
+are only values; they are checked when it ends). Only what no state of this FMU can be is refused.
 
 Speed: every variable's current value lives in one list indexed by value reference, so the
 getters and setters are list look-ups (pythonfmu's defaults go through a lambda per variable).
@@ -36,7 +41,7 @@ _OUT_END = OUTPUT_VRS[-1] + 1
 _VR_TAU_RIGHT, _VR_TAU_LEFT = INPUT_VRS
 _INPUT_LIST = list(INPUT_VRS)
 _OUTPUT_LIST = list(OUTPUT_VRS)
-_STATE_KEYS = ("values", "t_s", "state", "initialized")
+_STATE_KEYS = ("values", "t_s", "state", "initialized", "start_time")
 
 
 class RobotPlant(Fmi2Slave):  # type: ignore[misc]  # pythonfmu has no type information
@@ -56,7 +61,6 @@ class RobotPlant(Fmi2Slave):  # type: ignore[misc]  # pythonfmu has no type info
         self._values: list[float | int] = [v.start for v in VARIABLES]
         self._initialized = False
         self._start_time = 0.0
-        self._error: str | None = None
         self._model = RobotModel(PlantParams())
         self._publish()
         for vr, var in enumerate(VARIABLES):
@@ -75,16 +79,25 @@ class RobotPlant(Fmi2Slave):  # type: ignore[misc]  # pythonfmu has no type info
     # ---- lifecycle -------------------------------------------------------------------------
 
     def setup_experiment(self, start_time: float, stop_time: float | None, tolerance: float | None) -> None:
+        # stop_time is the binary's to enforce (a doStep past it is fmi2Error before the slave sees
+        # it, with the state unchanged; fmu_plant/native); fixed-step RK4 has no tolerance.
         self._start_time = start_time
 
     def exit_initialization_mode(self) -> None:
+        """Build the model from the parameters. Invalid ones raise ValueError naming the parameter,
+        which the project's binary returns as fmi2Error: the instance stays in initialization mode,
+        where the parameters may be set again (FMI 2.0, 2.1.3: the simulation cannot go on)."""
+        try:
+            model = self._model_of_values(self._start_time)
+        except (ValueError, TypeError) as exc:
+            message = f"invalid parameters, initialization refused: {exc}"
+            self.log(message, Fmi2Status.error)
+            raise ValueError(message) from None
+        self._model = model
         self._initialized = True
-        self._build_model(self._start_time)
+        self._publish()
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._error is not None:
-            self.log(self._error, Fmi2Status.error)
-            return False
         values = self._values
         model = self._model
         try:
@@ -132,17 +145,19 @@ class RobotPlant(Fmi2Slave):  # type: ignore[misc]  # pythonfmu has no type info
             "t_s": self._model.t_s,
             "state": [getattr(s, name) for name in PlantState.__dataclass_fields__],
             "initialized": self._initialized,
+            "start_time": self._start_time,
         }
 
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
         # Validated completely before anything is adopted: a bad state raises ValueError, which
         # the binary reports as fmi2Error with this instance unchanged.
-        values, model, initialized = _validated_state(state)
+        values, model, initialized, start_time = _validated_state(state)
         self._values = values
         self._initialized = initialized
         self._model = model
-        self._error = None
-        self._publish()
+        self._start_time = start_time
+        if initialized:  # the outputs are the model's (before, those of the parameters, see get_real)
+            self._publish()
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
@@ -158,17 +173,6 @@ class RobotPlant(Fmi2Slave):  # type: ignore[misc]  # pythonfmu has no type info
         return decoded
 
     # ---- helpers -------------------------------------------------------------------------------
-
-    def _build_model(self, t_s: float, state: PlantState | None = None) -> None:
-        """(Re)build the model from the parameter values; the initial state unless ``state`` is given."""
-        try:
-            self._model = self._model_of_values(t_s, state)
-        except (ValueError, TypeError) as exc:
-            self._error = f"invalid parameters, every doStep will be rejected: {exc}"
-            self.log(self._error, Fmi2Status.error)
-            return
-        self._error = None
-        self._publish()
 
     def _model_of_values(self, t_s: float, state: PlantState | None = None) -> RobotModel:
         """The model of the parameter values (raises ValueError/TypeError if they are invalid)."""
@@ -188,16 +192,19 @@ class RobotPlant(Fmi2Slave):  # type: ignore[misc]  # pythonfmu has no type info
         self._values[_OUT_FIRST:_OUT_END] = self._model.output_values()
 
 
-def _validated_state(state: object) -> tuple[list[float | int], RobotModel, bool]:
-    """(values, model, initialized) of a state from ``_get_fmu_state``; ValueError naming what is wrong.
+def _validated_state(state: object) -> tuple[list[float | int], RobotModel, bool, float]:
+    """(values, model, initialized, start time) of a state from ``_get_fmu_state``; ValueError naming what is wrong.
 
-    Every variable must be a real number (an integer where the variable is one; no bools, no
-    strings), the inputs, outputs and model state finite, and the parameters valid for the model
-    (which allows tau_max = inf, and nothing else non-finite).
+    Refused is only what no state of this FMU can be: another shape (keys, lengths, a value that is
+    not a number, or not an integer where the variable is one; no bools, no strings), a model state
+    or time that is not finite (the model never holds one), and an initialized state whose
+    parameters are invalid (initialization refuses them, and they are fixed after it). Every value
+    the FMU can hold restores: non-finite inputs (the next step refuses them, so they never reach
+    the integrator), and before initialization any parameter values (checked when it ends).
     """
     if not (isinstance(state, dict) and set(state) == set(_STATE_KEYS)):
         raise ValueError(f"not a RobotPlant state: keys must be {sorted(_STATE_KEYS)}")
-    values, t_s, plant, initialized = (state[k] for k in _STATE_KEYS)
+    values, t_s, plant, initialized, start_time = (state[k] for k in _STATE_KEYS)
     if not (isinstance(values, list) and len(values) == len(VARIABLES)):
         raise ValueError(f"not a RobotPlant state: 'values' must be a list of {len(VARIABLES)} numbers")
     for var, value in zip(VARIABLES, values):
@@ -206,10 +213,9 @@ def _validated_state(state: object) -> tuple[list[float | int], RobotModel, bool
             raise ValueError(
                 f"not a RobotPlant state: {var.name} = {value!r} is not {'an integer' if var.is_integer else 'a number'}"
             )
-        if var.causality != "parameter" and not math.isfinite(value):
-            raise ValueError(f"not a RobotPlant state: {var.name} = {value!r} is not finite")
-    if isinstance(t_s, bool) or not isinstance(t_s, (int, float)) or not math.isfinite(t_s):
-        raise ValueError(f"not a RobotPlant state: t_s = {t_s!r} is not a finite number")
+    for name, number in (("t_s", t_s), ("start_time", start_time)):
+        if isinstance(number, bool) or not isinstance(number, (int, float)) or not math.isfinite(number):
+            raise ValueError(f"not a RobotPlant state: {name} = {number!r} is not a finite number")
     n_state = len(PlantState.__dataclass_fields__)
     if not (
         isinstance(plant, list)
@@ -220,8 +226,8 @@ def _validated_state(state: object) -> tuple[list[float | int], RobotModel, bool
     if not isinstance(initialized, bool):
         raise ValueError(f"not a RobotPlant state: initialized = {initialized!r} is not a bool")
     try:
-        params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS})
+        params = PlantParams(**{field: values[vr] for vr, field in PARAM_FIELDS}) if initialized else PlantParams()
         model = RobotModel(params, PlantState(*(float(v) for v in plant)), float(t_s))
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, OverflowError) as error:
         raise ValueError(f"not a RobotPlant state: {error}") from None
-    return list(values), model, initialized
+    return list(values), model, initialized, float(start_time)

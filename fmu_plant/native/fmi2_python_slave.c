@@ -94,6 +94,10 @@ typedef struct {
     int visible;
     Mode mode;
     double time_s;
+    /* fmi2SetupExperiment's stopTime: fmi2DoStep past it is fmi2Error (FMI 2.0, 2.1.6). Part of
+     * the experiment, not of an FMU state: fmi2SetFMUstate keeps it, fmi2Reset clears it. */
+    int stop_defined;
+    double stop_time;
     /* logging: categories declared by the slave class, each switched by fmi2SetDebugLogging */
     int n_categories;
     char *categories[MAX_CATEGORIES];
@@ -128,6 +132,8 @@ static void release_state(State *st);
 static pthread_mutex_t g_lock = PTHREAD_MUTEX_INITIALIZER;
 static int g_python = 0; /* 0 = not started, 1 = running, -1 = failed to start */
 static char *g_resources = NULL;
+static dev_t g_resources_dev; /* the identity of that directory: one directory has many spellings */
+static ino_t g_resources_ino;
 static char g_python_error[1024];
 
 /* Each host thread's Python thread state lives from its first FMI call until the thread ends.
@@ -188,9 +194,11 @@ static int find_category(const Instance *inst, const char *category) {
     return -1;
 }
 
-/* Errors and fatal errors are always reported (they explain a failing call); everything else
- * only in the categories switched on by loggingOn / fmi2SetDebugLogging. A category the slave
- * did not declare becomes the one of the message's status. */
+/* Messages of status fmi2Error and fmi2Fatal are always passed (they explain a failing call; FMI
+ * 2.0, 2.1.3 asks for them "before returning this status", without regard to the logging
+ * settings); every other one (fmi2OK, fmi2Warning, fmi2Discard) only when its category is switched
+ * on by loggingOn / fmi2SetDebugLogging ("respecting the current logging settings"). A category
+ * the slave did not declare becomes the one of the message's status. */
 static void emit(const Instance *inst, fmi2Status status, const char *category, const char *message) {
     if (inst->cb.logger == NULL) return;
     int i = find_category(inst, category);
@@ -258,9 +266,13 @@ static void exception_text(char *buf, size_t size) {
     Py_XDECREF(tb);
 }
 
+static void drain_log_queue(Instance *inst);
+
+/* The pending exception, logged after what the slave logged before raising it. */
 static fmi2Status python_error(Instance *inst, const char *what) {
     char buf[4096];
     exception_text(buf, sizeof buf);
+    drain_log_queue(inst);
     logf_(inst, fmi2Error, "%s failed: %s", what, buf);
     return fmi2Error;
 }
@@ -468,15 +480,23 @@ failed:
     return 0;
 }
 
-static int ensure_python(const char *resources, const SlaveConfig *cfg, char *why, size_t why_size) {
+/* The interpreter runs the slave of one resources directory; `dir` is stat() of `resources`. Another
+ * spelling of the same directory (`a//resources`, `a/./resources`, `a/binaries/../resources`, a
+ * symbolic link) is the same directory: compared by device and inode, not by path string. */
+static int ensure_python(const char *resources, const struct stat *dir, const SlaveConfig *cfg, char *why,
+                         size_t why_size) {
     pthread_mutex_lock(&g_lock);
     if (g_python == 0) {
         g_python = start_python(resources, cfg) ? 1 : -1;
-        if (g_python == 1) g_resources = strdup(resources);
+        if (g_python == 1) {
+            g_resources = strdup(resources);
+            g_resources_dev = dir->st_dev;
+            g_resources_ino = dir->st_ino;
+        }
     }
     int ok = g_python == 1;
     if (!ok) snprintf(why, why_size, "%s", g_python_error);
-    else if (strcmp(g_resources, resources) != 0) {
+    else if (dir->st_dev != g_resources_dev || dir->st_ino != g_resources_ino) {
         snprintf(why, why_size,
                  "this binary already runs the slave from %s; an FMU extracted elsewhere (%s) must be loaded "
                  "from its own copy of the binary", g_resources, resources);
@@ -733,7 +753,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         free(resources);
         return NULL;
     }
-    if (!ensure_python(resources, &cfg, reason, sizeof reason)) {
+    if (!ensure_python(resources, &st, &cfg, reason, sizeof reason)) {
         log_instantiate_error(functions, instanceName, "fmi2Instantiate: %s", reason);
         free(resources);
         return NULL;
@@ -749,6 +769,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     inst->resources = resources;
     inst->visible = visible != fmi2False;
     inst->mode = MODE_INSTANTIATED;
+    if (inst->name == NULL) {
+        log_instantiate_error(functions, instanceName, "fmi2Instantiate: out of memory");
+        free_instance(inst);
+        return NULL;
+    }
     PyGILState_STATE gil = enter_python();
     int ok = create_slave(inst, &cfg, loggingOn != fmi2False, reason, sizeof reason);
     if (ok) drain_log_queue(inst);
@@ -776,10 +801,16 @@ void fmi2FreeInstance(fmi2Component c) {
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
+/* fmi2SetDebugLogging: nCategories = 0 switches every category; so does the category logAll ("Log
+ * all messages", FMI 2.0, 2.2.4 and the modelDescription's LogCategories): on, every message is
+ * passed; off, none but those of fmi2Error and fmi2Fatal. Categories named later in the same call
+ * or in later calls switch single categories again (logAll on, then logStatusWarning off: all but
+ * warnings). */
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories, const fmi2String categories[]) {
     ENTER(c)
+    const unsigned char on = (unsigned char)(loggingOn != fmi2False);
     if (nCategories == 0) {
-        for (int i = 0; i < inst->n_categories; i++) inst->enabled[i] = (unsigned char)(loggingOn != fmi2False);
+        for (int i = 0; i < inst->n_categories; i++) inst->enabled[i] = on;
         RETURN(fmi2OK);
     }
     if (categories == NULL) {
@@ -796,9 +827,11 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
             RETURN(fmi2Error);
         }
     }
-    for (size_t k = 0; k < nCategories; k++)
+    for (size_t k = 0; k < nCategories; k++) {
+        int all = strcmp(categories[k], "logAll") == 0;
         for (int i = 0; i < inst->n_categories; i++)
-            if (strcmp(categories[k], inst->categories[i]) == 0) inst->enabled[i] = (unsigned char)(loggingOn != fmi2False);
+            if (all || strcmp(categories[k], inst->categories[i]) == 0) inst->enabled[i] = on;
+    }
     LEAVE
 }
 
@@ -827,7 +860,11 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
                          toleranceDefined ? PyFloat_FromDouble(tolerance) : Py_NewRef(Py_None)};
     fmi2Status s = call_void(inst, inst->setup_experiment, args, 3, "setup_experiment");
     for (int i = 0; i < 3; i++) Py_XDECREF(args[i]);
-    if (s == fmi2OK) inst->time_s = startTime;
+    if (s == fmi2OK) {
+        inst->time_s = startTime;
+        inst->stop_defined = stopTimeDefined != fmi2False;
+        inst->stop_time = inst->stop_defined ? stopTime : 0.0;
+    }
     RETURN(s);
     LEAVE
 }
@@ -882,6 +919,8 @@ fmi2Status fmi2Reset(fmi2Component c) {
     memcpy(inst->enabled, enabled, sizeof enabled);
     inst->mode = MODE_INSTANTIATED;
     inst->time_s = 0.0;
+    inst->stop_defined = 0;
+    inst->stop_time = 0.0;
     RETURN(fmi2OK);
     LEAVE
 }
@@ -1079,8 +1118,9 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 
 /* ---- stepping ---------------------------------------------------------------------------------- */
 
-/* How far currentCommunicationPoint may be from the FMU's time: rounding of the host's clock
- * (t + h summed, or k * h), never a skipped or repeated step. */
+/* How far currentCommunicationPoint may be from the FMU's time, and a step's end past stopTime:
+ * rounding of the host's clock (t + h summed, or k * h), never a skipped, repeated or extra step
+ * (a step of 1 ns at t = 1 s is 1e-9 s). */
 static double time_tolerance(double t) { return 1e-9 * fmax(1.0, fabs(t)); }
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
@@ -1097,6 +1137,16 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
               currentCommunicationPoint, inst->time_s);
         RETURN(fmi2Error);
     }
+    /* FMI 2.0, 2.1.6: "if the environment tries to compute past stopTime the FMU has to return
+     * fmi2Error"; the state is unchanged (a shorter step, or fmi2SetFMUstate, may follow). */
+    const double end = currentCommunicationPoint + communicationStepSize;
+    if (inst->stop_defined && !(end <= inst->stop_time + time_tolerance(inst->stop_time))) {
+        logf_(inst, fmi2Error,
+              "fmi2DoStep: the step from %.17g s of %.17g s ends at %.17g s, past stopTime = %.17g s "
+              "(fmi2SetupExperiment); the state is unchanged",
+              currentCommunicationPoint, communicationStepSize, end, inst->stop_time);
+        RETURN(fmi2Error);
+    }
     PyObject *args[2] = {PyFloat_FromDouble(currentCommunicationPoint), PyFloat_FromDouble(communicationStepSize)};
     PyObject *r = args[0] && args[1] ? call(inst->do_step, args, 2) : NULL;
     Py_XDECREF(args[0]);
@@ -1106,7 +1156,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     Py_DECREF(r);
     if (done < 0) RETURN(python_error(inst, "do_step"));
     if (!done) RETURN(fmi2Discard); /* the step was not done; the state is unchanged, the instance usable */
-    inst->time_s = currentCommunicationPoint + communicationStepSize;
+    inst->time_s = end;
     RETURN(fmi2OK);
     LEAVE
 }

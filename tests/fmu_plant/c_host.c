@@ -4,7 +4,7 @@
  *
  * Every check prints "PASS" on success and exits 0, or prints "FAIL: reason" and exits 1; a
  * crash of the binary is a signal exit. The value references are the plant's (fmu_plant.interface):
- * inputs tau_right = 0, tau_left = 1; outputs 2..12; parameter m = 13; dist_seed = 27.
+ * inputs tau_right = 0, tau_left = 1; outputs 2..12; parameters m = 13, I = 14; dist_seed = 27.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -19,7 +19,7 @@
 
 #include "fmi2Functions.h"
 
-enum { VR_TAU_RIGHT = 0, VR_TAU_LEFT = 1, VR_X = 2, VR_OUT_FIRST = 2, N_OUT = 11, VR_M = 13, VR_DIST_SEED = 27 };
+enum { VR_TAU_RIGHT = 0, VR_TAU_LEFT = 1, VR_X = 2, VR_OUT_FIRST = 2, N_OUT = 11, VR_M = 13, VR_I = 14, VR_DIST_SEED = 27 };
 static const fmi2ValueReference IN_VRS[2] = {VR_TAU_RIGHT, VR_TAU_LEFT};
 static const fmi2ValueReference OUT_VRS[N_OUT] = {2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12};
 
@@ -92,7 +92,10 @@ static Fmu load(const char *path) {
 static const char *const DECLARED[] = {"logStatusWarning", "logStatusDiscard", "logStatusError", "logStatusFatal", "logAll"};
 static pthread_mutex_t log_lock = PTHREAD_MUTEX_INITIALIZER;
 static int log_calls, log_null_category, log_undeclared;
-static char log_last[4096], log_undeclared_name[256];
+static char log_last[4096], log_undeclared_name[256], log_last_category[256];
+static int log_last_status = -1;
+/* The statuses of the messages logged since log_mark(): none if log_calls == log_marked. */
+static int log_marked, log_min_status, log_max_status;
 static int quiet;
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
@@ -115,11 +118,27 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
         }
     }
     snprintf(log_last, sizeof log_last, "%s", buf);
+    snprintf(log_last_category, sizeof log_last_category, "%s", category ? category : "(null)");
+    log_last_status = (int)status;
+    if (log_calls == log_marked + 1 || (int)status < log_min_status) log_min_status = (int)status;
+    if (log_calls == log_marked + 1 || (int)status > log_max_status) log_max_status = (int)status;
     pthread_mutex_unlock(&log_lock);
     if (!quiet) fprintf(stderr, "[%s %d %s] %s\n", name ? name : "(null)", status, category ? category : "(null)", buf);
 }
 
 static const fmi2CallbackFunctions CALLBACKS = {logger, calloc, free, NULL, NULL};
+
+static void log_mark(void) {
+    pthread_mutex_lock(&log_lock);
+    log_marked = log_calls;
+    pthread_mutex_unlock(&log_lock);
+}
+
+/* Messages logged since log_mark(); each one's status must be `status` (that of the call). */
+static int logged_since_mark(void) { return log_calls - log_marked; }
+static int logged_only(fmi2Status status) {
+    return logged_since_mark() == 0 || (log_min_status == (int)status && log_max_status == (int)status);
+}
 
 /* ---- helpers ------------------------------------------------------------------------------------ */
 
@@ -182,6 +201,12 @@ static int run_steps(const Fmu *f, fmi2Component c, int n, double tau_r, double 
     for (int k = 0; k < n; k++)
         if (step_on(f, c, k * 1e-3, 1e-3, tau_r, tau_l) != fmi2OK) return 1;
     return 0;
+}
+
+/* This binary's serialized header (fmu_plant/native): 8 magic, 4 version, 4 mode, 8 time, 8 length;
+ * the slave's bytes follow. 0 for pythonfmu's binary, whose serialized state is the slave's bytes. */
+static size_t header_size(const fmi2Byte *data, size_t size) {
+    return size >= 32 && memcmp(data, "FMI2PyS", 8) == 0 ? 32 : 0;
 }
 
 /* A good serialized state after 50 steps: *size bytes, malloc'd. */
@@ -326,12 +351,11 @@ static int check_corrupt_state(int argc, char **argv) {
     EXPECT(run_steps(&g, c, 50, 1.0, 0.5) == 0, "good steps");
     size_t size;
     fmi2Byte *good = serialized_state(c, &size);
-    /* This binary's header (fmu_plant/native): 8 magic, 4 version, 4 mode, 8 time, 8 length. */
-    size_t header = 32;
+    size_t header = header_size(good, size);
     fmi2Byte *bad = malloc(header + n);
     memcpy(bad, good, header);
     uint64_t len = n;
-    memcpy(bad + 24, &len, 8);
+    if (header > 0) memcpy(bad + 24, &len, 8);
     memcpy(bad + header, payload, n);
     double before[N_OUT], after[N_OUT];
     outputs(c, before);
@@ -363,7 +387,7 @@ static int check_dump_state(void) {
     EXPECT(run_steps(&g, c, 50, 1.0, 0.5) == 0, "good steps");
     size_t size;
     fmi2Byte *data = serialized_state(c, &size);
-    fwrite(data + 32, 1, size - 32, stdout);
+    fwrite(data + header_size(data, size), 1, size - header_size(data, size), stdout);
     free(data);
     g.free_instance(c);
     return 0;
@@ -572,6 +596,259 @@ static int check_two_copies(int argc, char **argv) {
     return 0;
 }
 
+/* ---- FMI 2.0 conformance: states, stopTime, logging, resource URIs, memory callbacks -------------- */
+
+static void set_real1(fmi2Component c, fmi2ValueReference vr, double value) {
+    EXPECT(g.set_real(c, &vr, 1, &value) == fmi2OK, "fmi2SetReal(vr %u = %g)", vr, value);
+}
+
+/* Serializes s, deserializes the bytes into a new state, and checks that serializing that gives the
+ * same bytes (a round trip is exact); returns the new state. */
+static fmi2FMUstate round_trip(fmi2Component c, fmi2FMUstate s) {
+    size_t size = 0, size2 = 0;
+    EXPECT(g.state_size(c, s, &size) == fmi2OK, "fmi2SerializedFMUstateSize");
+    fmi2Byte *data = malloc(size);
+    EXPECT(g.serialize(c, s, data, size) == fmi2OK, "fmi2SerializeFMUstate");
+    fmi2FMUstate copy = NULL;
+    log_mark();
+    EXPECT(g.deserialize(c, data, size, &copy) == fmi2OK, "fmi2DeSerializeFMUstate of the FMU's own bytes: %s", log_last);
+    EXPECT(g.state_size(c, copy, &size2) == fmi2OK && size2 == size, "the deserialized state serializes to another size");
+    fmi2Byte *data2 = malloc(size2);
+    EXPECT(g.serialize(c, copy, data2, size2) == fmi2OK, "fmi2SerializeFMUstate of the deserialized state");
+    EXPECT(memcmp(data, data2, size) == 0, "serialize -> deserialize -> serialize changed the bytes");
+    free(data);
+    free(data2);
+    return copy;
+}
+
+/* FMI 2.0, 2.1.8: every state fmi2GetFMUstate returned restores (fmi2SetFMUstate, and through
+ * its serialized bytes), whatever the values in it: a NaN or infinite torque set for the next step
+ * (which the step refuses, before and after the restore), parameters inconsistent for the moment
+ * while they are set one by one, parameters that initialization refused. */
+static int check_state_restores(void) {
+    const double bad[] = {NAN, INFINITY, -INFINITY};
+    for (int b = 0; b < 3; b++) {
+        fmi2Component c = started("restore"), twin = started("twin");
+        EXPECT(run_steps(&g, c, 10, 1.0, 0.5) == 0 && run_steps(&g, twin, 10, 1.0, 0.5) == 0, "good steps");
+        double tau[2] = {bad[b], 1.0}, before[N_OUT], after[N_OUT];
+        EXPECT(g.set_real(c, IN_VRS, 2, tau) == fmi2OK, "fmi2SetReal of a non-finite torque");
+        outputs(c, before);
+        fmi2FMUstate s = NULL;
+        EXPECT(g.get_state(c, &s) == fmi2OK, "fmi2GetFMUstate with tau_right = %g", bad[b]);
+        EXPECT(g.do_step(c, 0.01, 1e-3, fmi2True) == fmi2Discard, "the step with tau_right = %g was not discarded", bad[b]);
+        log_mark();
+        EXPECT(g.set_state(c, s) == fmi2OK, "fmi2SetFMUstate of the FMU's own state (tau_right = %g): %s", bad[b], log_last);
+        fmi2FMUstate copy = round_trip(c, s);
+        EXPECT(g.set_state(c, copy) == fmi2OK, "fmi2SetFMUstate of the deserialized state (tau_right = %g)", bad[b]);
+        outputs(c, after);
+        EXPECT(memcmp(before, after, sizeof before) == 0, "restoring changed the outputs");
+        EXPECT(g.do_step(c, 0.01, 1e-3, fmi2True) == fmi2Discard, "the restored tau_right = %g reached the model", bad[b]);
+        for (int k = 10; k < 20; k++) {
+            EXPECT(step(c, k * 1e-3, 1e-3, 1.0, 0.5) == fmi2OK && step(twin, k * 1e-3, 1e-3, 1.0, 0.5) == fmi2OK, "steps");
+        }
+        outputs(c, before);
+        outputs(twin, after);
+        EXPECT(memcmp(before, after, sizeof before) == 0, "after the restore the instance is not its twin that saw no bad torque");
+        g.free_state(c, &copy);
+        g.free_state(c, &s);
+        g.free_instance(c);
+        g.free_instance(twin);
+    }
+    /* parameters set one by one: m = 100 first makes I = 5 < m d^2 = 6.25 until I is set */
+    fmi2Component c = instantiate_on(&g, "params", 0);
+    set_real1(c, VR_M, 100.0);
+    fmi2FMUstate s = NULL;
+    EXPECT(g.get_state(c, &s) == fmi2OK, "fmi2GetFMUstate with m = 100, I = 5");
+    set_real1(c, VR_I, 10.0);
+    log_mark();
+    EXPECT(g.set_state(c, s) == fmi2OK, "fmi2SetFMUstate of a state with m = 100, I = 5 (instantiated): %s", log_last);
+    fmi2FMUstate copy = round_trip(c, s);
+    EXPECT(g.set_state(c, copy) == fmi2OK, "fmi2SetFMUstate of the deserialized state with m = 100, I = 5");
+    /* restored exactly: I is 5 again, so initialization refuses m = 100 until I is set */
+    EXPECT(g.setup(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) == fmi2OK && g.enter_init(c) == fmi2OK, "initialization");
+    EXPECT(g.exit_init(c) == fmi2Error, "the restored parameters m = 100, I = 5 were accepted: not restored exactly");
+    /* a state taken after initialization refused the parameters restores too */
+    fmi2FMUstate refused = NULL;
+    EXPECT(g.get_state(c, &refused) == fmi2OK, "fmi2GetFMUstate after a refused initialization");
+    set_real1(c, VR_I, 10.0);
+    EXPECT(g.exit_init(c) == fmi2OK, "fmi2ExitInitializationMode after I = 10");
+    EXPECT(step(c, 0.0, 1e-3, 1.0, 0.5) == fmi2OK, "a step with m = 100, I = 10");
+    EXPECT(g.set_state(c, refused) == fmi2OK, "fmi2SetFMUstate of the state after a refused initialization: %s", log_last);
+    fmi2FMUstate refused_copy = round_trip(c, refused);
+    EXPECT(g.set_state(c, refused_copy) == fmi2OK, "fmi2SetFMUstate of its deserialized copy");
+    EXPECT(g.exit_init(c) == fmi2Error, "the restored state is not in initialization mode with I = 5");
+    g.free_instance(c);
+    printf("PASS\n");
+    return 0;
+}
+
+/* FMI 2.0, 2.1.6: a step past fmi2SetupExperiment's stopTime is fmi2Error (logged as such, state
+ * unchanged); a step ending at stopTime up to rounding (1e-9 * max(1, |stopTime|)) is done. */
+static int check_stop_time(void) {
+    const double stop = 1.0;
+    fmi2Component c = instantiate_on(&g, "stop", 1);
+    EXPECT(g.setup(c, fmi2False, 0.0, 0.0, fmi2True, stop) == fmi2OK, "fmi2SetupExperiment(stopTime = 1)");
+    EXPECT(g.enter_init(c) == fmi2OK && g.exit_init(c) == fmi2OK, "initialization");
+    EXPECT(step(c, 0.0, 0.6, 1.0, 0.5) == fmi2OK, "the step 0 -> 0.6 s");
+    double before[N_OUT], after[N_OUT];
+    outputs(c, before);
+    log_mark();
+    EXPECT(step(c, 0.6, 0.6, 1.0, 0.5) == fmi2Error, "the step 0.6 -> 1.2 s past stopTime = 1 s was not fmi2Error");
+    EXPECT(logged_since_mark() > 0 && logged_only(fmi2Error) && strcmp(log_last_category, "logStatusError") == 0 &&
+               strstr(log_last, "stopTime") != NULL,
+           "the step past stopTime was not logged as an fmi2Error in logStatusError: [%d %s] %s", log_last_status,
+           log_last_category, log_last);
+    outputs(c, after);
+    EXPECT(memcmp(before, after, sizeof before) == 0, "the refused step changed the outputs");
+    fmi2FMUstate s = NULL;
+    EXPECT(g.get_state(c, &s) == fmi2OK, "fmi2GetFMUstate at 0.6 s");
+    /* the host's clock: 0.6 + 0.4 rounded, or a sum of many small steps, ends within 1e-9 of 1 s */
+    EXPECT(step(c, 0.6, 0.4 + 0.5e-9, 1.0, 0.5) == fmi2OK, "a step ending 0.5e-9 s past stopTime (rounding) was refused");
+    EXPECT(step(c, 1.0 + 0.5e-9, 1e-3, 1.0, 0.5) == fmi2Error, "a step after stopTime was not fmi2Error");
+    /* stopTime belongs to the experiment, not to a state: fmi2SetFMUstate keeps it ... */
+    EXPECT(g.set_state(c, s) == fmi2OK, "fmi2SetFMUstate");
+    EXPECT(step(c, 0.6, 0.4 + 2e-9, 1.0, 0.5) == fmi2Error, "a step ending 2e-9 s past stopTime was done");
+    fmi2FMUstate copy = round_trip(c, s);
+    /* ... fmi2Reset clears it, and a new experiment has its own */
+    EXPECT(g.reset(c) == fmi2OK, "fmi2Reset");
+    EXPECT(g.setup(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) == fmi2OK && g.enter_init(c) == fmi2OK && g.exit_init(c) == fmi2OK,
+           "initialization without stopTime");
+    EXPECT(step(c, 0.0, 5.0, 1.0, 0.5) == fmi2OK, "after fmi2Reset, a new experiment without stopTime still had one");
+    EXPECT(g.set_state(c, copy) == fmi2OK, "fmi2SetFMUstate of the deserialized state");
+    EXPECT(step(c, 0.6, 0.6, 1.0, 0.5) == fmi2OK, "the restored state brought the old experiment's stopTime along");
+    /* a large stopTime: the tolerance is relative */
+    fmi2Component big = instantiate_on(&g, "stop-big", 0);
+    EXPECT(g.setup(big, fmi2False, 0.0, 1e6, fmi2True, 1e6 + 1.0) == fmi2OK && g.enter_init(big) == fmi2OK &&
+               g.exit_init(big) == fmi2OK, "initialization at 1e6 s");
+    EXPECT(step(big, 1e6, 1.0 + 1e-4, 1.0, 0.5) == fmi2OK, "a step ending 1e-4 s past stopTime = 1e6 + 1 s (rounding)");
+    g.free_instance(big);
+    g.free_instance(c);
+    printf("PASS\n");
+    return 0;
+}
+
+/* FMI 2.0, 2.2.4: logAll is "Log all messages": fmi2SetDebugLogging(on, {"logAll"}) passes every
+ * message, off none (but errors); with loggingOn = false nothing but errors is passed. */
+static int check_log_all(void) {
+    const char *all[] = {"logAll"}, *discard[] = {"logStatusDiscard"};
+    fmi2Component c = started_on(&g, "log-all", 0);
+    log_mark();
+    EXPECT(step(c, 0.0, 1e-3, NAN, 0.0) == fmi2Discard && logged_since_mark() == 0,
+           "with loggingOn = false, a discard was logged: %s", log_last);
+    EXPECT(g.set_debug_logging(c, fmi2True, 1, all) == fmi2OK, "fmi2SetDebugLogging(on, logAll)");
+    log_mark();
+    EXPECT(step(c, 0.0, 1e-3, NAN, 0.0) == fmi2Discard, "NaN torque not discarded");
+    EXPECT(logged_since_mark() == 1 && logged_only(fmi2Discard) && strcmp(log_last_category, "logStatusDiscard") == 0,
+           "logAll on: the discard was not logged (%d messages, last [%d %s])", logged_since_mark(), log_last_status,
+           log_last_category);
+    EXPECT(g.set_debug_logging(c, fmi2False, 1, all) == fmi2OK, "fmi2SetDebugLogging(off, logAll)");
+    log_mark();
+    EXPECT(step(c, 0.0, 1e-3, NAN, 0.0) == fmi2Discard && logged_since_mark() == 0,
+           "logAll off: a discard was still logged: %s", log_last);
+    /* single categories still switch on their own, and logAll off switches them off again */
+    EXPECT(g.set_debug_logging(c, fmi2True, 1, discard) == fmi2OK, "fmi2SetDebugLogging(on, logStatusDiscard)");
+    log_mark();
+    EXPECT(step(c, 0.0, 1e-3, NAN, 0.0) == fmi2Discard && logged_since_mark() == 1, "logStatusDiscard on: not logged");
+    EXPECT(g.set_debug_logging(c, fmi2False, 1, all) == fmi2OK, "fmi2SetDebugLogging(off, logAll)");
+    log_mark();
+    EXPECT(step(c, 0.0, 1e-3, NAN, 0.0) == fmi2Discard && logged_since_mark() == 0, "logAll off left logStatusDiscard on");
+    /* errors are always logged */
+    log_mark();
+    EXPECT(g.do_step(c, 0.5, 1e-3, fmi2True) == fmi2Error && logged_since_mark() == 1 && logged_only(fmi2Error),
+           "with every category off, an error was not logged");
+    g.free_instance(c);
+    printf("PASS\n");
+    return 0;
+}
+
+/* FMI 2.0, 2.1.3: a message's status is the status its call returns; fmi2Discard and fmi2Warning
+ * messages only with logging on. Invalid parameters: fmi2ExitInitializationMode is fmi2Error, the
+ * instance stays in initialization mode (nothing steps) until they are corrected. */
+static int check_log_status(void) {
+    for (int logging = 0; logging <= 1; logging++) {
+        fmi2Component c = instantiate_on(&g, "log-status", logging);
+        EXPECT(g.setup(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) == fmi2OK && g.enter_init(c) == fmi2OK, "initialization");
+        set_real1(c, VR_M, -1.0);
+        log_mark();
+        fmi2Status s = g.exit_init(c);
+        EXPECT(s == fmi2Error, "fmi2ExitInitializationMode with m = -1 returned %d, not fmi2Error", s);
+        EXPECT(logged_since_mark() > 0 && logged_only(fmi2Error) && strstr(log_last, "m_kg") != NULL,
+               "fmi2ExitInitializationMode with m = -1: the messages' statuses (%d..%d) are not fmi2Error, or do not "
+               "name m: %s", log_min_status, log_max_status, log_last);
+        log_mark();
+        s = g.do_step(c, 0.0, 1e-3, fmi2True);
+        EXPECT(s == fmi2Error && logged_since_mark() > 0 && logged_only(fmi2Error),
+               "fmi2DoStep after the refused initialization returned %d (messages %d..%d)", s, log_min_status, log_max_status);
+        set_real1(c, VR_M, 20.0);
+        log_mark();
+        EXPECT(g.exit_init(c) == fmi2OK && logged_since_mark() == 0, "fmi2ExitInitializationMode with m corrected: %s", log_last);
+        log_mark();
+        EXPECT(step(c, 0.0, 1e-3, NAN, 0.0) == fmi2Discard, "NaN torque not discarded");
+        EXPECT(logging ? logged_since_mark() == 1 && logged_only(fmi2Discard) : logged_since_mark() == 0,
+               "loggingOn = %d: %d messages for the discarded step (statuses %d..%d)", logging, logged_since_mark(),
+               log_min_status, log_max_status);
+        log_mark();
+        EXPECT(step(c, 0.0, 1e-3, 1.0, 0.5) == fmi2OK && logged_since_mark() == 0, "a good step logged: %s", log_last);
+        g.free_instance(c);
+    }
+    printf("PASS\n");
+    return 0;
+}
+
+/* canBeInstantiatedOnlyOncePerProcess = false: every spelling of the resources directory (the
+ * arguments) instantiates next to the first instance. */
+static int check_same_directory(int argc, char **argv) {
+    fmi2Component first = started("first");
+    EXPECT(run_steps(&g, first, 10, 1.0, 0.5) == 0, "steps of the first instance");
+    for (int i = 0; i < argc; i++) {
+        log_mark();
+        fmi2Component c = g.instantiate("again", fmi2CoSimulation, g_guid, argv[i], &CALLBACKS, fmi2False, fmi2False);
+        EXPECT(c != NULL, "fmi2Instantiate(%s) returned NULL next to an instance of %s: %s", argv[i], g_uri, log_last);
+        EXPECT(g.setup(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) == fmi2OK && g.enter_init(c) == fmi2OK &&
+                   g.exit_init(c) == fmi2OK && run_steps(&g, c, 10, 1.0, 0.5) == 0,
+               "the instance of %s does not run", argv[i]);
+        g.free_instance(c);
+    }
+    g.free_instance(first);
+    printf("PASS\n");
+    return 0;
+}
+
+/* A copy of the FMU extracted elsewhere (the argument) is another directory: this library runs the
+ * first one's slave, so it refuses the copy with a reason (the copy's own library runs it). */
+static int check_other_directory(int argc, char **argv) {
+    EXPECT(argc >= 1, "other-directory URI");
+    fmi2Component first = started("first");
+    log_mark();
+    fmi2Component c = g.instantiate("other", fmi2CoSimulation, g_guid, argv[0], &CALLBACKS, fmi2False, fmi2False);
+    EXPECT(c == NULL, "a copy in another directory was instantiated by the first copy's library");
+    EXPECT(logged_since_mark() > 0 && strstr(log_last, "extracted elsewhere") != NULL, "no reason logged: %s", log_last);
+    g.free_instance(first);
+    printf("PASS\n");
+    return 0;
+}
+
+/* canNotUseMemoryManagementFunctions = true: a host may pass NULL allocateMemory/freeMemory. */
+static int check_no_memory_callbacks(void) {
+    static const fmi2CallbackFunctions no_memory = {logger, NULL, NULL, NULL, NULL};
+    fmi2Component c = g.instantiate("no-memory", fmi2CoSimulation, g_guid, g_uri, &no_memory, fmi2False, fmi2True);
+    EXPECT(c != NULL, "fmi2Instantiate with allocateMemory = freeMemory = NULL: %s", log_last);
+    EXPECT(g.setup(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) == fmi2OK && g.enter_init(c) == fmi2OK && g.exit_init(c) == fmi2OK,
+           "initialization");
+    EXPECT(run_steps(&g, c, 100, 1.0, 0.5) == 0, "steps");
+    fmi2FMUstate s = NULL;
+    EXPECT(g.get_state(c, &s) == fmi2OK, "fmi2GetFMUstate");
+    fmi2FMUstate copy = round_trip(c, s);
+    EXPECT(g.set_state(c, copy) == fmi2OK, "fmi2SetFMUstate");
+    EXPECT(step(c, 0.1, 1e-3, NAN, 0.0) == fmi2Discard, "a discarded step (logged)");
+    g.free_state(c, &copy);
+    g.free_state(c, &s);
+    EXPECT(g.reset(c) == fmi2OK, "fmi2Reset");
+    g.free_instance(c);
+    printf("PASS\n");
+    return 0;
+}
+
 int main(int argc, char **argv) {
     if (argc < 5) {
         fprintf(stderr, "usage: c_host BINARY GUID RESOURCE_URI CHECK [ARGS...]\n");
@@ -604,6 +881,13 @@ int main(int argc, char **argv) {
     if (strcmp(check, "threads") == 0) return check_threads();
     if (strcmp(check, "thread-churn") == 0) return check_thread_churn(n, args);
     if (strcmp(check, "two-copies") == 0) return check_two_copies(n, args);
+    if (strcmp(check, "state-restores") == 0) return check_state_restores();
+    if (strcmp(check, "stop-time") == 0) return check_stop_time();
+    if (strcmp(check, "log-all") == 0) return check_log_all();
+    if (strcmp(check, "log-status") == 0) return check_log_status();
+    if (strcmp(check, "same-directory") == 0) return check_same_directory(n, args);
+    if (strcmp(check, "other-directory") == 0) return check_other_directory(n, args);
+    if (strcmp(check, "no-memory-callbacks") == 0) return check_no_memory_callbacks();
     fprintf(stderr, "unknown check %s\n", check);
     return 64;
 }

@@ -118,6 +118,68 @@ def test_states_left_to_fmi2_free_instance_are_freed(c_host: Path, unzipped: Pat
     assert passed(run), run.stdout + run.stderr
 
 
+# ---- the standard's text, one check each (tests/fmu_plant/c_host.c) -------------------------------
+
+CONFORMANCE_CHECKS = {
+    # FMI 2.0, 2.1.8: every state fmi2GetFMUstate returned restores, also serialized: a NaN/inf
+    # torque set for the next step, parameters inconsistent while set one by one, or refused
+    "state-restores": (),
+    # 2.1.6: a step past stopTime is fmi2Error (logged in logStatusError), the state unchanged;
+    # rounding of 1e-9 * max(1, |stopTime|) allowed; fmi2SetFMUstate restores it, fmi2Reset clears it
+    "stop-time": (),
+    # 2.2.4: fmi2SetDebugLogging(on, {"logAll"}) passes every message, off none but errors
+    "log-all": (),
+    # 2.1.3: a message has its call's status; discards only with logging on; invalid parameters
+    # make fmi2ExitInitializationMode fmi2Error (the instance stays in initialization mode)
+    "log-status": (),
+    # canNotUseMemoryManagementFunctions = "true": allocateMemory = freeMemory = NULL work
+    "no-memory-callbacks": (),
+}
+
+
+@pytest.mark.parametrize("check", sorted(CONFORMANCE_CHECKS))
+def test_conformance_check_passes(c_host: Path, unzipped: Path, md: ModelDescription, check: str) -> None:
+    run = run_check(c_host, unzipped, md.guid, check, *CONFORMANCE_CHECKS[check])
+    assert passed(run), run.stdout + run.stderr
+
+
+SAME_DIRECTORY_FORMS = ("double-slash", "dot-segment", "dot-dot-segment", "escaped-letter", "symbolic-link")
+
+
+def same_directory_uri(root: Path, form: str, links: Path) -> str:
+    """Another spelling of ``root/resources`` (``links``: a directory for a symbolic link to it)."""
+    if form == "symbolic-link":
+        link = links / "resources-link"
+        link.symlink_to(root / "resources", target_is_directory=True)
+        return link.as_uri()
+    tails = {
+        "double-slash": "//resources",
+        "dot-segment": "/./resources",
+        "dot-dot-segment": "/binaries/../resources",
+        "escaped-letter": "/resource%73",
+    }
+    return "file://" + quote(str(root)) + tails[form]
+
+
+@pytest.mark.parametrize("form", SAME_DIRECTORY_FORMS)
+def test_another_spelling_of_the_resources_directory_instantiates_next_to_the_first(
+    c_host: Path, unzipped: Path, md: ModelDescription, tmp_path: Path, form: str
+) -> None:
+    """canBeInstantiatedOnlyOncePerProcess = false: the directory is compared, not its path string."""
+    run = run_check(c_host, unzipped, md.guid, "same-directory", same_directory_uri(unzipped, form, tmp_path))
+    assert passed(run), run.stdout + run.stderr
+
+
+def test_a_copy_in_another_directory_is_left_to_its_own_library(
+    c_host: Path, unzipped: Path, md: ModelDescription, tmp_path: Path
+) -> None:
+    """The library runs one directory's slave: a copy extracted elsewhere is refused, with the reason."""
+    other = tmp_path / "copy"
+    shutil.copytree(unzipped, other)
+    run = run_check(c_host, unzipped, md.guid, "other-directory", (other / "resources").as_uri())
+    assert passed(run), run.stdout + run.stderr
+
+
 def fmu_in(unzipped: Path, parent: Path) -> Path:
     root = parent / "fmü+plus 100%"
     shutil.copytree(unzipped, root)
@@ -177,20 +239,22 @@ CORRUPT_PAYLOADS = {
     "deeply-nested": b"[" * 200_000 + b"]" * 200_000,
     "not-json": b"\xff\xfe garbage",
     "empty": b"",
-    "nan-torque": None,  # derived from a good state below
-    "inf-output": None,
+    "nan-model-state": None,  # derived from a good state below
+    "invalid-parameter-after-initialization": None,
     "bool-value": None,
     "string-value": None,
 }
+"""Payloads no state of this FMU can have (a NaN torque can: it restores, and the step refuses it)."""
 
 
 def corrupt_payload(name: str, good: dict) -> bytes:
     if CORRUPT_PAYLOADS[name] is not None:
         return CORRUPT_PAYLOADS[name]  # type: ignore[return-value]
+    if name == "nan-model-state":
+        return json.dumps(good | {"state": [float("nan"), *good["state"][1:]]}).encode()
     values = list(good["values"])
     replace = {
-        "nan-torque": (VR["tau_right"], float("nan")),
-        "inf-output": (VR["x"], float("inf")),
+        "invalid-parameter-after-initialization": (VR["m"], -1.0),
         "bool-value": (VR["m"], True),
         "string-value": (VR["m"], "10.0"),
     }
@@ -221,7 +285,7 @@ def test_corrupt_serialized_state_is_an_error(
     assert passed(run), run.stdout + run.stderr
 
 
-@pytest.mark.parametrize("name", ["deeply-nested", "nan-torque"])
+@pytest.mark.parametrize("name", ["deeply-nested", "not-json"])
 def test_corrupt_state_check_fails_with_pythonfmus_binary(
     c_host: Path, old_fmu: Path, md: ModelDescription, good_state: dict, tmp_path: Path, name: str
 ) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import math
+import struct
 import sys
 import zipfile
 from collections.abc import Iterator
@@ -249,6 +250,106 @@ def test_state_round_trip_restores_every_state(plant_factory, serialize: bool) -
     plant.fmu.freeFMUstate(state)
 
 
+def split_serialized(blob: bytes) -> tuple[bytes, bytes]:
+    """(header, the slave's JSON) of the binary's serialized state (fmu_plant/native): the header is
+    magic 8, format version 4, mode 4, time 8, payload length 8."""
+    return blob[:32], blob[32:]
+
+
+def serialized_now(plant: Plant) -> bytes:
+    state = plant.fmu.getFMUstate()
+    blob = bytes(plant.fmu.serializeFMUstate(state))
+    plant.fmu.freeFMUstate(state)
+    return blob
+
+
+@pytest.mark.parametrize("tau_right", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+@pytest.mark.parametrize("serialize", [False, True], ids=["get-set", "serialize-deserialize"])
+def test_a_state_with_a_non_finite_torque_restores_and_its_step_is_refused(
+    plant_factory, serialize: bool, tau_right: float
+) -> None:
+    """FMI 2.0, 2.1.8: the state the FMU returned restores as it was, the torque set for the next
+    step with it, which the step refuses again (nothing non-finite reaches the integrator)."""
+    start = SCENARIOS["friction-disturbance-noise"]
+    plant, twin = plant_factory(start), plant_factory(start, name="twin")
+    run_trajectory(plant, 0.0, 50)
+    expected = run_trajectory(twin, 0.0, 80)[50:]
+    plant.fmu.setReal([VR["tau_right"], VR["tau_left"]], [tau_right, 0.5])
+    state = plant.fmu.getFMUstate()
+    with pytest.raises(FMICallException) as info:
+        plant.fmu.doStep(0.05, 1e-3)
+    assert info.value.status == fmi2Discard
+    target = plant
+    if serialize:
+        target = plant_factory(SCENARIOS["defaults"], name="restored")
+        restored = target.fmu.deSerializeFMUstate(plant.fmu.serializeFMUstate(state))
+        target.fmu.setFMUstate(restored)
+        assert serialized_now(target) == bytes(plant.fmu.serializeFMUstate(state))  # exactly, bytes and all
+        target.fmu.freeFMUstate(restored)
+    else:
+        plant.fmu.setFMUstate(state)
+    plant.fmu.freeFMUstate(state)
+    assert target.fmu.getReal([VR["tau_right"]]) == [pytest.approx(tau_right, nan_ok=True)]
+    with pytest.raises(FMICallException) as info:
+        target.fmu.doStep(0.05, 1e-3)
+    assert info.value.status == fmi2Discard
+    assert run_trajectory(target, 0.05, 30) == expected
+
+
+def test_a_state_with_inconsistent_parameters_before_initialization_restores(unzipped: Path, md: ModelDescription) -> None:
+    """Parameters set one by one are inconsistent for a moment (m = 100 before I = 10: I < m d^2);
+    a state taken then restores them as they were, and initialization refuses them until I is set."""
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipped), modelIdentifier="RobotPlant", instanceName="params")
+    fmu.instantiate()
+    try:
+        fmu.setReal([VR["m"]], [100.0])
+        state = fmu.getFMUstate()
+        fmu.setReal([VR["I"]], [10.0])
+        fmu.setFMUstate(fmu.deSerializeFMUstate(fmu.serializeFMUstate(state)))
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        assert fmu.getReal([VR["m"], VR["I"]]) == [100.0, 5.0]
+        with pytest.raises(FMICallException) as info:
+            fmu.exitInitializationMode()
+        assert info.value.status == fmi2Error
+        fmu.setReal([VR["I"]], [10.0])
+        fmu.exitInitializationMode()
+        model = RobotModel(PlantParams(m_kg=100.0, I_kgm2=10.0))
+        fmu.setReal([VR["tau_right"], VR["tau_left"]], [1.0, 0.5])
+        fmu.doStep(0.0, 1e-3)
+        model.do_step(1e-3, 1.0, 0.5)
+        assert fmu.getReal(OUT_VRS) == list(model.output_values())
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+
+
+HEADER_CORRUPTIONS = {
+    "magic": lambda h: b"FMI2PyX\0" + h[8:],
+    "format-version-2": lambda h: h[:8] + (2).to_bytes(4, "little") + h[12:],
+    "payload-length": lambda h: h[:24] + (int.from_bytes(h[24:32], "little") + 1).to_bytes(8, "little"),
+    "mode": lambda h: h[:12] + (7).to_bytes(4, "little") + h[16:],
+    "nan-time": lambda h: h[:16] + struct.pack("<d", math.nan) + h[24:],
+    "truncated": lambda h: h[:20],
+}
+
+
+@pytest.mark.parametrize("corruption", sorted(HEADER_CORRUPTIONS))
+def test_serialized_state_of_another_format_is_an_error(plant_factory, capsys, corruption: str) -> None:
+    """The binary's header: another format or version, or lengths and fields no state has, are
+    refused with fmi2Error before the slave sees the bytes; nothing changes."""
+    plant = plant_factory(SCENARIOS["defaults"], logging=True)
+    run_trajectory(plant, 0.0, 20)
+    header, payload = split_serialized(serialized_now(plant))
+    before = plant.outputs()
+    with pytest.raises(FMICallException) as info:
+        plant.fmu.deSerializeFMUstate(HEADER_CORRUPTIONS[corruption](header) + payload)
+    assert info.value.status == fmi2Error
+    assert "fmi2DeSerializeFMUstate" in capsys.readouterr().out
+    assert plant.outputs() == before
+    run_trajectory(plant, 0.02, 5)  # still usable
+
+
 @pytest.mark.parametrize(
     "corrupt",
     [
@@ -259,7 +360,7 @@ def test_state_round_trip_restores_every_state(plant_factory, serialize: bool) -
         lambda s: s | {"t_s": [1.0]},
         lambda s: {k: v for k, v in s.items() if k != "t_s"},
         lambda s: [1, 2, 3],
-        lambda s: s | {"values": [math.nan, *s["values"][1:]]},
+        lambda s: s | {"start_time": math.nan},
         lambda s: s | {"values": [*s["values"][:13], math.inf, *s["values"][14:]]},
         lambda s: s | {"values": [True, *s["values"][1:]]},
         lambda s: s | {"values": ["1.0", *s["values"][1:]]},
@@ -275,7 +376,7 @@ def test_state_round_trip_restores_every_state(plant_factory, serialize: bool) -
         "time-not-a-number",
         "key-missing",
         "not-a-dict",
-        "nan-input",
+        "nan-start-time",
         "inf-mass",
         "bool-value",
         "string-value",
@@ -290,8 +391,8 @@ def test_corrupt_serialized_state_is_an_error_and_changes_nothing(plant_factory,
     saved = plant.fmu.getFMUstate()
     blob = bytes(plant.fmu.serializeFMUstate(saved))
     plant.fmu.freeFMUstate(saved)
-    header = blob[:32]  # the binary's own header: magic, version, mode, time, length (fmu_plant/native)
-    good = json.loads(blob[32:].decode("utf-8"))
+    header, payload = split_serialized(blob)
+    good = json.loads(payload.decode("utf-8"))
     before = plant.outputs()
     payload = json.dumps(corrupt(good)).encode("utf-8")
     bad = header[:24] + len(payload).to_bytes(8, "little") + payload
@@ -336,15 +437,37 @@ def test_huge_step_size_discards_the_step_and_keeps_the_instance(plant_factory, 
     plant.step(0.01, 1e-3, 1.0, 1.0)  # still usable
 
 
+@pytest.mark.parametrize("logging", [False, True], ids=["logging-off", "logging-on"])
 @pytest.mark.parametrize(("name", "value", "field"), [("m", -1.0, "m_kg"), ("I", 1.0, "I_kgm2"), ("r", 0.0, "r_m")])
-def test_invalid_parameter_is_reported_and_every_step_rejected(
-    plant_factory, capsys, name: str, value: float, field: str
+def test_invalid_parameter_refuses_initialization_naming_it(
+    unzipped: Path, md: ModelDescription, capsys, name: str, value: float, field: str, logging: bool
 ) -> None:
-    plant = plant_factory({name: value}, logging=True)
-    with pytest.raises(FMICallException) as info:
-        plant.step(0.0, 1e-3, 1.0, 1.0)
-    assert info.value.status == fmi2Discard
-    assert f"PlantParams.{field} = {value!r}" in capsys.readouterr().out
+    """fmi2ExitInitializationMode is fmi2Error (the simulation cannot go on; FMI 2.0, 2.1.3), logged
+    as an error also with logging off; nothing steps, and the instance stays in initialization
+    mode, where the parameter can be corrected."""
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipped), modelIdentifier="RobotPlant", instanceName="invalid")
+    fmu.instantiate(loggingOn=logging)
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.setReal([VR[name]], [value])
+        with pytest.raises(FMICallException) as info:
+            fmu.exitInitializationMode()
+        assert info.value.status == fmi2Error
+        assert f"invalid parameters, initialization refused: PlantParams.{field} = {value!r}" in capsys.readouterr().out
+        with pytest.raises(FMICallException) as info:
+            fmu.doStep(0.0, 1e-3)
+        assert info.value.status == fmi2Error
+        fmu.setReal([VR[name]], [VARIABLES[VR[name]].start])
+        fmu.exitInitializationMode()
+        fmu.setReal([VR["tau_right"], VR["tau_left"]], [1.0, 0.5])
+        fmu.doStep(0.0, 1e-3)
+        model = RobotModel(PlantParams())
+        model.do_step(1e-3, 1.0, 0.5)
+        assert fmu.getReal(OUT_VRS) == list(model.output_values())
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
 
 
 def test_cli_build_writes_a_valid_fmu(tmp_path: Path) -> None:
