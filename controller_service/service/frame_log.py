@@ -12,6 +12,7 @@ the kernel has not written back: a crash of the machine is not covered).
 from __future__ import annotations
 
 import logging
+import struct
 from collections.abc import Callable
 from typing import Any, Literal
 
@@ -20,6 +21,9 @@ import can
 from controller_service.service.logs import log_event
 
 OnFailure = Literal["continue", "stop"]
+WRITE_ERRORS = (OSError, ValueError, struct.error)
+"""What a python-can writer raises for a write it cannot do: I/O errors, a file closed after a
+failure (ValueError), a frame its format cannot hold (the BLF writer's struct.error)."""
 REPORT_EVERY = 1000
 """After the first failure, one log line per this many further failures."""
 
@@ -54,7 +58,7 @@ class FrameLog:
     def __call__(self, msg: can.Message) -> None:
         try:
             self.writer(msg)
-        except (OSError, ValueError) as error:  # ValueError: write to a file closed after a failure
+        except WRITE_ERRORS as error:
             self._failed(error)
         else:
             self.written += 1
@@ -79,7 +83,7 @@ class FrameLog:
             return
         try:
             file.flush()
-        except (OSError, ValueError) as error:
+        except WRITE_ERRORS as error:
             self._failed(error)
 
     def _failed(self, error: Exception) -> None:
@@ -97,7 +101,7 @@ class FrameLog:
             return
         try:
             stop()
-        except (OSError, ValueError) as error:
+        except WRITE_ERRORS as error:
             self._failed(error)
 
 

@@ -12,6 +12,7 @@ import io
 import json
 import math
 import random
+import struct
 import threading
 import uuid
 from collections.abc import Iterable, Iterator
@@ -1236,22 +1237,31 @@ def check_law_updates_against_the_drives_cycles(
 # The frame log (item 7): its failures never stop control unless configured; rotation by size.
 
 
-class FullDiskWriter:
-    """A frame log writer on a full disk: every write fails with ENOSPC."""
+class FailingWriter:
+    """A frame log writer whose every write fails with ``error``."""
 
-    def __init__(self) -> None:
+    def __init__(self, error: Exception) -> None:
         self.calls = 0
+        self.error = error
 
     def __call__(self, msg: can.Message) -> None:
         self.calls += 1
-        raise OSError(errno.ENOSPC, "No space left on device")
+        raise self.error
 
 
+WRITE_FAILURES = {
+    "full-disk": OSError(errno.ENOSPC, "No space left on device"),
+    "closed": ValueError("I/O operation on closed file."),
+    "format": struct.error("'H' format requires 0 <= number <= 65535"),  # python-can's BLF writer
+}
+
+
+@pytest.mark.parametrize("failure", WRITE_FAILURES)
 @pytest.mark.parametrize(("policy", "state"), [("continue", ControllerState.RUNNING), ("stop", ControllerState.SAFE_STOP)])
 def test_a_failing_frame_log_is_counted_and_control_goes_on_or_stops_as_configured(
-    rig, clock: FakeClock, policy: str, state: ControllerState
+    rig, clock: FakeClock, policy: str, state: ControllerState, failure: str
 ) -> None:
-    writer = FullDiskWriter()
+    writer = FailingWriter(WRITE_FAILURES[failure])
     loop, drive = rig(make_config(logging={"on_frame_log_failure": policy}), frame_log=writer)
     twin = Twin(loop.config)
     if policy == "continue":
