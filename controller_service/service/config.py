@@ -13,6 +13,7 @@ TOML (a FIFO would block the start, ``/dev/zero`` would be read until memory run
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import stat
@@ -78,6 +79,10 @@ def _describe(hint: Any) -> str:
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(hint, str(hint))
 
 
+_PROBES: dict[Any, float] = {float: math.nan, int: -(1 << 70)}
+"""Values of each numeric type that every range refuses (``_Section._allowed``)."""
+
+
 def _in_range(key: str, value: float, lo: float, hi: float, lo_open: bool = False) -> None:
     check_real(key, value, lo, hi, lo_open=lo_open, integer=isinstance(value, int))
 
@@ -91,10 +96,26 @@ class _Section:
         hints = typing.get_type_hints(type(self))
         for f in fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
-            check(f.name, value, _type_ok(value, hints[f.name]), _describe(hints[f.name]))
+            if not _type_ok(value, hints[f.name]):
+                raise ValidationError(f.name, value, self._allowed(f.name, hints[f.name]))
             if hints[f.name] is float:
                 object.__setattr__(self, f.name, check_real(f.name, value, allow_inf=True))  # 10**400: refused
         self._check()
+
+    def _allowed(self, name: str, hint: Any) -> str:
+        """What ``name`` allows, for a value of the wrong type: its range as ``_check`` words it (a
+        number no range holds, put in its place, draws that message out), else its type."""
+        numeric = [arg for arg in typing.get_args(hint) or (hint,) if arg in _PROBES]  # int | None: int's
+        if numeric:
+            probe = _PROBES[numeric[0]]
+            section = copy.copy(self)
+            object.__setattr__(section, name, probe)
+            try:
+                section._check()
+            except ValidationError as refused:
+                if refused.field == name:
+                    return refused.allowed
+        return _describe(hint)
 
     def _check(self) -> None:
         """Range checks of the section; raise ValidationError naming the field."""

@@ -147,6 +147,13 @@ def test_bad_config_names_the_key(data: dict, key: str) -> None:
         ({"drive": {"cia402": {"rated_torque_mNm": 1 << 32}}}, 1 << 32, "an integer in [0, 4294967295]"),
         ({"logging": {"status_interval_s": 0.001}}, 0.001, "0 (off) or a finite number in [0.01, 86400]"),
         ({"drive": {"odrive": {"gear_ratio": 0.0}}}, 0.0, "a finite number in [0.01, 1000]"),
+        # A value of the wrong type is told the range too, as the range check words it:
+        ({"control": {"period_s": "fast"}}, "fast", "a finite number in [0.0001, 1]"),
+        ({"bus": {"bitrate": "1M"}}, "1M", "an integer in [1, 1000000]"),
+        ({"safety": {"max_rejected_in_window": 2.5}}, 2.5, "an integer in [0, 1000000]"),
+        ({"logging": {"frame_log_max_bytes": "1G"}}, "1G", "0 (no rotation) or an integer in [4096, 2**40]"),
+        ({"drive": {"odrive": {"direction_left": "-1"}}}, "-1", "1 or -1"),
+        ({"control": {"check_period": 1}}, 1, "true or false"),
     ],
 )
 def test_error_names_value_and_allowed_range(data: dict, value: object, allowed: str) -> None:
