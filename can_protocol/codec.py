@@ -31,7 +31,7 @@ from cantools.database.can import Message as DbcMessage
 from cantools.database.can import Signal as DbcSignal
 
 from can_protocol.angles import wrap_angle
-from can_protocol.e2e import p01_check_constant, p01_seed, p01_word_format, p01_word_tables
+from can_protocol.e2e import COUNTER_MODULO, p01_check_constant, p01_seed, p01_word_format, p01_word_tables
 from can_protocol.errors import ProtocolError
 
 CRC_SIGNAL = "crc"
@@ -165,7 +165,8 @@ class MessageCodec:
         exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)
         self.encode: Callable[[Sequence[float | int], int], bytes] = namespace["encode"]
         """encode(values, counter) -> payload: ``values`` in ``fields`` order, CRC filled in.
-        Raises :class:`ProtocolError` for a non-finite physical value or an invalid discrete one."""
+        Raises :class:`ProtocolError` for a non-finite physical value, an invalid discrete one or a
+        counter outside the alive counter's 0..14."""
         self.decode_values: Callable[[bytes | bytearray], tuple[float | int, ...]] = namespace["decode_values"]
         """decode_values(payload) -> values in ``fields`` order (payload of the DBC length; no E2E check)."""
         self.decode_checked: Callable[[bytes | bytearray], tuple[float | int, ...] | None] = namespace["decode_checked"]
@@ -210,7 +211,12 @@ def _generate(name: str, length: int, data_id: int, layouts: Sequence[SignalLayo
     unpack = f"    {', '.join(words)}, = _words(data)"
     motorola = any(lo.big_endian for lo in layouts)
     args = ", ".join(f"v{i}" for i in range(len(layouts)))
-    enc = ["def encode(values, counter):", f"    {args}, = values"]
+    enc = [
+        "def encode(values, counter):",
+        f"    if type(counter) is not int or not 0 <= counter < {COUNTER_MODULO}:",
+        f"        raise _refusal('{COUNTER_SIGNAL}', counter, 'must be an int in 0..{COUNTER_MODULO - 1} (the alive counter)')",
+        f"    {args}, = values",
+    ]
     pieces: list[list[str]] = [["counter << 8"]] + [[] for _ in words[1:]]
     big_parts: list[str] = []
     outs = []

@@ -171,6 +171,17 @@ def test_other_messages_refuse_nan_and_invalid_discrete_values(message_type: typ
             codec.encode(values, 0)
 
 
+@pytest.mark.parametrize("counter", [15, 16, -1, 1.0, True, None])
+@pytest.mark.parametrize("message_type", MESSAGE_TYPES, ids=lambda t: t.__name__)
+def test_encode_refuses_a_counter_outside_the_alive_counters_range(message_type: type, counter: object) -> None:
+    """0..14 only: 15 is never sent (SWS_E2E_00075), 16 would spill into the next signal's bits
+    with a valid CRC."""
+    codec = PROTO.codec(message_type)
+    values = tuple(0.0 if lo.physical else 0 for lo in codec.layouts)
+    with pytest.raises(ProtocolError, match=re.escape(f"{codec.name}.counter=")):
+        codec.encode(values, counter)  # type: ignore[arg-type]
+
+
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, "1.0", None, True, 10**400])
 @pytest.mark.parametrize("position", [0, 1])
 def test_torque_command_refuses_non_finite_and_non_numbers(bad: object, position: int) -> None:

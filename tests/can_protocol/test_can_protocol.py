@@ -24,6 +24,7 @@ from can_protocol import (
     ProtocolError,
     StopReason,
     TorqueCommand,
+    p01_crc,
     quantize,
     unwrap_angle,
 )
@@ -194,7 +195,10 @@ def test_counter_15_with_a_valid_crc_is_a_wrong_sequence(proto: CanProtocol) -> 
     codec = proto.codec(TorqueCommand)
     rx = proto.receiver()
     rx.decode(_frame(proto.frame_id(TorqueCommand), codec.encode((0.0, 0.0), 14)))
-    decoded = rx.decode(_frame(proto.frame_id(TorqueCommand), codec.encode((0.0, 0.0), 15)))
+    faulty = bytearray(codec.encode((0.0, 0.0), 0))  # what a faulty sender puts out: counter 15, its CRC right
+    faulty[1] |= 0x0F
+    faulty[0] = p01_crc(codec.data_id, bytes(faulty))
+    decoded = rx.decode(_frame(proto.frame_id(TorqueCommand), bytes(faulty)))
     assert decoded == Decoded(None, E2EStatus.WRONGSEQUENCE, TorqueCommand)
 
 
