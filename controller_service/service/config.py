@@ -98,8 +98,11 @@ class _Section:
             value = getattr(self, f.name)
             if not _type_ok(value, hints[f.name]):
                 raise ValidationError(f.name, value, self._allowed(f.name, hints[f.name]))
-            if hints[f.name] is float:
-                object.__setattr__(self, f.name, check_real(f.name, value, allow_inf=True))  # 10**400: refused
+            if hints[f.name] is float:  # NaN, -inf, 10**400: refused with the field's own range
+                try:
+                    object.__setattr__(self, f.name, check_real(f.name, value, allow_inf=True))
+                except ValidationError:
+                    raise ValidationError(f.name, value, self._allowed(f.name, float)) from None
         self._check()
 
     def _allowed(self, name: str, hint: Any) -> str:

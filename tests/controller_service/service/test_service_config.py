@@ -154,12 +154,14 @@ def test_bad_config_names_the_key(data: dict, key: str) -> None:
         ({"logging": {"frame_log_max_bytes": "1G"}}, "1G", "0 (no rotation) or an integer in [4096, 2**40]"),
         ({"drive": {"odrive": {"direction_left": "-1"}}}, "-1", "1 or -1"),
         ({"control": {"check_period": 1}}, 1, "true or false"),
+        ({"control": {"period_s": math.nan}}, math.nan, "a finite number in [0.0001, 1]"),  # not "(inf = off)"
+        ({"pose": {"max_propagation_s": -math.inf}}, -math.inf, "a finite number in [0, 3600]"),
     ],
 )
 def test_error_names_value_and_allowed_range(data: dict, value: object, allowed: str) -> None:
     with pytest.raises(ValidationError) as info:
         ServiceConfig.from_dict(data)
-    assert info.value.value == value
+    assert info.value.value == value or (math.isnan(value) and math.isnan(info.value.value))
     assert info.value.allowed == allowed
 
 
