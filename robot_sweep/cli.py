@@ -31,11 +31,20 @@ def _cluster_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
 
 
+def _check_cluster_args(args: argparse.Namespace) -> None:
+    """``--workers`` is at least 1 (SpecError naming it), checked before any output or cluster."""
+    from robot_sweep.spec import SpecError
+
+    if args.workers is not None and args.workers < 1:
+        raise SpecError("--workers", args.workers, "an integer >= 1")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from robot_sweep.engine import ResultStore, dask_client, run_sweep
     from robot_sweep.report import summary_text, write_report
     from robot_sweep.spec import SweepSpec
 
+    _check_cluster_args(args)
     spec = SweepSpec.from_toml(args.spec)
     ResultStore(args.out, spec).close()  # refuses a directory of another spec before any cluster starts
     try:
@@ -58,10 +67,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from robot_sweep.engine import dask_client
-    from robot_sweep.spec import SweepSpec
-    from robot_sweep.tune import tune, write_preset
+    from robot_sweep.spec import SpecError, SweepSpec
+    from robot_sweep.tune import check_out_dir, check_preset_name, tune, write_preset
 
+    # Everything that could refuse the result is checked before the search: nothing is lost after it.
+    check_preset_name(args.name)
+    check_out_dir(args.out)
+    _check_cluster_args(args)
     spec = SweepSpec.from_toml(args.spec)
+    if spec.tune is None:
+        raise SpecError("tune", None, "a [tune] section with [tune.bounds] (robot-sweep tune)")
     with dask_client(args.scheduler, args.workers) as client:
         best = tune(spec, client, progress=args.progress)
     path = write_preset(spec, best, args.name, args.out, source=str(args.spec))
@@ -89,7 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
     tune = sub.add_parser("tune", help="tune the gains over sampled plants", description=cmd_tune.__doc__)
     tune.add_argument("spec", type=Path, help="the sweep spec with a [tune] section (TOML)")
     tune.add_argument("--out", type=Path, default=Path("out/tune"), help="output directory (default out/tune)")
-    tune.add_argument("--name", default="tuned", help="name of the preset written (default 'tuned')")
+    tune.add_argument(
+        "--name",
+        default="tuned",
+        help="name of the preset written, DIR/NAME.toml: letters, digits, '-', '_', '.', not starting with '.' (default 'tuned')",
+    )
     _cluster_options(tune)
     tune.set_defaults(func=cmd_tune)
     return parser

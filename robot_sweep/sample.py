@@ -173,15 +173,21 @@ def _fmu_plant(path: str, params: PlantParams, initial: PlantState) -> Any:
     return fmu
 
 
+def hil_rig_config(spec: SweepSpec, scenario: Scenario) -> Any:
+    """The ``robot_hil.config.RigConfig`` of a sample of the ``hil`` backend (raises ValueError if the rig refuses it)."""
+    from robot_hil.config import RigConfig
+    from robot_hil.drive_options import default_drive_config
+
+    # A pose frame every cycle (1 kHz, as the in-process loop sees the pose); the drive's default is 100 Hz.
+    return RigConfig(scenario=scenario, fmu_path=Path(spec.fmu), drive=default_drive_config(scenario, pose_every_n_cycles=1))
+
+
 def _hil_trace(spec: SweepSpec, scenario: Scenario) -> Trace:
     """The law's trace of a HIL run: the plant FMU as the drives, the service over CAN frames (their
     quantization included) on a private in-process bus, lockstep at the scenario's rate."""
-    from robot_hil.config import RigConfig
-    from robot_hil.drive_options import default_drive_config
     from robot_hil.in_process import run_in_process
 
-    # A pose frame every cycle (1 kHz, as the in-process loop sees the pose); the drive's default is 100 Hz.
-    cfg = RigConfig(scenario=scenario, fmu_path=Path(spec.fmu), drive=default_drive_config(scenario, pose_every_n_cycles=1))
+    cfg = hil_rig_config(spec, scenario)
     with _FMU_LOCK, tempfile.TemporaryDirectory(prefix="robot-sweep-hil-") as tmp:
         trace: Trace = run_in_process(cfg, Path(tmp)).controller.load()
         return trace

@@ -13,7 +13,7 @@ Sections (every key documented in ``examples/sweep-small.toml`` and docs/sweep.m
   ``divergence_error``;
 * ``[parameters]``: one entry per uncertain quantity, ``"TARGET" = {distribution = ..., ...}`` with
   TARGET ``plant.<PlantParams field>``, ``initial_state.<PlantState field>``,
-  ``controller.<dotted path>`` (list indices as numbers), ``sensor.<SensorModel field>`` or
+  ``controller.<dotted path>`` (to a number of the config; list indices as numbers), ``sensor.<SensorModel field>`` or
   ``link.<LinkModel field>``; distributions ``uniform`` (low, high), ``normal`` (mean, std),
   ``choice`` (values) and ``fixed`` (value);
 * ``[tune]`` (``robot-sweep tune`` only): ``plants``, ``quantile``, ``generations``, ``population``,
@@ -45,7 +45,13 @@ Backend = Literal["inprocess", "fmu", "hil"]
 SAMPLINGS: tuple[str, ...] = ("random", "lhs", "sobol")
 BACKENDS: tuple[str, ...] = ("inprocess", "fmu", "hil")
 DISTRIBUTIONS: tuple[str, ...] = ("uniform", "normal", "choice", "fixed")
-MAX_SAMPLES = 10_000_000
+MAX_SAMPLES = 100_000
+"""Upper bound of ``sweep.samples``: the client holds every sample, its Dask future and its row in memory
+(a few kB each), so 10^5 samples stay well under a GB; a larger study is several sweeps (seeds)."""
+MIN_PERIOD_S, MAX_PERIOD_S = 1e-5, 1.0
+"""The range of ``scenario.control_period_s`` [s] (the ``hil`` backend: the service's own minimum, 1e-4)."""
+MAX_CYCLES = 1_000_000
+"""Upper bound of duration_s / control_period_s, the control cycles of one sample (1000 s at 1 kHz)."""
 
 
 SpecError = ValidationError
@@ -100,7 +106,7 @@ TARGET_SECTIONS: dict[str, tuple[str, ...] | None] = {
     "initial_state": tuple(f.name for f in fields(PlantState)),
     "sensor": tuple(f.name for f in fields(SensorModel)),
     "link": tuple(f.name for f in fields(LinkModel)),
-    "controller": None,  # any path into the law's config, checked when the config is built
+    "controller": None,  # any path into the law's config, checked against it once the config is built
 }
 _TARGET_RANGES: dict[str, tuple[float, float]] = {
     "sensor.position_noise_std_m": (0.0, 10.0),
@@ -118,6 +124,29 @@ def check_target(key: str, target: str) -> None:
     known = TARGET_SECTIONS[section]
     if known is not None and name not in known:
         raise SpecError(key, target, f"a field of {section}: {', '.join(known)}")
+
+
+def check_controller_path(key: str, path: str, law: Any) -> None:
+    """``path`` (dotted, list indices as numbers) names a number of the law's config dict ``law``;
+    SpecError naming ``key`` and the keys known where it goes wrong otherwise."""
+    node = law
+    done: list[str] = []
+    for part in path.split("."):
+        where = ".".join(done) or "the controller config"
+        if isinstance(node, dict):
+            if part not in node:
+                raise SpecError(key, path, f"a controller path: {part!r} is not a key of {where} (known: {', '.join(node)})")
+            node = node[part]
+        elif isinstance(node, list):
+            if not (part.isdigit() and int(part) < len(node)):
+                raise SpecError(key, path, f"a controller path: {part!r} is not an index of {where} (0 .. {len(node) - 1})")
+            node = node[int(part)]
+        else:
+            raise SpecError(key, path, f"a controller path: {where} is a value, it has no {part!r}")
+        done.append(part)
+    if isinstance(node, bool) or not (node is None or isinstance(node, (int, float))):
+        kind = "a table" if isinstance(node, dict) else "a list" if isinstance(node, list) else f"{type(node).__name__}"
+        raise SpecError(key, path, f"a controller path to a number ({path} is {kind})")
 
 
 @dataclass(frozen=True)
@@ -311,7 +340,7 @@ class SweepSpec:
             else _number("scenario.duration_s", scenario["duration_s"], 0, 1e5, True),
             control_period_s=None
             if "control_period_s" not in scenario
-            else _number("scenario.control_period_s", scenario["control_period_s"], 0.0, 1.0, lo_open=True),
+            else _number("scenario.control_period_s", scenario["control_period_s"], MIN_PERIOD_S, MAX_PERIOD_S),
             controller_preset=preset,
             controller_overrides=controller,
             criteria=Criteria.from_table(data.get("criteria", {})),
@@ -322,7 +351,16 @@ class SweepSpec:
         # Build one scenario now, so that a bad controller override or plant value fails before any sample runs.
         from robot_sweep.sample import nominal_scenario
 
-        nominal_scenario(spec)
+        nominal = nominal_scenario(spec)
+        _check_timing(spec, nominal.duration_s, nominal.control_period_s)
+        law = nominal.resolved_controller_config().to_dict()
+        for p in spec.parameters:
+            if p.target.startswith("controller."):
+                check_controller_path(f"parameters.{p.target}", p.target.removeprefix("controller."), law)
+        for path, _, _ in spec.tune.bounds if spec.tune else ():
+            check_controller_path(f"tune.bounds.{path}", path, law)
+        if spec.backend == "hil":
+            _check_hil(spec, nominal)
         return spec
 
     @classmethod
@@ -336,3 +374,35 @@ class SweepSpec:
         except tomllib.TOMLDecodeError as error:
             raise SpecError("SPEC", str(path), f"valid TOML ({error})") from None
         return cls.from_dict(data)
+
+
+def _check_timing(spec: SweepSpec, duration_s: float, period_s: float) -> None:
+    """At least one and at most MAX_CYCLES control cycles per sample (the preset's values where the spec has none)."""
+    period_key, duration_key = "scenario.control_period_s", "scenario.duration_s"
+    if period_s > duration_s:
+        key, value = (period_key, period_s) if spec.control_period_s is not None else (duration_key, duration_s)
+        raise SpecError(key, value, f"control_period_s = {period_s:g} <= duration_s = {duration_s:g} (at least one cycle)")
+    if duration_s / period_s > MAX_CYCLES:
+        key, value = (duration_key, duration_s) if spec.duration_s is not None else (period_key, period_s)
+        raise SpecError(key, value, f"duration_s / control_period_s <= {MAX_CYCLES} cycles (got {duration_s:g} / {period_s:g})")
+    if spec.backend == "hil":
+        from controller_service.service.config import MIN_PERIOD_S as SERVICE_MIN_PERIOD_S
+
+        if period_s < SERVICE_MIN_PERIOD_S:
+            raise SpecError(
+                "scenario.control_period_s",
+                period_s,
+                f"a finite number in [{SERVICE_MIN_PERIOD_S:g}, {MAX_PERIOD_S:g}] with backend 'hil' (the service's range)",
+            )
+
+
+def _check_hil(spec: SweepSpec, scenario: Any) -> None:
+    """The HIL rig's and the controller service's own checks of the nominal scenario, before any sample runs."""
+    from controller_service.service.config import ServiceConfig
+    from robot_hil.config import service_config_dict
+    from robot_sweep.sample import hil_rig_config
+
+    try:
+        ServiceConfig.from_dict(service_config_dict(hil_rig_config(spec, scenario)))
+    except ValueError as error:
+        raise SpecError("sweep.backend", "hil", f"a scenario the HIL rig runs ({error})") from None

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -161,10 +162,31 @@ def tuned_config(spec: SweepSpec, candidate: Candidate) -> AdaptiveConfig:
     return config
 
 
+PRESET_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,99}")
+"""A preset name (``--name``): a plain file stem of letters, digits, '-', '_' and '.', not starting with '.'."""
+
+
+def check_preset_name(name: object) -> str:
+    """``name`` as the stem of ``<out>/<name>.toml``; SpecError naming ``--name`` otherwise."""
+    if not isinstance(name, str) or not PRESET_NAME.fullmatch(name):
+        raise SpecError("--name", name, "a file stem of 1 to 100 letters, digits, '-', '_' or '.', not starting with '.'")
+    return name
+
+
+def check_out_dir(out_dir: Path) -> None:
+    """``out_dir`` is a directory or can be made one (no file in its way); SpecError naming ``--out`` otherwise."""
+    for p in (out_dir, *out_dir.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise SpecError("--out", str(out_dir), f"a directory ({p} is not one)")
+            return
+
+
 def write_preset(spec: SweepSpec, best: Candidate, name: str, out_dir: Path, source: str) -> Path:
     """``out_dir/<name>.toml``: the preset's full config with its score, gains and the spec it came from."""
     import tomli_w
 
+    check_preset_name(name)
     doc = {
         "name": name,
         "spec": source,

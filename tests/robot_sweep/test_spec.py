@@ -12,6 +12,7 @@ import pytest
 from robot_sweep.sample import draw_samples, scenario_for
 from robot_sweep.spec import SpecError, SweepSpec
 
+FIXED = {"distribution": "fixed", "value": 1.0}
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.toml"))
 
 
@@ -57,6 +58,18 @@ def _set(doc: dict[str, Any], dotted: str, value: Any) -> None:
         ("tune/bounds", {"gains.k1": [2.0]}, "tune.bounds.gains.k1"),
         ("tune/quantile", 1.5, "tune.quantile"),
         ("extra/x", 1, "extra"),
+        ("sweep/samples", 10_000_000, "sweep.samples"),
+        ("parameters/controller.gains.kk1", FIXED, "parameters.controller.gains.kk1"),
+        ("parameters/controller.gains.gamma.3.0", FIXED, "parameters.controller.gains.gamma.3.0"),
+        ("parameters/controller.gains", FIXED, "parameters.controller.gains"),
+        ("parameters/controller.gains.k1.x", FIXED, "parameters.controller.gains.k1.x"),
+        ("parameters/controller.d_hat_law", FIXED, "parameters.controller.d_hat_law"),
+        ("tune/bounds", {"gains.zz": [1.0, 2.0]}, "tune.bounds.gains.zz"),
+        ("tune/bounds", {"gains.k1": [1.0, 2.0], "robust.N": [0.1, 1.0]}, "tune.bounds.robust.N"),
+        ("scenario/control_period_s", 1e-12, "scenario.control_period_s"),
+        ("scenario/control_period_s", 2.0, "scenario.control_period_s"),
+        ("scenario/control_period_s", 0.9, "scenario.control_period_s"),  # > duration_s = 0.5 (set below)
+        ("scenario/duration_s", 2000.0, "scenario.duration_s"),  # 2 10^6 cycles at 1 ms
     ],
 )
 def test_a_bad_entry_names_its_key(make_doc: Callable[..., dict[str, Any]], path: str, value: Any, key: str) -> None:
@@ -64,6 +77,8 @@ def test_a_bad_entry_names_its_key(make_doc: Callable[..., dict[str, Any]], path
     if path.startswith("tune/") and path != "tune/bounds":
         doc["tune"] = {"bounds": {"gains.k1": [1.0, 2.0]}}
     _set(doc, path, value)
+    if value == 0.9:
+        doc["scenario"]["duration_s"] = 0.5
     with pytest.raises(SpecError) as info:
         SweepSpec.from_dict(doc)
     assert info.value.field == key
@@ -111,3 +126,40 @@ def test_a_sample_sets_plant_controller_sensor_and_link(make_doc: Callable[..., 
     assert law.gains.k1 == 7.0 and law.gains.gamma[1][1] == 3.0
     assert sensor.speed_noise_std == 0.01 and link.loss_probability == 0.1
     assert scenario.duration_s == 1.0
+
+
+def test_known_controller_paths_are_listed_when_one_is_unknown(make_doc: Callable[..., dict[str, Any]]) -> None:
+    doc = make_doc()
+    doc["parameters"]["controller.gains.kk1"] = {"distribution": "fixed", "value": 1.0}
+    with pytest.raises(SpecError, match="known: k1, k2, k3, k4, a, gamma"):
+        SweepSpec.from_dict(doc)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "key", "allowed"),
+    [
+        ({"control_period_s": 1e-5, "duration_s": 1.0}, "scenario.control_period_s", "[0.0001, 1]"),
+        ({"control_period_s": 0.001}, None, None),  # the hil example's 1 kHz: accepted
+    ],
+)
+def test_the_hil_backend_needs_a_period_the_service_accepts(
+    make_doc: Callable[..., dict[str, Any]], scenario: dict[str, Any], key: str | None, allowed: str | None
+) -> None:
+    doc = make_doc(backend="hil")
+    doc["parameters"] = {k: v for k, v in doc["parameters"].items() if k.startswith(("plant.", "initial_state."))}
+    doc["scenario"].update(scenario)
+    if key is None:
+        assert SweepSpec.from_dict(doc).backend == "hil"
+        return
+    with pytest.raises(SpecError) as info:
+        SweepSpec.from_dict(doc)
+    assert info.value.field == key and allowed is not None and allowed in str(info.value)
+
+
+def test_a_preset_period_and_duration_are_checked_too(make_doc: Callable[..., dict[str, Any]]) -> None:
+    doc = make_doc()
+    del doc["scenario"]["duration_s"]  # the preset's 100 s
+    doc["scenario"]["control_period_s"] = 1e-5  # 10^7 cycles
+    with pytest.raises(SpecError) as info:
+        SweepSpec.from_dict(doc)
+    assert info.value.field == "scenario.control_period_s" and "1000000 cycles" in str(info.value)
