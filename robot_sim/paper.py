@@ -33,6 +33,7 @@ from controller_service.law.presets import CONTROLLER_PRESETS, controller_preset
 from fmu_plant.model import PlantParams, PlantState
 from robot_sim.metrics import PAPER_THRESHOLD, posture_error_norm, tracking_metrics, velocity_error_norm
 from robot_sim.plots import plot_trajectory
+from robot_sim.run_limits import MAX_DURATION_S, MAX_STEPS, MIN_PERIOD_S, check_out_dir, check_timing
 from robot_sim.scenario import Scenario
 from robot_sim.simulation import Trace, simulate
 
@@ -354,6 +355,9 @@ def reproduce(out: Path, reading: Reading, period_s: float, duration_s: float, s
 
 
 def _run(args: argparse.Namespace) -> int:
+    # Refused before any simulation (ValidationError naming the option, exit 2 in robot_sim.cli).
+    period_s, duration_s = check_timing("--period-s", args.period_s, "--duration-s", args.duration_s)
+    out = check_out_dir("--out", args.out)
     reading = Reading(
         phi_hat0=args.phi_hat0,
         gamma=args.gamma,
@@ -362,7 +366,7 @@ def _run(args: argparse.Namespace) -> int:
         d_hat_law=args.d_hat_law,
         controller_preset=args.controller_preset,
     )
-    report = reproduce(Path(args.out), reading, args.period_s, args.duration_s, sweep=not args.no_sweep)
+    report = reproduce(out, reading, period_s, duration_s, sweep=not args.no_sweep)
     print(f"reading: {reading.label()}")
     print("| controller | posture < 0.01 after | paper | velocity < 0.01 after | paper |")
     print("|---|---|---|---|---|")
@@ -399,9 +403,19 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--out", required=True, help="output directory (created)")
-    p.add_argument("--duration-s", type=_positive_float, default=100.0, help="simulated time [s] (paper's figures: 100)")
-    p.add_argument("--period-s", type=_positive_float, default=1e-3, help="control period, zero-order hold [s]")
+    p.add_argument("--out", required=True, help="output directory (created; an existing file is refused)")
+    p.add_argument(
+        "--duration-s",
+        type=_positive_float,
+        default=100.0,
+        help=f"simulated time [s] (paper's figures: 100; allowed: one period to {MAX_DURATION_S:g} s)",
+    )
+    p.add_argument(
+        "--period-s",
+        type=_positive_float,
+        default=1e-3,
+        help=f"control period, zero-order hold [s] (allowed: {MIN_PERIOD_S:g} s to the duration, at most {MAX_STEPS} periods)",
+    )
     p.add_argument(
         "--phi-hat0",
         choices=["printed", "true", "zero"],

@@ -69,3 +69,63 @@ def test_run_refuses_bad_parameters_before_any_fmu_starts(built: Path, fmu_path:
         main(["run", str(ssp), "--master", master, "--out", str(tmp_path / "out")])
     assert "bad.ssp: controller: gains.k1 = -1.0 is out of range: allowed a finite number > 0" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def _refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize(
+    ("out_name", "options", "option"),
+    [
+        ("existing", [], "--out-dir"),
+        ("existing/sub", [], "--out-dir"),
+        ("out", ["--duration-s", "1e300"], "--duration-s"),
+        ("out", ["--duration-s", "1e-9"], "--duration-s"),
+    ],
+)
+def test_build_refuses_bad_options_before_building(
+    tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch, out_name: str, options: list[str], option: str
+) -> None:
+    def no_build(*args: object) -> None:
+        raise AssertionError("built")
+
+    monkeypatch.setattr("robot_cosim.cli.build_all", no_build)
+    (tmp_path / "existing").write_text("keep me")
+    err = _refused(["build", "-o", str(tmp_path / out_name), *options], capsys)
+    assert f"robot-cosim: error: {option} = " in err
+    assert "is out of range: allowed" in err
+    assert (tmp_path / "existing").read_text() == "keep me"
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("out_name", "options", "option"),
+    [
+        ("existing", [], "--out"),
+        ("existing/sub", [], "--out"),
+        ("out", ["--stop-time-s", "1e-9"], "--stop-time-s"),
+        ("out", ["--stop-time-s", "1e300"], "--stop-time-s"),
+        ("out", ["--step-size-s", "1e-9"], "--step-size-s"),
+        ("out", ["--step-size-s", "0.01"], "--step-size-s"),
+        ("out", ["--step-size-s", "1e-5", "--stop-time-s", "1000"], "--stop-time-s"),
+    ],
+)
+def test_run_refuses_bad_options_before_any_fmu_starts(
+    built: Path, tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch, out_name: str, options: list[str], option: str
+) -> None:
+    def no_run(*args: object) -> None:
+        raise AssertionError("ran")
+
+    monkeypatch.setattr("robot_cosim.cli.run", no_run)
+    (tmp_path / "existing").write_text("keep me")
+    err = _refused(["run", str(built / "RobotClosedLoop.ssp"), "--out", str(tmp_path / out_name), *options], capsys)
+    assert f"robot-cosim: error: {option} = " in err
+    assert "is out of range: allowed" in err
+    assert (tmp_path / "existing").read_text() == "keep me"
+    assert not (tmp_path / "out").exists()

@@ -77,3 +77,37 @@ def test_bad_cli_values_are_rejected(tmp_path: Path) -> None:
         main(["paper", "--out", str(tmp_path), "--period-s", "0"])
     with pytest.raises(SystemExit):
         main(["paper", "--out", str(tmp_path), "--reference-start", "moon"])
+
+
+@pytest.mark.parametrize(
+    ("out_name", "options", "option"),
+    [
+        ("out", ["--period-s", "1e-9"], "--period-s"),
+        ("out", ["--period-s", "5", "--duration-s", "0.2"], "--period-s"),
+        ("out", ["--period-s", "1e-5", "--duration-s", "1e6"], "--period-s"),
+        ("out", ["--duration-s", "1e300"], "--duration-s"),
+        ("out", ["--duration-s", "1e-9", "--period-s", "1e-9"], "--duration-s"),
+        ("existing", [], "--out"),
+        ("existing/sub", [], "--out"),
+    ],
+)
+def test_paper_refuses_bad_options_before_any_simulation(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    out_name: str,
+    options: list[str],
+    option: str,
+) -> None:
+    def no_simulation(*args: object, **kwargs: object) -> None:
+        raise AssertionError("simulated")
+
+    monkeypatch.setattr(paper, "run_reading", no_simulation)
+    (tmp_path / "existing").write_text("keep me")
+    assert main(["paper", "--out", str(tmp_path / out_name), *options]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"robot-sim: error: {option} = ")
+    assert "is out of range: allowed" in err
+    assert "Traceback" not in err
+    assert (tmp_path / "existing").read_text() == "keep me"
+    assert not (tmp_path / "out").exists()
