@@ -5,7 +5,9 @@
 * ``robot-hil drive``: the drive-emulator side alone, as its own process (``run`` starts it on a
   real bus such as vcan0, next to ``controller-service run``).
 
-Exit codes: 0 done; 2 bad arguments or parameters (the message names the field); 1 the run failed.
+Exit codes: 0 done; 2 bad arguments or parameters (the message names the option and its range);
+1 the run failed (also: it ended before its duration because the plant refused a step);
+130 interrupted (SIGINT; the partial outputs are removed).
 """
 
 from __future__ import annotations
@@ -26,7 +28,9 @@ from typing import Any
 import can
 
 from controller_service.law.presets import CONTROLLER_PRESETS, controller_preset
+from controller_service.law.validation import ValidationError, check, check_real
 from controller_service.service.config import ODOMETRY_OFFSETS
+from fmu_plant.model import MAX_SUBSTEPS, PlantState
 from robot_hil import plant_thread
 from robot_hil.clocks import make_clock
 from robot_hil.config import IN_PROCESS_INTERFACES, RigConfig
@@ -37,8 +41,21 @@ from robot_hil.progress import progress_bar
 from robot_sim.scenario import SCENARIO_PRESETS, Scenario, scenario_preset
 from robot_sim.table import NpyRowWriter
 
-EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 DEFAULT_FMU = Path("build/RobotPlant.fmu")
+MAX_DURATION_S = 7 * 24 * 3600.0
+"""Longest ``--duration-s`` [s]: a week of simulated time (docs/hil.md)."""
+MAX_CONTROL_RATE_HZ = 1e6
+"""Highest ``--control-rate-hz`` [Hz]."""
+NODE_IDS = (1, 127)
+"""CANopen node ids (``canopen-log --nodes``)."""
+_STATE_FIELDS = tuple(f.name for f in dataclasses.fields(PlantState))
+_RENAMED = (
+    ("PlantParams.", "--plant "),
+    ("plant.", "--plant "),
+    ("PlantState.", "--initial "),
+    ("initial_state.", "--initial "),
+)
 
 
 def _assignment(text: str) -> tuple[str, Any]:
@@ -114,17 +131,52 @@ def _add_controller_preset(group: argparse._ArgumentGroup) -> None:
     )
 
 
+def _as_option(error: ValidationError) -> ValidationError:
+    """``error`` with its field named as the option that set it (``plant.m_kg`` -> ``--plant m_kg``)."""
+    for prefix, option in _RENAMED:
+        if error.field.startswith(prefix):
+            return ValidationError(option + error.field[len(prefix) :], error.value, error.allowed)
+    if error.field in ("duration_s", "Scenario.duration_s"):
+        return ValidationError("--duration-s", error.value, error.allowed)
+    return error
+
+
+def check_initial_state(state: PlantState, prefix: str) -> None:
+    """Every initial state a finite number (the FMU refuses NaN, a boolean is no number), named ``prefix + field``."""
+    for name in _STATE_FIELDS:
+        check_real(f"{prefix}{name}", getattr(state, name))
+
+
+def check_max_step(scenario: Scenario, field: str = "--plant max_step_s") -> None:
+    """The plant's ``max_step_s`` allows a control period in at most ``MAX_SUBSTEPS`` substeps
+    (``fmu_plant.model``: else the plant refuses the first step)."""
+    T, max_step = scenario.control_period_s, scenario.plant.max_step_s
+    lo = T / MAX_SUBSTEPS
+    allowed = f"a finite number >= {lo:.15g} (the control period {T:g} s / {MAX_SUBSTEPS} substeps)"
+    check(field, max_step, T / max_step <= MAX_SUBSTEPS, allowed)
+
+
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The preset with the duration, rate, plant, initial-state, controller-preset and controller overrides applied
-    (through ``Scenario.to_dict``/``from_dict``, so every value is validated as in a scenario file)."""
+    (through ``Scenario.to_dict``/``from_dict``, so every value is validated as in a scenario file); errors
+    name the option (``--duration-s``, ``--plant FIELD``, ``--initial FIELD``)."""
     data = scenario_preset(args.preset, args.controller).to_dict()
-    if args.duration_s is not None:
-        data["duration_s"] = args.duration_s
     if args.control_rate_hz is not None:
-        if not args.control_rate_hz > 0:
-            raise ValueError(f"--control-rate-hz = {args.control_rate_hz!r} is out of range (allowed: > 0)")
-        data["control_period_s"] = 1.0 / args.control_rate_hz
+        rate = check_real("--control-rate-hz", args.control_rate_hz, 0.0, MAX_CONTROL_RATE_HZ, lo_open=True)
+        data["control_period_s"] = 1.0 / rate
+    T = data["control_period_s"]
+    if args.duration_s is not None:
+        check(
+            "--duration-s",
+            args.duration_s,
+            isinstance(args.duration_s, float) and T <= args.duration_s <= MAX_DURATION_S,
+            f"a finite number in [{T:g}, {MAX_DURATION_S:g}] (at least one control period, at most a week)",
+        )
+        data["duration_s"] = args.duration_s
     data["plant"].update(args.plant or ())
+    for key, value in args.initial or ():
+        if key in _STATE_FIELDS:
+            check_real(f"--initial {key}", value)
     data["initial_state"].update(args.initial or ())
     if args.controller_preset is not None:
         if args.controller != "adaptive":
@@ -133,7 +185,77 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         data["controller_config"] = {**controller_preset(args.controller_preset).to_dict(), "geometry": geometry}
     for key, value in args.controller_param or ():
         _set_path(data["controller_config"], key, value, "--controller-param")
-    return Scenario.from_dict(data)
+    try:
+        scenario = Scenario.from_dict(data)
+    except ValidationError as error:
+        raise _as_option(error) from None
+    except ValueError as error:  # fmu_plant.model's own checks (same format, not a ValidationError)
+        text = str(error)
+        for prefix, option in _RENAMED:
+            if text.startswith(prefix):
+                raise ValueError(option + text[len(prefix) :]) from None
+        raise
+    check_max_step(scenario)
+    return scenario
+
+
+def check_fmu(path: Path, option: str = "--fmu") -> None:
+    """``path`` is an FMU whose model description reads (a zip with a valid modelDescription.xml)."""
+    from fmpy import read_model_description
+
+    if not path.is_file():
+        raise ValueError(f"{option} = {str(path)!r} is not a file (build it with `make fmu`)")
+    try:
+        read_model_description(str(path))
+    except Exception as error:  # BadZipFile, KeyError (no modelDescription.xml), XMLSyntaxError, fmpy's own checks
+        raise ValueError(
+            f"{option} = {str(path)!r} is not an FMU (a zip archive with a valid modelDescription.xml): "
+            f"{type(error).__name__}: {error}"
+        ) from None
+
+
+def check_lockstep_wait(args: argparse.Namespace) -> None:
+    check_real("--lockstep-wait-s", args.lockstep_wait_s, 0.0, lo_open=True)
+
+
+def check_delay(drive_delay_periods: int, n_cycles: int) -> None:
+    """``--delay-periods``: shorter than the run (else no delayed frame ever arrives)."""
+    check(
+        "--delay-periods",
+        drive_delay_periods,
+        0 <= drive_delay_periods < n_cycles,
+        f"an integer in [0, {n_cycles - 1}] (shorter than the run's {n_cycles} cycles)",
+    )
+
+
+def run_outputs(out_dir: Path) -> list[Path]:
+    """Every file a ``robot-hil run`` writes into ``out_dir`` (either arrangement)."""
+    from robot_hil.frame_log import FRAME_LOG
+    from robot_hil.processes import SERVICE_LOG
+    from robot_hil.report import METRICS_FILE, PLOT_FILE
+    from robot_hil.result import CONTROLLER_TRACE, DRIVE_TRACE
+
+    names = [FRAME_LOG, DRIVE_TRACE, CONTROLLER_TRACE, METRICS_FILE, PLOT_FILE, SERVICE_LOG, "scenario.json", "service.toml"]
+    return [out_dir / n for n in names] + [(out_dir / DRIVE_TRACE).with_suffix(".json")]
+
+
+def remove_outputs(out_dir: Path) -> None:
+    """Remove a previous (or this, partial) run's files, so that none is left beside another run's."""
+    for path in run_outputs(out_dir):
+        path.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def sigint_sets(stop: threading.Event) -> Iterator[None]:
+    """While inside: SIGINT (Ctrl-C) sets ``stop`` instead of raising KeyboardInterrupt."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def plant_thread_wanted(choice: str, cfg: RigConfig) -> bool:
@@ -165,6 +287,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.bus not in IN_PROCESS_INTERFACES and args.interface is None:
         allowed = ", ".join(repr(i) for i in IN_PROCESS_INTERFACES)
         raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: {allowed}; else give --interface)")
+    check_lockstep_wait(args)
     scenario = scenario_from_args(args)
     cfg = RigConfig(
         scenario=scenario,
@@ -177,15 +300,39 @@ def cmd_run(args: argparse.Namespace) -> int:
         drive_profile=args.drive_profile,
         odometry_offset=args.odometry_offset,
     )
-    if not cfg.fmu_path.is_file():
-        raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
+    check_delay(cfg.drive.delay_periods, cfg.n_cycles)
+    check_fmu(cfg.fmu_path)
     cfg = dataclasses.replace(cfg, plant_thread=plant_thread_wanted(args.plant_thread, cfg))
     args.out.mkdir(parents=True, exist_ok=True)
-    with plot_process(cfg, enabled=args.plots) as plotter:  # loads the plotting stack while the run goes
-        with tuned_process(cfg):
-            result = run_rig(cfg, args.out, progress=args.progress and cfg.n_cycles >= 5000, same_core=cfg.clock == "lockstep")
-        metrics = write_outputs(result, args.out, plots=args.plots, plotter=plotter)
+    remove_outputs(args.out)  # no file of a previous run stays beside this one's
+    stop = threading.Event()
+    try:
+        # plot_process loads the plotting stack while the run goes
+        with sigint_sets(stop), plot_process(cfg, enabled=args.plots) as plotter:
+            with tuned_process(cfg):
+                result = run_rig(
+                    cfg,
+                    args.out,
+                    progress=args.progress and cfg.n_cycles >= 5000,
+                    same_core=cfg.clock == "lockstep",
+                    stop=stop,
+                )
+            if not stop.is_set():
+                metrics = write_outputs(result, args.out, plots=args.plots, plotter=plotter)
+    except KeyboardInterrupt:
+        stop.set()
+    if stop.is_set():
+        remove_outputs(args.out)
+        print(f"robot-hil: interrupted (SIGINT): no result; removed the partial outputs in {args.out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     print(summary(metrics, args.out, plots=args.plots))
+    if len(result.drive) < cfg.n_cycles:
+        print(
+            f"robot-hil: failed: the run ended after {len(result.drive)} of {cfg.n_cycles} cycles: the plant refused a "
+            f'step (PLANT_ERROR; see {args.out / "metrics.json"}, "complete": false)',
+            file=sys.stderr,
+        )
+        return EXIT_FAILURE
     return EXIT_OK
 
 
@@ -198,6 +345,9 @@ def cmd_soak(args: argparse.Namespace) -> int:
     if args.bus != "virtual" and args.interface is None:
         raise ValueError(f"--bus = {args.bus!r} is out of range (allowed: 'virtual'; else give --interface)")
     scenario = scenario_from_args(args)
+    check_real("--interval-s", args.interval_s, scenario.control_period_s, MAX_DURATION_S)
+    check_real("--settle-s", args.settle_s, 0.0)
+    check_real("--threshold", args.threshold, 0.0, lo_open=True)
     cfg = RigConfig(
         scenario=scenario,
         fmu_path=args.fmu,
@@ -206,8 +356,8 @@ def cmd_soak(args: argparse.Namespace) -> int:
         interface=interface,
         channel=args.channel,
     )
-    if not cfg.fmu_path.is_file():
-        raise ValueError(f"--fmu = {str(cfg.fmu_path)!r} is not a file (build it with `make fmu`)")
+    check_delay(cfg.drive.delay_periods, cfg.n_cycles)
+    check_fmu(cfg.fmu_path)
     args.out.mkdir(parents=True, exist_ok=True)
     with tuned_process(cfg):  # as ``robot-hil run`` in real time: one core, no cyclic GC (in-process)
         summary = run_soak(cfg, args.out, args.interval_s, sys.stdout, args.settle_s, args.threshold)
@@ -220,13 +370,16 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 def cmd_drive(args: argparse.Namespace) -> int:
     """The drive emulator alone on a real bus, until the scenario ends or SIGTERM/SIGINT; then write --trace."""
-    scenario = Scenario.from_dict(json.loads(args.scenario.read_text()))
+    scenario = read_scenario(args.scenario)
+    check_lockstep_wait(args)
+    check_fmu(args.fmu)
     drive_cfg = drive_config_from_args(args, scenario)
+    n_cycles = round(scenario.duration_s / scenario.control_period_s)
+    check_delay(drive_cfg.delay_periods, n_cycles)
     clock = make_clock(args.clock, args.lockstep_wait_s)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
     signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
-    n_cycles = round(scenario.duration_s / scenario.control_period_s)
     tick, close_bar = progress_bar(n_cycles, args.progress and n_cycles >= 5000)
     with can.Bus(interface=args.interface, channel=args.channel) as bus:
         pair = make_emulated_pair(args.drive_profile, drive_cfg, clock=args.clock)
@@ -237,7 +390,36 @@ def cmd_drive(args: argparse.Namespace) -> int:
         finally:
             close_bar()
     trace.save(args.trace)
+    if len(trace) < n_cycles and not stop.is_set():
+        print(
+            f"robot-hil: failed: the drive ended after {len(trace)} of {n_cycles} cycles: the plant refused a step (PLANT_ERROR)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILURE
     return EXIT_OK
+
+
+def read_scenario(path: Path) -> Scenario:
+    """``robot-hil drive --scenario``: a scenario JSON (``Scenario.to_dict``), every value checked."""
+    field = "--scenario"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{field} = {str(path)!r} is not a readable scenario JSON file: {error}") from None
+    pose0 = data.get("reference_pose0") if isinstance(data, dict) else None
+    check(f"{field} reference_pose0", pose0, pose0 is None or isinstance(pose0, list), "null or a list [x_m, y_m, theta_rad]")
+    try:
+        scenario = Scenario.from_dict(data)
+    except ValidationError as error:
+        raise error.within(field) from None
+    except (TypeError, ValueError) as error:  # e.g. "reference_pose0": 5 (not a list)
+        raise ValueError(f"{field} {str(path)!r}: {error}") from None
+    check_initial_state(scenario.initial_state, f"{field} initial_state.")
+    check_max_step(scenario, f"{field} plant.max_step_s")
+    T = scenario.control_period_s
+    duration_ok = T <= scenario.duration_s <= MAX_DURATION_S
+    check(f"{field} duration_s", scenario.duration_s, duration_ok, f"a finite number in [{T:g}, {MAX_DURATION_S:g}]")
+    return scenario
 
 
 def cmd_canopen_log(args: argparse.Namespace) -> int:
@@ -247,6 +429,8 @@ def cmd_canopen_log(args: argparse.Namespace) -> int:
 
     if not args.log.is_file():
         raise ValueError(f"log = {str(args.log)!r} is not a file")
+    for node in args.nodes:
+        check_real("--nodes", node, *NODE_IDS, integer=True)
     for frame in read_log(can.LogReader(str(args.log)), args.nodes, args.eds):
         print(frame)
     return EXIT_OK
@@ -353,6 +537,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         print(f"robot-hil: {error}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("robot-hil: interrupted (SIGINT)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (RuntimeError, OSError, TimeoutError, can.CanError) as error:
         print(f"robot-hil: failed: {error}", file=sys.stderr)
         return EXIT_FAILURE

@@ -68,7 +68,13 @@ def serve_pending(loop: ControlLoop) -> None:
     step(None)
 
 
-def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, service_thread: bool | None = None) -> RigResult:
+def run_in_process(
+    cfg: RigConfig,
+    out_dir: Path,
+    progress: bool = False,
+    service_thread: bool | None = None,
+    stop: threading.Event | None = None,
+) -> RigResult:
     """Both sides in this process on a private channel of ``cfg.interface``.
 
     ``service_thread``: run the service's ``ControlLoop.run`` in a thread of its own (default: in
@@ -82,6 +88,7 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
     listen would add one copy of every frame to the bus's fan-out.
 
     Both traces stream to ``out_dir`` (``DRIVE_TRACE``, ``CONTROLLER_TRACE``) as the run goes.
+    ``stop``: once set, the drive ends the run at its next cycle (the result holds the cycles run).
     """
     if service_thread is None:
         service_thread = cfg.clock != "lockstep"
@@ -92,31 +99,36 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
     config = ServiceConfig.from_dict(service_config_dict(cfg))
     service_bus = can.Bus(interface=cfg.interface, channel=channel)
     drive_bus = can.Bus(interface=cfg.interface, channel=channel)
-    # ``loop`` is bound below, before the drive runs and the clock calls ``serve``.
-    clock = cfg.make_clock() if service_thread else LockstepClock(cfg.lockstep_wait_s, serve=lambda: serve_pending(loop))
-    pair = make_emulated_pair(cfg.drive_profile, cfg.drive, protocol, cfg.clock)
-    drive = DriveEmulator(
-        cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol, pair, plant_thread=cfg.plant_thread
-    )
-    # Lockstep: the service's timers (feedback timeout, heartbeat) run on simulated time, so that a
-    # stall of this machine cannot change the run; real time: the wall clock, as on a robot.
-    service_clock = drive.sim_time_s if cfg.clock == "lockstep" else time.monotonic
-    frames = FrameRecorder(out_dir / FRAME_LOG, protocol, channel=cfg.interface)
-    controller, reference = recording(
-        sc.make_controller(), sc.make_reference(), NpyRowWriter(out_dir / CONTROLLER_TRACE, CONTROLLER_COLUMNS)
-    )
-    loop = ControlLoop(
-        config,
-        service_bus,
-        controller,
-        reference,
-        protocol=protocol,
-        frame_log=frames,
-        clock=service_clock,
-        logger=service_logger(),
-    )
-    stop = threading.Event()
-    service = threading.Thread(target=loop.run, args=(stop,), name="controller-service", daemon=True)
+    try:  # the buses are shut down whatever fails before the run
+        # ``loop`` is bound below, before the drive runs and the clock calls ``serve``.
+        clock = cfg.make_clock() if service_thread else LockstepClock(cfg.lockstep_wait_s, serve=lambda: serve_pending(loop))
+        pair = make_emulated_pair(cfg.drive_profile, cfg.drive, protocol, cfg.clock)
+        drive = DriveEmulator(
+            cfg.fmu_path, sc.plant, sc.initial_state, drive_bus, clock, cfg.drive, protocol, pair, plant_thread=cfg.plant_thread
+        )
+        # Lockstep: the service's timers (feedback timeout, heartbeat) run on simulated time, so that a
+        # stall of this machine cannot change the run; real time: the wall clock, as on a robot.
+        service_clock = drive.sim_time_s if cfg.clock == "lockstep" else time.monotonic
+        frames = FrameRecorder(out_dir / FRAME_LOG, protocol, channel=cfg.interface)
+        controller, reference = recording(
+            sc.make_controller(), sc.make_reference(), NpyRowWriter(out_dir / CONTROLLER_TRACE, CONTROLLER_COLUMNS)
+        )
+        loop = ControlLoop(
+            config,
+            service_bus,
+            controller,
+            reference,
+            protocol=protocol,
+            frame_log=frames,
+            clock=service_clock,
+            logger=service_logger(),
+        )
+    except BaseException:
+        drive_bus.shutdown()
+        service_bus.shutdown()
+        raise
+    stop_service = threading.Event()
+    service = threading.Thread(target=loop.run, args=(stop_service,), name="controller-service", daemon=True)
     tick, close_bar = progress_bar(cfg.n_cycles, progress)
     try:
         wall0 = time.perf_counter()
@@ -143,6 +155,7 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
         # recorder and the frame log are that thread's, and flushing them here would race its writes.
         trace = drive.run(
             cfg.n_cycles,
+            stop=stop,
             on_cycle=tick,
             rows=NpyRowWriter(out_dir / DRIVE_TRACE, TRACE_COLUMNS),
             while_stepping=None if service_thread else while_stepping,
@@ -152,7 +165,7 @@ def run_in_process(cfg: RigConfig, out_dir: Path, progress: bool = False, servic
             loop.shutdown()
         wall = time.perf_counter() - wall0
     finally:
-        stop.set()
+        stop_service.set()
         close_bar()
         if service.is_alive():
             service.join()

@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -151,9 +152,14 @@ class ProcessRig:
             raise
         return self
 
-    def pump(self, until: Callable[[can.Message], bool] | None = None, timeout_s: float = math.inf) -> bool:
+    def pump(
+        self,
+        until: Callable[[can.Message], bool] | None = None,
+        timeout_s: float = math.inf,
+        stop: threading.Event | None = None,
+    ) -> bool:
         """Record frames until ``until(frame)`` holds (True), or until a process that was running
-        when ``pump`` was called exits or ``timeout_s`` passes (False)."""
+        when ``pump`` was called exits, ``timeout_s`` passes or ``stop`` is set (False)."""
         running = [p for p in (self.drive, self.service) if p.poll() is None]
         deadline = time.monotonic() + timeout_s
         next_poll_s = 0.0
@@ -161,7 +167,7 @@ class ProcessRig:
             # Looked at every POLL_S whatever the traffic: a service that keeps sending (CiA 402
             # heartbeats every 10 ms) must not hide that the drive has exited.
             if now >= next_poll_s:
-                if any(p.poll() is not None for p in running):
+                if any(p.poll() is not None for p in running) or (stop is not None and stop.is_set()):
                     return False
                 next_poll_s = now + POLL_S
             msg = self.listener.recv(POLL_S)
@@ -183,20 +189,26 @@ class ProcessRig:
             self._service_log.close()
 
 
-def run_processes(cfg: RigConfig, out_dir: Path, progress: bool = False, same_core: bool = False) -> RigResult:
+def run_processes(
+    cfg: RigConfig, out_dir: Path, progress: bool = False, same_core: bool = False, stop: threading.Event | None = None
+) -> RigResult:
     """Each side its own OS process on ``cfg.interface``/``cfg.channel``; this process logs the bus.
 
     The drive runs the scenario to its end; then the service gets SIGTERM (it commands zero
     torque and exits 0). The controller's trace comes from ``replay_controller`` on the log.
+    ``stop`` set (SIGINT): both processes are stopped (SIGTERM) and KeyboardInterrupt is raised.
     """
     with ProcessRig(cfg, out_dir, progress, same_core) as rig:
         wall0 = time.perf_counter()
-        rig.pump()
+        rig.pump(stop=stop)
         wall = time.perf_counter() - wall0
-        if rig.service.poll() is not None:
+        interrupted = stop is not None and stop.is_set()
+        if not interrupted and rig.service.poll() is not None:
             raise RuntimeError(f"controller-service exited early with {rig.service.returncode} (see {out_dir / SERVICE_LOG})")
-        drive_rc = rig.drive.wait()
+        drive_rc = 0 if interrupted else rig.drive.wait()
         service_rc = stop_process(rig.service)
+    if interrupted:
+        raise KeyboardInterrupt("stopped")
     if drive_rc != 0:
         raise RuntimeError(f"robot-hil drive exited with {drive_rc}")
     if service_rc != 0:

@@ -90,6 +90,8 @@ def rig_metrics(result: RigResult) -> dict[str, Any]:
         "bus": {"interface": cfg.interface, "channel": cfg.channel},
         "control_period_s": sc.control_period_s,
         "cycles": len(drive),
+        "planned_cycles": cfg.n_cycles,
+        "complete": len(drive) >= cfg.n_cycles,
         "simulated_s": simulated_s,
         "wall_s": result.wall_s,
         "loop_wall_s": drive.wall_s,
@@ -290,5 +292,13 @@ def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
             + (f"{metrics['peak_rss_mb']:.4g} MB" if metrics["peak_rss_mb"] is not None else "unknown")
             + (f" (plot process {helper_mb:.4g} MB)" if (helper_mb := metrics.get("plot_process_peak_rss_mb")) else ""),
             f"  wrote {', '.join(str(out_dir / f) for f in files)}",
+            *(
+                []
+                if metrics.get("complete", True)
+                else [
+                    f"  INCOMPLETE: ended after {metrics['cycles']} of {metrics['planned_cycles']} cycles "
+                    "(the plant refused a step: PLANT_ERROR); not a result"
+                ]
+            ),
         ]
     )

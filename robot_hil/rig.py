@@ -13,6 +13,7 @@ from replaying the log, ``robot_hil.replay``).
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 from robot_hil.config import RigConfig
@@ -21,8 +22,13 @@ from robot_hil.processes import run_processes
 from robot_hil.result import RigResult
 
 
-def run_rig(cfg: RigConfig, out_dir: Path, progress: bool = False, same_core: bool = False) -> RigResult:
-    """Run ``cfg`` in the arrangement its interface calls for (``same_core``: see ``ProcessRig``)."""
+def run_rig(
+    cfg: RigConfig, out_dir: Path, progress: bool = False, same_core: bool = False, stop: threading.Event | None = None
+) -> RigResult:
+    """Run ``cfg`` in the arrangement its interface calls for (``same_core``: see ``ProcessRig``).
+
+    ``stop``: once set, the run ends at the next cycle (in process: the result holds the cycles
+    run; as processes: the children are stopped and KeyboardInterrupt is raised)."""
     if cfg.in_process:
-        return run_in_process(cfg, out_dir, progress)
-    return run_processes(cfg, out_dir, progress, same_core)
+        return run_in_process(cfg, out_dir, progress, stop=stop)
+    return run_processes(cfg, out_dir, progress, same_core, stop=stop)

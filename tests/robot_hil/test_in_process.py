@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import subprocess
 import sys
+import threading
 import tomllib
 from collections import Counter
 from collections.abc import Sequence
@@ -272,3 +274,33 @@ def test_cli_rejects_bad_values_naming_them(fmu_path: Path, tmp_path: Path, args
     done = run_cli(*base, *(["--fmu", str(fmu_path)] if "--fmu" not in args else []), *args)
     assert done.returncode == 2
     assert named in done.stderr
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda cfg: replace(cfg, lockstep_wait_s=0.0),  # LockstepClock refuses it after the buses are open
+        lambda cfg: replace(cfg, fmu_path=cfg.fmu_path.with_name("missing.fmu")),  # the drive cannot open the FMU
+    ],
+    ids=["lockstep-wait-0", "missing-fmu"],
+)
+def test_a_run_that_fails_before_it_starts_shuts_its_buses_down(
+    fmu_path: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture, make: Any
+) -> None:
+    cfg = make(rig(fmu_path))
+    with caplog.at_level("WARNING", logger="can"), pytest.raises(Exception):  # noqa: B017 (what fails varies)
+        run_in_process(cfg, tmp_path)
+    gc.collect()
+    assert "not properly shut down" not in caplog.text
+
+
+def test_a_stop_ends_the_run_at_the_next_cycle(fmu_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``stop`` (set by ``robot-hil run`` on SIGINT): the result holds the cycles run, the files are consistent."""
+    stop = threading.Event()
+
+    def bar(n: int, enabled: bool) -> tuple[Any, Any]:
+        return (lambda k: stop.set() if k == 9 else None), (lambda: None)
+
+    monkeypatch.setattr(in_process, "progress_bar", bar)
+    result = run_in_process(replace(rig(fmu_path), scenario=replace(SCENARIO, duration_s=0.5)), tmp_path, stop=stop)
+    assert len(result.drive) == 10 and len(np.load(tmp_path / DRIVE_TRACE)) == 10

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -86,3 +87,28 @@ def test_the_soak_command_reports_every_interval_and_gives_its_verdict(fmu_path:
         counts = [line["extra"][key] for line in lines]
         assert all(isinstance(n, int) and n >= 0 for n in counts) and counts == sorted(counts)
     assert json.loads((tmp_path / "soak.json").read_text())["extra"] == lines[-1]["extra"]
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "allowed"),
+    [
+        ("--interval-s", "nan", r"\[0.001, 604800\]"),
+        ("--interval-s", "0", r"\[0.001, 604800\]"),
+        ("--interval-s", "-1", r"\[0.001, 604800\]"),
+        ("--settle-s", "nan", ">= 0"),
+        ("--settle-s", "-1", ">= 0"),
+        ("--threshold", "nan", "> 0"),
+        ("--threshold", "-1", "> 0"),
+        ("--threshold", "0", "> 0"),
+        ("--duration-s", "1e300", r"\[0.001, 604800\]"),
+    ],
+)
+def test_soak_refuses_bad_options_before_starting(
+    fmu_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], option: str, value: str, allowed: str
+) -> None:
+    out = tmp_path / "out"
+    argv = ["soak", "--duration-s", "0.3", "--fmu", str(fmu_path), "--out", str(out), option, value]
+    assert robot_hil(argv) == 2
+    err = capsys.readouterr().err
+    assert re.search(f"robot-hil: {option} = .* is out of range: allowed .*{allowed}", err) and "Traceback" not in err, err
+    assert not out.exists()  # no soak.jsonl left behind
