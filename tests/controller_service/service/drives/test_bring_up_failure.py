@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import uuid
-from pathlib import Path
 
 
-def test_no_cia402_drive_answering_exits_1_naming_the_bring_up(tmp_path: Path) -> None:
-    config = tmp_path / "service.toml"
-    config.write_text(
+def test_no_cia402_drive_answering_exits_1_naming_the_bring_up(run_service) -> None:
+    done = run_service(
         f"""
 [bus]
 interface = "virtual"
@@ -26,13 +22,6 @@ profile = "cia402"
 sdo_timeout_s = 0.2
 boot_timeout_s = 0.5
 """
-    )
-    done = subprocess.run(
-        [sys.executable, "-m", "controller_service.cli", "run", "--config", str(config)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
     )
     assert done.returncode == 1, done.stderr
     out = done.stdout + done.stderr

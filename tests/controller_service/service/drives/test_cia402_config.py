@@ -5,8 +5,6 @@ one is exit code 2 before the bus is opened), and the exact interpolation period
 from __future__ import annotations
 
 import configparser
-import subprocess
-import sys
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -161,12 +159,11 @@ def test_the_shipped_eds_describes_every_object_the_profile_uses() -> None:
 
 
 @pytest.mark.parametrize("eds", [written("garbage\n"), written("[FileInfo]\nFileName=x.eds\n[DeviceInfo]\nVendorName=x\n")])
-def test_a_bad_eds_exits_2_before_the_bus_is_opened(eds: Callable[[Path], Path], tmp_path: Path) -> None:
+def test_a_bad_eds_exits_2_before_the_bus_is_opened(eds: Callable[[Path], Path], tmp_path: Path, run_service) -> None:
     """The documented exit for a bad config (controller_service/service/cli.py): 2, one line naming
     the key, no traceback; the bus (an interface that does not exist) is never opened."""
     path = eds(tmp_path)
-    config = tmp_path / "service.toml"
-    config.write_text(
+    done = run_service(
         f"""
 [bus]
 interface = "no-such-interface-{uuid.uuid4().hex[:8]}"
@@ -177,13 +174,6 @@ profile = "cia402"
 [drive.cia402]
 eds = "{path}"
 """
-    )
-    done = subprocess.run(
-        [sys.executable, "-m", "controller_service.cli", "run", "--config", str(config)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
     )
     assert done.returncode == 2, done.stderr
     assert "config error: drive.cia402.eds" in done.stderr and "Traceback" not in done.stderr + done.stdout
