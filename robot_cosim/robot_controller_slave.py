@@ -15,15 +15,24 @@ Sampled-data semantics (control period T, control instants t_k = t_start + k T):
   with the same inputs (held by the host over its step); each one advances the estimates by T.
   So one step of n T is the same as n steps of T with the inputs unchanged, bit for bit.
   Communication points between control instants change nothing but the time.
+* The outputs are ``calculated`` initial unknowns: in initialization mode, and at t_start before
+  the first step, they are the law's for the current variables (start values where none was
+  set), whether or not the host set any.
 * A Gauss-Seidel host (set inputs, get outputs, pass them on, step) closes the loop without delay;
   a Jacobi host (outputs read right after each step, as libcosim's fixed-step algorithm does)
   applies each torque one communication step late.
 
 Robustness: ``do_step`` never raises. A non-finite input or torque is logged and the step
-returns False (fmi2Discard) with every state (estimates, odometry, time) unchanged. Invalid
+returns False (fmi2Discard) with every state (estimates, odometry, time) unchanged; outputs
+requested with such an input keep the last torque (fmi2OK, noted at status OK: logAll). Invalid
 parameters are refused when initialization ends: ``exit_initialization_mode`` logs the parameter
 and its allowed range and raises, which the project's binary (``fmu_plant/native``) returns as
 fmi2Error; ``do_step`` is refused until then.
+
+FMU states: every state ``_get_fmu_state`` returns restores (also with non-finite inputs set, which
+the next step refuses, and before initialization with any parameter values, checked when it
+ends); only what no state of this FMU can be is refused. A message carries the status of the call
+that logs it.
 """
 
 from __future__ import annotations
@@ -128,8 +137,8 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         self._estimator_k: PoseEstimator | None = None
         self._sample: ControlOutput | None = None
         """The law's output for instant k from the current inputs (the law is then at instant k + 1)."""
-        self._fresh = False
-        """Inputs were set since the last sample."""
+        self._fresh = True
+        """Inputs were set since the last sample (at first: the outputs are not yet computed from the variables)."""
         for vr, var in enumerate(VARIABLES):
             self.register_variable(
                 _KINDS[var.kind](
@@ -157,14 +166,13 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         except ValueError as exc:
             self._error = f"invalid parameters, initialization refused: {exc}"
             self.log(self._error, Fmi2Status.error)
-            raise
+            raise ValueError(self._error) from None
         self._error = None
         self._initialized = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._error is not None or not self._initialized:
-            self.log(self._error or "doStep before initialization", Fmi2Status.error)
-            return False
+        if self._error is not None or not self._initialized:  # fmi2Error from the project's binary
+            raise ValueError(self._error or "doStep before initialization")
         T = self._period
         tol = _INSTANT_TOLERANCE * T
         if abs(current_time - self._t) > tol:
@@ -215,13 +223,14 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
     set_string = set_real
 
     def _set(self, vrs: list[int], values: list[Any]) -> None:
+        # The project's binary refuses these itself (fmi2Error); the slave does too, with nothing set.
+        refused = [VARIABLES[vr].name for vr in vrs if not (vr in _INPUTS or (vr in _PARAMETERS and not self._initialized))]
+        if refused:
+            raise ValueError(f"{', '.join(refused)} cannot be set now (nothing set)")
         store = self._values
         for vr, value in zip(vrs, values):
-            if vr in _INPUTS or (vr in _PARAMETERS and not self._initialized):
-                store[vr] = value
-                self._fresh = True
-            else:
-                self.log(f"{VARIABLES[vr].name} cannot be set now (ignored)", Fmi2Status.warning)
+            store[vr] = value
+        self._fresh = self._fresh or bool(vrs)
 
     # ---- FMU state: time, instant, estimates, odometry, every variable --------------------------
 
@@ -281,7 +290,7 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
     def _fmu_state_from_bytes(state: bytes) -> dict[str, Any]:
         try:
             decoded: dict[str, Any] = json.loads(state.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError) as error:
+        except (UnicodeDecodeError, ValueError, RecursionError) as error:
             raise ValueError(f"not a RobotController state: not the JSON this FMU writes ({error})") from None
         return decoded
 
@@ -398,7 +407,8 @@ class RobotController(Fmi2Slave):  # type: ignore[misc]
         try:
             self._take_sample()
         except ValueError as exc:
-            self.log(f"outputs at t = {self._t!r} s keep the last torque: {exc}", Fmi2Status.warning)
+            # fmi2GetReal returns fmi2OK (the held torque is a valid output): so does its message.
+            self.log(f"outputs at t = {self._t!r} s keep the last torque: {exc}", Fmi2Status.ok)
 
 
 def _estimator_to_list(estimator: PoseEstimator | None) -> list[Any] | None:

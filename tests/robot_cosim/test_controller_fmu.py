@@ -255,3 +255,106 @@ def test_reset_starts_over(controller_factory) -> None:
     c.fmu.enterInitializationMode()
     c.fmu.exitInitializationMode()
     assert run(c, 0.0, 30) == run(fresh, 0.0, 30)
+
+
+START_OUTPUTS = {
+    "nothing-set": {},
+    "parameter-set-to-its-start": {"gains.k1": 2.0},
+    "input-set-to-its-start": {"x": 0.0},
+}
+
+
+@pytest.mark.parametrize("preset", START_OUTPUTS.values(), ids=START_OUTPUTS.keys())
+def test_outputs_in_initialization_mode_are_calculated_from_the_variables(controller_factory, preset) -> None:
+    """Initial unknowns (initial = calculated): the law's outputs of the current variables, start values
+    where none was set, the same whether or not the host set any; after initialization too."""
+    c = controller_factory(initialize=False)
+    for name, value in preset.items():
+        c.fmu.setReal([c.vr[name]], [value])
+    reference = controller_factory(name="reference", initialize=False)
+    reference.set_inputs(x=0.0)  # every variable at its start value, set explicitly
+    expected = reference.get(*OUT)
+    assert expected[:2] != [0.0, 0.0]
+    assert c.get(*OUT) == expected
+    c.initialize()
+    assert c.get(*OUT) == expected
+    c.fmu.doStep(0.0, T)
+    assert c.get(*OUT) == expected  # the torque of t = 0, held
+
+
+def round_trip(c, twin) -> None:
+    """c's state restored in c (fmi2SetFMUstate) and, serialized, in twin (fmi2DeSerializeFMUstate)."""
+    state = c.fmu.getFMUstate()
+    c.fmu.setFMUstate(state)
+    blob = c.fmu.serializeFMUstate(state)
+    c.fmu.freeFMUstate(state)
+    restored = twin.fmu.deSerializeFMUstate(blob)
+    twin.fmu.setFMUstate(restored)
+    twin.fmu.freeFMUstate(restored)
+
+
+@pytest.mark.parametrize("name", ["x", "theta", "wheel_speed_left"])
+@pytest.mark.parametrize("value", [math.nan, -math.inf])
+def test_a_state_with_a_non_finite_input_restores_and_the_step_still_refuses_it(controller_factory, name, value) -> None:
+    c, twin, clean = controller_factory(), controller_factory(name="twin"), controller_factory(name="clean")
+    run(c, 0.0, 20)
+    run(clean, 0.0, 20)
+    c.set_inputs(**(INPUTS | {name: value}))
+    round_trip(c, twin)
+    for restored in (c, twin):
+        with pytest.raises(FMICallException) as info:
+            restored.fmu.doStep(0.02, T)
+        assert info.value.status == fmi2Discard  # kept from the law's integrators
+    assert run(c, 0.02, 10) == run(twin, 0.02, 10) == run(clean, 0.02, 10)
+
+
+@pytest.mark.parametrize(
+    ("parameters", "named"),
+    [
+        ({"control_period_s": -1.0}, "control_period_s = -1.0"),
+        ({"gains.k1": math.nan}, "gains.k1 = nan"),
+        ({"d_hat0_m": math.inf}, "d_hat0_m = inf"),
+        ({"controller": "pid"}, "controller = 'pid'"),
+        ({"projection.enabled": True, "d_hat0_m": 0.9}, "d_hat0_m = 0.9"),  # consistent once d_hat0_m is set back
+    ],
+    ids=["period", "k1-nan", "d_hat0-inf", "kind", "projection"],
+)
+def test_a_state_before_initialization_restores_with_any_parameter_values(controller_factory, capsys, parameters, named) -> None:
+    c, twin = controller_factory(logging=True, initialize=False), controller_factory(name="twin", initialize=False)
+    for key, value in parameters.items():  # one by one, a state after each
+        setter = {"Real": c.fmu.setReal, "Boolean": c.fmu.setBoolean, "String": c.fmu.setString}[c.types[key]]
+        setter([c.vr[key]], [value])
+        round_trip(c, twin)
+    for restored in (c, twin):
+        with pytest.raises(FMICallException) as info:
+            restored.initialize()
+        assert info.value.status == fmi2Error
+    assert f"[ERROR] invalid parameters, initialization refused: {named}" in capsys.readouterr().out
+    start = {p.name: p.start for p in PARAMETERS}
+    for restored in (c, twin):  # still in initialization mode: corrected, it runs
+        for key in parameters:
+            setter = {"Real": restored.fmu.setReal, "Boolean": restored.fmu.setBoolean, "String": restored.fmu.setString}
+            setter[restored.types[key]]([restored.vr[key]], [start[key]])
+        restored.initialize()
+    assert run(c, 0.0, 10) == run(twin, 0.0, 10) == run(controller_factory(name="fresh"), 0.0, 10)
+
+
+@pytest.mark.parametrize("logging", [True, False])
+def test_messages_carry_the_status_the_call_returns(controller_factory, capsys, logging: bool) -> None:
+    """With a NaN input at a control instant: fmi2GetReal returns fmi2OK (the held torque) and its note
+    is an OK message; fmi2DoStep returns fmi2Discard with a DISCARD message, and none with logging off."""
+    c = controller_factory(logging=logging)
+    run(c, 0.0, 5)
+    held = c.get(*OUT)
+    c.set_inputs(**(INPUTS | {"x": math.nan}))
+    assert c.get(*OUT) == held
+    with pytest.raises(FMICallException) as info:
+        c.fmu.doStep(5 * T, T)
+    assert info.value.status == fmi2Discard
+    lines = capsys.readouterr().out.splitlines()
+    if not logging:
+        assert lines == []
+        return
+    assert [line.split("]")[0] for line in lines] == ["[OK", "[DISCARD"]
+    assert "keep the last torque" in lines[0]
+    assert "x = nan" in lines[1]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import pytest
@@ -68,3 +69,30 @@ def test_state_bytes_round_trip_and_garbage_is_refused() -> None:
     assert RobotController._fmu_state_from_bytes(RobotController._fmu_state_to_bytes(state)) == state
     with pytest.raises(ValueError, match="not a RobotController state"):
         RobotController._fmu_state_from_bytes(b"\xff not json")
+
+
+@pytest.mark.parametrize(
+    "refused",
+    [[VR["tau_right"]], [VR["gains.k1"]], [VR["x"], VR["gains.k1"]]],
+    ids=["output", "parameter", "input-and-parameter"],
+)
+def test_a_variable_that_cannot_be_set_is_refused_with_nothing_set(refused: list[int]) -> None:
+    """An error (as the project's binary returns for it), not a warning on a call that returns fmi2OK."""
+    s = slave()
+    before = [s.get_real([vr])[0] for vr in refused]
+    with pytest.raises(ValueError, match="cannot be set now"):
+        s.set_real(refused, [7.0] * len(refused))
+    assert [s.get_real([vr])[0] for vr in refused] == before
+    assert s.log_queue == []
+
+
+@pytest.mark.parametrize("initialize", [False, True], ids=["instantiated", "refused-initialization"])
+def test_do_step_before_initialization_is_an_error_not_a_discard(initialize: bool) -> None:
+    s = RobotController(instance_name="in-process")
+    s.setup_experiment(0.0, None, None)
+    if initialize:
+        s.set_real([VR["gains.k1"]], [-1.0])
+        with pytest.raises(ValueError, match=re.escape("gains.k1 = -1.0")):
+            s.exit_initialization_mode()
+    with pytest.raises(ValueError, match="initializ"):
+        s.do_step(0.0, 1e-3)
