@@ -131,14 +131,21 @@ def _add_controller_preset(group: argparse._ArgumentGroup) -> None:
     )
 
 
-def _as_option(error: ValidationError) -> ValidationError:
-    """``error`` with its field named as the option that set it (``plant.m_kg`` -> ``--plant m_kg``)."""
+def _option_named(text: str) -> str:
+    """``text`` (a field, or a message that starts with one) with the field named as the option that
+    set it (``plant.m_kg`` -> ``--plant m_kg``); unchanged when no option sets it."""
     for prefix, option in _RENAMED:
-        if error.field.startswith(prefix):
-            return ValidationError(option + error.field[len(prefix) :], error.value, error.allowed)
+        if text.startswith(prefix):
+            return option + text[len(prefix) :]
+    return text
+
+
+def _as_option(error: ValidationError) -> ValidationError:
+    """``error`` with its field named as the option that set it."""
     if error.field in ("duration_s", "Scenario.duration_s"):
         return ValidationError("--duration-s", error.value, error.allowed)
-    return error
+    field = _option_named(error.field)
+    return error if field == error.field else ValidationError(field, error.value, error.allowed)
 
 
 def check_initial_state(state: PlantState, prefix: str) -> None:
@@ -191,9 +198,8 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         raise _as_option(error) from None
     except ValueError as error:  # fmu_plant.model's own checks (same format, not a ValidationError)
         text = str(error)
-        for prefix, option in _RENAMED:
-            if text.startswith(prefix):
-                raise ValueError(option + text[len(prefix) :]) from None
+        if _option_named(text) != text:
+            raise ValueError(_option_named(text)) from None
         raise
     check_max_step(scenario)
     return scenario
