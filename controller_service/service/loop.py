@@ -48,7 +48,7 @@ than ``safety.max_feedback_age_s`` never produce a torque (STALE_FEEDBACK: a sta
 a loop that cannot keep its period; the frames queued meanwhile do not count toward recovery). The
 age is checked on receipt, when the torque is ready, and once more after it went out: a process
 stopped between the last check and the send (no user-space check can close that window) follows
-the late torque with zero at once;
+the late torque with zero at once (the next frame sent, before the stop's heartbeat);
 an encoder frame received too early for its counter jump is a replay (rejected as WRONGTIME,
 E2E state rolled back); a feedback rate outside the tolerance is FEEDBACK_RATE. A torque or
 heartbeat frame on the service's own ids is another controller (SECOND_CONTROLLER, latching).
@@ -540,9 +540,11 @@ class ControlLoop:
         sm.on_incomplete_set()  # the backlog of a stall never counts toward recovery
         self._clock_running = False
         self.timing.restart()
-        if sm.state is ControllerState.RUNNING:
-            sm.fault(StopReason.STALE_FEEDBACK, now, f"feedback {self.wall_clock() - stamp:.4g} s old {when}")
+        age_s = self.wall_clock() - stamp
+        # Zero first: after a late torque it is the next frame on the bus, before the stop's heartbeat.
         self._send_torque(0.0, 0.0, now, t0)
+        if sm.state is ControllerState.RUNNING:
+            sm.fault(StopReason.STALE_FEEDBACK, now, f"feedback {age_s:.4g} s old {when}")
 
     def _on_second_controller(self, foreign: tuple[str, str], now: float) -> None:
         """A frame of the kinds this service sends (command, heartbeat) that it did not send: another controller."""

@@ -178,7 +178,8 @@ def test_a_stalled_service_never_answers_old_feedback_with_torque(
     """SIGSTOP for 4 s with a drive that sends no status: the frames queued in the service's socket
     carry their kernel receive times and are answered with zero; recovery needs fresh sets. The
     signal may land between the service's last age check and its send: that one torque goes out
-    late and is followed by zero at once (the next frame the service logs, before it handles another)."""
+    late and is followed by zero at once (the next frame the service logs, before the heartbeat of
+    the stop and before it handles another frame)."""
     log = tmp_path / "frames.log"
     proc = start_service(service_toml(tmp_path, vcan_channel), "--frame-log", str(log))
     zero = TorqueCommand(0.0, 0.0)

@@ -1332,8 +1332,9 @@ def stalling_bus(buses: tuple[can.BusABC, can.BusABC], clock: FakeClock) -> Iter
 @pytest.mark.parametrize(
     ("stalled", "expected"),
     [
-        ("computing", ["zero"]),  # late before it went out: never sent
-        ("sending", ["torque", "zero"]),  # stopped after the last check, before the send: taken back at once
+        ("computing", ["zero", "heartbeat"]),  # late before it went out: never sent
+        # stopped after the last check, before the send: taken back at once, before the stop is announced
+        ("sending", ["torque", "zero", "heartbeat"]),
     ],
 )
 def test_a_torque_that_is_late_is_not_sent_or_taken_back_at_once(
@@ -1352,5 +1353,10 @@ def test_a_torque_that_is_late_is_not_sent_or_taken_back_at_once(
     else:
         stalling_bus.stall_s = 2.0
     feed(loop, clock, drive.frames(*script(5)))
-    assert ["zero" if t == TorqueCommand(0.0, 0.0) else "torque" for t in drive.torques()] == expected
+    kinds = {
+        ControllerHeartbeat(ControllerState.SAFE_STOP, StopReason.STALE_FEEDBACK): "heartbeat",
+        TorqueCommand(0.0, 0.0): "zero",
+    }
+    sent = [kinds.get(v, "torque") for v in drive.received()]
+    assert sent[: len(expected)] == expected and set(sent[len(expected) :]) <= {"heartbeat"}  # then the timer's beats
     assert loop.reason is StopReason.STALE_FEEDBACK
