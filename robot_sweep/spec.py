@@ -38,6 +38,7 @@ from typing import Any, Literal
 from controller_service.law.presets import CONTROLLER_PRESETS
 from controller_service.law.validation import ValidationError, check_choice, check_keys, check_real, check_table
 from fmu_plant.model import PlantParams, PlantState
+from robot_sim.run_limits import MIN_PERIOD_S
 from robot_sim.scenario import SCENARIO_PRESETS
 
 Sampling = Literal["random", "lhs", "sobol"]
@@ -48,8 +49,9 @@ DISTRIBUTIONS: tuple[str, ...] = ("uniform", "normal", "choice", "fixed")
 MAX_SAMPLES = 100_000
 """Upper bound of ``sweep.samples``: the client holds every sample, its Dask future and its row in memory
 (a few kB each), so 10^5 samples stay well under a GB; a larger study is several sweeps (seeds)."""
-MIN_PERIOD_S, MAX_PERIOD_S = 1e-5, 1.0
-"""The range of ``scenario.control_period_s`` [s] (the ``hil`` backend: the service's own minimum, 1e-4)."""
+MAX_PERIOD_S = 1.0
+"""The upper end of ``scenario.control_period_s`` [s]; the lower is the simulation's (``run_limits.MIN_PERIOD_S``;
+the ``hil`` backend: the service's own minimum, 1e-4)."""
 MAX_CYCLES = 1_000_000
 """Upper bound of duration_s / control_period_s, the control cycles of one sample (1000 s at 1 kHz)."""
 

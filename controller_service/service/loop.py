@@ -182,9 +182,8 @@ class ControlLoop:
         self._feedback_timeout_s = safety.feedback_timeout_s
         self._check_period = config.control.check_period
         self._law_tau_max_Nm: float = getattr(config.law or config.controller, "tau_max_Nm", math.inf)
-        self.application = TorqueApplication(
-            min(self._law_tau_max_Nm, self.drives.tau_max_Nm), config.supervisor.freeze_on_drive_status
-        )
+        self.application = TorqueApplication(self._law_tau_max_Nm, config.supervisor.freeze_on_drive_status)
+        self._take_torque_limit()  # again after bring-up, where a profile learns its range (CiA 402)
         law = config.law
         self.supervisor = Supervisor(
             config.supervisor, law.projection if law is not None else None, config.controller_kind == "adaptive", self.period_s
