@@ -194,9 +194,9 @@ class ControlConfig(_Section):
     law updates since the first RUNNING update (paused in SAFE_STOP, resumed on recovery).
     The reference preset is placed with M_r(0) at (reference_x0_m, reference_y0_m) heading
     reference_theta0_rad, for a reference robot of mass-center offset reference_d_m (see (7)).
-    After a SAFE_STOP the reference resumes (``resume_reference``) at the sample nearest the
-    robot's posture among those the stop spanned ("nearest", see ``service.resume``) or at the
-    sample after the last update ("pause").
+    After a SAFE_STOP or incomplete sets the reference resumes (``resume_reference``) at the
+    sample nearest the robot's posture among those the pause spanned ("nearest", see
+    ``service.resume``) or at the sample after the last update ("pause").
     Feedback frames spaced by more than ``(1 + period_tolerance) T`` or less than
     ``(1 - period_tolerance) T`` count as period violations when ``check_period`` is set (turn it
     off for lockstep simulation, where frames come as fast as the simulator runs).

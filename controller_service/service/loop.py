@@ -37,7 +37,7 @@ the adaptation time after every update is k T (the sum of the dt passed equals k
 pauses in SAFE_STOP and on incomplete sets (zero torque, law not updated, frames lost meanwhile
 not added) and resumes with dt = T: with ``control.resume_reference = "pause"`` at the next
 sample (the reference waits for a robot that was stopped), with "nearest" (the default) at the
-sample, among those the stop spanned, nearest the robot's posture (``resume``: a robot that
+sample, among those the pause spanned, nearest the robot's posture (``resume``: a robot that
 coasted through the stop finds the reference where it is). A gap longer than ``max_delta_counter`` - 1 frames is
 a WRONGSEQUENCE (rejected: counters are modulo 15, so its length is unknown) and is not added.
 The same code path serves a real 1 kHz drive and a lockstep simulator.
@@ -454,12 +454,15 @@ class ControlLoop:
             if not sm.on_valid_set(fault is None, now):
                 self._send_torque(0.0, 0.0, now, t0)
                 return
-            if self.updates and self._resume_nearest:  # recovery: see ``resume``
-                # The stop's length: encoder periods seen, or the time since the last update when
-                # frames were lost beyond what the E2E counter can count (with a margin).
-                n = max(self._stopped_periods, math.ceil(1.25 * (now - self._last_update_s) / T))
-                self.k = nearest_sample(self.reference, self.k, n, T, pose.x_m, pose.y_m, pose.theta_rad)
-            self._stopped_periods = 0
+        if self.updates and not clock_running and self._resume_nearest:
+            # The reference paused (a recovery, or incomplete sets while RUNNING: a pose lost for
+            # longer than odometry may bridge) while the robot went on: see ``resume``. The pause's
+            # length: encoder periods seen in SAFE_STOP, or the time since the last update when
+            # frames were lost beyond what the E2E counter can count, or the sets were incomplete
+            # (with a margin).
+            n = max(self._stopped_periods, math.ceil(1.25 * (now - self._last_update_s) / T))
+            self.k = nearest_sample(self.reference, self.k, n, T, pose.x_m, pose.y_m, pose.theta_rad)
+        self._stopped_periods = 0
         periods = 1 + lost if clock_running else 1
         k = self.k + periods - 1
         meas = Measurement(pose.x_m, pose.y_m, pose.theta_rad, v, w)

@@ -1,6 +1,7 @@
-"""Where the reference resumes after a SAFE_STOP: at the sample nearest the robot.
+"""Where the reference resumes after a SAFE_STOP or incomplete sets: at the sample nearest the robot.
 
-While the service is in SAFE_STOP the law is not updated and zero torque is commanded, but the
+While the service is in SAFE_STOP, or RUNNING on incomplete sets (no pose known: a pose frame lost
+for longer than odometry may bridge), the law is not updated and zero torque is commanded, but the
 robot does not stop at once: it coasts (a frictionless robot on the paper's circle keeps following
 it at zero torque) or brakes to a standstill. Resuming the reference where it paused puts it
 behind a coasting robot by the length of the stop (at 10 m/s, 0.15 s of stop is 1.5 m); letting it

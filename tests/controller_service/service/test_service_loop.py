@@ -765,6 +765,34 @@ def test_recovery_needs_consecutive_valid_sets_an_incomplete_one_restarts_the_co
     assert loop.state is ControllerState.RUNNING
 
 
+@pytest.mark.parametrize(("resume", "resumed_at"), [("nearest", 30), ("pause", 10)])
+def test_after_sets_without_a_pose_the_reference_resumes_where_the_robot_went(
+    buses, clock: FakeClock, resume: str, resumed_at: int
+) -> None:
+    """A pose lost for longer than odometry may bridge (``max_propagation_s``) leaves the sets
+    incomplete while RUNNING: zero torque, the reference paused. The robot went on meanwhile: with
+    "nearest" the reference resumes at the sample nearest its posture, as after a stop, not at the
+    one after the pause (a real-time soak under load: 30 periods behind, 0.43 at once on the paper
+    circle, worked off over minutes); with "pause", at the one after the pause."""
+    config = make_config(pose={"max_propagation_s": 0.0005}, control={"resume_reference": resume})
+    loop, drive, recording = recording_rig(buses, clock, config)
+
+    def on_reference(c: int) -> Pose:
+        s = recording.reference.sample(c * T)
+        return Pose(s.x_m, s.y_m, s.theta_rad)
+
+    for c in range(10):
+        feed(loop, clock, drive.frames(on_reference(c), 3.0, 3.0))
+    drive.received()
+    for _ in range(10, 30):  # 20 ms without a pose frame: below the feedback timeout, no stop
+        feed(loop, clock, drive.frames(None, 3.0, 3.0))
+        assert drive.torques() == [TorqueCommand(0.0, 0.0)] and loop.state is ControllerState.RUNNING
+    assert len(recording.calls) == 10
+    feed(loop, clock, drive.frames(on_reference(30), 3.0, 3.0))
+    assert len(recording.calls) == 11 and round(recording.calls[-1][0] / T) == resumed_at
+    assert recording.calls[-1][1] == T  # the adaptation resumes with one period, as after a stop
+
+
 def test_odometry_source_does_not_recover_after_a_feedback_gap(rig, clock: FakeClock) -> None:
     loop, drive = rig(make_config(pose={"source": "odometry", "initial_axle_x_m": -0.2, "initial_axle_y_m": 0.05}))
     for _ in range(3):
