@@ -11,7 +11,7 @@ FMU_INPUTS := $(wildcard fmu_plant/*.py fmu_plant/native/*.c fmu_plant/native/fm
 SSP := build/RobotClosedLoop.ssp
 SSP_INPUTS := $(wildcard controller_service/law/*.py controller_service/service/odometry.py robot_cosim/*.py robot_sim/scenario.py)
 
-.PHONY: setup fmu cosim demo test test-host test-vcan lint bench bench-long bench-vcan soak soak-vcan paper clean
+.PHONY: setup fmu cosim demo test test-host test-vcan lint bench bench-long bench-vcan soak soak-load soak-vcan paper clean
 
 $(VENV)/.installed: pyproject.toml tools/ensure-system-deps.sh
 	@tools/ensure-system-deps.sh "$(PYTHON)"
@@ -70,10 +70,18 @@ bench-vcan: fmu
 # before ran the 1 kHz pose: add --pose-every-n-cycles 1).
 # soak-vcan: over vcan0 in the VM (or natively), shorter, the small robot's
 # slow circle at 100 Hz (the software-emulated VM cannot hold 1 kHz in real time).
+# soak-load: SOAK_LOAD_S of the soak under a repeatable CPU load (tools/with-cpu-load.sh: three busy
+# loops for 10 s every minute), a report every 30 s; what found the reference paused behind a
+# coasting robot after incomplete sets (2026-12-25, docs/adaptation.md).
 SOAK_S ?= 3600
 SOAK_VCAN_S ?= 600
+SOAK_LOAD_S ?= 300
 soak: fmu
 	$(VENV)/bin/robot-hil soak --bus virtual --duration-s $(SOAK_S) --fmu $(FMU) --out $(OUT)/soak
+
+soak-load: fmu
+	tools/with-cpu-load.sh $(VENV)/bin/robot-hil soak --bus virtual --duration-s $(SOAK_LOAD_S) --interval-s 30 \
+		--fmu $(FMU) --out $(OUT)/soak-load
 
 soak-vcan: fmu
 	tools/vcan-exec.sh $(CURDIR)/$(VENV)/bin/python -m robot_hil.cli soak -i socketcan -c vcan0 \

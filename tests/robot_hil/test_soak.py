@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import subprocess
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -20,6 +23,9 @@ from robot_hil.soak import SOAK_FILE, Interval, soak_virtual, stops_since, verdi
 from robot_sim.scenario import scenario_preset
 
 PAPER = scenario_preset("paper-circle")
+WITH_CPU_LOAD = Path(__file__).resolve().parents[2] / "tools" / "with-cpu-load.sh"
+BURNER = ["pgrep", "-fx", "sh -c while :; do :; done"]
+"""Finds the load's busy loops by their whole command line."""
 
 
 def test_the_drive_watchdog_defaults_to_a_real_drives() -> None:
@@ -112,3 +118,27 @@ def test_soak_refuses_bad_options_before_starting(
     err = capsys.readouterr().err
     assert re.search(f"robot-hil: {option} = .* is out of range: allowed .*{allowed}", err) and "Traceback" not in err, err
     assert not out.exists()  # no soak.jsonl left behind
+
+
+def _run_with_load(command: str, **load: str) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, **load}
+    return subprocess.run([str(WITH_CPU_LOAD), "sh", "-c", command], env=env, capture_output=True, text=True, timeout=60)
+
+
+def test_the_cpu_load_runs_beside_the_command_and_ends_with_it() -> None:
+    """``make soak-load``'s load: the busy loops run while the command does; the command's exit status
+    is the script's; no busy loop outlives it."""
+    counted = f"sleep 1; {' '.join(BURNER[:2])} '{BURNER[2]}' | wc -l; exit 3"
+    done = _run_with_load(counted, START_S="0", PERIOD_S="60", BURST_S="30", BURNERS="2")
+    assert done.returncode == 3, done.stderr
+    assert int(done.stdout) == 2
+    deadline = time.monotonic() + 5.0  # the bursts last 30 s: only the script's exit can end them sooner
+    while subprocess.run(BURNER, capture_output=True).returncode == 0 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert subprocess.run(BURNER, capture_output=True).returncode == 1, "a busy loop outlived the command"
+
+
+@pytest.mark.parametrize(("load", "named"), [({"BURST_S": "60", "PERIOD_S": "60"}, "BURST_S"), ({"BURNERS": "x"}, "BURNERS")])
+def test_a_bad_cpu_load_setting_is_refused_by_name(load: dict[str, str], named: str) -> None:
+    refused = _run_with_load("exit 0", **load)
+    assert refused.returncode == 2 and named in refused.stderr
