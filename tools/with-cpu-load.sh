@@ -7,7 +7,7 @@
 #
 # Variables: START_S (70), PERIOD_S (60), BURST_S (10), BURNERS (3: one more than this machine's two
 # cores, so the loop's threads compete for a core). The command's exit status is the script's; the
-# burners end with it.
+# busy loops end with it (their command line: sh -c 'while :; do :; done' with-cpu-load-PID).
 set -euo pipefail
 
 START_S=${START_S:-70} PERIOD_S=${PERIOD_S:-60} BURST_S=${BURST_S:-10} BURNERS=${BURNERS:-3}
@@ -26,7 +26,9 @@ fi
 load() {
     sleep "$START_S"
     while :; do
-        for _ in $(seq "$BURNERS"); do timeout "$BURST_S" sh -c 'while :; do :; done' & done
+        # Named after this script's pid ($0 of the busy loop), so they can be told from another load's;
+        # --foreground keeps them in this process group (timeout makes a group of its own otherwise).
+        for _ in $(seq "$BURNERS"); do timeout --foreground "$BURST_S" sh -c 'while :; do :; done' "with-cpu-load-$$" & done
         sleep "$PERIOD_S"
     done
 }

@@ -3,10 +3,12 @@ soak's verdict, and a 60 s real-time regression that used to diverge (docs/adapt
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import re
+import signal
 import subprocess
 import time
 from dataclasses import replace
@@ -24,8 +26,6 @@ from robot_sim.scenario import scenario_preset
 
 PAPER = scenario_preset("paper-circle")
 WITH_CPU_LOAD = Path(__file__).resolve().parents[2] / "tools" / "with-cpu-load.sh"
-BURNER = ["pgrep", "-fx", "sh -c while :; do :; done"]
-"""Finds the load's busy loops by their whole command line."""
 
 
 def test_the_drive_watchdog_defaults_to_a_real_drives() -> None:
@@ -120,25 +120,40 @@ def test_soak_refuses_bad_options_before_starting(
     assert not out.exists()  # no soak.jsonl left behind
 
 
-def _run_with_load(command: str, **load: str) -> subprocess.CompletedProcess[str]:
+def _busy_loops(script_pid: int) -> int:
+    """The busy loops of the load that the script of ``script_pid`` runs, by their command line."""
+    found = subprocess.run(["pgrep", "-fx", f"sh -c while :; do :; done with-cpu-load-{script_pid}"], capture_output=True)
+    return len(found.stdout.split())
+
+
+def _start_with_load(command: str, output: int | None = subprocess.PIPE, **load: str) -> subprocess.Popen[str]:
+    """The script in a session of its own: whatever happens, the test can end all it started."""
     env = {**os.environ, **load}
-    return subprocess.run([str(WITH_CPU_LOAD), "sh", "-c", command], env=env, capture_output=True, text=True, timeout=60)
+    return subprocess.Popen(
+        [str(WITH_CPU_LOAD), "sh", "-c", command], env=env, stdout=output, stderr=output, text=True, start_new_session=True
+    )
 
 
 def test_the_cpu_load_runs_beside_the_command_and_ends_with_it() -> None:
     """``make soak-load``'s load: the busy loops run while the command does; the command's exit status
-    is the script's; no busy loop outlives it."""
-    counted = f"sleep 1; {' '.join(BURNER[:2])} '{BURNER[2]}' | wc -l; exit 3"
-    done = _run_with_load(counted, START_S="0", PERIOD_S="60", BURST_S="30", BURNERS="2")
-    assert done.returncode == 3, done.stderr
-    assert int(done.stdout) == 2
-    deadline = time.monotonic() + 5.0  # the bursts last 30 s: only the script's exit can end them sooner
-    while subprocess.run(BURNER, capture_output=True).returncode == 0 and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert subprocess.run(BURNER, capture_output=True).returncode == 1, "a busy loop outlived the command"
+    is the script's; no busy loop outlives it (its bursts last 30 s: only the script's exit ends them sooner)."""
+    script = _start_with_load("sleep 2; exit 3", subprocess.DEVNULL, START_S="0", PERIOD_S="60", BURST_S="30", BURNERS="2")
+    try:
+        time.sleep(1.0)
+        assert _busy_loops(script.pid) == 2
+        assert script.wait(timeout=30) == 3
+        deadline = time.monotonic() + 5.0
+        while _busy_loops(script.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _busy_loops(script.pid) == 0, "a busy loop outlived the command"
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # the session's leftovers, had the script failed
+            os.killpg(script.pid, signal.SIGKILL)
+        script.wait()
 
 
 @pytest.mark.parametrize(("load", "named"), [({"BURST_S": "60", "PERIOD_S": "60"}, "BURST_S"), ({"BURNERS": "x"}, "BURNERS")])
 def test_a_bad_cpu_load_setting_is_refused_by_name(load: dict[str, str], named: str) -> None:
-    refused = _run_with_load("exit 0", **load)
-    assert refused.returncode == 2 and named in refused.stderr
+    refused = _start_with_load("exit 0", **load)
+    _, err = refused.communicate(timeout=30)
+    assert refused.returncode == 2 and named in err
