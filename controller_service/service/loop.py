@@ -454,6 +454,7 @@ class ControlLoop:
             if not sm.on_valid_set(fault is None, now):
                 self._send_torque(0.0, 0.0, now, t0)
                 return
+            clock_running = False  # recovered: the reference paused with the stop, whatever came before
         if self.updates and not clock_running and self._resume_nearest:
             # The reference paused (a recovery, or incomplete sets while RUNNING: a pose lost for
             # longer than odometry may bridge) while the robot went on: see ``resume``. The pause's

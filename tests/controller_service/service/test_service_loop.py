@@ -765,17 +765,21 @@ def test_recovery_needs_consecutive_valid_sets_an_incomplete_one_restarts_the_co
     assert loop.state is ControllerState.RUNNING
 
 
-@pytest.mark.parametrize(("resume", "resumed_at"), [("nearest", 30), ("pause", 10)])
+@pytest.mark.parametrize("resume", ["nearest", "pause"])
+@pytest.mark.parametrize("paused_by", ["sets without a pose", "a stop, one recovery set"])
 def test_after_sets_without_a_pose_the_reference_resumes_where_the_robot_went(
-    buses, clock: FakeClock, resume: str, resumed_at: int
+    buses, clock: FakeClock, resume: str, paused_by: str
 ) -> None:
     """A pose lost for longer than odometry may bridge (``max_propagation_s``) leaves the sets
     incomplete while RUNNING: zero torque, the reference paused. The robot went on meanwhile: with
     "nearest" the reference resumes at the sample nearest its posture, as after a stop, not at the
     one after the pause (a real-time soak under load: 30 periods behind, 0.43 at once on the paper
-    circle, worked off over minutes); with "pause", at the one after the pause."""
-    config = make_config(pose={"max_propagation_s": 0.0005}, control={"resume_reference": resume})
+    circle, worked off over minutes); with "pause", at the one after the pause. A stop recovered from
+    at its first valid set (``recovery_sets = 1``, no encoder frame between) resumes so too."""
+    control = {"resume_reference": resume, "reference": "paper-circle"}  # 10 mm a period: poses tell samples apart
+    config = make_config(pose={"max_propagation_s": 0.0005}, control=control, safety={"recovery_sets": 1})
     loop, drive, recording = recording_rig(buses, clock, config)
+    t0_s = clock.t_s
 
     def on_reference(c: int) -> Pose:
         s = recording.reference.sample(c * T)
@@ -784,13 +788,18 @@ def test_after_sets_without_a_pose_the_reference_resumes_where_the_robot_went(
     for c in range(10):
         feed(loop, clock, drive.frames(on_reference(c), 3.0, 3.0))
     drive.received()
-    for _ in range(10, 30):  # 20 ms without a pose frame: below the feedback timeout, no stop
-        feed(loop, clock, drive.frames(None, 3.0, 3.0))
-        assert drive.torques() == [TorqueCommand(0.0, 0.0)] and loop.state is ControllerState.RUNNING
+    if paused_by == "sets without a pose":
+        for _ in range(10, 30):  # 20 ms without a pose frame: below the feedback timeout, no stop
+            feed(loop, clock, drive.frames(None, 3.0, 3.0))
+            assert drive.torques() == [TorqueCommand(0.0, 0.0)] and loop.state is ControllerState.RUNNING
+    else:
+        stop_by_silence(loop, drive, clock, gap_s=0.1)
     assert len(recording.calls) == 10
-    feed(loop, clock, drive.frames(on_reference(30), 3.0, 3.0))
-    assert len(recording.calls) == 11 and round(recording.calls[-1][0] / T) == resumed_at
-    assert recording.calls[-1][1] == T  # the adaptation resumes with one period, as after a stop
+    now = round((clock.t_s - t0_s) / T)  # the sample the robot, on the reference, has reached
+    feed(loop, clock, drive.frames(on_reference(now), 3.0, 3.0))
+    assert loop.state is ControllerState.RUNNING and len(recording.calls) == 11
+    assert round(recording.calls[-1][0] / T) == (now if resume == "nearest" else 10)
+    assert recording.calls[-1][1] == T  # the adaptation resumes with one period
 
 
 def test_odometry_source_does_not_recover_after_a_feedback_gap(rig, clock: FakeClock) -> None:
