@@ -33,7 +33,7 @@ load() {
     done
 }
 
-load &
+load 2>/dev/null &  # its stderr: the shell's "Terminated" notice for the sleep the trap ends
 loader=$!
 # The burners first (once the loader is gone they belong to init and pkill -P no longer finds them).
 trap 'pkill -P $loader 2>/dev/null; kill $loader 2>/dev/null; pkill -P $loader 2>/dev/null; wait 2>/dev/null' EXIT
