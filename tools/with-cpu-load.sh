@@ -23,20 +23,23 @@ if [ "$BURST_S" -ge "$PERIOD_S" ]; then
 fi
 [ $# -gt 0 ] || { echo "usage: tools/with-cpu-load.sh COMMAND [ARGS...]" >&2; exit 2; }
 
+# The loader ends what it started: on TERM it kills its jobs (the sleep, a burst's busy loops) and
+# exits. Its sleeps are waited for with `wait`, which a trapped signal interrupts (a foreground sleep
+# would hold the trap back for up to PERIOD_S).
 load() {
-    sleep "$START_S"
+    trap 'kill $(jobs -p) 2>/dev/null; exit 0' TERM
+    sleep "$START_S" & wait $!
     while :; do
         # Named after this script's pid ($0 of the busy loop), so they can be told from another load's;
         # --foreground keeps them in this process group (timeout makes a group of its own otherwise).
         for _ in $(seq "$BURNERS"); do timeout --foreground "$BURST_S" sh -c 'while :; do :; done' "with-cpu-load-$$" & done
-        sleep "$PERIOD_S"
+        sleep "$PERIOD_S" & wait $!
     done
 }
 
-load 2>/dev/null &  # its stderr: the shell's "Terminated" notice for the sleep the trap ends
+load 2>/dev/null &  # its stderr: the shell's notices of the jobs it kills
 loader=$!
-# The burners first (once the loader is gone they belong to init and pkill -P no longer finds them).
-trap 'pkill -P $loader 2>/dev/null; kill $loader 2>/dev/null; pkill -P $loader 2>/dev/null; wait 2>/dev/null' EXIT
+trap 'kill $loader 2>/dev/null; wait $loader 2>/dev/null' EXIT
 set +e
 "$@"
 exit $?
