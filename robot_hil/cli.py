@@ -197,9 +197,9 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     except ValidationError as error:
         raise _as_option(error) from None
     except ValueError as error:  # fmu_plant.model's own checks (same format, not a ValidationError)
-        text = str(error)
-        if _option_named(text) != text:
-            raise ValueError(_option_named(text)) from None
+        named = _option_named(str(error))
+        if named != str(error):
+            raise ValueError(named) from None
         raise
     check_max_step(scenario)
     return scenario
