@@ -471,12 +471,11 @@ class ControlLoop:
         try:
             out = self.controller.update(self.reference.sample(k * T), meas, dt_s)
         except (ValueError, ArithmeticError) as error:  # the laws refuse a non-finite torque by raising
-            sm.fault(StopReason.NON_FINITE_OUTPUT, now, f"law refused the update: {error}")
-            self._send_torque(0.0, 0.0, now, t0)
+            self._stop_with_zero(StopReason.NON_FINITE_OUTPUT, now, t0, f"law refused the update: {error}")
             return
         if not (math.isfinite(out.tau_right_Nm) and math.isfinite(out.tau_left_Nm) and math.isfinite(out.d_hat)):
-            sm.fault(StopReason.NON_FINITE_OUTPUT, now, f"tau=({out.tau_right_Nm}, {out.tau_left_Nm}) d_hat={out.d_hat}")
-            self._send_torque(0.0, 0.0, now, t0)
+            detail = f"tau=({out.tau_right_Nm}, {out.tau_left_Nm}) d_hat={out.d_hat}"
+            self._stop_with_zero(StopReason.NON_FINITE_OUTPUT, now, t0, detail)
             return
         self.k = k + 1
         self.updates += 1
@@ -491,8 +490,7 @@ class ControlLoop:
         saturated = self.application.on_command(out.tau_right_Nm, out.tau_left_Nm) or self.application.drive_limited
         diverging = self.supervisor.check(out, saturated, now)
         if diverging is not None:
-            sm.fault(StopReason.SUPERVISOR, now, diverging)
-            self._send_torque(0.0, 0.0, now, t0)
+            self._stop_with_zero(StopReason.SUPERVISOR, now, t0, diverging)
             return
         self._send_torque(out.tau_right_Nm, out.tau_left_Nm, now, t0)
         # A process stopped between that check and the send put the torque out late: take it back at once.
@@ -544,10 +542,16 @@ class ControlLoop:
         self._clock_running = False
         self.timing.restart()
         age_s = self.wall_clock() - stamp
-        # Zero first: after a late torque it is the next frame on the bus, before the stop's heartbeat.
-        self._send_torque(0.0, 0.0, now, t0)
         if sm.state is ControllerState.RUNNING:
-            sm.fault(StopReason.STALE_FEEDBACK, now, f"feedback {age_s:.4g} s old {when}")
+            self._stop_with_zero(StopReason.STALE_FEEDBACK, now, t0, f"feedback {age_s:.4g} s old {when}")
+        else:
+            self._send_torque(0.0, 0.0, now, t0)
+
+    def _stop_with_zero(self, reason: StopReason, now: float, t0: float | None, detail: str) -> None:
+        """Answer the encoder frame being handled with zero torque, then enter SAFE_STOP: the zero is
+        the next frame on the bus (after a late torque, its take-back), before the stop's heartbeat."""
+        self._send_torque(0.0, 0.0, now, t0)
+        self.state_machine.fault(reason, now, detail)
 
     def _on_second_controller(self, foreign: tuple[str, str], now: float) -> None:
         """A frame of the kinds this service sends (command, heartbeat) that it did not send: another controller."""

@@ -962,12 +962,16 @@ def test_non_finite_output_stops_for_good_instead_of_crashing_the_loop(buses, cl
     controller = law(good=2)
     loop = ControlLoop(config, buses[0], controller, make_reference(c.reference, c.reference_d_m), clock=clock, wall_clock=clock)
     drive = FakeDrive(buses[1])
-    answers = []
+    sent: list[Any] = []
     for k in range(10):
         feed(loop, clock, drive.frames(*script(k)))
-        answers += drive.torques()
+        sent += drive.received()
+    answers = [v for v in sent if isinstance(v, TorqueCommand)]
     assert answers == [TorqueCommand(1.0, -1.0)] * 2 + [TorqueCommand(0.0, 0.0)] * 8
     assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.NON_FINITE_OUTPUT
+    # the refused update is answered with zero before the stop is announced
+    stop = sent.index(ControllerHeartbeat(ControllerState.SAFE_STOP, StopReason.NON_FINITE_OUTPUT))
+    assert sent[stop - 1] == TorqueCommand(0.0, 0.0) and sent[stop - 2] == TorqueCommand(1.0, -1.0)
     # frozen after the NaN, no recovery despite valid feedback
     assert controller.updates == 3 and loop.updates == 2
 

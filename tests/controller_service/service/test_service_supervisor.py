@@ -187,10 +187,15 @@ def test_supervisor_latches_on_persistent_saturation_and_only_a_restart_clears_i
     rig = make_rig({**LAW, "tau_max_Nm": 1e-6}, supervisor={"saturation_window_s": 0.05})
     rig.feed(40, offset_m=0.2)
     assert not latched(rig)  # the window is not full yet
-    rig.feed(20, offset_m=0.2)
+    for _ in range(20):
+        rig.sent(object)
+        rig.feed(1, offset_m=0.2)
+        if latched(rig):
+            break
     assert latched(rig)
     assert "saturation" in rig.loop.state_machine.transitions[-1].detail
-    rig.sent(TorqueCommand)
+    # the diverging update is answered with zero before the stop is announced
+    assert rig.sent(object) == [TorqueCommand(0.0, 0.0), ControllerHeartbeat(ControllerState.SAFE_STOP, StopReason.SUPERVISOR)]
     rig.feed(200)  # healthy feedback, allow_recovery = true: a supervisor stop does not recover
     assert latched(rig)
     assert all(t == TorqueCommand(0.0, 0.0) for t in rig.sent(TorqueCommand))
