@@ -345,7 +345,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_soak(args: argparse.Namespace) -> int:
     """The real-time soak: the closed loop on the wall clock for --duration-s, a report line every
     --interval-s (robot_hil.soak); exit 0 when it converged and stayed converged, 1 otherwise."""
-    from robot_hil.soak import run_soak
+    from robot_hil.soak import longest_judged_interval_s, run_soak
 
     interface = args.interface or args.bus
     if args.bus != "virtual" and args.interface is None:
@@ -354,6 +354,12 @@ def cmd_soak(args: argparse.Namespace) -> int:
     check_real("--interval-s", args.interval_s, scenario.control_period_s, MAX_DURATION_S)
     check_real("--settle-s", args.settle_s, 0.0)
     check_real("--threshold", args.threshold, 0.0, lo_open=True)
+    # A soak with nothing to judge would run its hours for a verdict of FAILED: refused before it starts.
+    duration_s = scenario.duration_s
+    check("--settle-s", args.settle_s, args.settle_s < duration_s, f"< --duration-s ({duration_s:g} s)")
+    longest_s = longest_judged_interval_s(duration_s, args.settle_s)
+    judged = f"<= {longest_s:g} (half of --duration-s minus --settle-s, so that an interval after the settling is judged)"
+    check("--interval-s", args.interval_s, args.interval_s <= longest_s, judged)
     cfg = RigConfig(
         scenario=scenario,
         fmu_path=args.fmu,

@@ -99,6 +99,14 @@ def stops_since(stops: dict[str, int], mark: dict[str, int]) -> dict[str, int]:
     return {reason: n - mark.get(reason, 0) for reason, n in stops.items() if n > mark.get(reason, 0)}
 
 
+def longest_judged_interval_s(duration_s: float, settle_s: float) -> float:
+    """The longest report interval [s] with which ``verdict`` judges at least one interval of a soak of
+    ``duration_s`` that settles for ``settle_s`` (< ``duration_s``): half of what is left after the
+    settling. An interval I reports floor(D / I) times and the first judged is the one after the first
+    that ends at or after S; with I <= (D - S) / 2 it ends before D (ceil(S / I) + 1 < S / I + 2 <= D / I)."""
+    return 0.5 * (duration_s - settle_s)
+
+
 def verdict(intervals: list[Interval], settle_s: float, threshold: float) -> dict[str, Any]:
     """Converged and stayed converged after ``settle_s`` of simulated time (see the module doc)."""
     judged = [iv for i, iv in enumerate(intervals) if i > 0 and intervals[i - 1].sim_s >= settle_s]

@@ -21,7 +21,7 @@ from robot_hil.cli import main as robot_hil
 from robot_hil.config import RigConfig
 from robot_hil.drive_emulator import DEFAULT_CMD_TIMEOUT_S, DriveConfig
 from robot_hil.drive_options import default_drive_config
-from robot_hil.soak import SOAK_FILE, Interval, soak_virtual, stops_since, verdict
+from robot_hil.soak import SOAK_FILE, Interval, longest_judged_interval_s, soak_virtual, stops_since, verdict
 from robot_sim.scenario import scenario_preset
 
 PAPER = scenario_preset("paper-circle")
@@ -55,6 +55,38 @@ def test_soak_verdict(intervals: list[Interval], converged: bool) -> None:
     assert verdict(intervals, settle_s=60.0, threshold=0.01)["converged"] is converged
 
 
+def _reported(duration_s: float, interval_s: float) -> list[Interval]:
+    """The intervals a soak of ``duration_s`` reports every ``interval_s`` (full ones only, as the runners do)."""
+    n = math.floor(duration_s / interval_s + 1e-9)
+    return [replace(_interval(0, 0.001), wall_s=(i + 1) * interval_s, sim_s=(i + 1) * interval_s) for i in range(n)]
+
+
+@pytest.mark.parametrize(("duration_s", "settle_s"), [(3600.0, 60.0), (300.0, 60.0), (10.0, 6.0), (2.0, 0.0), (100.0, 99.0)])
+def test_every_interval_up_to_the_longest_allowed_has_one_judged(duration_s: float, settle_s: float) -> None:
+    longest_s = longest_judged_interval_s(duration_s, settle_s)
+    for interval_s in [longest_s * f for f in (1.0, 0.97, 0.8, 0.6, 0.52, 0.5, 0.33, 0.1, 0.013)]:
+        assert verdict(_reported(duration_s, interval_s), settle_s, threshold=0.01)["judged_intervals"] >= 1, interval_s
+    assert verdict(_reported(duration_s, 0.51 * duration_s), settle_s, threshold=0.01)["judged_intervals"] == 0
+
+
+@pytest.mark.parametrize(
+    ("options", "option", "allowed"),
+    [
+        (["--duration-s", "2", "--settle-s", "2"], "--settle-s", r"< --duration-s \(2 s\)"),
+        (["--duration-s", "2", "--settle-s", "0.5", "--interval-s", "0.8"], "--interval-s", r"<= 0.75 \(half of"),
+        (["--duration-s", "100"], "--interval-s", r"<= 20 \(half of"),  # the defaults: 60 s reports, 60 s settling
+    ],
+)
+def test_soak_refuses_a_run_it_could_not_judge_before_starting(
+    fmu_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], options: list[str], option: str, allowed: str
+) -> None:
+    out = tmp_path / "out"
+    assert robot_hil(["soak", *options, "--fmu", str(fmu_path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert re.search(f"robot-hil: {option} = .* is out of range: allowed {allowed}", err) and "Traceback" not in err, err
+    assert not out.exists()
+
+
 def test_an_interval_names_the_stops_since_the_previous_one() -> None:
     totals = {"FEEDBACK_TIMEOUT": 3, "STALE_FEEDBACK": 1}
     assert stops_since(totals, {"FEEDBACK_TIMEOUT": 1, "STALE_FEEDBACK": 1}) == {"FEEDBACK_TIMEOUT": 2}
@@ -83,11 +115,13 @@ def test_a_60_s_real_time_run_stays_bounded(fmu_path: Path, tmp_path: Path) -> N
 
 
 def test_the_soak_command_reports_every_interval_and_gives_its_verdict(fmu_path: Path, tmp_path: Path) -> None:
-    """``robot-hil soak`` (what ``make soak`` runs), 2 s: too short to be judged, so exit 1."""
-    args = ["soak", "--duration-s", "2", "--interval-s", "1", "--controller-preset", "tuned"]
-    assert robot_hil([*args, "--fmu", str(fmu_path), "--out", str(tmp_path)]) == 1
+    """``robot-hil soak`` (what ``make soak`` runs), 2 s judged from 1 s on against a threshold no run meets: exit 1."""
+    args = ["soak", "--duration-s", "2", "--interval-s", "1", "--settle-s", "0", "--threshold", "1e-12"]
+    assert robot_hil([*args, "--controller-preset", "tuned", "--fmu", str(fmu_path), "--out", str(tmp_path)]) == 1
     lines = [json.loads(line) for line in (tmp_path / SOAK_FILE).read_text().splitlines()]
     assert [line["sim_s"] for line in lines] == [1.0, 2.0]
+    summary = json.loads((tmp_path / "soak.json").read_text())
+    assert summary["judged_intervals"] == 1 and not summary["converged"] and "posture error peak" in summary["failures"][0]
     assert all(isinstance(line["stops"], dict) for line in lines)
     for key in ("pose_frames_unpaired", "pose_frames_late"):  # counted since the start, by the service and the drive
         counts = [line["extra"][key] for line in lines]
