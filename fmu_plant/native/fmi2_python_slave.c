@@ -266,27 +266,31 @@ static void exception_text(char *buf, size_t size) {
     Py_XDECREF(tb);
 }
 
-static void drain_log_queue(Instance *inst);
+static fmi2Status drain_log_queue(Instance *inst);
 
-/* The pending exception, logged after what the slave logged before raising it. */
+/* The pending exception, as fmi2Error, logged with its traceback after what the slave logged
+ * before raising it; unless the slave logged at Error or worse in this call: it has said why it
+ * refused (invalid parameters), and its message stands alone, without a traceback that would read
+ * as a crash. */
 static fmi2Status python_error(Instance *inst, const char *what) {
     char buf[4096];
     exception_text(buf, sizeof buf);
-    drain_log_queue(inst);
-    logf_(inst, fmi2Error, "%s failed: %s", what, buf);
+    if (drain_log_queue(inst) < fmi2Error) logf_(inst, fmi2Error, "%s failed: %s", what, buf);
     return fmi2Error;
 }
 
-/* Hand the slave's queued LogMsg objects to the logger (status, category, msg). */
-static void drain_log_queue(Instance *inst) {
+/* Hand the slave's queued LogMsg objects to the logger (status, category, msg); the worst status
+ * among them (fmi2OK if none). */
+static fmi2Status drain_log_queue(Instance *inst) {
     PyObject *queue = inst->log_queue;
-    if (queue == NULL || !PyList_Check(queue) || PyList_GET_SIZE(queue) == 0) return;
+    if (queue == NULL || !PyList_Check(queue) || PyList_GET_SIZE(queue) == 0) return fmi2OK;
     PyObject *items = PyList_GetSlice(queue, 0, PyList_GET_SIZE(queue));
     PyList_SetSlice(queue, 0, PyList_GET_SIZE(queue), NULL);
     if (items == NULL) {
         PyErr_Clear();
-        return;
+        return fmi2OK;
     }
+    fmi2Status worst = fmi2OK;
     for (Py_ssize_t i = 0; i < PyList_GET_SIZE(items); i++) {
         PyObject *item = PyList_GET_ITEM(items, i);
         PyObject *status = PyObject_GetAttrString(item, "status");
@@ -299,12 +303,14 @@ static void drain_log_queue(Instance *inst) {
         const char *text = msg_str ? PyUnicode_AsUTF8(msg_str) : NULL;
         PyErr_Clear();
         emit(inst, (fmi2Status)s, cat ? cat : status_category(inst, (fmi2Status)s), text ? text : "");
+        if (s > worst) worst = (fmi2Status)s;
         Py_XDECREF(msg_str);
         Py_XDECREF(status);
         Py_XDECREF(category);
         Py_XDECREF(msg);
     }
     Py_DECREF(items);
+    return worst;
 }
 
 /* ---- resource URI (RFC 8089 file URIs, RFC 3986 percent-encoding) ---------------------------- */

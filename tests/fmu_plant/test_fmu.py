@@ -454,7 +454,9 @@ def test_invalid_parameter_refuses_initialization_naming_it(
         with pytest.raises(FMICallException) as info:
             fmu.exitInitializationMode()
         assert info.value.status == fmi2Error
-        assert f"invalid parameters, initialization refused: PlantParams.{field} = {value!r}" in capsys.readouterr().out
+        out = capsys.readouterr().out
+        assert f"invalid parameters, initialization refused: PlantParams.{field} = {value!r}" in out
+        assert out.count("[ERROR]") == 1 and "Traceback" not in out  # said once, not as a crash
         with pytest.raises(FMICallException) as info:
             fmu.doStep(0.0, 1e-3)
         assert info.value.status == fmi2Error

@@ -190,7 +190,9 @@ def test_bad_parameters_refuse_initialization_naming_the_field(controller_factor
     with pytest.raises(FMICallException) as info:
         c.initialize()
     assert info.value.status == fmi2Error
-    assert f"invalid parameters, initialization refused: {named}" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"invalid parameters, initialization refused: {named}" in out
+    assert out.count("[ERROR]") == 1 and "Traceback" not in out  # said once, not as a crash
     with pytest.raises(FMICallException) as info:  # and nothing runs
         c.fmu.doStep(0.0, T)
     assert info.value.status == fmi2Error
