@@ -21,6 +21,8 @@ from typing import Any
 
 import can
 import pytest
+from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.virtual import VirtualBus
 
 from can_protocol import (
     CanProtocol,
@@ -38,11 +40,12 @@ from can_protocol import (
 )
 from controller_service.law import make_controller, make_reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample
+from controller_service.service import loop as loop_module
 from controller_service.service.bus_faults import ErrorClass
 from controller_service.service.config import ServiceConfig
 from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging
-from controller_service.service.loop import ControlLoop
+from controller_service.service.loop import ControlLoop, echoes_unmarked
 from controller_service.service.odometry import Pose, integrate_unicycle, mass_center
 from controller_service.service.states import ControllerState
 
@@ -1123,6 +1126,61 @@ def test_a_second_controller_on_the_bus_latches_both_into_a_stop_of_their_own(cl
         assert not loops[0].state_machine.can_recover
     finally:
         for bus in (ctl_a, ctl_b, drv):
+            bus.shutdown()
+
+
+class UnmarkedEchoBus(VirtualBus):
+    """A bus that hands its own frames back unmarked (``is_rx`` True), as python-can's udp_multicast does."""
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg, filtered = super()._recv_internal(timeout)
+        if msg is not None:
+            msg.is_rx = True
+        return msg, filtered
+
+
+def test_udp_multicast_is_the_bus_that_echoes_unmarked() -> None:
+    assert echoes_unmarked(object.__new__(UdpMulticastBus)) and not echoes_unmarked(object.__new__(VirtualBus))
+
+
+@pytest.mark.parametrize("echo", ["marked", "unmarked"])
+def test_its_own_frames_delivered_back_are_its_echo_but_a_twin_is_a_second_controller(
+    clock: FakeClock, monkeypatch: pytest.MonkeyPatch, echo: str
+) -> None:
+    """A bus that hands a sender its own frames back, marked (SocketCAN's and the virtual bus's
+    receive_own_messages: ``is_rx`` False) or not (udp_multicast): the service's torques and heartbeats
+    are its echo; a second instance of it started at the same time, sending the same bytes, is still
+    a second controller (each frame sent excuses one copy)."""
+    monkeypatch.setattr(loop_module, "echoes_unmarked", lambda bus: isinstance(bus, UnmarkedEchoBus))
+    channel = f"svc-{uuid.uuid4().hex}"
+    bus_type = VirtualBus if echo == "marked" else UnmarkedEchoBus
+    ctl, twin = (bus_type(channel=channel, receive_own_messages=True) for _ in range(2))
+    drv = VirtualBus(channel=channel)
+    try:
+        config = realtime_config()
+        drive = FakeDrive(drv)
+
+        def run(*loops: ControlLoop) -> None:
+            for k in range(20):
+                for msg in drive.frames(*script(k)):
+                    drv.send(msg)
+                for loop in loops:
+                    while (msg := loop.bus.recv(0.0)) is not None:
+                        msg.timestamp = clock.t_s
+                        loop.step(msg)
+                clock.advance(T)
+
+        alone = ControlLoop.from_config(config, ctl, clock=clock, wall_clock=clock)
+        run(alone)
+        assert alone.state is ControllerState.RUNNING and alone.updates == 20
+        assert alone.rx["own_echo"] >= 20 + 1  # every torque frame and heartbeat sent
+        assert not any(key.startswith("foreign_") for key in alone.rx)
+        pair = [ControlLoop.from_config(config, bus, clock=clock, wall_clock=clock) for bus in (ctl, twin)]
+        run(*pair)
+        for loop in pair:
+            assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.SECOND_CONTROLLER
+    finally:
+        for bus in (ctl, twin, drv):
             bus.shutdown()
 
 
