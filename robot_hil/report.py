@@ -300,5 +300,14 @@ def summary(metrics: dict[str, Any], out_dir: Path, plots: bool = True) -> str:
                     "(the plant refused a step: PLANT_ERROR); not a result"
                 ]
             ),
+            *(
+                [
+                    f"  WARNING: the replay's torque frames differ from the service's by up to {mismatch:.4g} N.m: "
+                    "the controller's trace (errors, d_hat, phi_hat) is the replay's, not the service's; "
+                    "the service's own log says what it did"
+                ]
+                if (mismatch := metrics.get("replay_max_torque_mismatch_Nm"))
+                else []
+            ),
         ]
     )

@@ -1,16 +1,20 @@
-"""The run's counters from the drive's rows, read in pieces."""
+"""The run's counters from the drive's rows, read in pieces; the run's summary."""
 
 from __future__ import annotations
 
+import json
 from collections import Counter
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 import robot_sim.table
 from can_protocol import DriveFault
+from robot_hil.cli import main as robot_hil
 from robot_hil.drive_emulator import TRACE_COLUMNS, DriveTrace
-from robot_hil.report import drive_counts
+from robot_hil.report import METRICS_FILE, drive_counts, summary
 from robot_sim.table import ArrayTable
 
 
@@ -42,3 +46,23 @@ def test_latency_quantiles_to_about_one_percent_and_flag_counts(monkeypatch) -> 
 def test_no_answer_no_quantile() -> None:
     counts = drive_counts(trace(np.full(10, np.nan), np.zeros(10)))
     assert counts["loop_latency_us"] == {"p50": None, "p99": None, "answered_cycles": 0}
+
+
+@pytest.fixture(scope="module")
+def run_metrics(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
+    out = tmp_path_factory.mktemp("summary")
+    assert robot_hil(["run", "--duration-s", "0.05", "--no-plots", "--no-progress", "--fmu", str(fmu_path), "--out", str(out)]) == 0
+    return json.loads((out / METRICS_FILE).read_text()), out
+
+
+@pytest.mark.parametrize(("mismatch_Nm", "warned"), [(None, False), (0.0, False), (0.2908, True)])
+def test_the_summary_warns_when_the_replay_is_not_the_services_computation(
+    run_metrics: tuple[dict[str, Any], Path], mismatch_Nm: float | None, warned: bool
+) -> None:
+    """Two processes: the controller's trace is a replay of the logged frames; where its torques are
+    not the logged ones (a service that stopped for a reason the log does not show), the summary says so."""
+    metrics, out = run_metrics
+    if mismatch_Nm is not None:
+        metrics = {**metrics, "replay_max_torque_mismatch_Nm": mismatch_Nm}
+    text = summary(metrics, out, plots=False)
+    assert ("WARNING: the replay's torque frames differ from the service's by up to 0.2908 N.m" in text) is warned

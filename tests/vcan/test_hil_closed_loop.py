@@ -6,6 +6,11 @@ Lockstep clock and a short slow-circle run at 100 Hz, so nothing depends on how 
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -97,3 +102,57 @@ def test_five_percent_frame_loss_still_converges(fmu_path: Path, vcan_channel: s
     during = [t for t in result.service_transitions if t["reason"] != "OPERATOR"]
     assert during[-1]["new"] == "RUNNING"
     assert {t["reason"] for t in during if t["new"] == "SAFE_STOP"} <= {"DRIVE_FAULT"}
+
+
+ROBOT_HIL = str(Path(sys.executable).with_name("robot-hil"))
+
+
+def _group(pgid: int) -> list[str]:
+    """The processes of process group ``pgid``."""
+    return subprocess.run(["pgrep", "-g", str(pgid)], capture_output=True, text=True).stdout.split()
+
+
+def test_ctrl_c_stops_both_processes_with_zero_torque_and_leaves_no_partial_output(
+    fmu_path: Path, vcan_channel: str, tmp_path: Path, open_bus
+) -> None:
+    """``robot-hil run`` over vcan0, two processes, interrupted while it runs by SIGINT to the rig
+    alone (a terminal's Ctrl-C signals the whole group, whose members each stop on SIGINT too: the
+    rig's own part is that it stops both). Both sides stop, the service's last torque frame is zero,
+    the rig exits 130 without a traceback and removes the partial outputs. About 50 s in the VM
+    (mostly three interpreters starting); the group's Ctrl-C passed the same test (2026-12-25)."""
+    out = tmp_path / "out"
+    argv = [ROBOT_HIL, "run", "-i", "socketcan", "-c", vcan_channel, "--preset", "slow-circle", "--control-rate-hz", "100"]
+    argv += ["--duration-s", "3600", "--lockstep-wait-s", "5", "--no-plots", "--no-progress", "--fmu", str(fmu_path)]
+    torque_id = CanProtocol().frame_id(TorqueCommand)
+    listener = open_bus(vcan_channel, can_filters=[{"can_id": torque_id, "can_mask": 0x7FF, "extended": False}])
+    receiver = CanProtocol().receiver()
+    torques: list[TorqueCommand] = []
+
+    def listen(timeout_s: float) -> bool:
+        msg = listener.recv(timeout_s)
+        if msg is not None and (decoded := receiver.decode(msg)) is not None and decoded.value is not None:
+            torques.append(decoded.value)
+        return msg is not None
+
+    rig = subprocess.Popen([*argv, "--out", str(out)], stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120.0  # the VM starts three interpreters slowly
+        while not listen(1.0):  # until the service answers the drive: the run is under way
+            assert rig.poll() is None and time.monotonic() < deadline, "the run never started"
+        rig.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 60.0
+        while rig.poll() is None and time.monotonic() < deadline:  # read on, so no torque frame is dropped
+            listen(0.1)
+        while listen(0.2):
+            pass
+        assert rig.poll() is not None, "the rig did not stop within 60 s of SIGINT"
+    finally:
+        if rig.poll() is None:
+            os.killpg(rig.pid, signal.SIGKILL)
+            rig.wait()
+    err = rig.stderr.read() if rig.stderr is not None else ""
+    assert rig.returncode == 130, err
+    assert "interrupted (SIGINT)" in err and "Traceback" not in err, err
+    assert list(out.iterdir()) == []
+    assert _group(rig.pid) == []  # neither the service nor the drive is left behind
+    assert torques and torques[-1] == TorqueCommand(0.0, 0.0)
