@@ -134,7 +134,9 @@ def test_ctrl_c_stops_both_processes_with_zero_torque_and_leaves_no_partial_outp
             torques.append(decoded.value)
         return msg is not None
 
-    rig = subprocess.Popen([*argv, "--out", str(out)], stderr=subprocess.PIPE, text=True, start_new_session=True)
+    stderr_path = tmp_path / "stderr.txt"  # a file, not a pipe: nothing the processes write can block them
+    with stderr_path.open("w") as stderr:
+        rig = subprocess.Popen([*argv, "--out", str(out)], stderr=stderr, start_new_session=True)
     try:
         deadline = time.monotonic() + 120.0  # the VM starts three interpreters slowly
         while not listen(1.0):  # until the service answers the drive: the run is under way
@@ -150,7 +152,7 @@ def test_ctrl_c_stops_both_processes_with_zero_torque_and_leaves_no_partial_outp
         if rig.poll() is None:
             os.killpg(rig.pid, signal.SIGKILL)
             rig.wait()
-    err = rig.stderr.read() if rig.stderr is not None else ""
+    err = stderr_path.read_text()
     assert rig.returncode == 130, err
     assert "interrupted (SIGINT)" in err and "Traceback" not in err, err
     assert list(out.iterdir()) == []
