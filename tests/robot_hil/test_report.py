@@ -51,7 +51,8 @@ def test_no_answer_no_quantile() -> None:
 @pytest.fixture(scope="module")
 def run_metrics(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
     out = tmp_path_factory.mktemp("summary")
-    assert robot_hil(["run", "--duration-s", "0.05", "--no-plots", "--no-progress", "--fmu", str(fmu_path), "--out", str(out)]) == 0
+    argv = ["run", "--duration-s", "0.05", "--no-plots", "--no-progress", "--fmu", str(fmu_path), "--out", str(out)]
+    assert robot_hil(argv) == 0
     return json.loads((out / METRICS_FILE).read_text()), out
 
 
