@@ -52,12 +52,12 @@ the late torque with zero at once (the next frame sent, before the stop's heartb
 an encoder frame received too early for its counter jump is a replay (rejected as WRONGTIME,
 E2E state rolled back); a feedback rate outside the tolerance is FEEDBACK_RATE. A torque or
 heartbeat frame on the service's own ids is another controller (SECOND_CONTROLLER, latching),
-unless it is the service's own frame delivered back (``rx["own_echo"]``): marked so by the bus
-(``is_rx`` False: SocketCAN's and the virtual bus's ``receive_own_messages``), or, on a bus that
-delivers its own frames back unmarked (python-can's udp_multicast: ``echoes_unmarked``), the copy
-of a frame sent and not yet come back, byte for byte (each frame sent excuses one copy: a second
-controller sending the same bytes, such as a second instance of this service started with it, is
-still seen).
+unless, on a bus that hands a sender its own frames back (``echoes_own_frames``: python-can's
+udp_multicast), it is the copy of a frame the service sent whose copy has not come back yet, byte
+for byte (``rx["own_echo"]``). Each frame sent excuses one copy, so a second controller sending the
+same bytes (a second instance of this service, started with it) is still seen. ``is_rx`` does not
+say whose a frame is: python-can's socketcan sets it False for every frame created on this host,
+a second service's too.
 
 Timers (``poll``; ``run`` receives with a timeout of the time left until ``deadline_s`` and
 calls ``poll`` once it has passed): stale feedback, heartbeat, status line, frame-log flush.
@@ -114,16 +114,16 @@ from controller_service.service.timing import (
 MAX_WAIT_S = 0.1
 # Pause between attempts to send the final zero-torque frame when the bus refuses it [s].
 SHUTDOWN_RETRY_S = 0.001
-# Frames sent per id whose echo is awaited on a bus that delivers them back unmarked (an echo
-# comes before the next feedback set; a few more cover a late torque followed by its zero).
+# Frames sent per id whose copy is awaited on a bus that hands them back (a copy comes before
+# the next feedback set; a few more cover a late torque followed by its zero).
 OWN_ECHO_DEPTH = 4
 
 
-def echoes_unmarked(bus: can.BusABC) -> bool:
-    """Whether ``bus`` delivers the frames it sends back to itself without marking them (``is_rx``
-    stays True): python-can's udp_multicast (the kernel's multicast loopback, which lets processes
-    on one host share the bus)."""
-    return type(bus).__name__ == "UdpMulticastBus"
+def echoes_own_frames(bus: can.BusABC) -> bool:
+    """Whether ``bus`` hands the frames it sends back to itself: python-can's udp_multicast always (the
+    kernel's multicast loopback, which lets processes on one host share the bus; it cannot be turned
+    off there), the virtual bus with ``receive_own_messages``."""
+    return type(bus).__name__ == "UdpMulticastBus" or getattr(bus, "receive_own_messages", False) is True
 
 
 class ControlLoop:
@@ -235,9 +235,9 @@ class ControlLoop:
         self.last_output: ControlOutput | None = None
         self.rx: Counter[str] = Counter()
         self.tx: Counter[str] = Counter()
-        self._echoes_unmarked = echoes_unmarked(bus)
+        self._echoes_own_frames = echoes_own_frames(bus)
         self._awaited_echoes: defaultdict[int, deque[bytes | bytearray]] = defaultdict(partial(deque, maxlen=OWN_ECHO_DEPTH))
-        """On a bus that ``echoes_unmarked``: the payloads of frames sent whose copy has not come back, by id."""
+        """On a bus that ``echoes_own_frames``: the payloads of frames sent whose copy has not come back, by id."""
         self.incomplete_sets = 0
         self.unconfirmed_sets = 0
         """Feedback sets in sequence whose place in the schedule added turns of the E2E counter (a
@@ -323,7 +323,7 @@ class ControlLoop:
             self.rx["other"] += 1
             return
         if event.foreign is not None:
-            if not msg.is_rx or self._is_awaited_echo(msg):
+            if self._echoes_own_frames and self._is_awaited_echo(msg):
                 self.rx["own_echo"] += 1
             else:
                 self._on_second_controller(event.foreign, now)
@@ -577,7 +577,7 @@ class ControlLoop:
         self.state_machine.fault(reason, now, detail)
 
     def _is_awaited_echo(self, msg: can.Message) -> bool:
-        """``msg`` is the copy of a frame this service sent, which an unmarked echo bus delivers back once."""
+        """``msg`` is the copy of a frame this service sent, which a bus that echoes hands back once."""
         awaited = self._awaited_echoes.get(msg.arbitration_id)
         if awaited is None or msg.data not in awaited:
             return False
@@ -685,7 +685,7 @@ class ControlLoop:
             return False
         if count:
             self.tx[kind] += 1
-        if self._echoes_unmarked:
+        if self._echoes_own_frames:
             self._awaited_echoes[msg.arbitration_id].append(msg.data)
         if self.frame_log is not None:
             msg.timestamp = time.time()

@@ -40,12 +40,11 @@ from can_protocol import (
 )
 from controller_service.law import make_controller, make_reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample
-from controller_service.service import loop as loop_module
 from controller_service.service.bus_faults import ErrorClass
 from controller_service.service.config import ServiceConfig
 from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging
-from controller_service.service.loop import ControlLoop, echoes_unmarked
+from controller_service.service.loop import ControlLoop, echoes_own_frames
 from controller_service.service.odometry import Pose, integrate_unicycle, mass_center
 from controller_service.service.states import ControllerState
 
@@ -1129,32 +1128,43 @@ def test_a_second_controller_on_the_bus_latches_both_into_a_stop_of_their_own(cl
             bus.shutdown()
 
 
-class UnmarkedEchoBus(VirtualBus):
-    """A bus that hands its own frames back unmarked (``is_rx`` True), as python-can's udp_multicast does."""
+class MarkingBus(VirtualBus):
+    """A virtual bus that sets every frame's ``is_rx`` as told: True as python-can's udp_multicast
+    leaves its own frames handed back; False as python-can's socketcan marks every frame created on
+    this host (MSG_DONTROUTE), another process's too."""
+
+    def __init__(self, channel: str, is_rx: bool, receive_own_messages: bool) -> None:
+        super().__init__(channel=channel, receive_own_messages=receive_own_messages)
+        self.is_rx = is_rx
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         msg, filtered = super()._recv_internal(timeout)
         if msg is not None:
-            msg.is_rx = True
+            msg.is_rx = self.is_rx
         return msg, filtered
 
 
-def test_udp_multicast_is_the_bus_that_echoes_unmarked() -> None:
-    assert echoes_unmarked(object.__new__(UdpMulticastBus)) and not echoes_unmarked(object.__new__(VirtualBus))
+def test_udp_multicast_is_a_bus_that_echoes_its_own_frames() -> None:
+    assert echoes_own_frames(object.__new__(UdpMulticastBus))  # an instance without its socket
+    for own in (True, False):
+        with VirtualBus(channel=f"e-{uuid.uuid4().hex}", receive_own_messages=own) as bus:
+            assert echoes_own_frames(bus) is own
 
 
-@pytest.mark.parametrize("echo", ["marked", "unmarked"])
-def test_its_own_frames_delivered_back_are_its_echo_but_a_twin_is_a_second_controller(
-    clock: FakeClock, monkeypatch: pytest.MonkeyPatch, echo: str
+@pytest.mark.parametrize(
+    ("is_rx", "echo"),
+    [(True, True), (False, True), (False, False)],
+    ids=["echo-unmarked (udp_multicast)", "echo-marked", "local-frames-marked (socketcan)"],
+)
+def test_its_own_frames_handed_back_are_its_echo_but_a_twin_is_a_second_controller(
+    clock: FakeClock, is_rx: bool, echo: bool
 ) -> None:
-    """A bus that hands a sender its own frames back, marked (SocketCAN's and the virtual bus's
-    receive_own_messages: ``is_rx`` False) or not (udp_multicast): the service's torques and heartbeats
-    are its echo; a second instance of it started at the same time, sending the same bytes, is still
-    a second controller (each frame sent excuses one copy)."""
-    monkeypatch.setattr(loop_module, "echoes_unmarked", lambda bus: isinstance(bus, UnmarkedEchoBus))
+    """On a bus that hands a sender its own frames back, the service's torques and heartbeats are its
+    echo, whatever ``is_rx`` says; a second instance of it started at the same time, sending the same
+    bytes, is a second controller on every bus, also where python-can marks every frame created on
+    this host as not received (socketcan: two services on one computer; vcan0 showed it)."""
     channel = f"svc-{uuid.uuid4().hex}"
-    bus_type = VirtualBus if echo == "marked" else UnmarkedEchoBus
-    ctl, twin = (bus_type(channel=channel, receive_own_messages=True) for _ in range(2))
+    ctl, twin = (MarkingBus(channel, is_rx, receive_own_messages=echo) for _ in range(2))
     drv = VirtualBus(channel=channel)
     try:
         config = realtime_config()
@@ -1173,7 +1183,7 @@ def test_its_own_frames_delivered_back_are_its_echo_but_a_twin_is_a_second_contr
         alone = ControlLoop.from_config(config, ctl, clock=clock, wall_clock=clock)
         run(alone)
         assert alone.state is ControllerState.RUNNING and alone.updates == 20
-        assert alone.rx["own_echo"] >= 20 + 1  # every torque frame and heartbeat sent
+        assert alone.rx["own_echo"] >= (20 + 1 if echo else 0)  # every torque frame and heartbeat sent
         assert not any(key.startswith("foreign_") for key in alone.rx)
         pair = [ControlLoop.from_config(config, bus, clock=clock, wall_clock=clock) for bus in (ctl, twin)]
         run(*pair)
