@@ -1102,32 +1102,6 @@ def test_a_replayed_encoder_frame_is_refused_and_the_genuine_stream_goes_on(rig,
     assert loop.state is ControllerState.RUNNING and loop.k == 45
 
 
-def test_a_second_controller_on_the_bus_latches_both_into_a_stop_of_their_own(clock: FakeClock) -> None:
-    """Two services on one bus: each sees the other's torque frames on its own command id."""
-    channel = f"svc-{uuid.uuid4().hex}"
-    ctl_a, ctl_b, drv = (can.Bus(interface="virtual", channel=channel) for _ in range(3))
-    try:
-        config = realtime_config()
-        loops = [ControlLoop.from_config(config, bus, clock=clock, wall_clock=clock) for bus in (ctl_a, ctl_b)]
-        drive = FakeDrive(drv)
-        for k in range(20):
-            for msg in drive.frames(*script(k)):
-                drv.send(msg)
-            for loop in loops:
-                while (msg := loop.bus.recv(0.0)) is not None:
-                    msg.timestamp = clock.t_s
-                    loop.step(msg)
-            clock.advance(T)
-        for loop in loops:
-            assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.SECOND_CONTROLLER
-            assert loop.rx["foreign_TorqueCommand"] > 0
-        # Latched: good feedback does not bring them back.
-        assert not loops[0].state_machine.can_recover
-    finally:
-        for bus in (ctl_a, ctl_b, drv):
-            bus.shutdown()
-
-
 class MarkingBus(VirtualBus):
     """A virtual bus that sets every frame's ``is_rx`` as told: True as python-can's udp_multicast
     leaves its own frames handed back; False as python-can's socketcan marks every frame created on
@@ -1153,16 +1127,17 @@ def test_udp_multicast_is_a_bus_that_echoes_its_own_frames() -> None:
 
 @pytest.mark.parametrize(
     ("is_rx", "echo"),
-    [(True, True), (False, True), (False, False)],
-    ids=["echo-unmarked (udp_multicast)", "echo-marked", "local-frames-marked (socketcan)"],
+    [(True, False), (True, True), (False, True), (False, False)],
+    ids=["virtual", "echo-unmarked (udp_multicast)", "echo-marked", "local-frames-marked (socketcan)"],
 )
-def test_its_own_frames_handed_back_are_its_echo_but_a_twin_is_a_second_controller(
+def test_its_own_frames_handed_back_are_its_echo_but_a_second_service_latches_both(
     clock: FakeClock, is_rx: bool, echo: bool
 ) -> None:
-    """On a bus that hands a sender its own frames back, the service's torques and heartbeats are its
-    echo, whatever ``is_rx`` says; a second instance of it started at the same time, sending the same
-    bytes, is a second controller on every bus, also where python-can marks every frame created on
-    this host as not received (socketcan: two services on one computer; vcan0 showed it)."""
+    """Two services on one bus, started together: each sees the other's torque frames on its own
+    command id, byte for byte its own, and both latch SECOND_CONTROLLER, on every bus: also where the
+    bus hands a sender its own frames back (the service's torques and heartbeats are then its echo,
+    whatever ``is_rx`` says) and where python-can marks every frame created on this host as not
+    received (socketcan: two services on one computer; vcan0 showed it)."""
     channel = f"svc-{uuid.uuid4().hex}"
     ctl, twin = (MarkingBus(channel, is_rx, receive_own_messages=echo) for _ in range(2))
     drv = VirtualBus(channel=channel)
@@ -1189,6 +1164,8 @@ def test_its_own_frames_handed_back_are_its_echo_but_a_twin_is_a_second_controll
         run(*pair)
         for loop in pair:
             assert loop.state is ControllerState.SAFE_STOP and loop.reason is StopReason.SECOND_CONTROLLER
+            assert loop.rx["foreign_TorqueCommand"] > 0
+        assert not pair[0].state_machine.can_recover  # latched: good feedback does not bring them back
     finally:
         for bus in (ctl, twin, drv):
             bus.shutdown()
