@@ -100,10 +100,11 @@ def stops_since(stops: dict[str, int], mark: dict[str, int]) -> dict[str, int]:
 
 
 def longest_judged_interval_s(duration_s: float, settle_s: float) -> float:
-    """The longest report interval [s] with which ``verdict`` judges at least one interval of a soak of
-    ``duration_s`` that settles for ``settle_s`` (< ``duration_s``): half of what is left after the
-    settling. An interval I reports floor(D / I) times and the first judged is the one after the first
-    that ends at or after S; with I <= (D - S) / 2 it ends before D (ceil(S / I) + 1 < S / I + 2 <= D / I)."""
+    """The longest report interval [s] a soak of ``duration_s`` that settles for ``settle_s`` (<
+    ``duration_s``) accepts: half of what is left after the settling, with which, and with any shorter
+    interval, ``verdict`` judges at least one. An interval I reports floor(D / I) times and the first
+    judged is the one after the first that ends at or after S; with I <= (D - S) / 2 it ends before D
+    (ceil(S / I) + 1 < S / I + 2 <= D / I). Some longer intervals happen to leave one too."""
     return 0.5 * (duration_s - settle_s)
 
 
