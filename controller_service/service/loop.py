@@ -122,7 +122,7 @@ OWN_ECHO_DEPTH = 4
 def echoes_own_frames(bus: can.BusABC) -> bool:
     """Whether ``bus`` hands the frames it sends back to itself: python-can's udp_multicast always (the
     kernel's multicast loopback, which lets processes on one host share the bus; it cannot be turned
-    off there), the virtual bus with ``receive_own_messages``."""
+    off there), and a bus whose ``receive_own_messages`` is set (python-can's virtual, the HIL's in-process bus)."""
     return type(bus).__name__ == "UdpMulticastBus" or getattr(bus, "receive_own_messages", False) is True
 
 
