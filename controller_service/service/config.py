@@ -43,11 +43,11 @@ from controller_service.law.validation import (
 FRAME_LOG_SUFFIXES = (".log", ".asc", ".blf")
 LOG_LEVELS = ("debug", "info", "warning", "error")
 MAX_CONFIG_BYTES = 1 << 20
+"""Largest config file read [bytes]; the documented example (packaging/service.toml) is about 14 KiB."""
 MIN_PERIOD_S = 1e-4
 """Shortest control period [s] (10 kHz). A classic CAN bus could not carry a feedback set and its
 torque frame that fast (270 us at 1 Mbit/s); the bound refuses only periods no loop can run at
 (1e-310 would overflow the supervisor's rates)."""
-"""Largest config file read [bytes]; the documented example is about 8 KiB."""
 OdometryOffset = Literal["fitted", "d_hat"]
 ODOMETRY_OFFSETS: tuple[str, ...] = typing.get_args(OdometryOffset)
 """The values of ``pose.odometry_offset`` (``PoseConfig``)."""
