@@ -1,4 +1,4 @@
-"""``controller-service``: run the tracking controller over CAN (``run``)."""
+"""``controller-service``: run the tracking controller over CAN (``run``), or validate its config (``check``)."""
 
 from __future__ import annotations
 

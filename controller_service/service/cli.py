@@ -1,4 +1,6 @@
-"""``controller-service run``: the control loop on a CAN bus, until a signal asks it to stop.
+"""``controller-service run``: the control loop on a CAN bus, until a signal asks it to stop;
+``controller-service check``: the same validation of a config, without the bus (``--print``: the
+effective configuration, every default written out, as a TOML file of its own).
 
 Every signal the process can catch whose default action would end it (SIGTERM, SIGINT, SIGHUP,
 SIGQUIT, SIGUSR1/2, SIGALRM, SIGVTALRM, SIGPROF, SIGPOLL, SIGPWR, SIGSTKFLT, SIGXCPU, SIGSYS,
@@ -7,9 +9,10 @@ ends it through the zero-torque exit. Left alone: SIGKILL and SIGSTOP (cannot be
 drives' watchdogs cover them), the stop/continue signals, and the synchronous faults SIGSEGV,
 SIGBUS, SIGFPE, SIGILL (a handler cannot return from them).
 
-Exit codes: 0 after a clean stop (zero torque commanded, frame log flushed, bus closed);
-2 for a bad configuration (reported before the bus is touched); 1 when the bus or the frame
-log cannot be opened, or the loop fails.
+Exit codes: 0 after a clean stop (zero torque commanded, frame log flushed, bus closed), or for
+a valid config (``check``); 2 for a bad configuration, the drive profile's own checks included
+(reported before the bus is touched); 1 when the drive profile's library is not installed, the
+bus or the frame log cannot be opened, or the loop fails.
 """
 
 from __future__ import annotations
@@ -30,8 +33,9 @@ from pathlib import Path
 import can
 
 from controller_service.law.validation import ValidationError
+from controller_service.service import toml_text
 from controller_service.service.config import ServiceConfig
-from controller_service.service.drives import DriveBringUpError, drive_can_filters
+from controller_service.service.drives import DriveBringUpError, check_drive_config, drive_can_filters
 from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging, log_event
 from controller_service.service.loop import ControlLoop
@@ -65,7 +69,7 @@ def _signal_name(signum: int) -> str:
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
-    """Register ``run`` on the dispatcher's subparsers."""
+    """Register ``run`` and ``check`` on the dispatcher's subparsers; returns ``run``'s parser."""
     parser = subparsers.add_parser(
         "run",
         help="run the controller over CAN",
@@ -75,6 +79,29 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
             "(~/.canrc, ./can.ini) and environment (CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE)."
         ),
     )
+    _add_config_arguments(parser)
+    parser.set_defaults(func=run)
+    checker = subparsers.add_parser(
+        "check",
+        help="validate a config without touching the bus",
+        description=(
+            "Validate the config (and the command-line overrides) exactly as `run` does before it opens "
+            "the bus, the drive profile's own checks included (a CiA 402 EDS as canopen reads it), and "
+            "exit: 0 when `run` would start with it, 2 naming the first bad key otherwise. Nothing is "
+            "sent or opened."
+        ),
+    )
+    _add_config_arguments(checker)
+    checker.add_argument(
+        "--print",
+        action="store_true",
+        help="print the effective configuration (every key, defaults included) as TOML, a config file of its own",
+    )
+    checker.set_defaults(func=check)
+    return parser
+
+
+def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, required=True, help="service TOML file (see packaging/service.toml)")
     parser.add_argument("-i", "--interface", help="python-can interface, e.g. socketcan, virtual")
     parser.add_argument("-c", "--channel", help="python-can channel, e.g. can0, vcan0")
@@ -82,8 +109,6 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     parser.add_argument("--log-format", choices=("human", "json"), help="override [logging] format")
     parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"), help="override [logging] level")
     parser.add_argument("--frame-log", help="log every frame to this .log (candump), .asc or .blf file")
-    parser.set_defaults(func=run)
-    return parser
 
 
 def _with_overrides(config: ServiceConfig, args: argparse.Namespace) -> ServiceConfig:
@@ -137,13 +162,43 @@ def settle_heap() -> int:
     return gc.get_freeze_count()
 
 
-def run(args: argparse.Namespace) -> int:
-    """Load and validate the config, open the bus, run the loop until SIGTERM/SIGINT."""
+def _config(args: argparse.Namespace) -> ServiceConfig | int:
+    """The validated config of ``--config`` and the overrides (the drive pair built once, without a
+    bus: ``check_drive_config``), or the exit code after its error is printed."""
     try:
         config = _with_overrides(ServiceConfig.from_toml(args.config), args)
+        check_drive_config(config)
     except ValidationError as error:
         print(f"controller-service: config error: {error}", file=sys.stderr)
         return EXIT_CONFIG
+    except DriveBringUpError as error:  # the profile's library is not installed
+        print(f"controller-service: {error}", file=sys.stderr)
+        return EXIT_FAILURE
+    return config
+
+
+def check(args: argparse.Namespace) -> int:
+    """Validate the config as ``run`` does before the bus opens; print a summary (or, with
+    ``--print``, the effective configuration as TOML)."""
+    config = _config(args)
+    if isinstance(config, int):
+        return config
+    if args.print:
+        sys.stdout.write(toml_text.dumps(config.to_dict()))
+        return EXIT_OK
+    bus = " ".join(f"{k}={v}" for k, v in config.bus.can_kwargs().items()) or "from python-can's config"
+    print(
+        f"controller-service: {args.config}: valid ({config.controller_kind} law, reference {config.control.reference}, "
+        f"period {config.control.period_s:g} s, {config.drive.profile} drives, bus {bus})"
+    )
+    return EXIT_OK
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load and validate the config, open the bus, run the loop until SIGTERM/SIGINT."""
+    config = _config(args)
+    if isinstance(config, int):
+        return config
     log = configure_logging(config.logging.format, config.logging.level)
 
     stop = threading.Event()

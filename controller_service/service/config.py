@@ -21,7 +21,7 @@ import tomllib
 import types
 import typing
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -702,6 +702,19 @@ class ServiceConfig:
         except ValidationError as error:
             raise error.within("controller") from None
         return cls(controller_kind=kind, controller=law_config, **sections)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every key of the configuration, defaults included, as the table ``from_dict`` reads
+        (``from_dict(to_dict(c)) == c``); unset keys (None) are left out. The effective
+        configuration a file and its overrides make (``controller-service check --print``)."""
+
+        def plain(x: Any) -> Any:
+            if isinstance(x, dict):
+                return {k: plain(v) for k, v in x.items() if v is not None}
+            return [plain(v) for v in x] if isinstance(x, (list, tuple)) else x
+
+        sections = {name: plain(asdict(getattr(self, name))) for name in self.SECTIONS}
+        return {"controller": {"kind": self.controller_kind, **self.controller.to_dict()}, **sections}
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ServiceConfig:

@@ -100,3 +100,28 @@ def test_controller_service_runs_from_the_bare_install_without_lab_modules(bare_
     assert result["answered"] == CYCLES
     assert result["nonzero"] > CYCLES // 2  # the law ran (RUNNING), not only zero-torque answers
     assert result["lab_modules_loaded"] == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("drive", "code", "says"),
+    [
+        ("", 0, "service.toml: valid"),
+        ('[drive]\nprofile = "cia402"\n', 1, "pip install 'robot-adaptive-tracking[cia402]'"),
+    ],
+    ids=["native", "cia402-without-canopen"],
+)
+def test_check_from_the_bare_install_validates_or_names_the_missing_extra(
+    bare_venv: Path, tmp_path: Path, drive: str, code: int, says: str
+) -> None:
+    config = tmp_path / "service.toml"
+    config.write_text(CONFIG + drive)
+    done = subprocess.run(
+        [str(bare_venv / "bin" / "controller-service"), "check", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    assert done.returncode == code, done.stderr
+    assert says in done.stdout + done.stderr and "Traceback" not in done.stderr

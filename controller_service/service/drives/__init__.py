@@ -12,7 +12,16 @@ from can_protocol.protocol import FrameSender
 from controller_service.service.config import ServiceConfig
 from controller_service.service.drives.base import HEALTHY, DriveBringUpError, DriveCondition, DriveEvent, DrivePair
 
-__all__ = ["HEALTHY", "DriveBringUpError", "DriveCondition", "DriveEvent", "DrivePair", "drive_can_filters", "make_drive_pair"]
+__all__ = [
+    "HEALTHY",
+    "DriveBringUpError",
+    "DriveCondition",
+    "DriveEvent",
+    "DrivePair",
+    "check_drive_config",
+    "drive_can_filters",
+    "make_drive_pair",
+]
 
 
 def make_drive_pair(config: ServiceConfig, protocol: CanProtocol, sender: FrameSender, receiver: FrameReceiver) -> DrivePair:
@@ -34,6 +43,15 @@ def make_drive_pair(config: ServiceConfig, protocol: CanProtocol, sender: FrameS
     from controller_service.service.drives.native import NativePair
 
     return NativePair(protocol, sender, receiver)
+
+
+def check_drive_config(config: ServiceConfig) -> None:
+    """Build the drive pair ``config`` names once, without a bus, and drop it: what only the
+    profile's own library refuses (the CiA 402 EDS as canopen reads it, beyond the config's own
+    reading) is then a ValidationError before any bus opens, not a failure after. Raises
+    DriveBringUpError where the profile's library is not installed."""
+    protocol = config.protocol.make_protocol()
+    make_drive_pair(config, protocol, protocol.sender(), config.protocol.make_receiver(protocol))
 
 
 def drive_can_filters(config: ServiceConfig, protocol: CanProtocol) -> list[dict[str, int | bool]]:

@@ -6,6 +6,7 @@ lines (the zero-torque frame on a shared bus is checked by the vcan suite and te
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -20,6 +21,7 @@ import pytest
 
 from controller_service.cli import main
 from controller_service.service.cli import _signal_name
+from controller_service.service.config import ServiceConfig
 
 SCRIPT = str(Path(sys.executable).with_name("controller-service"))
 EXAMPLE = Path(__file__).resolve().parents[3] / "packaging" / "service.toml"
@@ -139,14 +141,59 @@ def run_in_process(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixtur
     return code, capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", ["run", "check"])
 @pytest.mark.parametrize("path", sorted(HOSTILE.glob("*.toml")), ids=lambda p: p.stem)
 def test_hostile_config_exits_2_naming_the_key_before_the_bus_opens(
-    path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+    path: Path, command: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    code, err = run_in_process(monkeypatch, capsys, ["run", "--config", str(path)])
+    code, err = run_in_process(monkeypatch, capsys, [command, "--config", str(path)])
     assert code == 2, err
     assert f"config error: {expected_key(path)} = " in err
     assert len(err) < 1000 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("command", ["run", "check"])
+def test_an_eds_only_canopen_refuses_exits_2_before_the_bus_opens(
+    command: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The config's own reading of the EDS passes (INI, every object there); canopen's does not
+    (a manufacturer object without a name). It used to surface after the bus opened, as a traceback."""
+    from controller_service.service.drives.cia402 import shipped_eds
+
+    eds = tmp_path / "unnamed-object.eds"
+    eds.write_text(Path(shipped_eds()).read_text() + "\n[2000]\nObjectType=0x7\nDataType=0x0007\nAccessType=rw\n")
+    config = tmp_path / "service.toml"
+    config.write_text(f'[bus]\ninterface = "virtual"\n[drive]\nprofile = "cia402"\n[drive.cia402]\neds = "{eds}"\n')
+    code, err = run_in_process(monkeypatch, capsys, [command, "--config", str(config)])
+    assert code == 2, err
+    assert "config error: drive.cia402.eds = " in err and "canopen" in err and "Traceback" not in err
+
+
+def test_check_says_a_good_config_is_valid_and_opens_nothing(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(can, "Bus", lambda *args, **kwargs: pytest.fail("check opened a bus"))
+    assert main(["check", "--config", str(EXAMPLE), "-c", "can1"]) == 0
+    out = capsys.readouterr().out
+    assert f"{EXAMPLE}: valid" in out and "channel=can1" in out and "native drives" in out
+
+
+def test_check_print_writes_the_effective_config_as_a_config_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The file, the overrides and every default, as TOML that ``run`` reads as the same config."""
+    assert main(["check", "--config", str(EXAMPLE), "-b", "500000", "--log-format", "json", "--print"]) == 0
+    effective = tmp_path / "effective.toml"
+    effective.write_text(capsys.readouterr().out)
+    expected = ServiceConfig.from_toml(EXAMPLE)
+    expected = dataclasses.replace(
+        expected,
+        bus=dataclasses.replace(expected.bus, bitrate=500_000),
+        logging=dataclasses.replace(expected.logging, format="json"),
+    )
+    assert ServiceConfig.from_toml(effective) == expected
+    assert "timeout_s" in effective.read_text()  # the defaults are written out, not left implicit
+    assert main(["check", "--config", str(effective)]) == 0
 
 
 @pytest.mark.parametrize(

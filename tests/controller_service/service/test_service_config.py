@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 from pathlib import Path
 
 import pytest
 
 from controller_service.law.params import AdaptiveConfig, FierroLewisConfig, KnownOffsetConfig
 from controller_service.law.validation import ValidationError
+from controller_service.service import toml_text
 from controller_service.service.config import ServiceConfig
 
 REPO = Path(__file__).resolve().parents[3]
 EXAMPLE = REPO / "packaging" / "service.toml"
+SHIPPED_EDS = REPO / "controller_service" / "service" / "drives" / "cia402_drive.eds"
 
 
 def test_example_file_parses_and_sets_every_section() -> None:
@@ -71,6 +74,33 @@ def test_controller_kinds(kind: str, table: dict, expected_type: type, d_hat0: f
 )
 def test_the_odometry_fits_d_within_the_laws_bounds(data: dict, bounds: tuple[float, float] | None) -> None:
     assert ServiceConfig.from_dict(data).odometry_offset_bounds_m == bounds
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        {},
+        tomllib.loads(EXAMPLE.read_text()),
+        {"controller": {"kind": "known-offset", "d_m": 0.3}},
+        {"controller": {"kind": "fierro-lewis", "d_m": 0.2, "geometry": {"r_m": 0.1}}},
+        {"controller": {"preset": "tuned", "gains": {"k1": 3}}, "control": {"reference": "figure-eight"}},
+        {"drive": {"profile": "odrive", "odrive": {"node_id_right": 3, "gear_ratio": 9.5, "direction_left": -1}}},
+        {"drive": {"profile": "cia402", "cia402": {"eds": str(SHIPPED_EDS), "position_pdo": False}}},
+        {"protocol": {"base_id": 0x300, "max_delta_counter": 3}, "bus": {"bitrate": 500_000}},
+        {"logging": {"frame_log": "/var/log/controller-service/frames.log"}, "supervisor": {"max_posture_error": 0.5}},
+        {"safety": {"feedback_timeout_s": 1}, "pose": {"source": "odometry"}},
+    ],
+    ids=["defaults", "example", "known-offset", "fierro-lewis", "preset", "odrive", "cia402", "protocol", "logs", "ints"],
+)
+def test_to_dict_written_as_toml_is_a_config_file_of_the_same_config(data: dict) -> None:
+    config = ServiceConfig.from_dict(data)
+    table = config.to_dict()
+    assert ServiceConfig.from_dict(tomllib.loads(toml_text.dumps(table))) == config
+    assert list(table) == ["controller", *ServiceConfig.SECTIONS]
+    for name in ServiceConfig.SECTIONS:  # every key, defaults included; only the unset ones left out
+        section = getattr(config, name)
+        for f in dataclasses.fields(section):
+            assert (f.name in table[name]) == (getattr(section, f.name) is not None), f"{name}.{f.name}"
 
 
 def test_integer_accepted_for_float_field() -> None:
