@@ -18,30 +18,30 @@ from controller_service.law.validation import (
     format_error,
 )
 
-REFUSED = [
-    (True, {}),  # TOML true is not 1
-    ("1", {}),
-    (None, {}),
-    ([1.0], {}),
-    (math.nan, {}),
-    (math.inf, {}),
-    (-math.inf, {"allow_inf": True}),  # only +inf means "off"
-    (10**400, {}),  # OverflowError in float() and math.isfinite
-    (10**400, {"lo": 0, "hi": 1_000_000, "integer": True}),
-    (2.5, {"integer": True}),
-    (0.0, {"lo": 0.0, "lo_open": True}),
-    (1.0, {"hi": 1.0, "hi_open": True}),
-    (-1, {"lo": 0}),
+REFUSED = [  # (value, bounds, what the error says is allowed)
+    (True, {}, "a finite number"),  # TOML true is not 1
+    ("1", {}, "a finite number"),
+    (None, {}, "a finite number"),
+    ([1.0], {}, "a finite number"),
+    (math.nan, {}, "a finite number"),
+    (math.inf, {}, "a finite number"),
+    (-math.inf, {"allow_inf": True}, "a finite number (inf = off)"),  # only +inf means "off"
+    (10**400, {}, "a finite number"),  # OverflowError in float() and math.isfinite
+    (10**400, {"lo": 0, "hi": 1_000_000, "integer": True}, "an integer in [0, 1000000]"),
+    (2.5, {"integer": True}, "an integer"),
+    (0.0, {"lo": 0.0, "lo_open": True}, "a finite number > 0"),
+    (1.0, {"hi": 1.0, "hi_open": True}, "a finite number < 1"),
+    (-1, {"lo": 0}, "a finite number >= 0"),
 ]
 
 
-@pytest.mark.parametrize(("value", "bounds"), REFUSED, ids=[f"{v!r:.20}-{b}" for v, b in REFUSED])
-def test_check_real_refuses(value: object, bounds: dict) -> None:
+@pytest.mark.parametrize(("value", "bounds", "allowed"), REFUSED, ids=[f"{v!r:.20}-{b}" for v, b, _ in REFUSED])
+def test_check_real_refuses(value: object, bounds: dict, allowed: str) -> None:
     with pytest.raises(ValidationError) as info:
         check_real("x_m", value, **bounds)
-    assert (info.value.field, info.value.allowed) == ("x_m", info.value.allowed)
+    assert (info.value.field, info.value.allowed) == ("x_m", allowed)
     assert info.value.value is value
-    assert str(info.value) == format_error("x_m", value, info.value.allowed)
+    assert str(info.value) == format_error("x_m", value, allowed)
     assert len(str(info.value)) < 200  # a 400-digit integer is shortened
 
 

@@ -457,17 +457,19 @@ lib.fmi2FreeInstance(c)
 """
 
 
-def _other_pythons() -> list[str]:
-    """Every Python on this machine other than the test's: Debian's python3.11 (CPython 3.11.2 like
-    the embedded one, so a symbol clash would show) and any other version installed."""
-    found = {os.path.realpath(p) for p in (shutil.which(f"python3.{minor}") for minor in range(8, 15)) if p}
-    found |= {os.path.realpath(p) for p in map(str, Path("/root/.pyenv/versions").glob("3.*/bin/python3")) if os.path.exists(p)}
-    found.discard(os.path.realpath(sys.executable))
-    return sorted(p for p in found if "/shims/" not in p)  # pyenv's shims are scripts choosing one of these
+def _pythons() -> list[str]:
+    """Every Python on this machine: the test's own (in a fresh process), Debian's python3.11
+    (CPython 3.11.2 like the embedded one, so a symbol clash would show) and any other version
+    installed (on PATH, pyenv's)."""
+    candidates = [sys.executable, *(shutil.which(f"python3.{minor}") for minor in range(6, 15))]
+    candidates += map(str, [*Path("/usr/bin").glob("python3.*"), *Path("/root/.pyenv/versions").glob("3.*/bin/python3")])
+    found = {os.path.realpath(p) for p in candidates if p and os.path.exists(p)}
+    # pyenv's shims are scripts choosing one of these; python3.11-config is no interpreter
+    return sorted(p for p in found if re.fullmatch(r"python3\.\d+", Path(p).name) and "/shims/" not in p)
 
 
-@pytest.mark.parametrize("python", _other_pythons())
-def test_runs_inside_a_python_process_of_another_version(python: str, unzipped: Path, md: ModelDescription) -> None:
+@pytest.mark.parametrize("python", _pythons())
+def test_runs_inside_a_python_process_of_any_version(python: str, unzipped: Path, md: ModelDescription) -> None:
     run = subprocess.run(
         [python, "-I", "-c", CTYPES_HOST, str(unzipped / LINUX_BINARY), md.guid, (unzipped / "resources").as_uri()],
         capture_output=True,

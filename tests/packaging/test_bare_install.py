@@ -20,6 +20,8 @@ SCRIPT = Path(__file__).with_name("bare_service_run.py")
 SOURCES = ("pyproject.toml", "README.md", "can_protocol", "controller_service", "fmu_plant", "robot_hil", "robot_sim")
 LAB_DISTRIBUTIONS = {"numpy", "matplotlib", "fmpy", "pythonfmu", "patchelf", "tqdm", "tomli-w", "tomli_w", "pytest"}
 CYCLES = 300
+MAX_SITE_PACKAGES_MB = 15.0
+"""The onboard install's bound (README: about 9 MB today, python-can and cantools with their dependencies)."""
 VENV_SEED = ("pip", "setuptools", "_distutils_hack", "distutils-precedence")
 CONFIG = """
 [bus]
@@ -80,6 +82,7 @@ def test_bare_install_holds_the_service_dependencies_only(bare_venv: Path) -> No
     own = [p for p in site.iterdir() if not p.name.startswith(VENV_SEED)]
     size_mb = sum(_dir_size_bytes(p) if p.is_dir() else p.stat().st_size for p in own) / 1e6
     print(f"bare install: {sorted(installed - set(VENV_SEED))}, {size_mb:.1f} MB in site-packages (without pip/setuptools)")
+    assert size_mb < MAX_SITE_PACKAGES_MB, f"the onboard install grew to {size_mb:.1f} MB"
 
 
 @pytest.mark.slow

@@ -10,6 +10,7 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import can
 import pytest
 
 from controller_service.law.presets import CONTROLLER_PRESETS
@@ -86,13 +87,19 @@ RUN = ["run", "--no-plots", "--no-progress"]
     ids=lambda v: " ".join(v) if isinstance(v, list) else "",
 )
 def test_run_refuses_bad_options_before_starting(
-    fmu_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], options: list[str], message: str
+    fmu_path: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    options: list[str],
+    message: str,
 ) -> None:
     out = tmp_path / "out"
+    monkeypatch.setattr(can, "Bus", lambda *args, **kwargs: pytest.fail("a bus was opened for a refused run"))
     assert robot_hil([*RUN, "--fmu", str(fmu_path), "--out", str(out), *options]) == 2
     err = capsys.readouterr().err
     assert re.search(message, err), err
-    assert "Traceback" not in err and "InProcessBus was not properly shut down" not in err and "LockstepClock" not in err
+    assert "Traceback" not in err and "LockstepClock" not in err
     assert not out.exists()  # refused before anything was written
 
 

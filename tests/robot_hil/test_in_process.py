@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import gc
 import json
 import subprocess
 import sys
@@ -69,45 +68,36 @@ def test_lockstep_is_deterministic(clean_run, fmu_path: Path, tmp_path: Path) ->
     np.testing.assert_array_equal(first.controller.load().d_hat, again.controller.load().d_hat)
 
 
-@pytest.mark.parametrize("drive", [{}, {"loss_probability": 0.05, "seed": 1}], ids=["clean", "5% loss"])
-def test_one_thread_lockstep_equals_the_service_in_its_own_thread(fmu_path: Path, tmp_path: Path, drive: dict) -> None:
+LOSS = {"loss_probability": 0.05}
+
+
+@pytest.mark.parametrize(
+    ("changes", "kwargs", "drive"),
+    [
+        pytest.param({}, {"service_thread": True}, {}, id="service-thread"),
+        pytest.param({}, {"service_thread": True}, {**LOSS, "seed": 1}, id="service-thread-loss"),
+        pytest.param({"interface": "virtual"}, {}, {}, id="virtual-bus"),
+        pytest.param({"interface": "virtual"}, {}, {**LOSS, "seed": 2, "encoder_cpr": 4096}, id="virtual-bus-loss"),
+        pytest.param({"plant_thread": True}, {}, {}, id="plant-thread"),
+        pytest.param({"plant_thread": True}, {}, {**LOSS, "seed": 3, "fault_at_s": 8.0}, id="plant-thread-fault"),
+    ],
+)
+def test_every_way_of_running_the_lockstep_rig_gives_the_results_of_the_default(
+    fmu_path: Path, tmp_path: Path, changes: dict, kwargs: dict, drive: dict
+) -> None:
+    """The service in a thread of its own, python-can's virtual bus instead of the in-process one, the
+    plant on its own thread: each gives the default run's results bit for bit (the same frames too)."""
     cfg = rig(fmu_path, **drive)
-    inline = run_in_process(cfg, tmp_path / "inline")
-    threaded = run_in_process(cfg, tmp_path / "threaded", service_thread=True)
-    latency = inline.drive.rows.shape[1] - 1  # wall time: the one column that may differ
-    np.testing.assert_array_equal(inline.drive.rows[:, :latency], threaded.drive.rows[:, :latency])
-    np.testing.assert_array_equal(inline.controller.load().d_hat, threaded.controller.load().d_hat)
-    assert tracking_metrics(inline.controller)["iae_posture"] == tracking_metrics(threaded.controller)["iae_posture"]
-    assert inline.frames_by_type == threaded.frames_by_type
-    assert inline.service_transitions == threaded.service_transitions
-    for out in ("inline", "threaded"):  # every frame counted is in the log (written by one thread only)
-        assert len((tmp_path / out / FRAME_LOG).read_text().splitlines()) == sum(inline.frames_by_type.values())
-
-
-@pytest.mark.parametrize("drive", [{}, {"loss_probability": 0.05, "seed": 2, "encoder_cpr": 4096}], ids=["clean", "loss"])
-def test_the_inprocess_bus_gives_the_results_of_python_cans_virtual_bus(fmu_path: Path, tmp_path: Path, drive: dict) -> None:
-    cfg = rig(fmu_path, **drive)
-    ours = run_in_process(cfg, tmp_path / "inprocess")
-    theirs = run_in_process(replace(cfg, interface="virtual"), tmp_path / "virtual")
-    latency = ours.drive.rows.shape[1] - 1  # wall time: the one column that may differ
-    np.testing.assert_array_equal(ours.drive.rows[:, :latency], theirs.drive.rows[:, :latency])
-    np.testing.assert_array_equal(ours.controller.load().rows(), theirs.controller.load().rows())
-    assert tracking_metrics(ours.controller) == tracking_metrics(theirs.controller)
-    assert ours.frames_by_type == theirs.frames_by_type
-    assert ours.service_transitions == theirs.service_transitions
-    assert ours.service_rejected == theirs.service_rejected
-
-
-@pytest.mark.parametrize("drive", [{}, {"loss_probability": 0.05, "seed": 3, "fault_at_s": 8.0}], ids=["clean", "loss, fault"])
-def test_the_plant_thread_gives_the_results_of_the_plant_in_this_thread(fmu_path: Path, tmp_path: Path, drive: dict) -> None:
-    cfg = rig(fmu_path, **drive)
-    here = run_in_process(cfg, tmp_path / "here")
-    threaded = run_in_process(replace(cfg, plant_thread=True), tmp_path / "thread")
-    latency = here.drive.rows.shape[1] - 1  # wall time: the one column that may differ
-    np.testing.assert_array_equal(here.drive.rows[:, :latency], threaded.drive.rows[:, :latency])
-    np.testing.assert_array_equal(here.controller.load().rows(), threaded.controller.load().rows())
-    assert here.frames_by_type == threaded.frames_by_type
-    assert here.service_transitions == threaded.service_transitions
+    default = run_in_process(cfg, tmp_path / "default")
+    other = run_in_process(replace(cfg, **changes), tmp_path / "other", **kwargs)
+    latency = default.drive.rows.shape[1] - 1  # wall time: the one column that may differ
+    np.testing.assert_array_equal(default.drive.rows[:, :latency], other.drive.rows[:, :latency])
+    np.testing.assert_array_equal(default.controller.load().rows(), other.controller.load().rows())
+    assert default.frames_by_type == other.frames_by_type
+    assert default.service_transitions == other.service_transitions
+    assert default.service_rejected == other.service_rejected
+    for out in ("default", "other"):  # every frame counted is in the log (written by one thread only)
+        assert len((tmp_path / out / FRAME_LOG).read_text().splitlines()) == sum(default.frames_by_type.values())
 
 
 @pytest.mark.parametrize(
@@ -285,13 +275,26 @@ def test_cli_rejects_bad_values_naming_them(fmu_path: Path, tmp_path: Path, args
     ids=["lockstep-wait-0", "missing-fmu"],
 )
 def test_a_run_that_fails_before_it_starts_shuts_its_buses_down(
-    fmu_path: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture, make: Any
+    fmu_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, make: Any
 ) -> None:
+    opened = open_buses_recorded(monkeypatch)
     cfg = make(rig(fmu_path))
-    with caplog.at_level("WARNING", logger="can"), pytest.raises(Exception):  # noqa: B017 (what fails varies)
+    with pytest.raises(Exception):  # noqa: B017 (what fails varies)
         run_in_process(cfg, tmp_path)
-    gc.collect()
-    assert "not properly shut down" not in caplog.text
+    assert len(opened) == 2 and all(bus._is_shutdown for bus in opened)
+
+
+def open_buses_recorded(monkeypatch: pytest.MonkeyPatch) -> list[can.BusABC]:
+    """Every bus ``can.Bus`` opens from now on in this test, in order."""
+    opened: list[can.BusABC] = []
+    real = can.Bus
+
+    def recorded(*args: Any, **kwargs: Any) -> can.BusABC:
+        opened.append(real(*args, **kwargs))
+        return opened[-1]
+
+    monkeypatch.setattr(can, "Bus", recorded)
+    return opened
 
 
 def test_a_stop_ends_the_run_at_the_next_cycle(fmu_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

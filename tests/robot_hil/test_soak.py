@@ -69,24 +69,6 @@ def test_every_interval_up_to_the_longest_allowed_has_one_judged(duration_s: flo
     assert verdict(_reported(duration_s, 0.51 * duration_s), settle_s, threshold=0.01)["judged_intervals"] == 0
 
 
-@pytest.mark.parametrize(
-    ("options", "option", "allowed"),
-    [
-        (["--duration-s", "2", "--settle-s", "2"], "--settle-s", r"< --duration-s \(2 s\)"),
-        (["--duration-s", "2", "--settle-s", "0.5", "--interval-s", "0.8"], "--interval-s", r"<= 0.75 \(half of"),
-        (["--duration-s", "100"], "--interval-s", r"<= 20 \(half of"),  # the defaults: 60 s reports, 60 s settling
-    ],
-)
-def test_soak_refuses_a_run_it_could_not_judge_before_starting(
-    fmu_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], options: list[str], option: str, allowed: str
-) -> None:
-    out = tmp_path / "out"
-    assert robot_hil(["soak", *options, "--fmu", str(fmu_path), "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert re.search(f"robot-hil: {option} = .* is out of range: allowed {allowed}", err) and "Traceback" not in err, err
-    assert not out.exists()
-
-
 def test_an_interval_names_the_stops_since_the_previous_one() -> None:
     totals = {"FEEDBACK_TIMEOUT": 3, "STALE_FEEDBACK": 1}
     assert stops_since(totals, {"FEEDBACK_TIMEOUT": 1, "STALE_FEEDBACK": 1}) == {"FEEDBACK_TIMEOUT": 2}
@@ -129,26 +111,32 @@ def test_the_soak_command_reports_every_interval_and_gives_its_verdict(fmu_path:
     assert json.loads((tmp_path / "soak.json").read_text())["extra"] == lines[-1]["extra"]
 
 
+SHORT = ["--duration-s", "0.3"]
+
+
 @pytest.mark.parametrize(
-    ("option", "value", "allowed"),
+    ("options", "option", "allowed"),
     [
-        ("--interval-s", "nan", r"\[0.001, 604800\]"),
-        ("--interval-s", "0", r"\[0.001, 604800\]"),
-        ("--interval-s", "-1", r"\[0.001, 604800\]"),
-        ("--settle-s", "nan", ">= 0"),
-        ("--settle-s", "-1", ">= 0"),
-        ("--threshold", "nan", "> 0"),
-        ("--threshold", "-1", "> 0"),
-        ("--threshold", "0", "> 0"),
-        ("--duration-s", "1e300", r"\[0.001, 604800\]"),
+        ([*SHORT, "--interval-s", "nan"], "--interval-s", r"\[0.001, 604800\]"),
+        ([*SHORT, "--interval-s", "0"], "--interval-s", r"\[0.001, 604800\]"),
+        ([*SHORT, "--interval-s", "-1"], "--interval-s", r"\[0.001, 604800\]"),
+        ([*SHORT, "--settle-s", "nan"], "--settle-s", ">= 0"),
+        ([*SHORT, "--settle-s", "-1"], "--settle-s", ">= 0"),
+        ([*SHORT, "--threshold", "nan"], "--threshold", "> 0"),
+        ([*SHORT, "--threshold", "-1"], "--threshold", "> 0"),
+        ([*SHORT, "--threshold", "0"], "--threshold", "> 0"),
+        (["--duration-s", "1e300"], "--duration-s", r"\[0.001, 604800\]"),
+        # A soak its verdict could not judge: settling to the end, no interval after the settling.
+        (["--duration-s", "2", "--settle-s", "2"], "--settle-s", r"< --duration-s \(2 s\)"),
+        (["--duration-s", "2", "--settle-s", "0.5", "--interval-s", "0.8"], "--interval-s", r"<= 0.75 \(half of"),
+        (["--duration-s", "100"], "--interval-s", r"<= 20 \(half of"),  # the defaults: 60 s reports, 60 s settling
     ],
 )
 def test_soak_refuses_bad_options_before_starting(
-    fmu_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], option: str, value: str, allowed: str
+    fmu_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], options: list[str], option: str, allowed: str
 ) -> None:
     out = tmp_path / "out"
-    argv = ["soak", "--duration-s", "0.3", "--fmu", str(fmu_path), "--out", str(out), option, value]
-    assert robot_hil(argv) == 2
+    assert robot_hil(["soak", *options, "--fmu", str(fmu_path), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert re.search(f"robot-hil: {option} = .* is out of range: allowed .*{allowed}", err) and "Traceback" not in err, err
     assert not out.exists()  # no soak.jsonl left behind

@@ -7,6 +7,7 @@ lines (the zero-torque frame on a shared bus is checked by the vcan suite and te
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 import signal
@@ -264,13 +265,20 @@ def test_a_frame_log_on_a_full_disk_is_reported_and_control_goes_on(tmp_path: Pa
 
 
 def test_sigkill_loses_at_most_the_flush_interval_of_the_frame_log(tmp_path: Path) -> None:
+    """The log on disk after a SIGKILL: every heartbeat from the first, none missing between, and
+    the last one at most a flush interval and a heartbeat period (and some scheduling) before the kill."""
+    logs = ServiceConfig.from_toml(EXAMPLE)
+    flush_s, period_s = logs.logging.frame_log_flush_interval_s, logs.control.heartbeat_period_s
     path = tmp_path / "frames.log"
     proc = start_service("--frame-log", str(path))
     try:
         time.sleep(1.5)
+        killed_s = time.time()  # the virtual bus stamps frames with time.time()
         proc.kill()
         proc.wait(timeout=20)
     finally:
         proc.kill()
-    # 10 heartbeats a second for about 1.5 s; the flush every 0.1 s keeps all but the last few.
-    assert logged_heartbeats(path) >= 8
+    stamps = [msg.timestamp for msg in can.LogReader(str(path)) if msg.arbitration_id == 0x109]
+    assert len(stamps) >= 8, stamps
+    assert max(b - a for a, b in itertools.pairwise(stamps)) < 2 * period_s  # none lost before the last flush
+    assert killed_s - stamps[-1] < flush_s + period_s + 0.3, (killed_s, stamps[-1])

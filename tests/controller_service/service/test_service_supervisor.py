@@ -198,9 +198,10 @@ def test_supervisor_latches_on_persistent_saturation_and_only_a_restart_clears_i
     assert rig.sent(object) == [TorqueCommand(0.0, 0.0), ControllerHeartbeat(ControllerState.SAFE_STOP, StopReason.SUPERVISOR)]
     rig.feed(200)  # healthy feedback, allow_recovery = true: a supervisor stop does not recover
     assert latched(rig)
-    assert all(t == TorqueCommand(0.0, 0.0) for t in rig.sent(TorqueCommand))
-    beats = rig.sent(ControllerHeartbeat)
-    assert ControllerHeartbeat(ControllerState.SAFE_STOP, StopReason.SUPERVISOR) in beats or rig.loop.poll() is None
+    assert rig.sent(object) == [TorqueCommand(0.0, 0.0)] * 200  # every set answered with zero, no state change
+    rig.clock.t_s += rig.config.control.heartbeat_period_s
+    rig.loop.poll()  # the heartbeat's timer: it still announces the supervisor's stop
+    assert rig.sent(object) == [ControllerHeartbeat(ControllerState.SAFE_STOP, StopReason.SUPERVISOR)]
 
 
 def test_supervisor_latches_on_an_estimate_held_at_its_bound(make_rig) -> None:

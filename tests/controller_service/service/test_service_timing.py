@@ -55,7 +55,7 @@ def test_the_counter_corrects_a_place_only_where_they_agree(place: int, residue:
     assert LATE_AGREEMENT + EARLY_AGREEMENT < COUNTER_MODULO // 2
 
 
-def test_a_streams_period_is_its_shortest_interval_per_counted_period() -> None:
+def test_a_streams_period_is_its_median_interval_per_counted_period() -> None:
     stream = StreamPeriod(window=5)
     assert stream.periods_since_last(0.0) is None
     for stamp, periods in [(0.0, 1), (0.013, 1), (0.020, 1), (0.040, 2)]:  # one frame 3 ms late, one lost

@@ -227,11 +227,18 @@ def test_the_torque_range_of_read_rated_torques_is_the_smaller_drives(rated_mNm:
 
 
 @pytest.mark.parametrize("period_s", [0.0256, 1 / 300, 0.2555, 0.00012345])
-def test_a_control_period_0x60c2_cannot_carry_exactly_is_refused(period_s: float) -> None:
+@pytest.mark.parametrize("by", ["config", "pair"])
+def test_a_control_period_0x60c2_cannot_carry_exactly_is_refused(period_s: float, by: str) -> None:
+    """By the config when it is loaded, and by the pair itself when it is given one past the config."""
     bus = can.Bus(interface="virtual", channel=f"cia402-{uuid.uuid4().hex}")
     try:
         with pytest.raises(ValidationError) as refused:
-            ControlLoop.from_config(ServiceConfig.from_dict(service_config(period_s)), bus)
+            if by == "config":
+                ServiceConfig.from_dict(service_config(period_s))
+            else:
+                config = ServiceConfig.from_dict(service_config())
+                object.__setattr__(config.control, "period_s", period_s)  # past the validation
+                ControlLoop.from_config(config, bus)
         assert refused.value.field == "control.period_s"
         assert "cia402" in refused.value.allowed and "0x60C2" in refused.value.allowed
     finally:
