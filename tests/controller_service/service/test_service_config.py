@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import re
 import tomllib
 from pathlib import Path
 
@@ -37,6 +39,26 @@ def test_example_file_parses_and_sets_every_section() -> None:
             for dotted, key in keys:
                 assert f"{key} =" in text, f"{dotted} is not documented in {EXAMPLE.name}"
     assert config.bus.interface == "socketcan"
+
+
+def test_the_example_shows_the_defaults_but_where_a_comment_names_the_default() -> None:
+    """packaging/service.toml: "a missing key takes the default shown here", but for the keys whose
+    comment names their default (the ones a robot sets for itself)."""
+    defaults = ServiceConfig().to_dict()
+    differing = []
+    section: list[str] = []
+    for line in EXAMPLE.read_text().splitlines():
+        if header := re.fullmatch(r"\[([\w.]+)\]\s*(#.*)?", line):
+            section = header.group(1).split(".")
+        elif key := re.match(r"(\w+) = ", line):
+            path = [*section, key.group(1)]
+            value = functools.reduce(lambda table, k: table[k], path, tomllib.loads(EXAMPLE.read_text()))
+            default = functools.reduce(lambda table, k: table.get(k, {}), path[:-1], defaults).get(path[-1])
+            equivalent = path[-1] == "gamma" and value == [1.0, 1.0, 1.0]  # the diagonal of the default identity
+            if value != default and not equivalent:
+                differing.append(".".join(path))
+                assert "default" in line.partition("#")[2], f"{'.'.join(path)} = {value!r}, default {default!r}: say so"
+    assert differing == ["bus.interface", "bus.channel", "control.reference", "controller.tau_max_Nm"]
 
 
 def test_defaults_without_any_table() -> None:
