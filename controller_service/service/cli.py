@@ -22,9 +22,8 @@ import dataclasses
 import functools
 import gc
 import logging
-import os
+import math
 import signal
-import socket
 import sys
 import threading
 from collections.abc import Callable
@@ -40,6 +39,7 @@ from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging, log_event
 from controller_service.service.loop import ControlLoop
 from controller_service.service.netlink import LinkState, link_state
+from controller_service.service.systemd import Notifier
 
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
 
@@ -135,21 +135,6 @@ def _link_of(bus: can.BusABC) -> Callable[[], LinkState | None] | None:
     return functools.partial(link_state, channel)
 
 
-def _sd_notify(state: str) -> None:
-    """Tell systemd (Type=notify) about ``state``; a no-op when not started by systemd."""
-    address = os.environ.get("NOTIFY_SOCKET")
-    if not address:
-        return
-    if address.startswith("@"):
-        address = "\0" + address[1:]
-    try:
-        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
-            sock.connect(address)
-            sock.sendall(state.encode())
-    except OSError as error:
-        logging.getLogger(__name__).debug("sd_notify failed: %s", error)
-
-
 def settle_heap() -> int:
     """Collect once, then keep every object alive now (the imported modules, the config, the loop)
     out of the cyclic collector's scans (``gc.freeze``): a full collection during the run then
@@ -210,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
     for sig in terminating_signals():
         signal.signal(sig, request_stop)
 
+    systemd = Notifier.from_environment()
     protocol = config.protocol.make_protocol()
     filters = drive_can_filters(config, protocol) if config.bus.receive_filters else None
     try:
@@ -222,15 +208,23 @@ def run(args: argparse.Namespace) -> int:
     try:
         if config.logging.frame_log is not None:
             writer = open_writer(config.logging.frame_log, config.logging.frame_log_max_bytes)
-        loop = ControlLoop.from_config(config, bus, protocol=protocol, frame_log=writer, logger=log, link_state=_link_of(bus))
+        loop = ControlLoop.from_config(
+            config,
+            bus,
+            protocol=protocol,
+            frame_log=writer,
+            logger=log,
+            link_state=_link_of(bus),
+            keepalive=systemd.keepalive if systemd.watchdog_s < math.inf else None,
+            keepalive_interval_s=systemd.keepalive_interval_s,
+        )
         log_event(log, "heap_settled", frozen_objects=settle_heap())
-        _sd_notify("READY=1")
-        loop.run(stop)
+        loop.run(stop, on_ready=lambda: systemd.notify("READY=1"))
     except (OSError, DriveBringUpError) as error:  # the frame log, or the drives' bring-up (e.g. no SDO answer)
         log_event(log, "failed", logging.ERROR, error=str(error))
         return EXIT_FAILURE
     finally:
-        _sd_notify("STOPPING=1")
+        systemd.notify("STOPPING=1")
         if loop is not None and loop.frame_log is not None:
             loop.frame_log.stop()
         elif writer is not None:

@@ -134,7 +134,9 @@ class ControlLoop:
     virtual bus; a replay passes its own); ``frame_log`` receives every frame received and sent (a
     python-can ``Listener`` such as ``can.Logger``), wrapped so that its failures never stop control
     (``frame_log.FrameLog``); ``link_state`` gives the interface's own CAN state (``netlink``), which
-    confirms a recovery from bus-off or error-passive that error frames announce.
+    confirms a recovery from bus-off or error-passive that error frames announce; ``keepalive`` is
+    called from the timers every ``keepalive_interval_s`` [s] of ``clock`` (the systemd watchdog's
+    ``WATCHDOG=1``, ``controller_service.service.systemd``): only a loop that turns calls it.
     """
 
     def __init__(
@@ -151,7 +153,11 @@ class ControlLoop:
         frame_log: Callable[[can.Message], object] | None = None,
         logger: logging.Logger | None = None,
         link_state: Callable[[], LinkState | None] | None = None,
+        keepalive: Callable[[], object] | None = None,
+        keepalive_interval_s: float = math.inf,
     ) -> None:
+        if keepalive is not None and not 0.0 < keepalive_interval_s < math.inf:
+            raise ValueError(f"keepalive_interval_s = {keepalive_interval_s!r}: a keepalive needs a finite interval > 0 [s]")
         self.config = config
         self.bus = bus
         self.controller = controller
@@ -268,6 +274,9 @@ class ControlLoop:
         self._status_interval_s = interval if interval > 0.0 else math.inf
         self._next_status_s = now + self._status_interval_s
         self._status_mark = (now, 0)
+        self._keepalive = keepalive
+        self._keepalive_interval_s = keepalive_interval_s
+        self._next_keepalive_s = now if keepalive is not None else math.inf
         self.deadline_s = now
         """Monotonic time of the next timer deadline (``run`` calls ``poll`` once it has passed)."""
 
@@ -742,12 +751,16 @@ class ControlLoop:
             self.supervisor.posture_error_peak = 0.0
             self._status_mark = (now, self.tx["TorqueCommand"])
             self._next_status_s += self._status_interval_s
+        if self._keepalive is not None and now >= self._next_keepalive_s:
+            self._keepalive()
+            self._next_keepalive_s = max(self._next_keepalive_s + self._keepalive_interval_s, now)
         stale_s = self._last_valid_s + timeout_s
         # A valid set arriving later only moves the stale deadline later: one early poll, no miss.
         flush_s = self.frame_log.flush_deadline_s if self.frame_log is not None else math.inf
         self.deadline_s = min(
             self._next_heartbeat_s,
             self._next_status_s,
+            self._next_keepalive_s,
             flush_s,
             self.drives.deadline_s,
             stale_s if stale_s > now else now + timeout_s,
@@ -801,8 +814,10 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ run/stop
 
-    def run(self, stop_event: threading.Event) -> None:
-        """Receive and handle frames until ``stop_event`` is set, then ``shutdown``.
+    def run(self, stop_event: threading.Event, on_ready: Callable[[], object] | None = None) -> None:
+        """Bring the drives up (``start``), then receive and handle frames until ``stop_event`` is
+        set, then ``shutdown``. ``on_ready`` is called once, when the drives are up, before the
+        timers' first turn (the service's ``READY=1`` to systemd, before its first ``keepalive``).
 
         Each receive waits at most until the next timer deadline (and at most MAX_WAIT_S, so a
         stop request is seen promptly); the timers run when their deadline has passed.
@@ -811,6 +826,8 @@ class ControlLoop:
         log_event(self.log, "started", state=self.state.name, channel=str(bus.channel_info), period_s=self.period_s)
         try:
             self.start()
+            if on_ready is not None:
+                on_ready()
             self.poll()
             while not stop_event.is_set():
                 wait_s = min(MAX_WAIT_S, max(0.0, self.next_deadline_s - clock()))

@@ -42,6 +42,7 @@ def test_exec_start_is_the_installed_console_script() -> None:
     ("key", "expected"),
     [
         ("Type", "notify"),
+        ("WatchdogSec", "2"),
         ("DynamicUser", "yes"),
         ("Restart", "on-failure"),
         ("RestartPreventExitStatus", "2"),

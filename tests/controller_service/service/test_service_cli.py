@@ -6,11 +6,13 @@ lines (the zero-torque frame on a shared bus is checked by the vcan suite and te
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -55,13 +57,14 @@ def test_every_catchable_terminating_signal_is_handled() -> None:
     assert names.isdisjoint({"SIGKILL", "SIGSTOP", "SIGCONT", "SIGCHLD", "SIGSEGV", "SIGPIPE", "SIGWINCH"})
 
 
-def start_service(*extra: str) -> subprocess.Popen[str]:
+def start_service(*extra: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
     """The service alone on a private virtual bus, its JSON log on stderr; returns once it has started."""
     # The example file says socketcan/can0: -i/-c must override it (this host has no CAN at all).
     proc = subprocess.Popen(
         [SCRIPT, "run", "--config", str(EXAMPLE), "-i", "virtual", "-c", "cli-test", "--log-format", "json", *extra],
         stderr=subprocess.PIPE,
         text=True,
+        env=None if env is None else {**os.environ, **env},
     )
     assert proc.stderr is not None
     settled = json.loads(proc.stderr.readline())
@@ -116,6 +119,38 @@ def test_bus_that_cannot_open_exits_1(tmp_path: Path) -> None:
     )
     assert done.returncode == 1
     assert [e["event"] for e in events(done.stderr)] == ["bus_open_failed"]
+
+
+def test_under_systemd_it_is_ready_pings_the_watchdog_while_it_turns_and_says_stopping(tmp_path: Path) -> None:
+    """Type=notify with WatchdogSec=: READY=1 once the loop runs, WATCHDOG=1 at half the watchdog's
+    time while the loop turns (none while the process is stopped), STOPPING=1 on SIGTERM."""
+
+    def received(sock: socket.socket, wait_s: float) -> list[bytes]:
+        """What arrives within the next ``wait_s`` [s]."""
+        out, deadline = [], time.monotonic() + wait_s
+        while (left := deadline - time.monotonic()) > 0.0:
+            sock.settimeout(left)
+            with contextlib.suppress(TimeoutError):
+                out.append(sock.recv(64))
+        return out
+
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
+        sock.bind(str(tmp_path / "notify"))
+        proc = start_service(env={"NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "200000"})
+        try:
+            first = received(sock, 1.0)
+            assert first[0] == b"READY=1" and first[1:] and set(first[1:]) == {b"WATCHDOG=1"}, first
+            proc.send_signal(signal.SIGSTOP)
+            received(sock, 0.2)  # a ping on its way when it stopped
+            assert received(sock, 0.6) == []  # a stopped loop pings no one: systemd's watchdog would fire
+            proc.send_signal(signal.SIGCONT)
+            assert b"WATCHDOG=1" in received(sock, 1.0)
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=20)
+            assert received(sock, 1.0)[-1:] == [b"STOPPING=1"]
+        finally:
+            proc.kill()
+    assert proc.returncode == 0
 
 
 # ------------------------------------------------------------------------------------------------

@@ -874,6 +874,27 @@ def test_status_line_in_json(rig, clock: FakeClock) -> None:
     assert line["rx"]["EncoderFeedback"] >= 10 and line["rejected"] == {}
 
 
+def test_the_keepalive_comes_from_the_timers_at_its_interval(rig, clock: FakeClock) -> None:
+    """systemd's WATCHDOG=1: called by ``poll`` every interval of the loop's clock, from its first turn."""
+    calls: list[float] = []
+    loop, drive = rig(keepalive=lambda: calls.append(clock()), keepalive_interval_s=0.25)
+    t0 = clock()
+    for k in range(1000):  # 1 s of feedback sets, answered as ever
+        feed(loop, clock, drive.frames(*script(k)))
+        assert loop.deadline_s <= calls[-1] + 0.25
+    assert calls[0] == t0 and len(calls) == 4  # at 0, 0.25, 0.5 and 0.75 s, each at the first turn after it
+    assert all(-1e-9 <= t - t0 - 0.25 * i <= T + 1e-9 for i, t in enumerate(calls))
+    assert loop.tx["TorqueCommand"] == 1000
+    clock.advance(10.0)  # no turn of the loop: no call
+    assert len(calls) == 4
+
+
+@pytest.mark.parametrize("interval_s", [math.inf, 0.0, -1.0, math.nan])
+def test_a_keepalive_needs_a_finite_interval(rig, interval_s: float) -> None:
+    with pytest.raises(ValueError, match="keepalive_interval_s"):
+        rig(keepalive=lambda: None, keepalive_interval_s=interval_s)
+
+
 def test_run_in_lockstep_then_stop_commands_zero_torque(buses: tuple[can.BusABC, can.BusABC]) -> None:
     """The real loop on the bus: the drive publishes, waits for the answer, steps; then stop."""
     config = make_config(logging={"status_interval_s": 0}, safety={"feedback_timeout_s": 1.0})
