@@ -115,15 +115,16 @@ def _from_dict(cls: type[T], data: object, nested: Mapping[str, type] | None = N
     return cls(**kwargs)
 
 
-def _to_dict(obj: object) -> dict[str, Any]:
-    """Plain JSON/TOML-ready dict: tuples become lists; None and inf (both mean "off", the
-    defaults of the optional fields) are left out, so ``from_dict(to_dict(c)) == c``."""
+def plain_table(obj: object, keep_inf: bool = False) -> dict[str, Any]:
+    """A config dataclass as a plain JSON/TOML-ready table: tuples become lists, None (an unset
+    key) is left out, and so is inf unless ``keep_inf`` (None and inf both mean "off", the
+    defaults of the optional fields), so that ``from_dict`` of it is the same config."""
 
     def plain(x: Any) -> Any:
         if isinstance(x, (tuple, list)):
             return [plain(v) for v in x]
         if isinstance(x, dict):
-            return {k: plain(v) for k, v in x.items() if v is not None and v != math.inf}
+            return {k: plain(v) for k, v in x.items() if v is not None and (keep_inf or v != math.inf)}
         return x
 
     out: dict[str, Any] = plain(asdict(obj))  # type: ignore[call-overload]
@@ -308,7 +309,7 @@ class AdaptiveConfig:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        out = _to_dict(self)
+        out = plain_table(self)
         if self.projection is None:
             out["projection"] = PROJECTION_OFF
         return out
@@ -334,7 +335,7 @@ class KnownOffsetConfig:
         return _from_dict(cls, data, {"law": AdaptiveConfig})
 
     def to_dict(self) -> dict[str, Any]:
-        return {**_to_dict(self), "law": self.law.to_dict()}
+        return {**plain_table(self), "law": self.law.to_dict()}
 
 
 @dataclass(frozen=True)
@@ -370,7 +371,7 @@ class FierroLewisConfig:
         return _from_dict(cls, data, {"geometry": RobotGeometry})
 
     def to_dict(self) -> dict[str, Any]:
-        return _to_dict(self)
+        return plain_table(self)
 
 
 ControllerConfig = AdaptiveConfig | KnownOffsetConfig | FierroLewisConfig

@@ -87,8 +87,8 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         description=(
             "Validate the config (and the command-line overrides) exactly as `run` does before it opens "
             "the bus, the drive profile's own checks included (a CiA 402 EDS as canopen reads it), and "
-            "exit: 0 when `run` would start with it, 2 naming the first bad key otherwise. Nothing is "
-            "sent or opened."
+            "exit: 0 for a valid config (`run` may still fail to open the bus or the frame log), 2 naming "
+            "the first bad key, 1 when the drive profile's library is not installed. Nothing is sent or opened."
         ),
     )
     _add_config_arguments(checker)
@@ -187,15 +187,23 @@ def run(args: argparse.Namespace) -> int:
     log = configure_logging(config.logging.format, config.logging.level)
 
     stop = threading.Event()
+    systemd = Notifier.from_environment()
+    stopping = threading.Event()
+
+    def announce_stop() -> None:
+        """STOPPING=1 once, when the stop begins: systemd disarms its watchdog for the zero-torque exit."""
+        if not stopping.is_set():
+            stopping.set()
+            announce_stop()
 
     def request_stop(signum: int, _frame: object) -> None:
         log_event(log, "signal", signal=_signal_name(signum))
         stop.set()
+        announce_stop()
 
     for sig in terminating_signals():
         signal.signal(sig, request_stop)
 
-    systemd = Notifier.from_environment()
     protocol = config.protocol.make_protocol()
     filters = drive_can_filters(config, protocol) if config.bus.receive_filters else None
     try:

@@ -21,14 +21,21 @@ import tomllib
 import types
 import typing
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 from can_protocol import CanProtocol, FrameReceiver, ProtocolError
 from can_protocol.e2e import MAX_DELTA_COUNTER_LIMIT
 from controller_service.law import CONFIG_TYPES, controller_config
-from controller_service.law.params import PROJECTION_OFF, AdaptiveConfig, ControllerConfig, KnownOffsetConfig, RobotGeometry
+from controller_service.law.params import (
+    PROJECTION_OFF,
+    AdaptiveConfig,
+    ControllerConfig,
+    KnownOffsetConfig,
+    RobotGeometry,
+    plain_table,
+)
 from controller_service.law.presets import CONTROLLER_PRESETS
 from controller_service.law.reference import REFERENCE_PRESETS
 from controller_service.law.validation import (
@@ -79,6 +86,16 @@ def _describe(hint: Any) -> str:
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(hint, str(hint))
 
 
+def _is_utf8(text: str) -> bool:
+    """False for a str holding bytes that were not UTF-8 (the surrogates Python decodes
+    ``sys.argv`` into), which neither TOML nor a UTF-8 log can carry."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
 _PROBES: dict[Any, float] = {float: math.nan, int: -(1 << 70)}
 """Values of each numeric type that every range refuses (``_Section._allowed``)."""
 
@@ -98,6 +115,8 @@ class _Section:
             value = getattr(self, f.name)
             if not _type_ok(value, hints[f.name]):
                 raise ValidationError(f.name, value, self._allowed(f.name, hints[f.name]))
+            if isinstance(value, str) and not _is_utf8(value):  # a command-line override of bytes that are not UTF-8
+                raise ValidationError(f.name, value, "text that is valid UTF-8")
             if hints[f.name] is float:  # NaN, -inf, 10**400: refused with the field's own range
                 try:
                     object.__setattr__(self, f.name, check_real(f.name, value, allow_inf=True))
@@ -704,17 +723,11 @@ class ServiceConfig:
         return cls(controller_kind=kind, controller=law_config, **sections)
 
     def to_dict(self) -> dict[str, Any]:
-        """Every key of the configuration, defaults included, as the table ``from_dict`` reads
-        (``from_dict(to_dict(c)) == c``); unset keys (None) are left out. The effective
-        configuration a file and its overrides make (``controller-service check --print``)."""
-
-        def plain(x: Any) -> Any:
-            if isinstance(x, dict):
-                return {k: plain(v) for k, v in x.items() if v is not None}
-            return [plain(v) for v in x] if isinstance(x, (list, tuple)) else x
-
-        sections = {name: plain(asdict(getattr(self, name))) for name in self.SECTIONS}
-        return {"controller": {"kind": self.controller_kind, **self.controller.to_dict()}, **sections}
+        """Every key of the configuration, defaults included (inf written as inf), as the table
+        ``from_dict`` reads (``from_dict(to_dict(c)) == c``); unset keys (None) are left out. The
+        effective configuration a file and its overrides make (``controller-service check --print``)."""
+        sections = {name: plain_table(getattr(self, name), keep_inf=True) for name in self.SECTIONS}
+        return {"controller": {"kind": self.controller_kind, **plain_table(self.controller, keep_inf=True)}, **sections}
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ServiceConfig:

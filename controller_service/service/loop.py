@@ -60,7 +60,8 @@ say whose a frame is: python-can's socketcan sets it False for every frame creat
 a second service's too.
 
 Timers (``poll``; ``run`` receives with a timeout of the time left until ``deadline_s`` and
-calls ``poll`` once it has passed): stale feedback, heartbeat, status line, frame-log flush.
+calls ``poll`` once it has passed): stale feedback, heartbeat, status line, frame-log flush,
+the keepalive (systemd's watchdog).
 SAFE_STOP reasons: FEEDBACK_TIMEOUT / POSE_TIMEOUT (no valid set within the feedback timeout),
 E2E_ERROR (too many rejected frames in the window), BUS_ERROR (bus-off, error-passive, bus
 errors or failed sends, see ``bus_faults``), DRIVE_FAULT (a drive reports state FAULT),

@@ -7,7 +7,8 @@ AF_UNIX socket in ``$NOTIFY_SOCKET`` (a path, or an abstract name written with a
 it is ready is killed (``WatchdogSignal``, then SIGKILL) and, with ``Restart=on-failure``,
 restarted. The service sends it from its loop's timers (``ControlLoop(keepalive=...)``) at half the
 interval, as sd_watchdog_enabled(3) advises, so a loop that stops turning (a call that never
-returns) stops the pings. Outside systemd every call is a no-op.
+returns) stops the pings. Sends never block (a datagram queue to PID 1 that is full drops the line,
+logged at debug level: the loop must not wait on systemd). Outside systemd every call is a no-op.
 """
 
 from __future__ import annotations
@@ -20,6 +21,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 log = logging.getLogger(__name__)
+
+MIN_KEEPALIVE_INTERVAL_S = 1e-3
+"""The shortest interval between two ``WATCHDOG=1`` [s]: one control period at 1 kHz (a watchdog
+time below 2 ms cannot be kept by any ping rate; it is not a reason to ping on every turn)."""
+MAX_USEC_DIGITS = 19
+"""``$WATCHDOG_USEC`` is a 64-bit count of microseconds: at most 19 decimal digits."""
 
 
 @dataclass(frozen=True)
@@ -35,15 +42,17 @@ class Notifier:
         """The notifier systemd's variables describe for process ``pid`` (this one by default). A
         watchdog meant for another process (``$WATCHDOG_PID``) or malformed is no watchdog."""
         address = environ.get("NOTIFY_SOCKET") or None
-        usec, meant_for = environ.get("WATCHDOG_USEC", ""), environ.get("WATCHDOG_PID", "")
-        for_us = not meant_for or (meant_for.isdigit() and int(meant_for) == (os.getpid() if pid is None else pid))
-        watched = address is not None and usec.isdigit() and int(usec) > 0 and for_us
-        return cls(address, int(usec) / 1e6 if watched else math.inf)
+        usec = _count(environ.get("WATCHDOG_USEC", ""))
+        meant_for = environ.get("WATCHDOG_PID", "")
+        for_us = not meant_for or _count(meant_for) == (os.getpid() if pid is None else pid)
+        watched = address is not None and usec is not None and usec > 0 and for_us
+        return cls(address, usec / 1e6 if watched and usec is not None else math.inf)
 
     @property
     def keepalive_interval_s(self) -> float:
-        """How often to send ``WATCHDOG=1`` [s]: half the watchdog's time (inf: never)."""
-        return self.watchdog_s / 2.0
+        """How often to send ``WATCHDOG=1`` [s]: half the watchdog's time, at least
+        ``MIN_KEEPALIVE_INTERVAL_S`` (inf: never)."""
+        return max(self.watchdog_s / 2.0, MIN_KEEPALIVE_INTERVAL_S)
 
     def notify(self, state: str) -> None:
         """Send ``state`` (e.g. ``"READY=1"``); a failure is logged at debug level, never raised:
@@ -53,6 +62,7 @@ class Notifier:
         address = "\0" + self.address[1:] if self.address.startswith("@") else self.address
         try:
             with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
+                sock.setblocking(False)
                 sock.connect(address)
                 sock.sendall(state.encode())
         except OSError as error:
@@ -61,3 +71,10 @@ class Notifier:
     def keepalive(self) -> None:
         """Tell the watchdog the loop is turning."""
         self.notify("WATCHDOG=1")
+
+
+def _count(text: str) -> int | None:
+    """A non-negative decimal count as systemd writes it (ASCII digits only), else None."""
+    if not (0 < len(text) <= MAX_USEC_DIGITS and text.isascii() and text.isdigit()):
+        return None
+    return int(text)

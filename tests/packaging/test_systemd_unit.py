@@ -43,6 +43,7 @@ def test_exec_start_is_the_installed_console_script() -> None:
     [
         ("Type", "notify"),
         ("WatchdogSec", "2"),
+        ("TimeoutStartSec", "90"),
         ("DynamicUser", "yes"),
         ("Restart", "on-failure"),
         ("RestartPreventExitStatus", "2"),

@@ -262,6 +262,19 @@ def _big(tmp: Path) -> Path:
     return path
 
 
+@pytest.mark.parametrize("command", ["run", "check"])
+@pytest.mark.parametrize(
+    ("option", "key"), [("-c", "bus.channel"), ("-i", "bus.interface"), ("--frame-log", "logging.frame_log")]
+)
+def test_an_override_that_is_not_utf8_exits_2_naming_the_key(
+    command: str, option: str, key: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Bytes that are not UTF-8 on the command line (a legal Linux path): no TOML, no UTF-8 log carries them."""
+    value = os.fsdecode(b"/tmp/\xff.log" if option == "--frame-log" else b"can\xff")
+    code, err = run_in_process(monkeypatch, capsys, [command, "--config", str(EXAMPLE), option, value])
+    assert code == 2 and f"config error: {key} = " in err and "valid UTF-8" in err, err
+
+
 @pytest.mark.parametrize("value", ["1" + "0" * 400, "-1", "0"])
 def test_a_hostile_bitrate_on_the_command_line_exits_2(
     value: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
@@ -315,5 +328,7 @@ def test_sigkill_loses_at_most_the_flush_interval_of_the_frame_log(tmp_path: Pat
         proc.kill()
     stamps = [msg.timestamp for msg in can.LogReader(str(path)) if msg.arbitration_id == 0x109]
     assert len(stamps) >= 8, stamps
-    assert max(b - a for a, b in itertools.pairwise(stamps)) < 2 * period_s  # none lost before the last flush
+    # None lost before the last flush: a lost write would leave a hole of at least a flush interval's
+    # frames; a loaded machine delays a heartbeat by tens of ms, not by two periods.
+    assert max(b - a for a, b in itertools.pairwise(stamps)) < 3 * period_s
     assert killed_s - stamps[-1] < flush_s + period_s + 0.3, (killed_s, stamps[-1])

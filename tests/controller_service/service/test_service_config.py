@@ -125,6 +125,12 @@ def test_to_dict_written_as_toml_is_a_config_file_of_the_same_config(data: dict)
             assert (f.name in table[name]) == (getattr(section, f.name) is not None), f"{name}.{f.name}"
 
 
+def test_to_dict_writes_the_keys_that_default_to_off_as_inf() -> None:
+    table = ServiceConfig().to_dict()
+    assert table["controller"]["tau_max_Nm"] == math.inf and table["supervisor"]["max_posture_error"] == math.inf
+    assert "inf" in toml_text.dumps(table)
+
+
 def test_integer_accepted_for_float_field() -> None:
     config = ServiceConfig.from_dict({"safety": {"feedback_timeout_s": 1}})
     assert config.safety.feedback_timeout_s == 1.0 and isinstance(config.safety.feedback_timeout_s, float)

@@ -42,6 +42,7 @@ from controller_service.law import make_controller, make_reference
 from controller_service.law.types import ControlOutput, Measurement, ReferenceSample
 from controller_service.service.bus_faults import ErrorClass
 from controller_service.service.config import ServiceConfig
+from controller_service.service.drives import DriveBringUpError
 from controller_service.service.frame_log import open_writer
 from controller_service.service.logs import configure_logging
 from controller_service.service.loop import ControlLoop, echoes_own_frames
@@ -885,8 +886,37 @@ def test_the_keepalive_comes_from_the_timers_at_its_interval(rig, clock: FakeClo
     assert calls[0] == t0 and len(calls) == 4  # at 0, 0.25, 0.5 and 0.75 s, each at the first turn after it
     assert all(-1e-9 <= t - t0 - 0.25 * i <= T + 1e-9 for i, t in enumerate(calls))
     assert loop.tx["TorqueCommand"] == 1000
-    clock.advance(10.0)  # no turn of the loop: no call
-    assert len(calls) == 4
+    clock.advance(10.0)  # a stall: the next turn sends one, not the 40 it missed
+    loop.poll()
+    assert len(calls) == 5 and calls[-1] == clock()
+
+
+def test_run_is_ready_once_the_drives_are_up_and_not_when_their_bring_up_fails(rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``on_ready`` (systemd's READY=1) comes after ``start`` and before the timers' first turn."""
+    order: list[str] = []
+    stop = threading.Event()
+    loop, _ = rig(keepalive=lambda: order.append("keepalive"), keepalive_interval_s=1.0)
+    start = loop.start
+
+    def recorded_start() -> None:
+        order.append("start")
+        start()
+
+    def ready() -> None:
+        order.append("ready")
+        stop.set()  # one turn of the timers, then the loop ends
+
+    monkeypatch.setattr(loop, "start", recorded_start)
+    loop.run(stop, on_ready=ready)
+    assert order == ["start", "ready", "keepalive"]
+
+    def no_answer() -> None:
+        raise DriveBringUpError("cia402 right wheel: no SDO answer")
+
+    failing, _ = rig()
+    monkeypatch.setattr(failing, "start", no_answer)
+    with pytest.raises(DriveBringUpError):
+        failing.run(threading.Event(), on_ready=lambda: pytest.fail("ready after a failed bring-up"))
 
 
 @pytest.mark.parametrize("interval_s", [math.inf, 0.0, -1.0, math.nan])

@@ -5,13 +5,14 @@ from __future__ import annotations
 import math
 import os
 import socket
+import threading
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from controller_service.service.systemd import Notifier
+from controller_service.service.systemd import MIN_KEEPALIVE_INTERVAL_S, Notifier
 
 
 @pytest.fixture
@@ -37,14 +38,44 @@ def notify_socket(tmp_path: Path) -> Iterator[tuple[str, socket.socket]]:
         ({"NOTIFY_SOCKET": "/run/systemd/notify", "WATCHDOG_USEC": "-5"}, math.inf),
         ({"NOTIFY_SOCKET": "/run/systemd/notify", "WATCHDOG_USEC": "2e6"}, math.inf),
         ({"NOTIFY_SOCKET": "/run/systemd/notify", "WATCHDOG_USEC": "500000", "WATCHDOG_PID": "x"}, math.inf),
+        ({"NOTIFY_SOCKET": "/run/systemd/notify", "WATCHDOG_USEC": "\u00b2"}, math.inf),  # str.isdigit says yes
+        ({"NOTIFY_SOCKET": "/run/systemd/notify", "WATCHDOG_USEC": "\u0663" * 6}, math.inf),  # Arabic-Indic digits
+        ({"NOTIFY_SOCKET": "/run/systemd/notify", "WATCHDOG_USEC": "9" * 400}, math.inf),  # int() of it, then 1e6 overflows
+        ({"NOTIFY_SOCKET": "/run/systemd/notify", "WATCHDOG_USEC": "1"}, 1e-6),
     ],
-    ids=["none", "notify-only", "watchdog", "this-pid", "another-pid", "no-socket", "zero", "negative", "float", "bad-pid"],
+    ids=[
+        "none",
+        "notify-only",
+        "watchdog",
+        "this-pid",
+        "another-pid",
+        "no-socket",
+        "zero",
+        "negative",
+        "float",
+        "bad-pid",
+        "superscript",
+        "arabic-indic",
+        "400-digits",
+        "one-microsecond",
+    ],
 )
 def test_the_watchdog_is_what_systemd_set_for_this_process(environ: dict[str, str], watchdog_s: float) -> None:
     notifier = Notifier.from_environment(environ, pid=4242)
     assert notifier.address == environ.get("NOTIFY_SOCKET")
     assert notifier.watchdog_s == watchdog_s
-    assert notifier.keepalive_interval_s == watchdog_s / 2.0
+    assert notifier.keepalive_interval_s == max(watchdog_s / 2.0, MIN_KEEPALIVE_INTERVAL_S)
+
+
+def test_a_full_queue_drops_the_line_instead_of_blocking_the_loop(notify_socket: tuple[str, socket.socket]) -> None:
+    """A listener that does not read (a busy PID 1): the datagram queue fills, and the next send
+    must return (dropped, logged) rather than wait: the loop that sends it controls the robot."""
+    address, _ = notify_socket
+    notifier = Notifier(address, 1.0)
+    sender = threading.Thread(target=lambda: [notifier.keepalive() for _ in range(1000)], daemon=True)
+    sender.start()
+    sender.join(timeout=30.0)
+    assert not sender.is_alive(), "keepalive blocked on a full queue"
 
 
 def test_state_lines_reach_the_socket(notify_socket: tuple[str, socket.socket]) -> None:
