@@ -194,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
         """STOPPING=1 once, when the stop begins: systemd disarms its watchdog for the zero-torque exit."""
         if not stopping.is_set():
             stopping.set()
-            announce_stop()
+            systemd.notify("STOPPING=1")
 
     def request_stop(signum: int, _frame: object) -> None:
         log_event(log, "signal", signal=_signal_name(signum))
@@ -232,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
         log_event(log, "failed", logging.ERROR, error=str(error))
         return EXIT_FAILURE
     finally:
-        systemd.notify("STOPPING=1")
+        announce_stop()
         if loop is not None and loop.frame_log is not None:
             loop.frame_log.stop()
         elif writer is not None:

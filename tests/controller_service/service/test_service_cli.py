@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -121,36 +122,49 @@ def test_bus_that_cannot_open_exits_1(tmp_path: Path) -> None:
     assert [e["event"] for e in events(done.stderr)] == ["bus_open_failed"]
 
 
+SO_TIMESTAMP = getattr(socket, "SO_TIMESTAMP", 29)
+"""Linux's SO_TIMESTAMP (and SCM_TIMESTAMP): the kernel's arrival time of each datagram, wall clock."""
+
+
 def test_under_systemd_it_is_ready_pings_the_watchdog_while_it_turns_and_says_stopping(tmp_path: Path) -> None:
     """Type=notify with WatchdogSec=: READY=1 once the loop runs, WATCHDOG=1 at half the watchdog's
-    time while the loop turns (none while the process is stopped), STOPPING=1 on SIGTERM."""
+    time while the loop turns (none while the process is stopped), STOPPING=1 as soon as SIGTERM
+    comes, before the zero-torque shutdown (so systemd disarms the watchdog for it)."""
 
-    def received(sock: socket.socket, wait_s: float) -> list[bytes]:
-        """What arrives within the next ``wait_s`` [s]."""
+    def received(sock: socket.socket, wait_s: float) -> list[tuple[float, bytes]]:
+        """What arrives within the next ``wait_s`` [s]: (the kernel's arrival time [s], the line)."""
         out, deadline = [], time.monotonic() + wait_s
         while (left := deadline - time.monotonic()) > 0.0:
             sock.settimeout(left)
             with contextlib.suppress(TimeoutError):
-                out.append(sock.recv(64))
+                data, ancillary, _, _ = sock.recvmsg(64, socket.CMSG_SPACE(16))
+                seconds, micros = struct.unpack("qq", ancillary[0][2])
+                out.append((seconds + micros * 1e-6, data))
         return out
+
+    def lines(arrivals: list[tuple[float, bytes]]) -> list[bytes]:
+        return [line for _, line in arrivals]
 
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
         sock.bind(str(tmp_path / "notify"))
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMP, 1)
         proc = start_service(env={"NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "200000"})
         try:
-            first = received(sock, 1.0)
+            first = lines(received(sock, 1.0))
             assert first[0] == b"READY=1" and first[1:] and set(first[1:]) == {b"WATCHDOG=1"}, first
             proc.send_signal(signal.SIGSTOP)
             received(sock, 0.2)  # a ping on its way when it stopped
             assert received(sock, 0.6) == []  # a stopped loop pings no one: systemd's watchdog would fire
             proc.send_signal(signal.SIGCONT)
-            assert b"WATCHDOG=1" in received(sock, 1.0)
+            assert b"WATCHDOG=1" in lines(received(sock, 1.0))
             proc.send_signal(signal.SIGTERM)
-            proc.wait(timeout=20)
-            assert received(sock, 1.0)[-1:] == [b"STOPPING=1"]
+            _, log = proc.communicate(timeout=20)
+            stopping = [t for t, line in received(sock, 1.0) if line == b"STOPPING=1"]
         finally:
             proc.kill()
     assert proc.returncode == 0
+    shutdown = next(e for e in events(log) if e["event"] == "state" and e["reason"] == "OPERATOR")
+    assert len(stopping) == 1 and stopping[0] <= shutdown["ts"], (stopping, shutdown)
 
 
 # ------------------------------------------------------------------------------------------------
