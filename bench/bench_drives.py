@@ -115,6 +115,10 @@ class _ScriptedDrive:
                 bring_up = msg.arbitration_id != self.heartbeat_id
             for _, frame in pair.status(pair.applied(0.0), True, True, 0.0):
                 bus.send(frame)
+            while (msg := bus.recv(0.0)) is not None:  # heartbeats are fine; a torque frame would be taken for an answer
+                if msg.arbitration_id in self.torque_ids:
+                    raise RuntimeError(f"{self.profile}: a torque frame {msg.arbitration_id:#05x} before the first set")
+                pair.handle(msg, 0.0)
             samples = []
             for _ in range(CYCLES + WARMUP):
                 t = self.k * 1e-3
@@ -136,14 +140,15 @@ class _ScriptedDrive:
                 samples.append(time.perf_counter() - t0)
                 for _, frame in pair.status(pair.applied(t), False, False, t):
                     bus.send(frame)
-            while bus.recv(0.0) is not None:
-                pass
             return samples[WARMUP:]
         finally:
             stop.set()
             thread.join()
-            while self.side.recv(0.0) is not None:
-                pass
+            # After the responder ended: what it sent on its way out (the service's shutdown sends its
+            # zero torque) would otherwise be taken by the next segment for answers to its first sets.
+            for side in (self.bus, self.side):
+                while side.recv(0.0) is not None:
+                    pass
 
 
 def _service_config(profile: str) -> ServiceConfig:

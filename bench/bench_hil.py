@@ -59,9 +59,10 @@ REFERENCE_CALLS = 5000
 def demo_command(
     out: Path, bus: str = "inprocess", duration_s: float = DEMO_S, plots: bool = True, plant_thread: str = "auto"
 ) -> list[str]:
-    """``make demo``'s ``robot-hil run`` (paper circle at 1 kHz, lockstep), on ``bus``, for ``duration_s``."""
+    """``make demo``'s ``robot-hil run`` (paper circle at 1 kHz, lockstep), on ``bus``, for ``duration_s``:
+    its progress bar too (tqdm imported, a callback every cycle; it draws nothing on a pipe)."""
     cmd = [sys.executable, "-m", "robot_hil.cli", "run", "--preset", "paper-circle", "--duration-s", repr(duration_s)]
-    cmd += ["--bus", bus, "--clock", "lockstep", "--fmu", str(FMU), "--out", str(out), "--no-progress"]
+    cmd += ["--bus", bus, "--clock", "lockstep", "--fmu", str(FMU), "--out", str(out)]
     return cmd + ["--plant-thread", plant_thread] + ([] if plots else ["--no-plots"])
 
 
@@ -213,7 +214,10 @@ def import_rows() -> list[Row]:
 
 
 def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
-    """Max RSS of one lockstep demo run per duration; the last over the first, for flat memory."""
+    """Max RSS of one lockstep demo run per duration, judged on the run as a whole: its process and,
+    with plots, its plot process, which lives beside it for the whole run (the sum of the two peaks,
+    the most the two can hold together); and the last duration's over the first's, for flat memory
+    (a difference either way). MB are 10^6 bytes."""
     runs: dict[float, Run] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for d in durations_s:
@@ -221,20 +225,16 @@ def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
             run = runs[d] = run_process(demo_command(out, duration_s=d, plots=plots), out)
             print(f"  {d:g} s run: max RSS {run.peak_rss_mb:.1f} MB, {run.whole_rtf:.1f}x real time", file=sys.stderr, flush=True)
             shutil.rmtree(out)
-    rss = {d: run.peak_rss_mb for d, run in runs.items()}
-    rows = [
-        Row(
-            f"HIL max RSS, {d:g} s lockstep run",
-            mb,
-            "MB",
-            f"< {RSS_TARGET_MB:g}",
-            mb < RSS_TARGET_MB,
-            f"paper circle 1 kHz, the run's process; its plot process {runs[d].plot_process_peak_rss_mb:.1f} MB"
-            if plots
-            else "paper circle 1 kHz",
-        )
-        for d, mb in rss.items()
-    ]
+    helper = {d: 0.0 if math.isnan(run.plot_process_peak_rss_mb) else run.plot_process_peak_rss_mb for d, run in runs.items()}
+    rss = {d: run.peak_rss_mb + helper[d] for d, run in runs.items()}  # no plot process: the run drew the figure itself
+    rows = []
+    for d, mb in rss.items():
+        parts = f"the run's process {runs[d].peak_rss_mb:.1f} MB"
+        if helper[d]:
+            parts += f" + its plot process {helper[d]:.1f} MB"
+        what = "the run and its plot process" if helper[d] else "the run's process"
+        target = f"< {RSS_TARGET_MB:g}"
+        rows.append(Row(f"HIL max RSS, {d:g} s lockstep run ({what})", mb, "MB", target, mb < RSS_TARGET_MB, parts))
     first, last = durations_s[0], durations_s[-1]
     growth = rss[last] / rss[first] - 1.0
     rows.append(
@@ -242,9 +242,9 @@ def rss_rows(durations_s: Sequence[float], plots: bool = True) -> list[Row]:
             f"HIL max RSS growth, {last:g} s over {first:g} s",
             100 * growth,
             "%",
-            f"< {100 * RSS_GROWTH_TARGET:g} %",
-            growth < RSS_GROWTH_TARGET,
-            "same bench run",
+            f"within +-{100 * RSS_GROWTH_TARGET:g} %",
+            abs(growth) < RSS_GROWTH_TARGET,
+            "same bench run, the same sums",
         )
     )
     return rows

@@ -59,6 +59,8 @@ WARMUP = 200
 REPO = Path(__file__).resolve().parents[1]
 TORQUE_ID = CanProtocol().frame_id(TorqueCommand)
 START_TIMEOUT_S = 30.0
+QUIET_S = 0.2
+"""After the start-up probe: the responder has answered every probe once it stays quiet this long [s]."""
 
 
 def _drive(bus: can.BusABC, cycles: int, sender: FrameSender | None = None) -> list[float]:
@@ -82,14 +84,20 @@ def _drive(bus: can.BusABC, cycles: int, sender: FrameSender | None = None) -> l
     return samples
 
 
-def _round(responder: Callable[[can.BusABC, threading.Event], None]) -> list[float]:
+Responder = Callable[[can.BusABC, threading.Event, Callable[[], object]], None]
+"""Answers the drive on the bus until the event is set; calls the third argument once it answers."""
+
+
+def _round(responder: Responder) -> list[float]:
     """One round with the responder in a thread of this process, on a private virtual bus."""
     channel = f"bench-service-{uuid.uuid4().hex}"
     side, drive = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
-    stop = threading.Event()
-    thread = threading.Thread(target=responder, args=(side, stop))
+    stop, ready = threading.Event(), threading.Event()
+    thread = threading.Thread(target=responder, args=(side, stop, ready.set))
     thread.start()
     try:
+        if not ready.wait(START_TIMEOUT_S):
+            raise RuntimeError(f"the responder did not start within {START_TIMEOUT_S} s")
         return _drive(drive, CYCLES)
     finally:
         stop.set()
@@ -122,6 +130,10 @@ def _process_round(kind: str) -> list[float]:
                 break
             if time.monotonic() > deadline:
                 raise RuntimeError(f"{kind} responder on udp port {port}: no answer within {START_TIMEOUT_S} s")
+        # Every probe sent is answered once: the answers to those before the first one must not be
+        # taken for the answers to the round's first sets (each would be timed one answer early).
+        while bus.recv(QUIET_S) is not None:
+            pass
         return _drive(bus, CYCLES, sender)
     finally:
         proc.terminate()
@@ -249,9 +261,9 @@ def run() -> list[Row]:
     quiet = quiet_logger()
     handle_us, codec_us, law_us, odometry_us = _split_us(config, quiet)
 
-    def service(bus: can.BusABC, stop: threading.Event) -> None:
+    def service(bus: can.BusABC, stop: threading.Event, ready: Callable[[], object]) -> None:
         loop = ControlLoop.from_config(config, bus, logger=quiet)
-        loop.run(stop)
+        loop.run(stop, on_ready=ready)
         loop_times.extend(list(loop.loop_times.samples)[WARMUP:])
 
     echo_s: list[float] = []

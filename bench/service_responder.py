@@ -22,6 +22,7 @@ import statistics
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -52,10 +53,11 @@ def open_bus(port: int, *types: type) -> can.BusABC:
     return can.Bus(interface="udp_multicast", channel=GROUP, port=port, can_filters=only(*types))
 
 
-def echo(bus: can.BusABC, stop: threading.Event) -> None:
+def echo(bus: can.BusABC, stop: threading.Event, ready: Callable[[], object]) -> None:
     """The bare baseline: receive, and answer every encoder frame with a fixed torque frame."""
     reply = PROTOCOL.sender().encode(TorqueCommand(0.0, 0.0))
     encoder_id = PROTOCOL.frame_id(EncoderFeedback)
+    ready()
     while not stop.is_set():
         msg = bus.recv(0.1)
         if msg is not None and msg.arbitration_id == encoder_id:
@@ -73,10 +75,10 @@ def service_loop(bus: can.BusABC) -> ControlLoop:
     return ControlLoop.from_config(ServiceConfig.from_dict(SERVICE_CONFIG), bus, logger=quiet_logger())
 
 
-def service(bus: can.BusABC, stop: threading.Event) -> None:
+def service(bus: can.BusABC, stop: threading.Event, ready: Callable[[], object]) -> None:
     loop = service_loop(bus)
     settle_heap()  # as `controller-service run` does
-    loop.run(stop)
+    loop.run(stop, on_ready=ready)
 
 
 def collection_pauses_ms(repeats: int = 7) -> tuple[float, float]:
@@ -110,9 +112,8 @@ def main(argv: list[str]) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
     bus = open_bus(port, PoseMeasurement, EncoderFeedback)
-    try:
-        print("ready", flush=True)
-        responder(bus, stop)
+    try:  # "ready" once the responder answers: the service's loop built, its heap settled, its drives up
+        responder(bus, stop, lambda: print("ready", flush=True))
     finally:
         bus.shutdown()
     return 0
