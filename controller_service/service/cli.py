@@ -127,6 +127,13 @@ def _with_overrides(config: ServiceConfig, args: argparse.Namespace) -> ServiceC
         raise error.within("bus" if error.field in bus else "logging") from None
 
 
+def _channel_name(bus: can.BusABC) -> str | None:
+    """The interface a bus is on, as a candump log names it (can0), where the bus says (None: unknown;
+    the channel set in the config or on the command line comes first, from python-can's config this)."""
+    channel = getattr(bus, "channel", None)
+    return channel if isinstance(channel, str) else None
+
+
 def _link_of(bus: can.BusABC) -> Callable[[], LinkState | None] | None:
     """The kernel's state of a SocketCAN bus's interface (None for other interfaces)."""
     channel = getattr(bus, "channel", None)
@@ -215,7 +222,8 @@ def run(args: argparse.Namespace) -> int:
     writer: can.Listener | None = None
     try:
         if config.logging.frame_log is not None:
-            writer = open_writer(config.logging.frame_log, config.logging.frame_log_max_bytes)
+            channel = config.bus.channel or _channel_name(bus)
+            writer = open_writer(config.logging.frame_log, config.logging.frame_log_max_bytes, channel)
         loop = ControlLoop.from_config(
             config,
             bus,

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import struct
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Literal
 
 import can
@@ -105,8 +106,11 @@ class FrameLog:
             self._failed(error)
 
 
-def open_writer(path: str, max_bytes: int) -> can.Listener:
-    """python-can's writer for ``path`` (by suffix); rotating by size when ``max_bytes`` > 0."""
+def open_writer(path: str, max_bytes: int, channel: str | None = None) -> can.Listener:
+    """python-can's writer for ``path`` (by suffix); rotating by size when ``max_bytes`` > 0. In a
+    candump ``.log`` every line names ``channel`` (the bus's interface, e.g. can0) but where a frame
+    says its own; python-can's writer would name the frames that do not say (the sent ones) vcan0."""
+    kwargs: dict[str, Any] = {"channel": channel} if channel is not None and Path(path).suffix == ".log" else {}
     if max_bytes > 0:
-        return can.SizedRotatingLogger(path, max_bytes=max_bytes)
-    return can.Logger(path)
+        return can.SizedRotatingLogger(path, max_bytes=max_bytes, **kwargs)
+    return can.Logger(path, **kwargs)

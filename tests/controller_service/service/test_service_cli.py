@@ -326,6 +326,21 @@ def test_a_frame_log_on_a_full_disk_is_reported_and_control_goes_on(tmp_path: Pa
     assert log["stopped"]["tx"]["TorqueCommand"] == 1  # the zero-torque exit still went out
 
 
+def test_the_frame_log_names_the_bus_channel_on_every_line(tmp_path: Path) -> None:
+    """A candump log for canplayer: the frames the service sent name its channel too (python-can's
+    writer named them vcan0 whatever the bus)."""
+    path = tmp_path / "frames.log"
+    proc = start_service("--frame-log", str(path))
+    try:
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    finally:
+        proc.kill()
+    channels = {line.split()[1] for line in path.read_text().splitlines()}
+    assert channels == {"cli-test"}, channels
+
+
 def test_sigkill_loses_at_most_the_flush_interval_of_the_frame_log(tmp_path: Path) -> None:
     """The log on disk after a SIGKILL: every heartbeat from the first, none missing between, and
     the last one at most a flush interval and a heartbeat period (and some scheduling) before the kill."""
