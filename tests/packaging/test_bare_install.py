@@ -17,7 +17,17 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = Path(__file__).with_name("bare_service_run.py")
-SOURCES = ("pyproject.toml", "README.md", "can_protocol", "controller_service", "fmu_plant", "robot_hil", "robot_sim")
+SOURCES = (
+    "pyproject.toml",
+    "README.md",
+    "can_protocol",
+    "controller_service",
+    "fmu_plant",
+    "robot_hil",
+    "robot_sim",
+    "robot_cosim",
+    "robot_sweep",
+)
 LAB_DISTRIBUTIONS = {"numpy", "matplotlib", "fmpy", "pythonfmu", "patchelf", "tqdm", "tomli-w", "tomli_w", "pytest"}
 CYCLES = 300
 MAX_SITE_PACKAGES_MB = 15.0
@@ -128,3 +138,24 @@ def test_check_from_the_bare_install_validates_or_names_the_missing_extra(
     )
     assert done.returncode == code, done.stderr
     assert says in done.stdout + done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("command", "args", "extra"),
+    [
+        ("robot-sim", ["--help"], "sim"),
+        ("robot-hil", ["--help"], "hil"),
+        ("robot-cosim", ["--help"], "cosim"),
+        ("robot-sweep", ["run", str(REPO / "examples" / "sweep-small.toml"), "--out", "out"], "sweep"),  # imports dask to run
+    ],
+    ids=["robot-sim", "robot-hil", "robot-cosim", "robot-sweep"],
+)
+def test_a_lab_command_in_the_bare_install_names_its_extra(
+    bare_venv: Path, tmp_path: Path, command: str, args: list[str], extra: str
+) -> None:
+    """The bare install has every console script; a lab one says what to install (it was an ImportError traceback)."""
+    done = subprocess.run([str(bare_venv / "bin" / command), *args], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert done.returncode == 1, done.stderr
+    assert f"needs the [{extra}] extra" in done.stderr and f"pip install 'robot-adaptive-tracking[{extra}]'" in done.stderr
+    assert "Traceback" not in done.stderr
