@@ -55,6 +55,7 @@ _RENAMED = (
     ("plant.", "--plant "),
     ("PlantState.", "--initial "),
     ("initial_state.", "--initial "),
+    ("controller_config.", "--controller-param "),
 )
 
 

@@ -15,6 +15,7 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
+from controller_service.law.validation import ValidationError
 from robot_hil.drive_emulator import DEFAULT_CMD_TIMEOUT_S, DriveConfig
 from robot_sim.scenario import Scenario
 
@@ -88,9 +89,16 @@ def add_drive_options(group: argparse._ArgumentGroup | argparse.ArgumentParser) 
 
 
 def drive_config_from_args(args: argparse.Namespace, scenario: Scenario) -> DriveConfig:
-    """The DriveConfig of the parsed flags (``add_drive_options``) for ``scenario``."""
+    """The DriveConfig of the parsed flags (``add_drive_options``) for ``scenario``; a refused value
+    is a ValidationError naming its flag (``--loss-probability``), not the field."""
     given = {o.field: getattr(args, o.field) for o in DRIVE_OPTIONS if getattr(args, o.field) is not None}
-    return default_drive_config(scenario, **given)
+    try:
+        return default_drive_config(scenario, **given)
+    except ValidationError as error:
+        flags = {f"{DriveConfig.__name__}.{o.field}": o.flag for o in DRIVE_OPTIONS}
+        if error.field not in flags:
+            raise
+        raise ValidationError(flags[error.field], error.value, error.allowed) from None
 
 
 def drive_argv(drive: DriveConfig) -> list[str]:

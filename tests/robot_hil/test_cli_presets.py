@@ -83,6 +83,10 @@ RUN = ["run", "--no-plots", "--no-progress"]
         (["--lockstep-wait-s", "0"], r"--lockstep-wait-s = 0.0 is out of range: allowed a finite number > 0"),
         (["--control-rate-hz", "inf"], r"--control-rate-hz = inf is out of range: allowed a finite number in \(0, 1000000\]"),
         (["--control-rate-hz", "0"], r"--control-rate-hz = 0.0 is out of range"),
+        (["--loss", "1.5"], r"--loss-probability = 1.5 is out of range: allowed a finite number in \[0, 1\)"),
+        (["--cmd-timeout-s", "0"], r"--cmd-timeout-s = 0.0 is out of range: allowed a finite number > 0"),
+        (["--encoder-cpr", "2"], r"--encoder-cpr = 2 is out of range: allowed 0 \(off\) or an integer >= 4"),
+        (["--controller-param", "gains.k1=-1"], r"--controller-param gains.k1 = -1 is out of range: allowed a finite number > 0"),
     ],
     ids=lambda v: " ".join(v) if isinstance(v, list) else "",
 )
