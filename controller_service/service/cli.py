@@ -128,16 +128,16 @@ def _with_overrides(config: ServiceConfig, args: argparse.Namespace) -> ServiceC
 
 
 def _channel_name(bus: can.BusABC) -> str | None:
-    """The interface a bus is on, as a candump log names it (can0), where the bus says (None: unknown;
-    the channel set in the config or on the command line comes first, from python-can's config this)."""
+    """The network interface a bus is on (``can0``) where the bus says so (SocketCAN), else None:
+    what a channel left to python-can's own configuration turned out to be."""
     channel = getattr(bus, "channel", None)
     return channel if isinstance(channel, str) else None
 
 
 def _link_of(bus: can.BusABC) -> Callable[[], LinkState | None] | None:
     """The kernel's state of a SocketCAN bus's interface (None for other interfaces)."""
-    channel = getattr(bus, "channel", None)
-    if type(bus).__name__ != "SocketcanBus" or not isinstance(channel, str):
+    channel = _channel_name(bus)
+    if type(bus).__name__ != "SocketcanBus" or channel is None:
         return None
     return functools.partial(link_state, channel)
 

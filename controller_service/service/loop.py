@@ -91,6 +91,7 @@ from can_protocol.messages import ControllerState, StopReason
 from controller_service.law import make_controller, make_reference
 from controller_service.law.reference import Reference
 from controller_service.law.types import ControlOutput, Measurement, TrackingController
+from controller_service.law.validation import check_real
 from controller_service.service.adaptation import TorqueApplication
 from controller_service.service.bus_faults import BusHealth, ErrorFrame
 from controller_service.service.config import ServiceConfig
@@ -157,8 +158,8 @@ class ControlLoop:
         keepalive: Callable[[], object] | None = None,
         keepalive_interval_s: float = math.inf,
     ) -> None:
-        if keepalive is not None and not 0.0 < keepalive_interval_s < math.inf:
-            raise ValueError(f"keepalive_interval_s = {keepalive_interval_s!r}: a keepalive needs a finite interval > 0 [s]")
+        if keepalive is not None:
+            check_real("keepalive_interval_s", keepalive_interval_s, 0.0, lo_open=True)  # finite, > 0 [s]
         self.config = config
         self.bus = bus
         self.controller = controller
