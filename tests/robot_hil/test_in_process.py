@@ -249,7 +249,7 @@ def test_cli_run_writes_log_metrics_and_plot(fmu_path: Path, tmp_path: Path) -> 
 @pytest.mark.parametrize(
     ("args", "named"),
     [
-        (["--loss", "1.5"], "loss_probability"),
+        (["--loss", "1.5"], "--loss-probability"),
         (["--plant", "m_kg=-1"], "m_kg"),
         (["--plant", "mass=3"], "mass"),
         (["--controller-param", "gains.k9=1"], "k9"),
