@@ -22,6 +22,7 @@ script, ``resources/``, the win64 binary) and replaces the rest:
 from __future__ import annotations
 
 import importlib.metadata
+import importlib.util
 import os
 import re
 import shutil
@@ -40,6 +41,8 @@ from xml.etree import ElementTree as ET
 from fmu_plant.embedded import (
     CONFIG_NAME,
     EmbeddedPython,
+    MissingPrerequisite,
+    c_compiler,
     compile_binary,
     config_text,
     content_digest,
@@ -101,8 +104,19 @@ _BASE_UNITS: dict[str, dict[str, int]] = {
 }
 
 
+def check_prerequisites() -> None:
+    """Raise MissingPrerequisite, naming what to install, unless pythonfmu (the ``[fmu]`` extra), a C
+    compiler and Debian's static CPython are here: before anything is built, not halfway."""
+    if importlib.util.find_spec("pythonfmu") is None:
+        raise MissingPrerequisite("building the FMU needs pythonfmu: pip install 'robot-adaptive-tracking[fmu]'")
+    c_compiler()
+    EmbeddedPython.find()
+
+
 def build_fmu(out_dir: Path, spec: FmuSpec = PLANT) -> Path:
-    """Write ``out_dir/<model identifier>.fmu`` (RobotPlant.fmu by default; creating ``out_dir``) and return its path."""
+    """Write ``out_dir/<model identifier>.fmu`` (RobotPlant.fmu by default; creating ``out_dir``) and
+    return its path. Raises MissingPrerequisite first where a build tool is not installed."""
+    check_prerequisites()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / f"{spec.model_identifier}.fmu"

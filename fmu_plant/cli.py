@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from fmu_plant.build import build_fmu
+from fmu_plant.embedded import MissingPrerequisite
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -16,7 +17,11 @@ def main(argv: list[str] | None = None) -> int:
     build = sub.add_parser("build", help="build RobotPlant.fmu")
     build.add_argument("-o", "--out-dir", type=Path, default=Path("build"), help="output directory (default: build)")
     args = parser.parse_args(argv)
-    path = build_fmu(args.out_dir)
+    try:
+        path = build_fmu(args.out_dir)
+    except MissingPrerequisite as error:
+        print(f"fmu-plant: {error}", file=sys.stderr)
+        return 1
     print(path)
     return 0
 

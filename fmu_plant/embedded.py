@@ -84,12 +84,12 @@ class EmbeddedPython:
 
     @classmethod
     def find(cls, version: str = f"{sys.version_info.major}.{sys.version_info.minor}") -> EmbeddedPython:
-        """Locate Debian's python3.X-dev files; RuntimeError naming the package if absent."""
+        """Locate Debian's python3.X-dev files; MissingPrerequisite naming the package if absent."""
         stdlib = Path(f"/usr/lib/python{version}")
         libs = sorted(stdlib.glob(f"config-{version}-*/libpython{version}-pic.a"))
         include = Path(f"/usr/include/python{version}")
         if not libs or not (include / "Python.h").exists() or not (stdlib / "os.py").exists():
-            raise RuntimeError(
+            raise MissingPrerequisite(
                 f"building the FMU's binary needs Debian's static CPython {version} "
                 f"(libpython{version}-pic.a, Python.h): apt-get install python{version}-dev "
                 "(tools/ensure-system-deps.sh does this)"
@@ -103,11 +103,21 @@ class EmbeddedPython:
         return match.group(1) if match else self.version
 
 
-def compile_binary(python: EmbeddedPython, out: Path) -> Path:
-    """gcc the generic FMI 2.0 binary to ``out`` (a shared object exporting only fmi2*)."""
+class MissingPrerequisite(RuntimeError):
+    """Something the FMU's build needs is not installed; the message says what and how to install it."""
+
+
+def c_compiler() -> str:
+    """The C compiler the binary is built with (gcc, else cc); MissingPrerequisite if there is none."""
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
-        raise RuntimeError("building the FMU's binary needs gcc: apt-get install gcc")
+        raise MissingPrerequisite("building the FMU's binary needs gcc: apt-get install gcc")
+    return cc
+
+
+def compile_binary(python: EmbeddedPython, out: Path) -> Path:
+    """gcc the generic FMI 2.0 binary to ``out`` (a shared object exporting only fmi2*)."""
+    cc = c_compiler()
     cmd = [
         cc,
         "-std=gnu11",

@@ -148,14 +148,16 @@ def test_check_from_the_bare_install_validates_or_names_the_missing_extra(
         ("robot-hil", ["--help"], "hil"),
         ("robot-cosim", ["--help"], "cosim"),
         ("robot-sweep", ["run", str(REPO / "examples" / "sweep-small.toml"), "--out", "out"], "sweep"),  # imports dask to run
+        ("fmu-plant", ["build", "-o", "out"], "fmu"),  # the FMU builder: pythonfmu
     ],
-    ids=["robot-sim", "robot-hil", "robot-cosim", "robot-sweep"],
+    ids=["robot-sim", "robot-hil", "robot-cosim", "robot-sweep", "fmu-plant"],
 )
 def test_a_lab_command_in_the_bare_install_names_its_extra(
     bare_venv: Path, tmp_path: Path, command: str, args: list[str], extra: str
 ) -> None:
-    """The bare install has every console script; a lab one says what to install (it was an ImportError traceback)."""
+    """The bare install has every console script; one that needs an extra says which (it was an
+    ImportError or CalledProcessError traceback)."""
     done = subprocess.run([str(bare_venv / "bin" / command), *args], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert done.returncode == 1, done.stderr
-    assert f"needs the [{extra}] extra" in done.stderr and f"pip install 'robot-adaptive-tracking[{extra}]'" in done.stderr
-    assert "Traceback" not in done.stderr
+    assert done.stderr.startswith(f"{command}: ") and f"pip install 'robot-adaptive-tracking[{extra}]'" in done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "out").exists()
