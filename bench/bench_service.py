@@ -39,7 +39,7 @@ from pathlib import Path
 import can
 
 from bench.common import NullBus, Row, percentile
-from bench.service_responder import SERVICE_CONFIG, echo, open_bus, quiet_logger
+from bench.service_responder import SERVICE_CONFIG, Responder, echo, open_bus, quiet_logger
 from can_protocol import CanProtocol, EncoderFeedback, PoseMeasurement, TorqueCommand
 from can_protocol.protocol import FrameSender
 from controller_service.law import make_controller, make_reference
@@ -82,10 +82,6 @@ def _drive(bus: can.BusABC, cycles: int, sender: FrameSender | None = None) -> l
         if k >= WARMUP:
             samples.append(time.perf_counter() - t0)
     return samples
-
-
-Responder = Callable[[can.BusABC, threading.Event, Callable[[], object]], None]
-"""Answers the drive on the bus until the event is set; calls the third argument once it answers."""
 
 
 def _round(responder: Responder) -> list[float]:

@@ -53,6 +53,11 @@ def open_bus(port: int, *types: type) -> can.BusABC:
     return can.Bus(interface="udp_multicast", channel=GROUP, port=port, can_filters=only(*types))
 
 
+Responder = Callable[[can.BusABC, threading.Event, Callable[[], object]], None]
+"""``echo`` and ``service``: answer the drive on the bus until the event is set; call the third
+argument once they answer (the round's drive starts then)."""
+
+
 def echo(bus: can.BusABC, stop: threading.Event, ready: Callable[[], object]) -> None:
     """The bare baseline: receive, and answer every encoder frame with a fixed torque frame."""
     reply = PROTOCOL.sender().encode(TorqueCommand(0.0, 0.0))

@@ -22,7 +22,6 @@ import dataclasses
 import functools
 import gc
 import logging
-import math
 import signal
 import sys
 import threading
@@ -231,7 +230,7 @@ def run(args: argparse.Namespace) -> int:
             frame_log=writer,
             logger=log,
             link_state=_link_of(bus),
-            keepalive=systemd.keepalive if systemd.watchdog_s < math.inf else None,
+            keepalive=systemd.keepalive if systemd.watched else None,
             keepalive_interval_s=systemd.keepalive_interval_s,
         )
         log_event(log, "heap_settled", frozen_objects=settle_heap())

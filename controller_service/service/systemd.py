@@ -45,8 +45,14 @@ class Notifier:
         usec = _count(environ.get("WATCHDOG_USEC", ""))
         meant_for = environ.get("WATCHDOG_PID", "")
         for_us = not meant_for or _count(meant_for) == (os.getpid() if pid is None else pid)
-        watched = address is not None and usec is not None and usec > 0 and for_us
-        return cls(address, usec / 1e6 if watched and usec is not None else math.inf)
+        if address is None or not usec or not for_us:  # usec None (malformed) or 0: no watchdog
+            return cls(address)
+        return cls(address, usec / 1e6)
+
+    @property
+    def watched(self) -> bool:
+        """systemd's watchdog is armed for this process: ``keepalive`` must come every ``keepalive_interval_s``."""
+        return self.watchdog_s < math.inf
 
     @property
     def keepalive_interval_s(self) -> float:

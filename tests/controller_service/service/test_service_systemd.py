@@ -63,7 +63,7 @@ def notify_socket(tmp_path: Path) -> Iterator[tuple[str, socket.socket]]:
 def test_the_watchdog_is_what_systemd_set_for_this_process(environ: dict[str, str], watchdog_s: float) -> None:
     notifier = Notifier.from_environment(environ, pid=4242)
     assert notifier.address == environ.get("NOTIFY_SOCKET")
-    assert notifier.watchdog_s == watchdog_s
+    assert notifier.watchdog_s == watchdog_s and notifier.watched == (watchdog_s < math.inf)
     assert notifier.keepalive_interval_s == max(watchdog_s / 2.0, MIN_KEEPALIVE_INTERVAL_S)
 
 
