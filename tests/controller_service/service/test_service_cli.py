@@ -23,6 +23,7 @@ from pathlib import Path
 import can
 import pytest
 
+from can_protocol import CanProtocol, ControllerHeartbeat
 from controller_service.cli import main
 from controller_service.service.cli import _signal_name
 from controller_service.service.config import ServiceConfig
@@ -301,8 +302,10 @@ def test_a_hostile_bitrate_on_the_command_line_exits_2(
 # The frame log (issue 10, item 7): control outlives its log; a kill loses at most the flush interval.
 
 
-def logged_heartbeats(path: Path) -> int:
-    return sum(1 for msg in can.LogReader(str(path)) if msg.arbitration_id == 0x109)
+def logged_heartbeat_stamps(path: Path) -> list[float]:
+    """The timestamps [s] of the ControllerHeartbeat frames in the frame log at ``path``."""
+    heartbeat_id = CanProtocol().frame_id(ControllerHeartbeat)
+    return [msg.timestamp for msg in can.LogReader(str(path)) if msg.arbitration_id == heartbeat_id]
 
 
 def test_a_frame_log_on_a_full_disk_is_reported_and_control_goes_on(tmp_path: Path) -> None:
@@ -355,7 +358,7 @@ def test_sigkill_loses_at_most_the_flush_interval_of_the_frame_log(tmp_path: Pat
         proc.wait(timeout=20)
     finally:
         proc.kill()
-    stamps = [msg.timestamp for msg in can.LogReader(str(path)) if msg.arbitration_id == 0x109]
+    stamps = logged_heartbeat_stamps(path)
     assert len(stamps) >= 8, stamps
     # None lost before the last flush: a lost write would leave a hole of at least a flush interval's
     # frames; a loaded machine delays a heartbeat by tens of ms, not by two periods.
